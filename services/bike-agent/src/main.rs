@@ -1,0 +1,2 @@
+//! bike-agent: the on-bike controller runtime and sync client.
+fn main() {}

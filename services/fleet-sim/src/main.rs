@@ -1,0 +1,2 @@
+//! fleet-sim: single rides, the papers' experiments and whole fleets.
+fn main() {}

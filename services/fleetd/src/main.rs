@@ -1,0 +1,2 @@
+//! fleetd: the fleet back-end.
+fn main() {}
