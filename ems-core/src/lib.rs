@@ -29,19 +29,19 @@
 #[cfg(feature = "alloc")]
 extern crate alloc;
 
-// pub mod battery;
+pub mod battery;
 pub mod controller;
 pub mod ems;
 pub mod error;
-// pub mod fatigue;
+pub mod fatigue;
 pub mod fleet;
 pub mod math;
-// pub mod motor;
+pub mod motor;
 pub mod params;
-// pub mod plant;
-// pub mod ride;
-// pub mod rider;
-// pub mod trip;
-// pub mod vehicle;
+pub mod plant;
+pub mod ride;
+pub mod rider;
+pub mod trip;
+pub mod vehicle;
 
 pub use error::ParamError;

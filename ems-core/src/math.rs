@@ -10,9 +10,7 @@ pub const G_MPS2: f64 = 9.81;
 /// limits such as currents and torques, whose lower bound is a stop).
 #[inline]
 pub fn clamp(x: f64, lo: f64, hi: f64) -> f64 {
-    if x.is_nan() {
-        lo
-    } else if x < lo {
+    if x.is_nan() || x < lo {
         lo
     } else if x > hi {
         hi
@@ -81,7 +79,7 @@ pub fn interp(xs: &[f64], ys: &[f64], x: f64) -> f64 {
     if n == 0 {
         return 0.0;
     }
-    if !(x > xs[0]) {
+    if x.is_nan() || x <= xs[0] {
         return ys[0];
     }
     if x >= xs[n - 1] {

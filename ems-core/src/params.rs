@@ -51,7 +51,12 @@ impl VehicleParams {
             0.5,
             1.5,
         )?;
-        check_range("vehicle.friction_n_s_per_m", self.friction_n_s_per_m, 0.0, 10.0)
+        check_range(
+            "vehicle.friction_n_s_per_m",
+            self.friction_n_s_per_m,
+            0.0,
+            10.0,
+        )
     }
 }
 
@@ -59,7 +64,8 @@ impl VehicleParams {
 ///
 /// The efficiency map is built from a loss model, see [`crate::motor`]:
 /// copper loss `R·I²` and iron/friction loss `c_fe·ω`, with the defaults
-/// chosen so the map peaks near 83 % (DESIGN.md asks for 80–85 %).
+/// chosen so the map peaks between 80 and 85 % (DESIGN.md): ≈82 % at
+/// 25 km/h, 84.5 % at the top of the map (38 km/h).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MotorParams {
@@ -87,7 +93,7 @@ impl Default for MotorParams {
             rated_power_w: 250.0,
             assist_cutoff_mps: 25.0 / 3.6,
             winding_resistance_ohm: 0.6,
-            iron_loss_w_s_per_rad: 0.5,
+            iron_loss_w_s_per_rad: 0.6,
             gear_efficiency: 1.0,
         }
     }
@@ -159,7 +165,12 @@ impl BatteryParams {
     /// Reject non-physical values.
     pub fn validate(&self) -> Result<(), ParamError> {
         check_range("battery.capacity_wh", self.capacity_wh, 1.0, 10_000.0)?;
-        check_range("battery.nominal_voltage_v", self.nominal_voltage_v, 6.0, 100.0)?;
+        check_range(
+            "battery.nominal_voltage_v",
+            self.nominal_voltage_v,
+            6.0,
+            100.0,
+        )?;
         check_range(
             "battery.regen_taper_start_soc",
             self.regen_taper_start_soc,

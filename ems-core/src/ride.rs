@@ -1,0 +1,346 @@
+//! One ride simulated end to end: trip generator → cyclist → plant, with a
+//! motor controller in the loop (the muscular bike, the EMS, ...).
+//!
+//! The loop, once per step of `1/rate_hz` seconds:
+//! 1. the trip sampler gives the speed reference and the road slope;
+//! 2. the controller reads the bike's sensors and commands a motor current;
+//! 3. the cyclist pedals or brakes, feeling the motor torque of the last step;
+//! 4. the plant applies limits, splits braking, integrates and counts energy.
+//!
+//! The ride ends when the trip is over (final braking included) and the bike
+//! stands still. The summary holds the quantities of the `fleet-sim ride`
+//! contract; an observer callback sees every step (time series, profiling).
+//! Nothing here allocates.
+
+use crate::controller::{MotorCommand, MotorController, Sensors};
+use crate::error::{ParamError, check_range};
+use crate::fatigue::xi_integrand;
+use crate::params::BikeParams;
+use crate::plant::{DEFAULT_RATE_HZ, Plant, PlantInput, PlantOutput};
+use crate::rider::{Cyclist, CyclistInput, CyclistOutput, RiderParams, RiderType, RunningStats};
+use crate::trip::{TripConfig, TripSample, TripSampler};
+use serde::{Deserialize, Serialize};
+
+/// Extra time allowed after the trip's end for the bike to come to rest, s.
+const SETTLE_LIMIT_S: f64 = 120.0;
+
+/// Everything that defines one simulated ride.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RideConfig {
+    /// The trip (rider type, duration, seed, style).
+    pub trip: TripConfig,
+    /// The cyclist's parameters (defaults from the rider type).
+    pub rider: RiderParams,
+    /// The bike.
+    pub bike: BikeParams,
+    /// SoC at unlock.
+    pub soc_start: f64,
+    /// Simulation rate, Hz.
+    pub rate_hz: f64,
+}
+
+impl RideConfig {
+    /// The defaults for a rider type, duration and seed: the fleet bike at SoC
+    /// 0.6, simulated at 100 Hz.
+    pub fn new(rider: RiderType, duration_s: f64, seed: u64) -> Self {
+        Self {
+            trip: TripConfig::new(rider, duration_s, seed),
+            rider: RiderParams::for_type(rider),
+            bike: BikeParams::default(),
+            soc_start: 0.6,
+            rate_hz: DEFAULT_RATE_HZ,
+        }
+    }
+
+    /// Validate every part; errors name the field.
+    pub fn validate(&self) -> Result<(), ParamError> {
+        self.trip.validate()?;
+        self.rider.validate()?;
+        self.bike.validate()?;
+        check_range("ride.soc_start", self.soc_start, 0.0, 1.0)?;
+        check_range("ride.rate_hz", self.rate_hz, 1.0, 10_000.0)
+    }
+}
+
+/// One step of the ride, as the observer sees it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RideStep {
+    /// Time since unlock, s.
+    pub t_s: f64,
+    /// Step length, s.
+    pub dt_s: f64,
+    /// The trip's sample (reference speed, slope, primitive).
+    pub trip: TripSample,
+    /// What the sensors read before the step (what the controller saw).
+    pub sensors: Sensors,
+    /// The controller's command.
+    pub command: MotorCommand,
+    /// What the rider did.
+    pub rider: CyclistOutput,
+    /// What the plant did.
+    pub plant: PlantOutput,
+}
+
+/// Totals of one ride (the `fleet-sim ride` contract).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct RideSummary {
+    /// Simulated time actually ridden, final braking included, s.
+    pub duration_s: f64,
+    /// Distance, m.
+    pub distance_m: f64,
+    /// Distance/duration, stops included, km/h.
+    pub mean_speed_kmh: f64,
+    /// ∫ max(T_c, 0)·ω dt at the wheel, J.
+    pub pedal_energy_j: f64,
+    /// Energy drawn from the battery, loads included, J (negative: the ride charged it).
+    pub battery_energy_j: f64,
+    /// Mechanical energy the motor gave at the wheel (assistance), J (≥ 0).
+    pub motor_assist_energy_j: f64,
+    /// Mechanical energy the motor took at the wheel (regeneration), J (≥ 0).
+    pub motor_regen_energy_j: f64,
+    /// Energy dissipated in the friction brake, J (≥ 0).
+    pub friction_brake_energy_j: f64,
+    /// SoC at unlock.
+    pub soc_start: f64,
+    /// SoC at lock.
+    pub soc_end: f64,
+    /// ξ of CS Eq. (4) with SoF as printed in Eq. (1).
+    pub sof_index: f64,
+    /// ξ with the consistent SoF (MVC_ω in numerator and denominator).
+    pub sof_index_consistent: f64,
+    /// Variance of the crank torque over the whole ride, zeros included, N²·m².
+    pub torque_variance: f64,
+    /// RMS of the speed-tracking error (reference − speed), m/s.
+    pub speed_error_rms_mps: f64,
+    /// Integration steps.
+    pub steps: u64,
+    /// Steps in which a motor limit acted.
+    pub motor_limited_steps: u64,
+    /// Steps in which the battery was empty or full.
+    pub battery_saturated_steps: u64,
+}
+
+/// Simulate one ride with `controller` on the motor; `observer` sees every step.
+pub fn simulate_ride<C, F>(
+    cfg: &RideConfig,
+    controller: &mut C,
+    mut observer: F,
+) -> Result<RideSummary, ParamError>
+where
+    C: MotorController + ?Sized,
+    F: FnMut(&RideStep),
+{
+    cfg.validate()?;
+    let dt = 1.0 / cfg.rate_hz;
+    let mut trip = TripSampler::new(&cfg.trip)?;
+    let mut rider = Cyclist::new(cfg.rider)?;
+    let mut plant = Plant::new(cfg.bike, cfg.soc_start)?;
+    let max_steps = ((cfg.trip.duration_s * 2.0 + 3600.0) * cfg.rate_hz) as u64;
+
+    let mut sum = RideSummary {
+        soc_start: cfg.soc_start,
+        ..RideSummary::default()
+    };
+    let mut torque = RunningStats::default();
+    let mut speed_err = RunningStats::default();
+    let (mut xi, mut xi_c) = (0.0, 0.0);
+    let mut t = 0.0;
+    let mut settle_s = 0.0;
+    // The reference at the start of each step; the step's feed-forward is the
+    // profile's increment over the step, which is exact for the zero-order
+    // hold and keeps 10 Hz and 100 Hz runs consistent.
+    let mut sample = TripSample::default();
+    while sum.steps < max_steps {
+        let next = trip.advance(dt);
+        let accel_ff = (next.profile_mps - sample.profile_mps) / dt;
+        let sensors = plant.sensors();
+        let command = controller.step(&sensors, dt);
+        let rider_out = rider.step(
+            &CyclistInput {
+                speed_ref_mps: sample.speed_ref_mps,
+                accel_ref_mps2: accel_ff,
+                slope_rad: sample.slope_rad,
+                speed_mps: plant.speed_mps(),
+                motor_torque_nm: plant.last().motor_torque_nm,
+            },
+            &plant.vehicle,
+            dt,
+        );
+        let out = plant.step(
+            &PlantInput {
+                pedal_torque_nm: rider_out.pedal_torque_nm,
+                brake_demand_nm: rider_out.brake_demand_nm,
+                motor_current_a: command.current_a,
+                slope_rad: sample.slope_rad,
+                cadence_rpm: rider_out.cadence_rpm,
+                riding: true,
+            },
+            dt,
+        );
+        t += dt;
+        sum.steps += 1;
+
+        let omega = out.distance_m / dt / cfg.bike.vehicle.wheel_radius_m;
+        sum.distance_m += out.distance_m;
+        sum.pedal_energy_j += out.pedal_torque_nm.max(0.0) * omega * dt;
+        sum.battery_energy_j += out.battery_power_w * dt;
+        let p_motor = out.motor_torque_nm * omega;
+        if p_motor > 0.0 {
+            sum.motor_assist_energy_j += p_motor * dt;
+        } else {
+            sum.motor_regen_energy_j -= p_motor * dt;
+        }
+        sum.friction_brake_energy_j -= out.friction_brake_nm * omega * dt;
+        if out.flags.motor.any() {
+            sum.motor_limited_steps += 1;
+        }
+        if out.flags.battery_empty || out.flags.battery_full {
+            sum.battery_saturated_steps += 1;
+        }
+        torque.push(rider_out.crank_torque_nm);
+        speed_err.push(sample.speed_ref_mps - out.speed_mps);
+        xi += xi_integrand(rider_out.fatigue.sof) * dt;
+        xi_c += xi_integrand(rider_out.fatigue.sof_consistent) * dt;
+
+        observer(&RideStep {
+            t_s: t,
+            dt_s: dt,
+            trip: sample,
+            sensors,
+            command,
+            rider: rider_out,
+            plant: out,
+        });
+
+        sample = next;
+        if sample.finished {
+            if out.speed_mps <= 0.0 {
+                break;
+            }
+            settle_s += dt;
+            if settle_s > SETTLE_LIMIT_S {
+                break;
+            }
+        }
+    }
+    sum.duration_s = t;
+    sum.mean_speed_kmh = if t > 0.0 {
+        sum.distance_m / t * 3.6
+    } else {
+        0.0
+    };
+    sum.soc_end = plant.soc();
+    sum.sof_index = if t > 0.0 { xi / t } else { 0.0 };
+    sum.sof_index_consistent = if t > 0.0 { xi_c / t } else { 0.0 };
+    sum.torque_variance = torque.variance();
+    sum.speed_error_rms_mps = speed_err.rms();
+    Ok(sum)
+}
+
+#[cfg(all(test, feature = "std"))]
+mod tests {
+    use super::*;
+    use crate::controller::NoAssist;
+
+    fn ride(rider: RiderType, seed: u64, rate_hz: f64) -> RideSummary {
+        let mut cfg = RideConfig::new(rider, 1200.0, seed);
+        cfg.rate_hz = rate_hz;
+        simulate_ride(&cfg, &mut NoAssist, |_| {}).unwrap()
+    }
+
+    #[test]
+    fn muscular_ride_drains_only_the_loads() {
+        let s = ride(RiderType::Fit, 7, 100.0);
+        // 2.5 W over the ride, nothing else.
+        assert!(
+            (s.battery_energy_j - 2.5 * s.duration_s).abs() < 1e-6 * s.duration_s,
+            "{s:?}"
+        );
+        assert!(s.duration_s >= 1200.0);
+        assert!(s.distance_m > 2000.0, "{s:?}");
+        assert!(s.pedal_energy_j > 0.0);
+        assert_eq!(s.motor_assist_energy_j, 0.0);
+    }
+
+    /// Energy balance at the wheel: pedal energy = losses + brake + ΔE_potential
+    /// (kinetic energy is zero at both ends).
+    #[test]
+    fn pedal_energy_balances_the_resistances_and_brakes() {
+        let cfg = RideConfig::new(RiderType::Fit, 600.0, 11);
+        let veh = crate::vehicle::Vehicle {
+            params: cfg.bike.vehicle,
+        };
+        let (mut resist_j, mut potential_j) = (0.0, 0.0);
+        let s = simulate_ride(&cfg, &mut NoAssist, |st| {
+            let v = st.plant.distance_m / st.dt_s;
+            resist_j += veh.resistive_force_n(v, st.trip.slope_rad) * v * st.dt_s;
+            potential_j += cfg.bike.vehicle.mass_kg
+                * crate::math::G_MPS2
+                * libm::sin(st.trip.slope_rad)
+                * v
+                * st.dt_s;
+        })
+        .unwrap();
+        let balance = s.pedal_energy_j - resist_j - s.friction_brake_energy_j - potential_j;
+        assert!(
+            balance.abs() < 0.01 * s.pedal_energy_j,
+            "imbalance {balance} J of {}",
+            s.pedal_energy_j
+        );
+    }
+
+    #[test]
+    fn cyclist_tracks_the_reference_with_a_small_rms_error() {
+        // Documented: the RMS speed error is below 0.5 m/s (1.8 km/h) for
+        // every rider type; it comes from start peaks and power-limited climbs.
+        for rider in RiderType::ALL {
+            let s = ride(rider, 3, 100.0);
+            assert!(
+                s.speed_error_rms_mps < 0.5,
+                "{rider:?}: {}",
+                s.speed_error_rms_mps
+            );
+        }
+    }
+
+    #[test]
+    fn same_seed_gives_the_same_ride_bit_for_bit() {
+        assert_eq!(
+            ride(RiderType::Sedentary, 5, 100.0),
+            ride(RiderType::Sedentary, 5, 100.0)
+        );
+    }
+
+    /// The fleet simulation may run at 10 Hz: energy, ξ and var(T_c) stay
+    /// within 2 % of 100 Hz on the same trips.
+    #[test]
+    fn ten_hz_matches_one_hundred_hz_within_two_percent() {
+        for (rider, seed) in [
+            (RiderType::Fit, 1),
+            (RiderType::Sedentary, 2),
+            (RiderType::Athletic, 3),
+        ] {
+            let a = ride(rider, seed, 100.0);
+            let b = ride(rider, seed, 10.0);
+            let rel = |x: f64, y: f64| (x - y).abs() / x.abs().max(1e-9);
+            assert!(
+                rel(a.pedal_energy_j, b.pedal_energy_j) < 0.02,
+                "{rider:?} energy {} {}",
+                a.pedal_energy_j,
+                b.pedal_energy_j
+            );
+            assert!(
+                rel(a.sof_index, b.sof_index) < 0.02,
+                "{rider:?} xi {} {}",
+                a.sof_index,
+                b.sof_index
+            );
+            assert!(
+                rel(a.torque_variance, b.torque_variance) < 0.02,
+                "{rider:?} var {} {}",
+                a.torque_variance,
+                b.torque_variance
+            );
+        }
+    }
+}
