@@ -57,8 +57,13 @@ impl FatigueParams {
 
     /// F_th for a given MVC_ω, N (equilibrium of Eq. 3 at full effort, d = 4).
     pub fn f_th_n(&self, mvc_omega_n: f64) -> f64 {
+        mvc_omega_n * self.f_th_ratio()
+    }
+
+    /// F_th/MVC_ω, which depends on k and R only: `R/(2k)·(−1 + √(1 + d·k/R))`.
+    pub fn f_th_ratio(&self) -> f64 {
         let (k, r) = (self.k_per_s, self.r_per_s);
-        mvc_omega_n * r / (2.0 * k) * (-1.0 + sqrt(1.0 + F_TH_D * k / r))
+        r / (2.0 * k) * (-1.0 + sqrt(1.0 + F_TH_D * k / r))
     }
 }
 
@@ -83,6 +88,7 @@ pub struct Fatigue {
     /// Parameters.
     pub params: FatigueParams,
     f_max_n: f64,
+    f_th_ratio: f64,
 }
 
 impl Fatigue {
@@ -91,6 +97,7 @@ impl Fatigue {
         Self {
             params,
             f_max_n: params.mvc_n,
+            f_th_ratio: params.f_th_ratio(),
         }
     }
 
@@ -121,7 +128,7 @@ impl Fatigue {
     pub fn sample(&self, cadence_rpm: f64) -> FatigueSample {
         let p = &self.params;
         let mvc_w = p.mvc_omega_n(cadence_rpm);
-        let f_th = p.f_th_n(mvc_w);
+        let f_th = mvc_w * self.f_th_ratio;
         FatigueSample {
             f_max_n: self.f_max_n,
             mvc_omega_n: mvc_w,

@@ -13,7 +13,7 @@ use crate::controller::Sensors;
 use crate::error::ParamError;
 use crate::motor::{Motor, MotorLimits};
 use crate::params::BikeParams;
-use crate::vehicle::Vehicle;
+use crate::vehicle::{Grade, Vehicle};
 
 /// Default integration rate, Hz (DESIGN.md: single-ride experiments at 100 Hz).
 pub const DEFAULT_RATE_HZ: f64 = 100.0;
@@ -96,6 +96,7 @@ pub struct Plant {
     last: PlantOutput,
     last_slope_rad: f64,
     last_cadence_rpm: f64,
+    grade: Grade,
 }
 
 impl Plant {
@@ -117,6 +118,7 @@ impl Plant {
             },
             last_slope_rad: 0.0,
             last_cadence_rpm: 0.0,
+            grade: Grade::default(),
         })
     }
 
@@ -189,9 +191,10 @@ impl Plant {
             0.0
         };
 
+        self.grade = self.grade.update(slope);
         let step = self
             .vehicle
-            .step(v, slope, pedal + motor_torque, friction, dt_s);
+            .step_on(v, &self.grade, pedal + motor_torque, friction, dt_s);
         flags.at_rest = step.at_rest;
 
         // Energy over the step at the mean speed (trapezoid on speed).

@@ -149,7 +149,10 @@ where
     // The reference at the start of each step; the step's feed-forward is the
     // profile's increment over the step, which is exact for the zero-order
     // hold and keeps 10 Hz and 100 Hz runs consistent.
-    let mut sample = TripSample::default();
+    let mut sample = TripSample {
+        primitive: Some(trip.segment().primitive),
+        ..TripSample::default()
+    };
     while sum.steps < max_steps {
         let next = trip.advance(dt);
         let accel_ff = (next.profile_mps - sample.profile_mps) / dt;
@@ -177,8 +180,8 @@ where
             },
             dt,
         );
-        t += dt;
         sum.steps += 1;
+        t = sum.steps as f64 * dt;
 
         let omega = out.distance_m / dt / cfg.bike.vehicle.wheel_radius_m;
         sum.distance_m += out.distance_m;

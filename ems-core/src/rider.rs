@@ -26,7 +26,7 @@
 use crate::error::{ParamError, check_range};
 use crate::fatigue::{Fatigue, FatigueParams, FatigueSample};
 use crate::math::{clamp, sqrt};
-use crate::vehicle::Vehicle;
+use crate::vehicle::{Grade, Vehicle};
 use core::f64::consts::PI;
 use serde::{Deserialize, Serialize};
 
@@ -222,6 +222,7 @@ pub struct Cyclist {
     pub params: RiderParams,
     fatigue: Fatigue,
     integral_m: f64,
+    grade: Grade,
 }
 
 impl Cyclist {
@@ -232,6 +233,7 @@ impl Cyclist {
             params,
             fatigue: Fatigue::rested(params.fatigue),
             integral_m: 0.0,
+            grade: Grade::default(),
         })
     }
 
@@ -283,7 +285,8 @@ impl Cyclist {
         let error = v_ref - v;
         let a_des =
             a_ref + p.speed_gain_per_s * error + p.speed_integral_gain_per_s2 * self.integral_m;
-        let torque_demand = r * (m * a_des + vehicle.road_load_n(v, slope));
+        self.grade = self.grade.update(slope);
+        let torque_demand = r * (m * a_des + vehicle.road_load_on(v, &self.grade));
         let wheel_cadence = self.cadence_for_speed_rpm(v, r);
         let omega_wheel = v / r;
 
@@ -295,7 +298,7 @@ impl Cyclist {
             }
             if t_c > 0.0 && wheel_cadence <= p.max_cadence_rpm {
                 // Force limit from fatigue: crank torque ≤ F_max·l.
-                let f_max = self.fatigue.sample(wheel_cadence).f_max_n;
+                let f_max = self.fatigue.f_max_n();
                 let t_force = f_max * p.crank_length_m / p.gear_ratio;
                 let t_power = if omega_wheel > 0.0 {
                     p.max_power_w / omega_wheel

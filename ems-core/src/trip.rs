@@ -531,6 +531,8 @@ pub struct LowPass {
     pub tau_s: f64,
     /// Output.
     pub y: f64,
+    dt_s: f64,
+    gain: f64,
 }
 
 impl LowPass {
@@ -539,11 +541,18 @@ impl LowPass {
         Self {
             tau_s: 1.0 / (2.0 * PI * cutoff_hz),
             y: y0,
+            dt_s: 0.0,
+            gain: 0.0,
         }
     }
     /// Advance by `dt_s` with input `x` held over the step.
     pub fn step(&mut self, x: f64, dt_s: f64) -> f64 {
-        self.y += (1.0 - exp(-dt_s / self.tau_s)) * (x - self.y);
+        if dt_s != self.dt_s {
+            // The gain depends on dt only; callers use a fixed step.
+            self.dt_s = dt_s;
+            self.gain = 1.0 - exp(-dt_s / self.tau_s);
+        }
+        self.y += self.gain * (x - self.y);
         self.y
     }
 }
@@ -582,6 +591,8 @@ pub struct TripSampler {
     slope: LowPass,
     noise_mps: f64,
     noise_std_mps: f64,
+    noise_decay: f64,
+    spare_normal: Option<f64>,
     last: TripSample,
 }
 
@@ -605,6 +616,8 @@ impl TripSampler {
             slope: LowPass::new(FILTER_CUTOFF_HZ, 0.0),
             noise_mps: 0.0,
             noise_std_mps: cfg.noise_std_mps,
+            noise_decay: exp(-GENERATOR_DT_S * 2.0 * PI * FILTER_CUTOFF_HZ),
+            spare_normal: None,
             last: TripSample::default(),
         })
     }
@@ -694,8 +707,15 @@ impl TripSampler {
         let accel = (x - y) / self.profile.tau_s;
         let slope = self.slope.step(slope_raw, GENERATOR_DT_S);
         // Ornstein–Uhlenbeck noise, exact: n ← e^{−dt/τ} n + σ√(1−e^{−2dt/τ}) ξ.
-        let decay = exp(-GENERATOR_DT_S / self.profile.tau_s);
-        let xi = standard_normal(&mut self.noise_rng);
+        let decay = self.noise_decay;
+        let xi = match self.spare_normal.take() {
+            Some(x) => x,
+            None => {
+                let (a, b) = standard_normal_pair(&mut self.noise_rng);
+                self.spare_normal = Some(b);
+                a
+            }
+        };
         self.noise_mps =
             decay * self.noise_mps + self.noise_std_mps * sqrt(1.0 - decay * decay) * xi;
         // Noise only while moving: a rider at a red light is still.
@@ -718,12 +738,13 @@ impl TripSampler {
     }
 }
 
-/// A standard normal deviate (Box–Muller; one of the pair is discarded to
-/// keep the stream simple and the state small).
-fn standard_normal<R: Rng>(rng: &mut R) -> f64 {
+/// A pair of independent standard normal deviates (Box–Muller).
+fn standard_normal_pair<R: Rng>(rng: &mut R) -> (f64, f64) {
     let u1: f64 = rng.random_range(f64::MIN_POSITIVE..1.0);
     let u2: f64 = rng.random_range(0.0..1.0);
-    sqrt(-2.0 * libm::log(u1)) * cos(2.0 * PI * u2)
+    let radius = sqrt(-2.0 * libm::log(u1));
+    let angle = 2.0 * PI * u2;
+    (radius * cos(angle), radius * libm::sin(angle))
 }
 
 /// All segments of a trip (for plots, statistics and tests).
@@ -879,8 +900,8 @@ mod tests {
         let decay = exp(-GENERATOR_DT_S / LowPass::new(FILTER_CUTOFF_HZ, 0.0).tau_s);
         let mut s = crate::rider::RunningStats::default();
         for _ in 0..200_000 {
-            lp_noise =
-                decay * lp_noise + 0.2 * sqrt(1.0 - decay * decay) * standard_normal(&mut rng);
+            lp_noise = decay * lp_noise
+                + 0.2 * sqrt(1.0 - decay * decay) * standard_normal_pair(&mut rng).0;
             s.push(lp_noise);
         }
         assert!(

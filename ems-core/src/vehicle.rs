@@ -15,6 +15,45 @@
 use crate::math::{G_MPS2, abs, cos, sign, sin};
 use crate::params::VehicleParams;
 
+/// A road slope with its sine and cosine, computed once and reused by every
+/// force of a step (trigonometry is most of the cost of a plant step).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Grade {
+    /// Slope, rad (positive uphill).
+    pub slope_rad: f64,
+    /// sin θ.
+    pub sin: f64,
+    /// cos θ.
+    pub cos: f64,
+}
+
+impl Grade {
+    /// The grade of `slope_rad`.
+    pub fn new(slope_rad: f64) -> Self {
+        Self {
+            slope_rad,
+            sin: sin(slope_rad),
+            cos: cos(slope_rad),
+        }
+    }
+
+    /// The grade of `slope_rad`, reusing `self` when the slope is unchanged.
+    #[inline]
+    pub fn update(self, slope_rad: f64) -> Self {
+        if slope_rad.to_bits() == self.slope_rad.to_bits() {
+            self
+        } else {
+            Self::new(slope_rad)
+        }
+    }
+}
+
+impl Default for Grade {
+    fn default() -> Self {
+        Self::new(0.0)
+    }
+}
+
 /// The longitudinal model of bicycle plus rider.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Vehicle {
@@ -37,25 +76,42 @@ pub struct VehicleStep {
 impl Vehicle {
     /// Gravity force along the road F_g = −M·g·sin θ, N (negative uphill).
     pub fn gravity_force_n(&self, slope_rad: f64) -> f64 {
-        -self.params.mass_kg * G_MPS2 * sin(slope_rad)
+        self.gravity_force_on(&Grade::new(slope_rad))
+    }
+
+    /// [`Self::gravity_force_n`] on a precomputed grade.
+    #[inline]
+    pub fn gravity_force_on(&self, g: &Grade) -> f64 {
+        -self.params.mass_kg * G_MPS2 * g.sin
     }
 
     /// Magnitude of the resistive forces at `speed_mps` on `slope_rad`, N (≥ 0):
     /// `½ρC_xA v² + D_v|v| + C_r M g cos θ`. It acts against the motion.
     pub fn resistive_force_n(&self, speed_mps: f64, slope_rad: f64) -> f64 {
+        self.resistive_force_on(speed_mps, &Grade::new(slope_rad))
+    }
+
+    /// [`Self::resistive_force_n`] on a precomputed grade.
+    #[inline]
+    pub fn resistive_force_on(&self, speed_mps: f64, g: &Grade) -> f64 {
         let p = &self.params;
         let v = abs(speed_mps);
         0.5 * p.air_density_kg_per_m3 * p.drag_area_m2 * v * v
             + p.friction_n_s_per_m * v
-            + p.rolling_coeff * p.mass_kg * G_MPS2 * cos(slope_rad)
+            + p.rolling_coeff * p.mass_kg * G_MPS2 * g.cos
     }
 
     /// The force needed at the wheel to hold `speed_mps` on `slope_rad`:
     /// `M g sin θ + sign(v)·|F_μ|`, N. This is the road load the cyclist model
     /// and the uphill compensation (CS Eq. 6 as settled in DESIGN.md) use.
     pub fn road_load_n(&self, speed_mps: f64, slope_rad: f64) -> f64 {
-        -self.gravity_force_n(slope_rad)
-            + sign(speed_mps) * self.resistive_force_n(speed_mps, slope_rad)
+        self.road_load_on(speed_mps, &Grade::new(slope_rad))
+    }
+
+    /// [`Self::road_load_n`] on a precomputed grade.
+    #[inline]
+    pub fn road_load_on(&self, speed_mps: f64, g: &Grade) -> f64 {
+        -self.gravity_force_on(g) + sign(speed_mps) * self.resistive_force_on(speed_mps, g)
     }
 
     /// Integrate one step of `dt_s` seconds with semi-implicit Euler.
@@ -71,6 +127,24 @@ impl Vehicle {
         brake_torque_nm: f64,
         dt_s: f64,
     ) -> VehicleStep {
+        self.step_on(
+            speed_mps,
+            &Grade::new(slope_rad),
+            drive_torque_nm,
+            brake_torque_nm,
+            dt_s,
+        )
+    }
+
+    /// [`Self::step`] on a precomputed grade.
+    pub fn step_on(
+        &self,
+        speed_mps: f64,
+        grade: &Grade,
+        drive_torque_nm: f64,
+        brake_torque_nm: f64,
+        dt_s: f64,
+    ) -> VehicleStep {
         let p = &self.params;
         let v0 = if speed_mps > 0.0 { speed_mps } else { 0.0 };
         let brake_n = if brake_torque_nm < 0.0 {
@@ -78,8 +152,8 @@ impl Vehicle {
         } else {
             0.0
         };
-        let propulsive_n = drive_torque_nm / p.wheel_radius_m + self.gravity_force_n(slope_rad);
-        let dissipative_n = self.resistive_force_n(v0, slope_rad) + brake_n;
+        let propulsive_n = drive_torque_nm / p.wheel_radius_m + self.gravity_force_on(grade);
+        let dissipative_n = self.resistive_force_on(v0, grade) + brake_n;
         if v0 == 0.0 && propulsive_n <= dissipative_n {
             // Static case: friction and brake hold the bike; it never rolls back.
             return VehicleStep {
