@@ -253,7 +253,9 @@ pub fn is_feasible(from: Primitive, to: Primitive, speed_mps: f64, style: &TripS
     match to {
         Stop => !moving && from != Stop,
         HardStart | SoftStart => from == Stop && !moving,
-        ConstantSpeed => moving && speed_mps > 0.5,
+        // Nobody cruises for a minute at walking pace: constant speed starts
+        // at three quarters of the rider's lowest cruise speed.
+        ConstantSpeed => moving && speed_mps >= 0.75 * style.cruise_mps.0,
         CoastDown => moving && speed_mps > 2.5,
         HardBraking | SoftBraking => moving,
         HardSprint | SoftSprint => moving && speed_mps < style.cruise_mps.1 - kmh_to_mps(1.0),
@@ -485,7 +487,7 @@ impl SegmentChain {
                 let v1 = if self.rng.random_bool(p_stop) {
                     0.0
                 } else {
-                    self.uniform((0.4 * v0, 0.8 * v0))
+                    self.uniform((0.5 * v0, 0.85 * v0))
                 };
                 seg.accel_mps2 = -a;
                 seg.speed_end_mps = v1;

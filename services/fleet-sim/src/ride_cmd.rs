@@ -296,7 +296,7 @@ impl Series {
             path,
             &format!("Generated trip, {rider} rider"),
             &t,
-            &[("speed", &speed), ("reference", &speed_ref)],
+            &[("reference", &speed_ref), ("speed", &speed)],
             &slope,
             &self.cruise_speeds_kmh,
         )
