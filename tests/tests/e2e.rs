@@ -1,0 +1,3 @@
+//! End-to-end tests of sustain: one test binary, one module per concern.
+
+mod docs;
