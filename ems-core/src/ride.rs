@@ -130,46 +130,119 @@ where
     C: MotorController + ?Sized,
     F: FnMut(&RideStep),
 {
-    cfg.validate()?;
-    let dt = 1.0 / cfg.rate_hz;
-    let mut trip = TripSampler::new(&cfg.trip)?;
-    let mut rider = Cyclist::new(cfg.rider)?;
-    let mut plant = Plant::new(cfg.bike, cfg.soc_start)?;
-    let max_steps = ((cfg.trip.duration_s * 2.0 + 3600.0) * cfg.rate_hz) as u64;
+    let mut sim = RideSim::new(cfg)?;
+    let dt = sim.dt_s();
+    while !sim.is_finished() {
+        let command = controller.step(&sim.sensors(), dt);
+        if let Some(step) = sim.step(command) {
+            observer(&step);
+        }
+    }
+    Ok(sim.summary())
+}
 
-    let mut sum = RideSummary {
-        soc_start: cfg.soc_start,
-        ..RideSummary::default()
-    };
-    let mut torque = RunningStats::default();
-    let mut speed_err = RunningStats::default();
-    let (mut xi, mut xi_c) = (0.0, 0.0);
-    let mut t = 0.0;
-    let mut settle_s = 0.0;
-    // The reference at the start of each step; the step's feed-forward is the
-    // profile's increment over the step, which is exact for the zero-order
-    // hold and keeps 10 Hz and 100 Hz runs consistent.
-    let mut sample = TripSample {
-        primitive: Some(trip.segment().primitive),
-        ..TripSample::default()
-    };
-    while sum.steps < max_steps {
-        let next = trip.advance(dt);
+/// A ride advanced one step at a time by its caller, who owns the motor
+/// controller (the bike agent's runtime reads [`RideSim::sensors`], runs its
+/// EMS and hands the command to [`RideSim::step`]). [`simulate_ride`] is the
+/// same loop with the controller inside.
+#[derive(Debug, Clone)]
+pub struct RideSim {
+    cfg: RideConfig,
+    dt_s: f64,
+    trip: TripSampler,
+    rider: Cyclist,
+    plant: Plant,
+    /// The reference at the start of each step; the step's feed-forward is
+    /// the profile's increment over the step, which is exact for the
+    /// zero-order hold and keeps 10 Hz and 100 Hz runs consistent.
+    sample: TripSample,
+    sum: RideSummary,
+    torque: RunningStats,
+    speed_err: RunningStats,
+    xi: f64,
+    xi_c: f64,
+    settle_s: f64,
+    max_steps: u64,
+    finished: bool,
+}
+
+impl RideSim {
+    /// A ride at rest at its start (validated configuration).
+    pub fn new(cfg: &RideConfig) -> Result<Self, ParamError> {
+        cfg.validate()?;
+        let trip = TripSampler::new(&cfg.trip)?;
+        let sample = TripSample {
+            primitive: Some(trip.segment().primitive),
+            ..TripSample::default()
+        };
+        Ok(Self {
+            cfg: *cfg,
+            dt_s: 1.0 / cfg.rate_hz,
+            trip,
+            rider: Cyclist::new(cfg.rider)?,
+            plant: Plant::new(cfg.bike, cfg.soc_start)?,
+            sample,
+            sum: RideSummary {
+                soc_start: cfg.soc_start,
+                ..RideSummary::default()
+            },
+            torque: RunningStats::default(),
+            speed_err: RunningStats::default(),
+            xi: 0.0,
+            xi_c: 0.0,
+            settle_s: 0.0,
+            max_steps: ((cfg.trip.duration_s * 2.0 + 3600.0) * cfg.rate_hz) as u64,
+            finished: false,
+        })
+    }
+
+    /// The step length, s.
+    pub fn dt_s(&self) -> f64 {
+        self.dt_s
+    }
+
+    /// What the bike's sensors read now.
+    pub fn sensors(&self) -> Sensors {
+        self.plant.sensors()
+    }
+
+    /// The plant (speed, battery, last output).
+    pub fn plant(&self) -> &Plant {
+        &self.plant
+    }
+
+    /// Time since unlock, s.
+    pub fn t_s(&self) -> f64 {
+        self.sum.steps as f64 * self.dt_s
+    }
+
+    /// Whether the ride is over (trip done and the bike at rest).
+    pub fn is_finished(&self) -> bool {
+        self.finished
+    }
+
+    /// Advance one step with the controller's `command`; `None` once finished.
+    pub fn step(&mut self, command: MotorCommand) -> Option<RideStep> {
+        if self.finished {
+            return None;
+        }
+        let dt = self.dt_s;
+        let next = self.trip.advance(dt);
+        let sample = self.sample;
         let accel_ff = (next.profile_mps - sample.profile_mps) / dt;
-        let sensors = plant.sensors();
-        let command = controller.step(&sensors, dt);
-        let rider_out = rider.step(
+        let sensors = self.plant.sensors();
+        let rider_out = self.rider.step(
             &CyclistInput {
                 speed_ref_mps: sample.speed_ref_mps,
                 accel_ref_mps2: accel_ff,
                 slope_rad: sample.slope_rad,
-                speed_mps: plant.speed_mps(),
-                motor_torque_nm: plant.last().motor_torque_nm,
+                speed_mps: self.plant.speed_mps(),
+                motor_torque_nm: self.plant.last().motor_torque_nm,
             },
-            &plant.vehicle,
+            &self.plant.vehicle,
             dt,
         );
-        let out = plant.step(
+        let out = self.plant.step(
             &PlantInput {
                 pedal_torque_nm: rider_out.pedal_torque_nm,
                 brake_demand_nm: rider_out.brake_demand_nm,
@@ -180,10 +253,11 @@ where
             },
             dt,
         );
+        let sum = &mut self.sum;
         sum.steps += 1;
-        t = sum.steps as f64 * dt;
+        let t = sum.steps as f64 * dt;
 
-        let omega = out.distance_m / dt / cfg.bike.vehicle.wheel_radius_m;
+        let omega = out.distance_m / dt / self.cfg.bike.vehicle.wheel_radius_m;
         sum.distance_m += out.distance_m;
         sum.pedal_energy_j += out.pedal_torque_nm.max(0.0) * omega * dt;
         sum.battery_energy_j += out.battery_power_w * dt;
@@ -200,12 +274,22 @@ where
         if out.flags.battery_empty || out.flags.battery_full {
             sum.battery_saturated_steps += 1;
         }
-        torque.push(rider_out.crank_torque_nm);
-        speed_err.push(sample.speed_ref_mps - out.speed_mps);
-        xi += xi_integrand(rider_out.fatigue.sof) * dt;
-        xi_c += xi_integrand(rider_out.fatigue.sof_consistent) * dt;
+        self.torque.push(rider_out.crank_torque_nm);
+        self.speed_err.push(sample.speed_ref_mps - out.speed_mps);
+        self.xi += xi_integrand(rider_out.fatigue.sof) * dt;
+        self.xi_c += xi_integrand(rider_out.fatigue.sof_consistent) * dt;
 
-        observer(&RideStep {
+        self.sample = next;
+        if next.finished {
+            self.settle_s += dt;
+            if out.speed_mps <= 0.0 || self.settle_s > SETTLE_LIMIT_S {
+                self.finished = true;
+            }
+        }
+        if sum.steps >= self.max_steps {
+            self.finished = true;
+        }
+        Some(RideStep {
             t_s: t,
             dt_s: dt,
             trip: sample,
@@ -213,31 +297,26 @@ where
             command,
             rider: rider_out,
             plant: out,
-        });
-
-        sample = next;
-        if sample.finished {
-            if out.speed_mps <= 0.0 {
-                break;
-            }
-            settle_s += dt;
-            if settle_s > SETTLE_LIMIT_S {
-                break;
-            }
-        }
+        })
     }
-    sum.duration_s = t;
-    sum.mean_speed_kmh = if t > 0.0 {
-        sum.distance_m / t * 3.6
-    } else {
-        0.0
-    };
-    sum.soc_end = plant.soc();
-    sum.sof_index = if t > 0.0 { xi / t } else { 0.0 };
-    sum.sof_index_consistent = if t > 0.0 { xi_c / t } else { 0.0 };
-    sum.torque_variance = torque.variance();
-    sum.speed_error_rms_mps = speed_err.rms();
-    Ok(sum)
+
+    /// The totals so far (final once [`Self::is_finished`]).
+    pub fn summary(&self) -> RideSummary {
+        let mut sum = self.sum;
+        let t = self.t_s();
+        sum.duration_s = t;
+        sum.mean_speed_kmh = if t > 0.0 {
+            sum.distance_m / t * 3.6
+        } else {
+            0.0
+        };
+        sum.soc_end = self.plant.soc();
+        sum.sof_index = if t > 0.0 { self.xi / t } else { 0.0 };
+        sum.sof_index_consistent = if t > 0.0 { self.xi_c / t } else { 0.0 };
+        sum.torque_variance = self.torque.variance();
+        sum.speed_error_rms_mps = self.speed_err.rms();
+        sum
+    }
 }
 
 #[cfg(all(test, feature = "std"))]
