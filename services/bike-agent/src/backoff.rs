@@ -1,0 +1,94 @@
+//! Exponential backoff with full jitter.
+//!
+//! The n-th retry waits a uniform random time in `[0, min(cap, base·2ⁿ)]`
+//! ("full jitter"): a fleet of bikes that lost the server at the same moment
+//! does not come back in lock-step and hammer it. The generator is seeded so
+//! a simulated fleet replays exactly.
+
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64Mcg;
+use std::time::Duration;
+
+/// Retry delays for one operation.
+#[derive(Debug, Clone)]
+pub struct Backoff {
+    base: Duration,
+    cap: Duration,
+    attempt: u32,
+    rng: Pcg64Mcg,
+}
+
+impl Backoff {
+    /// Delays start at `base` and never exceed `cap`.
+    pub fn new(base: Duration, cap: Duration, seed: u64) -> Self {
+        Self {
+            base,
+            cap,
+            attempt: 0,
+            rng: Pcg64Mcg::seed_from_u64(seed),
+        }
+    }
+
+    /// The upper bound of the next delay: `min(cap, base·2ⁿ)`.
+    pub fn ceiling(&self) -> Duration {
+        let factor = 1u64.checked_shl(self.attempt.min(32)).unwrap_or(u64::MAX);
+        let ceiling_ns = (self.base.as_nanos() as u64).saturating_mul(factor);
+        Duration::from_nanos(ceiling_ns.min(self.cap.as_nanos() as u64))
+    }
+
+    /// The next delay, and count the attempt.
+    pub fn next_delay(&mut self) -> Duration {
+        let ceiling = self.ceiling();
+        self.attempt = self.attempt.saturating_add(1);
+        let ns = ceiling.as_nanos() as u64;
+        Duration::from_nanos(if ns == 0 {
+            0
+        } else {
+            self.rng.random_range(0..=ns)
+        })
+    }
+
+    /// Attempts so far.
+    pub fn attempts(&self) -> u32 {
+        self.attempt
+    }
+
+    /// Start again after a success.
+    pub fn reset(&mut self) {
+        self.attempt = 0;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn delays_grow_exponentially_up_to_the_cap_and_are_jittered() {
+        let mut b = Backoff::new(Duration::from_millis(100), Duration::from_secs(5), 1);
+        let mut ceilings = vec![];
+        let mut delays = vec![];
+        for _ in 0..10 {
+            ceilings.push(b.ceiling());
+            delays.push(b.next_delay());
+        }
+        assert_eq!(ceilings[0], Duration::from_millis(100));
+        assert_eq!(ceilings[3], Duration::from_millis(800));
+        assert_eq!(ceilings[9], Duration::from_secs(5));
+        assert!(delays.iter().zip(&ceilings).all(|(d, c)| d <= c));
+        // Jitter: not every delay sits at its ceiling.
+        assert!(delays.iter().zip(&ceilings).any(|(d, c)| d < c));
+        b.reset();
+        assert_eq!(b.ceiling(), Duration::from_millis(100));
+    }
+
+    #[test]
+    fn same_seed_same_delays() {
+        let run = |seed| {
+            let mut b = Backoff::new(Duration::from_millis(50), Duration::from_secs(60), seed);
+            (0..8).map(|_| b.next_delay()).collect::<Vec<_>>()
+        };
+        assert_eq!(run(3), run(3));
+        assert_ne!(run(3), run(4));
+    }
+}

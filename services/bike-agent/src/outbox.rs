@@ -1,0 +1,321 @@
+//! The durable outbox: messages the server must receive exactly once (the
+//! lock report above all) wait here until the server acknowledges them.
+//!
+//! Storage is an append-only log of JSON lines in one file: `put` records
+//! queue a message, `ack` records retire it. Every append is fsynced before
+//! [`Outbox::push`] or [`Outbox::ack`] returns, so a message the caller was
+//! told is queued survives a crash of the agent, a power cut or a server
+//! outage. On open the log is replayed; a torn last line (a crash in the
+//! middle of an append, whose call therefore never returned) is ignored.
+//! When the log holds many retired records it is compacted: the pending
+//! messages are written to a temporary file, fsynced, renamed over the log
+//! and the directory is fsynced, so the log is always either the old or the
+//! new one.
+//!
+//! Messages carry an idempotency key (e.g. `lock:<rental id>`): pushing the
+//! same key twice queues it once, and the server applies a key once, so a
+//! message resent after a crash between "server applied" and "ack written"
+//! changes nothing the second time.
+
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::fs::{File, OpenOptions};
+use std::io::{BufRead, BufReader, Write};
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+
+/// Compact the log once it holds this many records more than pending messages.
+const COMPACT_AFTER_RETIRED: usize = 256;
+
+/// Errors of the outbox (all I/O: the caller must not consider a message queued).
+#[derive(Debug, Error)]
+pub enum OutboxError {
+    /// Reading or writing the log failed.
+    #[error("outbox {path}: {source}")]
+    Io {
+        /// The log file.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// A message could not be serialised.
+    #[error("outbox: {0}")]
+    Encode(#[from] serde_json::Error),
+}
+
+/// One queued message.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct OutboxEntry {
+    /// Idempotency key, unique per message.
+    pub key: String,
+    /// What it is (e.g. `lock_report`), for logs and routing.
+    pub kind: String,
+    /// Server path relative to the base URL, e.g. `/v1/rentals/42/lock`.
+    pub path: String,
+    /// JSON body.
+    pub body: serde_json::Value,
+    /// Order of queuing (oldest first).
+    pub seq: u64,
+}
+
+#[derive(Debug, Serialize, Deserialize)]
+#[serde(tag = "op", rename_all = "snake_case")]
+enum Record {
+    Put(OutboxEntry),
+    Ack { key: String },
+}
+
+/// The outbox on disk.
+#[derive(Debug)]
+pub struct Outbox {
+    path: PathBuf,
+    file: File,
+    pending: BTreeMap<u64, OutboxEntry>,
+    next_seq: u64,
+    records: usize,
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> OutboxError + '_ {
+    move |source| OutboxError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+impl Outbox {
+    /// Open (or create) the outbox at `path` and replay its log.
+    pub fn open(path: impl AsRef<Path>) -> Result<Self, OutboxError> {
+        let path = path.as_ref().to_path_buf();
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).map_err(io(&path))?;
+        }
+        let mut pending = BTreeMap::new();
+        let mut next_seq = 0;
+        let mut records = 0;
+        if path.exists() {
+            let reader = BufReader::new(File::open(&path).map_err(io(&path))?);
+            for line in reader.lines() {
+                let line = line.map_err(io(&path))?;
+                let Ok(record) = serde_json::from_str::<Record>(&line) else {
+                    // A torn append from a crash: its caller never got an Ok.
+                    tracing::warn!(path = %path.display(), "outbox: ignoring an unreadable record");
+                    continue;
+                };
+                records += 1;
+                match record {
+                    Record::Put(e) => {
+                        next_seq = next_seq.max(e.seq + 1);
+                        if !pending.values().any(|p: &OutboxEntry| p.key == e.key) {
+                            pending.insert(e.seq, e);
+                        }
+                    }
+                    Record::Ack { key } => pending.retain(|_, e| e.key != key),
+                }
+            }
+        }
+        let file = OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)
+            .map_err(io(&path))?;
+        let mut outbox = Self {
+            path,
+            file,
+            pending,
+            next_seq,
+            records,
+        };
+        // A torn tail would glue onto the next append; compacting rewrites it clean.
+        outbox.compact()?;
+        Ok(outbox)
+    }
+
+    /// Queue a message under `key`; returns false if that key is already queued.
+    pub fn push(
+        &mut self,
+        key: &str,
+        kind: &str,
+        path: &str,
+        body: serde_json::Value,
+    ) -> Result<bool, OutboxError> {
+        if self.pending.values().any(|e| e.key == key) {
+            return Ok(false);
+        }
+        let entry = OutboxEntry {
+            key: key.to_string(),
+            kind: kind.to_string(),
+            path: path.to_string(),
+            body,
+            seq: self.next_seq,
+        };
+        self.append(&Record::Put(entry.clone()))?;
+        self.next_seq += 1;
+        self.pending.insert(entry.seq, entry);
+        Ok(true)
+    }
+
+    /// The server acknowledged `key`: retire it (no-op if it is not queued).
+    pub fn ack(&mut self, key: &str) -> Result<(), OutboxError> {
+        if !self.pending.values().any(|e| e.key == key) {
+            return Ok(());
+        }
+        self.append(&Record::Ack {
+            key: key.to_string(),
+        })?;
+        self.pending.retain(|_, e| e.key != key);
+        if self.records - self.pending.len() > COMPACT_AFTER_RETIRED {
+            self.compact()?;
+        }
+        Ok(())
+    }
+
+    /// Queued messages, oldest first.
+    pub fn pending(&self) -> Vec<OutboxEntry> {
+        self.pending.values().cloned().collect()
+    }
+
+    /// Number of queued messages.
+    pub fn len(&self) -> usize {
+        self.pending.len()
+    }
+
+    /// Whether nothing is queued.
+    pub fn is_empty(&self) -> bool {
+        self.pending.is_empty()
+    }
+
+    /// The log file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    fn append(&mut self, record: &Record) -> Result<(), OutboxError> {
+        let mut line = serde_json::to_vec(record)?;
+        line.push(b'\n');
+        self.file.write_all(&line).map_err(io(&self.path))?;
+        self.file.sync_data().map_err(io(&self.path))?;
+        self.records += 1;
+        Ok(())
+    }
+
+    /// Rewrite the log with only the pending messages, atomically.
+    fn compact(&mut self) -> Result<(), OutboxError> {
+        let tmp = self.path.with_extension("compact");
+        {
+            let mut f = File::create(&tmp).map_err(io(&tmp))?;
+            for e in self.pending.values() {
+                let mut line = serde_json::to_vec(&Record::Put(e.clone()))?;
+                line.push(b'\n');
+                f.write_all(&line).map_err(io(&tmp))?;
+            }
+            f.sync_all().map_err(io(&tmp))?;
+        }
+        std::fs::rename(&tmp, &self.path).map_err(io(&self.path))?;
+        if let Some(dir) = self.path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            File::open(dir)
+                .and_then(|d| d.sync_all())
+                .map_err(io(&self.path))?;
+        }
+        self.file = OpenOptions::new()
+            .append(true)
+            .open(&self.path)
+            .map_err(io(&self.path))?;
+        self.records = self.pending.len();
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    #[test]
+    fn a_queued_message_survives_reopening_until_acknowledged() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("outbox.log");
+        {
+            let mut o = Outbox::open(&path).unwrap();
+            assert!(
+                o.push(
+                    "lock:1",
+                    "lock_report",
+                    "/v1/rentals/1/lock",
+                    json!({"soc": 0.6})
+                )
+                .unwrap()
+            );
+            assert!(
+                o.push(
+                    "lock:2",
+                    "lock_report",
+                    "/v1/rentals/2/lock",
+                    json!({"soc": 0.7})
+                )
+                .unwrap()
+            );
+        } // dropped without ack: as if the agent crashed
+        let mut o = Outbox::open(&path).unwrap();
+        let keys: Vec<_> = o.pending().into_iter().map(|e| e.key).collect();
+        assert_eq!(keys, ["lock:1", "lock:2"]);
+        o.ack("lock:1").unwrap();
+        drop(o);
+        let o = Outbox::open(&path).unwrap();
+        assert_eq!(o.pending().len(), 1);
+        assert_eq!(o.pending()[0].body, json!({"soc": 0.7}));
+    }
+
+    #[test]
+    fn the_same_key_is_queued_once() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut o = Outbox::open(dir.path().join("o.log")).unwrap();
+        assert!(o.push("k", "lock_report", "/p", json!(1)).unwrap());
+        assert!(!o.push("k", "lock_report", "/p", json!(2)).unwrap());
+        assert_eq!(o.len(), 1);
+        assert_eq!(o.pending()[0].body, json!(1));
+    }
+
+    #[test]
+    fn a_torn_last_record_is_ignored_and_the_log_stays_usable() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("o.log");
+        {
+            let mut o = Outbox::open(&path).unwrap();
+            o.push("a", "lock_report", "/a", json!({"x": 1})).unwrap();
+        }
+        let mut f = OpenOptions::new().append(true).open(&path).unwrap();
+        f.write_all(b"{\"op\":\"put\",\"key\":\"b\",\"ki").unwrap();
+        drop(f);
+        let mut o = Outbox::open(&path).unwrap();
+        assert_eq!(o.len(), 1);
+        o.push("c", "lock_report", "/c", json!(3)).unwrap();
+        drop(o);
+        let o = Outbox::open(&path).unwrap();
+        let keys: Vec<_> = o.pending().into_iter().map(|e| e.key).collect();
+        assert_eq!(keys, ["a", "c"]);
+    }
+
+    #[test]
+    fn compaction_keeps_exactly_the_pending_messages() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("o.log");
+        let mut o = Outbox::open(&path).unwrap();
+        for k in 0..600 {
+            o.push(&format!("k{k}"), "lock_report", "/p", json!(k))
+                .unwrap();
+            if k % 3 != 0 {
+                o.ack(&format!("k{k}")).unwrap();
+            }
+        }
+        drop(o);
+        let lines = std::fs::read_to_string(&path).unwrap().lines().count();
+        assert!(lines < 600, "compacted: {lines} lines");
+        let o = Outbox::open(&path).unwrap();
+        assert_eq!(o.len(), 200);
+        assert!(
+            o.pending()
+                .iter()
+                .all(|e| e.key[1..].parse::<u32>().unwrap() % 3 == 0)
+        );
+    }
+}
