@@ -5,6 +5,7 @@
 //! versioned: `{"version": 1, "cruise_speed_mean_mps": .., ...}`, every value
 //! by name and in SI units.
 
+use crate::ems::assist::Manoeuvre;
 use crate::error::{ParamError, check_range};
 use serde::{Deserialize, Serialize};
 
@@ -51,14 +52,34 @@ impl Profile {
                 reason: "unsupported profile version",
             });
         }
-        check_range("profile.cruise_speed_mean_mps", self.cruise_speed_mean_mps, 0.0, 20.0)?;
-        check_range("profile.cruise_speed_var_m2ps2", self.cruise_speed_var_m2ps2, 0.0, 100.0)?;
+        check_range(
+            "profile.cruise_speed_mean_mps",
+            self.cruise_speed_mean_mps,
+            0.0,
+            20.0,
+        )?;
+        check_range(
+            "profile.cruise_speed_var_m2ps2",
+            self.cruise_speed_var_m2ps2,
+            0.0,
+            100.0,
+        )?;
         check_range("profile.cruise_fraction", self.cruise_fraction, 0.0, 1.0)?;
-        check_range("profile.cruise_efficiency", self.cruise_efficiency, 1.0, 20.0)?;
+        check_range(
+            "profile.cruise_efficiency",
+            self.cruise_efficiency,
+            1.0,
+            20.0,
+        )?;
         check_range("profile.alpha_start_w", self.alpha_start_w, 0.0, 1000.0)?;
         check_range("profile.alpha_uphill_w", self.alpha_uphill_w, 0.0, 1000.0)?;
         check_range("profile.beta_braking_w", self.beta_braking_w, -1000.0, 0.0)?;
-        check_range("profile.beta_downhill_w", self.beta_downhill_w, -1000.0, 0.0)
+        check_range(
+            "profile.beta_downhill_w",
+            self.beta_downhill_w,
+            -1000.0,
+            0.0,
+        )
     }
 
     /// The EMA of Eq. (17): ψ(k+1) = γ·ψ(k) + (1 − γ)·ψ_j.
@@ -70,8 +91,10 @@ impl Profile {
         let g = gamma;
         let h = 1.0 - gamma;
         let mean = g * self.cruise_speed_mean_mps + h * ride.cruise_speed_mean_mps;
-        let m2_old = self.cruise_speed_var_m2ps2 + self.cruise_speed_mean_mps * self.cruise_speed_mean_mps;
-        let m2_new = ride.cruise_speed_var_m2ps2 + ride.cruise_speed_mean_mps * ride.cruise_speed_mean_mps;
+        let m2_old =
+            self.cruise_speed_var_m2ps2 + self.cruise_speed_mean_mps * self.cruise_speed_mean_mps;
+        let m2_new =
+            ride.cruise_speed_var_m2ps2 + ride.cruise_speed_mean_mps * ride.cruise_speed_mean_mps;
         let var = (g * m2_old + h * m2_new - mean * mean).max(0.0);
         Profile {
             version: PROFILE_VERSION,
@@ -84,6 +107,165 @@ impl Profile {
             beta_braking_w: g * self.beta_braking_w + h * ride.beta_braking_w,
             beta_downhill_w: g * self.beta_downhill_w + h * ride.beta_downhill_w,
         }
+    }
+}
+
+/// One control step as the profiler sees it (what the bike measured and commanded).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct ProfileSample {
+    /// Manoeuvre of the step.
+    pub manoeuvre: Manoeuvre,
+    /// Wheel speed, m/s.
+    pub speed_mps: f64,
+    /// Measured battery power, W (positive discharging, loads included).
+    pub battery_power_w: f64,
+    /// Motor current commanded, A (positive assists).
+    pub command_current_a: f64,
+    /// The control vector in force, [u1, u2, u3, u4 (m/s)].
+    pub u: [f64; 4],
+}
+
+/// Running sums from which ψ_j (Eq. 15) of one ride is computed: fixed size,
+/// no allocation, so the bike computes ψ_j on the fly and sends it at lock.
+///
+/// How each entry is estimated (DESIGN.md: "α2, α3 and the β terms are best
+/// computed from measured battery power over the ride"), with E_i the battery
+/// energy of manoeuvre i net of the riding load (∫(P_batt − P_load)dt over the
+/// steps classified i) and t_ride the ride time:
+/// - v̄_cruise, σ²_cruise: time-weighted mean and variance of the speed in cruise;
+/// - ρ_cruise = t_cruise/t_ride;
+/// - η̄* = (mechanical energy regenerated in cruise, −∫k_e I ω dt over steps with
+///   I < 0) / (battery energy gained in those steps); defaults to
+///   [`DEFAULT_CRUISE_EFFICIENCY`] if the ride harvested less than 1 J in cruise;
+/// - α2 = E_start/(t_ride·ū2), ū2 the time-average of u2 over the start steps
+///   (Eq. 12 is linear in u2, so this is the power per unit of u2), likewise
+///   α3 with u3 over the uphill steps; clamped at ≥ 0;
+/// - β_braking = E_braking/t_ride, β_downhill = E_downhill/t_ride; clamped at ≤ 0.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct ProfileAccumulator {
+    /// Riding load subtracted from the measured battery power, W.
+    pub load_w: f64,
+    /// Motor constant k_e, N·m/A (mechanical power k_e·I·ω).
+    pub torque_constant_nm_per_a: f64,
+    /// Wheel radius, m.
+    pub wheel_radius_m: f64,
+    /// Total time, s.
+    pub time_s: f64,
+    /// Time per manoeuvre, s (index [`Manoeuvre::index`]).
+    pub time_by_manoeuvre_s: [f64; 6],
+    /// Battery energy net of the load per manoeuvre, J.
+    pub battery_energy_j: [f64; 6],
+    /// Motor mechanical energy per manoeuvre, J (positive assisting).
+    pub mech_energy_j: [f64; 6],
+    /// ∫u2 dt over start steps and ∫u3 dt over uphill steps, s.
+    pub u_time_integral_s: [f64; 2],
+    /// ∫v dt and ∫v² dt in cruise.
+    pub cruise_speed_moments: [f64; 2],
+    /// Mechanical and battery energy of cruise regeneration, J (both ≥ 0).
+    pub cruise_regen_j: [f64; 2],
+}
+
+/// η̄* used when a ride gives no cruise regeneration to measure it from
+/// (a typical value of the loss model near 15–20 km/h and 1–2 A).
+pub const DEFAULT_CRUISE_EFFICIENCY: f64 = 1.4;
+
+impl ProfileAccumulator {
+    /// An empty accumulator for a bike with riding load `load_w`, motor constant and wheel radius.
+    pub fn new(load_w: f64, torque_constant_nm_per_a: f64, wheel_radius_m: f64) -> Self {
+        Self {
+            load_w,
+            torque_constant_nm_per_a,
+            wheel_radius_m,
+            ..Default::default()
+        }
+    }
+
+    /// Add one step of `dt_s` seconds. Non-finite samples are skipped.
+    pub fn add(&mut self, s: &ProfileSample, dt_s: f64) {
+        let usable = dt_s.is_finite()
+            && dt_s > 0.0
+            && s.speed_mps.is_finite()
+            && s.battery_power_w.is_finite()
+            && s.command_current_a.is_finite();
+        if !usable {
+            return;
+        }
+        let i = s.manoeuvre.index();
+        self.time_s += dt_s;
+        self.time_by_manoeuvre_s[i] += dt_s;
+        let e_batt = (s.battery_power_w - self.load_w) * dt_s;
+        let omega = s.speed_mps / self.wheel_radius_m;
+        let e_mech = self.torque_constant_nm_per_a * s.command_current_a * omega * dt_s;
+        self.battery_energy_j[i] += e_batt;
+        self.mech_energy_j[i] += e_mech;
+        match s.manoeuvre {
+            Manoeuvre::Start => self.u_time_integral_s[0] += s.u[1] * dt_s,
+            Manoeuvre::Uphill => self.u_time_integral_s[1] += s.u[2] * dt_s,
+            Manoeuvre::Cruise => {
+                self.cruise_speed_moments[0] += s.speed_mps * dt_s;
+                self.cruise_speed_moments[1] += s.speed_mps * s.speed_mps * dt_s;
+                if s.command_current_a < 0.0 {
+                    self.cruise_regen_j[0] += -e_mech;
+                    self.cruise_regen_j[1] += -e_batt;
+                }
+            }
+            _ => {}
+        }
+    }
+
+    /// ψ_j of the ride so far; `None` before any time has been accumulated.
+    pub fn profile(&self) -> Option<Profile> {
+        if self.time_s <= 0.0 {
+            return None;
+        }
+        let t = self.time_s;
+        let tc = self.time_by_manoeuvre_s[Manoeuvre::Cruise.index()];
+        let (mean, var) = if tc > 0.0 {
+            let m = self.cruise_speed_moments[0] / tc;
+            (m, (self.cruise_speed_moments[1] / tc - m * m).max(0.0))
+        } else {
+            (0.0, 0.0)
+        };
+        let eta = if self.cruise_regen_j[1] > 1.0 && self.cruise_regen_j[0] > 0.0 {
+            (self.cruise_regen_j[0] / self.cruise_regen_j[1]).clamp(1.0, 20.0)
+        } else {
+            DEFAULT_CRUISE_EFFICIENCY
+        };
+        let per_unit = |e_j: f64, t_i: f64, u_int: f64| -> f64 {
+            if t_i <= 0.0 {
+                return 0.0;
+            }
+            let u_mean = u_int / t_i;
+            let a = if u_mean > 1e-3 {
+                e_j / (t * u_mean)
+            } else {
+                0.0
+            };
+            a.clamp(0.0, 1000.0)
+        };
+        let ts = self.time_by_manoeuvre_s[Manoeuvre::Start.index()];
+        let tu = self.time_by_manoeuvre_s[Manoeuvre::Uphill.index()];
+        Some(Profile {
+            version: PROFILE_VERSION,
+            cruise_speed_mean_mps: mean.clamp(0.0, 20.0),
+            cruise_speed_var_m2ps2: var.min(100.0),
+            cruise_fraction: (tc / t).clamp(0.0, 1.0),
+            cruise_efficiency: eta,
+            alpha_start_w: per_unit(
+                self.battery_energy_j[Manoeuvre::Start.index()],
+                ts,
+                self.u_time_integral_s[0],
+            ),
+            alpha_uphill_w: per_unit(
+                self.battery_energy_j[Manoeuvre::Uphill.index()],
+                tu,
+                self.u_time_integral_s[1],
+            ),
+            beta_braking_w: (self.battery_energy_j[Manoeuvre::Braking.index()] / t)
+                .clamp(-1000.0, 0.0),
+            beta_downhill_w: (self.battery_energy_j[Manoeuvre::Downhill.index()] / t)
+                .clamp(-1000.0, 0.0),
+        })
     }
 }
 
