@@ -190,7 +190,7 @@ mod tests {
     fn riding_fraction_must_be_inside_zero_one() {
         let mut s = FleetStats {
             rides_per_bike_per_day: 0.0,
-            ..Default::default()
+            ..FleetStats::default()
         };
         assert!(s.power_goal_w().is_err());
         s.rides_per_bike_per_day = 100.0; // 100·1200 s > a day

@@ -64,7 +64,8 @@ impl VehicleParams {
 ///
 /// The efficiency map is built from a loss model, see [`crate::motor`]:
 /// copper loss `R·I²` and iron/friction loss `c_fe·ω`, with the defaults
-/// chosen so the map peaks near 83 % (DESIGN.md asks for 80–85 %).
+/// chosen so the map peaks between 80 and 85 % (DESIGN.md): ≈82 % at
+/// 25 km/h, 84.5 % at the top of the map (38 km/h).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MotorParams {
@@ -92,7 +93,7 @@ impl Default for MotorParams {
             rated_power_w: 250.0,
             assist_cutoff_mps: 25.0 / 3.6,
             winding_resistance_ohm: 0.6,
-            iron_loss_w_s_per_rad: 0.5,
+            iron_loss_w_s_per_rad: 0.6,
             gear_efficiency: 1.0,
         }
     }
