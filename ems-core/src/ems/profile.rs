@@ -7,6 +7,7 @@
 
 use crate::ems::assist::Manoeuvre;
 use crate::error::{ParamError, check_range};
+use crate::rider::RiderType;
 use serde::{Deserialize, Serialize};
 
 /// Version of the serialised form of [`Profile`]. Bump on any change of meaning.
@@ -106,6 +107,33 @@ impl Profile {
             alpha_uphill_w: g * self.alpha_uphill_w + h * ride.alpha_uphill_w,
             beta_braking_w: g * self.beta_braking_w + h * ride.beta_braking_w,
             beta_downhill_w: g * self.beta_downhill_w + h * ride.beta_downhill_w,
+        }
+    }
+}
+
+impl Profile {
+    /// The neutral starting profile: a physically plausible ride of no particular
+    /// rider (cruise 16 km/h ± 1.2 m/s half the time, η̄* = 1.4, modest start and
+    /// uphill sensitivities, small braking harvest). The `rentals` experiment starts
+    /// every rider here; [`Profile::default_for`] is what profiling makes of it.
+    pub const fn neutral() -> Self {
+        Self {
+            version: PROFILE_VERSION,
+            cruise_speed_mean_mps: 4.5,
+            cruise_speed_var_m2ps2: 1.5,
+            cruise_fraction: 0.5,
+            cruise_efficiency: DEFAULT_CRUISE_EFFICIENCY,
+            alpha_start_w: 10.0,
+            alpha_uphill_w: 5.0,
+            beta_braking_w: -2.0,
+            beta_downhill_w: -0.5,
+        }
+    }
+
+    /// The default profile of a new rider of type `rider`.
+    pub fn default_for(rider: RiderType) -> Self {
+        match rider {
+            RiderType::Sedentary | RiderType::Fit | RiderType::Athletic => Self::neutral(),
         }
     }
 }

@@ -90,6 +90,10 @@ pub struct Ems {
     u1_sq_integral: f64,
     /// Whether the power loop may adapt u (false: u stays at Algorithm 1's ū).
     power_loop_enabled: bool,
+    /// Whether the SoC loop's feedback acts (false: P_ref is the feed-forward alone).
+    soc_feedback_enabled: bool,
+    /// Offset added to P_ref, W (experiments: step responses).
+    power_ref_offset_w: f64,
 }
 
 impl Ems {
@@ -117,12 +121,28 @@ impl Ems {
             u_integral: [0.0; 4],
             u1_sq_integral: 0.0,
             power_loop_enabled: true,
+            soc_feedback_enabled: true,
+            power_ref_offset_w: 0.0,
         })
     }
 
     /// Freeze u at its initial value (open-loop manoeuvre assistance; for experiments).
     pub fn set_power_loop_enabled(&mut self, enabled: bool) {
         self.power_loop_enabled = enabled;
+    }
+
+    /// Switch the SoC loop's feedback off (P_ref = feed-forward) or on; for experiments
+    /// that isolate the power loop.
+    pub fn set_soc_feedback_enabled(&mut self, enabled: bool) {
+        self.soc_feedback_enabled = enabled;
+    }
+
+    /// Add `offset_w` to P_ref from now on (a step in the reference; experiments).
+    /// Non-finite values are ignored.
+    pub fn set_power_ref_offset_w(&mut self, offset_w: f64) {
+        if offset_w.is_finite() {
+            self.power_ref_offset_w = offset_w;
+        }
     }
 
     /// The terms of the last step.
@@ -153,10 +173,15 @@ impl Ems {
             0
         };
         let soc = self.soc.step(clean.soc, dt, inner_sat);
-        let power = if self.power_loop_enabled {
-            self.power.step(soc.power_ref_w, clean.battery_power_w, dt)
+        let p_ref = if self.soc_feedback_enabled {
+            soc.power_ref_w
         } else {
-            self.power.step(soc.power_ref_w, None, dt)
+            soc.feedforward_w
+        } + self.power_ref_offset_w;
+        let power = if self.power_loop_enabled {
+            self.power.step(p_ref, clean.battery_power_w, dt)
+        } else {
+            self.power.step(p_ref, None, dt)
         };
         let u = power.u;
         let assist = self.assist.step(&clean, &u);
