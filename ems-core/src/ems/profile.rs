@@ -131,9 +131,30 @@ impl Profile {
     }
 
     /// The default profile of a new rider of type `rider`.
+    ///
+    /// Derived from simulated rides, reproducibly: `fleet-sim ems-profiles
+    /// --rides 20 --seed 1 --json` lets each rider type ride 20 generated
+    /// 20-minute trips on the EMS, starting from [`Profile::neutral`] and
+    /// updating the profile after every ride with the EMA of Eq. (17), as
+    /// fleetd does for a real rider; the values below are its output (rounded
+    /// to 4 significant digits). Re-derive them when the plant, rider, trip
+    /// or EMS models change.
     pub fn default_for(rider: RiderType) -> Self {
-        match rider {
-            RiderType::Sedentary | RiderType::Fit | RiderType::Athletic => Self::neutral(),
+        let (v, var, rho, eta, a2, a3, bb, bd) = match rider {
+            RiderType::Sedentary => (3.748, 0.7710, 0.4550, 1.504, 7.931, 23.23, -1.364, -3.036),
+            RiderType::Fit => (4.484, 1.742, 0.5840, 1.684, 3.397, 21.57, -2.508, -3.746),
+            RiderType::Athletic => (5.193, 2.955, 0.6250, 1.698, 2.466, 7.779, -2.902, -4.110),
+        };
+        Self {
+            version: PROFILE_VERSION,
+            cruise_speed_mean_mps: v,
+            cruise_speed_var_m2ps2: var,
+            cruise_fraction: rho,
+            cruise_efficiency: eta,
+            alpha_start_w: a2,
+            alpha_uphill_w: a3,
+            beta_braking_w: bb,
+            beta_downhill_w: bd,
         }
     }
 }
@@ -332,6 +353,14 @@ mod tests {
         let new = sample(4.0, 0.0).ema_update(&sample(7.0, 0.0), 0.5);
         assert!((new.cruise_speed_mean_mps - 5.5).abs() < 1e-12);
         assert!((new.cruise_speed_var_m2ps2 - 2.25).abs() < 1e-12);
+    }
+
+    #[test]
+    fn default_profiles_are_valid() {
+        for t in RiderType::ALL {
+            Profile::default_for(t).validate().unwrap();
+        }
+        Profile::neutral().validate().unwrap();
     }
 
     #[test]
