@@ -4,6 +4,7 @@
 //! (a short human summary otherwise); logs and progress go to stderr.
 //! `main` only parses arguments and dispatches.
 
+mod ems_cmd;
 mod plot;
 mod ride_cmd;
 
@@ -22,12 +23,30 @@ struct Cli {
 enum Command {
     /// Simulate one ride: trip generator, cyclist, plant and motor controller.
     Ride(ride_cmd::RideArgs),
+    /// Profiling over successive rentals (CS Fig. 13).
+    Rentals(ems_cmd::RentalsArgs),
+    /// Muscular vs EMS bike on the same trips (CS Fig. 16).
+    Effort(ems_cmd::EffortArgs),
+    /// One bike over many days: charge sustenance.
+    Days(ems_cmd::DaysArgs),
+    /// A steep trip with and without adaptive profiling (CS Figs. 14-15).
+    Steep(ems_cmd::SteepArgs),
+    /// One ride on the EMS bike (the EMS side of `ride --assist ems`).
+    RideEms(ems_cmd::RideEmsArgs),
+    /// Derive the default profiles of new riders from simulated rides.
+    EmsProfiles(ems_cmd::ProfilesArgs),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Ride(args) => ride_cmd::run(&args),
+        Command::Rentals(a) => ems_cmd::run_rentals(&a),
+        Command::Effort(a) => ems_cmd::run_effort(&a),
+        Command::Days(a) => ems_cmd::run_days(&a),
+        Command::Steep(a) => ems_cmd::run_steep(&a),
+        Command::EmsProfiles(a) => ems_cmd::run_profiles(&a),
+        Command::RideEms(a) => ems_cmd::run_ride_ems(&a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
