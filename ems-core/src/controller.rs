@@ -49,3 +49,66 @@ impl MotorController for NoAssist {
         MotorCommand { current_a: 0.0 }
     }
 }
+
+/// A plain cadence-sensor pedelec ("eco" mode of a commercial e-bike): a
+/// fixed assistance current while the rider pedals below the cut-off speed,
+/// no regeneration. It does not sustain charge; the fleet comparison runs it
+/// to show what the EMS is for.
+#[derive(Debug, Clone, Copy)]
+pub struct ConventionalAssist {
+    /// Assistance current while pedalling, A.
+    pub current_a: f64,
+    /// Below this SoC the bike gives no assistance (the sharing box's reserve).
+    pub reserve_soc: f64,
+    /// Speed above which assistance stops, m/s.
+    pub cutoff_mps: f64,
+}
+
+impl ConventionalAssist {
+    /// 3 A (≈60 W at the wheel at 20 km/h) on the given bike.
+    pub fn new(params: crate::params::BikeParams) -> Self {
+        Self {
+            current_a: 3.0,
+            reserve_soc: params.battery.reserve_soc,
+            cutoff_mps: params.motor.assist_cutoff_mps,
+        }
+    }
+}
+
+impl MotorController for ConventionalAssist {
+    fn step(&mut self, s: &Sensors, _dt_s: f64) -> MotorCommand {
+        let pedalling = s.cadence_rpm > 0.0;
+        let allowed = s.soc > self.reserve_soc && s.speed_mps < self.cutoff_mps;
+        MotorCommand {
+            current_a: if pedalling && allowed {
+                self.current_a
+            } else {
+                0.0
+            },
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn conventional_assist_helps_only_a_pedalling_rider_with_charge_left() {
+        let mut c = ConventionalAssist::new(crate::params::BikeParams::default());
+        let mut s = Sensors {
+            speed_mps: 4.0,
+            cadence_rpm: 60.0,
+            soc: 0.5,
+            ..Sensors::default()
+        };
+        assert_eq!(c.step(&s, 0.1).current_a, 3.0);
+        s.cadence_rpm = -30.0;
+        assert_eq!(c.step(&s, 0.1).current_a, 0.0);
+        s.cadence_rpm = 60.0;
+        s.soc = 0.02;
+        assert_eq!(c.step(&s, 0.1).current_a, 0.0);
+        s.soc = f64::NAN;
+        assert_eq!(c.step(&s, 0.1).current_a, 0.0);
+    }
+}

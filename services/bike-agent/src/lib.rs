@@ -5,9 +5,15 @@
 //! - [`runtime`]: runs a motor controller at its control rate over a bike;
 //! - [`outbox`]: the durable, fsynced outbox that keeps lock reports until
 //!   the server acknowledges them, across crashes and outages;
-//! - [`backoff`]: exponential backoff with full jitter for retries.
+//! - [`backoff`]: exponential backoff with full jitter for retries;
+//! - [`client`]: the bike's side of fleetd's REST API;
+//! - [`session`]: the protocol steps (flush, ride, queue the lock report),
+//!   composed by the standalone agent ([`agent`]) and by fleet-sim.
 
+pub mod agent;
 pub mod backoff;
+pub mod client;
 pub mod hal;
 pub mod outbox;
 pub mod runtime;
+pub mod session;

@@ -1,2 +1,116 @@
-//! bike-agent: the on-bike controller runtime and sync client.
-fn main() {}
+//! bike-agent: one simulated bike against a fleetd server.
+//!
+//! `bike-agent --server URL --bike-id ID --token T --outbox PATH` (the token
+//! may also come from `BIKE_TOKEN`). `main` only boots: parse, set up logs,
+//! open the outbox, run until Ctrl-C.
+
+use anyhow::{Context, Result};
+use bike_agent::agent::{self, AgentConfig};
+use bike_agent::client::FleetClient;
+use bike_agent::hal::SimulatedBike;
+use bike_agent::outbox::Outbox;
+use bike_agent::session::{Assist, Session};
+use clap::{Parser, ValueEnum};
+use ems_core::params::BikeParams;
+use std::path::PathBuf;
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum AssistArg {
+    Ems,
+    Conventional,
+}
+
+/// One simulated bike running the EMS against a fleetd server.
+#[derive(Debug, Parser)]
+#[command(name = "bike-agent", version, about)]
+struct Args {
+    /// Base URL of fleetd, e.g. http://127.0.0.1:8080.
+    #[arg(long)]
+    server: String,
+    /// This bike's id.
+    #[arg(long)]
+    bike_id: String,
+    /// The bike's bearer token.
+    #[arg(long, env = "BIKE_TOKEN", hide_env_values = true)]
+    token: String,
+    /// The durable outbox file.
+    #[arg(long)]
+    outbox: PathBuf,
+    /// SoC of the simulated battery at start.
+    #[arg(long, default_value_t = 0.6)]
+    soc: f64,
+    /// Position, WGS84 latitude.
+    #[arg(long, default_value_t = 45.4642)]
+    lat: f64,
+    /// Position, WGS84 longitude.
+    #[arg(long, default_value_t = 9.19)]
+    lon: f64,
+    /// Seed of the simulated riders.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Controller on the bike.
+    #[arg(long, value_enum, default_value = "ems")]
+    assist: AssistArg,
+    /// Long-poll window, s.
+    #[arg(long, default_value_t = 25.0)]
+    poll_wait_s: f64,
+    /// Pace simulated rides in real time.
+    #[arg(long)]
+    realtime: bool,
+    /// Fault injection (tests): exit right after queuing a lock report.
+    #[arg(long, hide = true)]
+    crash_after_queue: bool,
+}
+
+#[tokio::main]
+async fn main() -> Result<()> {
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .init();
+    let args = Args::parse();
+    anyhow::ensure!(
+        (0.0..=1.0).contains(&args.soc),
+        "--soc must be a fraction in 0..1"
+    );
+    anyhow::ensure!(
+        args.poll_wait_s.is_finite() && args.poll_wait_s >= 0.0,
+        "--poll-wait-s must be >= 0"
+    );
+    let outbox = Outbox::open(&args.outbox)
+        .with_context(|| format!("opening outbox {}", args.outbox.display()))?;
+    if !outbox.is_empty() {
+        tracing::info!(
+            pending = outbox.len(),
+            "outbox has reports from before; delivering them first"
+        );
+    }
+    let mut session = Session {
+        client: FleetClient::new(&args.server, &args.bike_id, &args.token),
+        outbox,
+        bike: SimulatedBike::new(BikeParams::default(), args.soc)?,
+        lat: args.lat,
+        lon: args.lon,
+    };
+    let cfg = AgentConfig {
+        poll_wait_s: args.poll_wait_s,
+        seed: args.seed,
+        assist: match args.assist {
+            AssistArg::Ems => Assist::Ems,
+            AssistArg::Conventional => Assist::Conventional,
+        },
+        realtime: args.realtime,
+        crash_after_queue: args.crash_after_queue,
+        ..AgentConfig::default()
+    };
+    let (tx, rx) = tokio::sync::watch::channel(false);
+    tokio::spawn(async move {
+        let _ = tokio::signal::ctrl_c().await;
+        let _ = tx.send(true);
+    });
+    agent::run(&mut session, &cfg, rx).await?;
+    tracing::info!(pending = session.outbox.len(), "stopped");
+    Ok(())
+}

@@ -1,0 +1,196 @@
+//! The standalone agent: one simulated bike against a real server, in real
+//! time, built from the [`Session`] steps.
+//!
+//! Loop: deliver the outbox (backing off on failure, without blocking new
+//! rentals), long-poll for commands, and for an unlock: acknowledge it
+//! (retrying transient failures until the reservation expires), ride, queue
+//! the lock report durably, deliver it. Idle drain and periodic idle reports
+//! in between. The simulated ride is computed as fast as the CPU allows
+//! (a 20-minute ride takes milliseconds); `--realtime` paces it instead.
+
+use crate::backoff::Backoff;
+use crate::client::{IdleReport, UnlockCommand};
+use crate::session::{Assist, Session, SessionError};
+use ems_core::ride::RideConfig;
+use ems_core::rider::RiderType;
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64Mcg;
+use std::time::{Duration, Instant};
+use tokio::sync::watch;
+
+/// Settings of the standalone agent.
+#[derive(Debug, Clone)]
+pub struct AgentConfig {
+    /// Long-poll window, s.
+    pub poll_wait_s: f64,
+    /// Period of idle reports.
+    pub idle_report_every: Duration,
+    /// Control rate of the simulated ride, Hz.
+    pub rate_hz: f64,
+    /// Seed of the simulated riders.
+    pub seed: u64,
+    /// Which controller rides.
+    pub assist: Assist,
+    /// Pace the simulated ride in real time instead of computing it at once.
+    pub realtime: bool,
+    /// Fault injection for tests: exit with status 3 right after the lock
+    /// report is queued, before it is sent (a crash between lock and
+    /// acknowledgement).
+    pub crash_after_queue: bool,
+}
+
+impl Default for AgentConfig {
+    fn default() -> Self {
+        Self {
+            poll_wait_s: 25.0,
+            idle_report_every: Duration::from_secs(15 * 60),
+            rate_hz: 10.0,
+            seed: 1,
+            assist: Assist::Ems,
+            realtime: false,
+            crash_after_queue: false,
+        }
+    }
+}
+
+/// Run until `shutdown` turns true.
+pub async fn run(
+    session: &mut Session,
+    cfg: &AgentConfig,
+    mut shutdown: watch::Receiver<bool>,
+) -> Result<(), SessionError> {
+    let mut rng = Pcg64Mcg::seed_from_u64(cfg.seed);
+    let mut outbox_backoff = Backoff::new(
+        Duration::from_millis(200),
+        Duration::from_secs(60),
+        cfg.seed ^ 1,
+    );
+    let mut poll_backoff = Backoff::new(
+        Duration::from_millis(200),
+        Duration::from_secs(30),
+        cfg.seed ^ 2,
+    );
+    let mut next_outbox_try = Instant::now();
+    let mut last_idle = Instant::now();
+    let mut last_report = Instant::now() - cfg.idle_report_every;
+    while !*shutdown.borrow() {
+        if !session.outbox.is_empty() && Instant::now() >= next_outbox_try {
+            match session.flush_outbox().await {
+                Ok(stats) => {
+                    outbox_backoff.reset();
+                    if stats.delivered > 0 {
+                        tracing::info!(delivered = stats.delivered, "outbox delivered");
+                    }
+                }
+                Err(e) => {
+                    let wait = outbox_backoff.next_delay();
+                    tracing::warn!(error = %e, retry_in_ms = wait.as_millis() as u64, pending = session.outbox.len(), "outbox delivery failed");
+                    next_outbox_try = Instant::now() + wait;
+                }
+            }
+        }
+        // Idle drain by wall time.
+        session.bike.idle(last_idle.elapsed().as_secs_f64());
+        last_idle = Instant::now();
+        if last_report.elapsed() >= cfg.idle_report_every {
+            let report = IdleReport {
+                soc: session.bike.soc(),
+                lat: session.lat,
+                lon: session.lon,
+                fault: None,
+            };
+            match session.client.idle_report(&report).await {
+                Ok(()) => last_report = Instant::now(),
+                Err(e) => tracing::warn!(error = %e, "idle report failed"),
+            }
+        }
+        let wait_s = if session.outbox.is_empty() {
+            cfg.poll_wait_s
+        } else {
+            cfg.poll_wait_s.min(2.0)
+        };
+        let polled = tokio::select! {
+            r = session.client.commands(wait_s) => r,
+            _ = shutdown.changed() => break,
+        };
+        match polled {
+            Ok(cmds) => {
+                poll_backoff.reset();
+                for cmd in cmds {
+                    handle_unlock(session, cfg, &mut rng, &cmd).await?;
+                }
+            }
+            Err(e) => {
+                let wait = poll_backoff.next_delay();
+                tracing::warn!(error = %e, retry_in_ms = wait.as_millis() as u64, "command poll failed");
+                tokio::select! {
+                    _ = tokio::time::sleep(wait) => {}
+                    _ = shutdown.changed() => break,
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Acknowledge, ride, queue and deliver one rental.
+async fn handle_unlock(
+    session: &mut Session,
+    cfg: &AgentConfig,
+    rng: &mut Pcg64Mcg,
+    cmd: &UnlockCommand,
+) -> Result<(), SessionError> {
+    let mut backoff = Backoff::new(
+        Duration::from_millis(100),
+        Duration::from_secs(5),
+        rng.random(),
+    );
+    loop {
+        match session.client.ack_unlocked(&cmd.rental_id).await {
+            Ok(()) => break,
+            Err(e) if e.retryable() && backoff.attempts() < 12 => {
+                tokio::time::sleep(backoff.next_delay()).await;
+            }
+            Err(e) => {
+                // Expired, cancelled or taken: the lock stays closed.
+                tracing::warn!(rental = %cmd.rental_id, error = %e, "unlock not acknowledged; staying locked");
+                return Ok(());
+            }
+        }
+    }
+    tracing::info!(rental = %cmd.rental_id, "unlocked; ride starts");
+    let rider = RiderType::ALL[rng.random_range(0..3)];
+    let duration_s = if cmd.setpoint.expected_duration_s.is_finite()
+        && cmd.setpoint.expected_duration_s > 60.0
+    {
+        cmd.setpoint.expected_duration_s
+    } else {
+        1200.0
+    };
+    let mut ride_cfg = RideConfig::new(rider, duration_s, rng.random());
+    ride_cfg.rate_hz = cfg.rate_hz;
+    let started = Instant::now();
+    let outcome = session.ride(&cmd.setpoint, ride_cfg, cfg.assist)?;
+    if cfg.realtime {
+        let remaining =
+            Duration::from_secs_f64(outcome.ride.duration_s).saturating_sub(started.elapsed());
+        tokio::time::sleep(remaining).await;
+    }
+    // Move the bike by the ride's distance in a random direction (≈111 km per degree).
+    let bearing: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+    let d_deg = outcome.ride.distance_m / 111_000.0 * 0.5;
+    session.lat += d_deg * bearing.cos();
+    session.lon += d_deg * bearing.sin() / session.lat.to_radians().cos().max(0.1);
+    let ended_at = chrono::Utc::now().to_rfc3339_opts(chrono::SecondsFormat::Millis, true);
+    let report = session.lock_report(&cmd.setpoint, &outcome, &ended_at);
+    session.queue_lock(&cmd.rental_id, &report)?;
+    tracing::info!(rental = %cmd.rental_id, soc = report.soc, "locked; report queued");
+    if cfg.crash_after_queue {
+        tracing::error!("fault injection: exiting between lock and acknowledgement");
+        std::process::exit(3);
+    }
+    if let Err(e) = session.flush_outbox().await {
+        tracing::warn!(error = %e, "lock report not delivered yet; it stays in the outbox");
+    }
+    Ok(())
+}

@@ -1,0 +1,256 @@
+//! The sync client: the bike's side of fleetd's REST API.
+//!
+//! - `GET /v1/bikes/{id}/commands?wait_s=` long-polls for commands (cheap
+//!   enough for the 0.3 W idle budget: one request per poll window);
+//! - `POST /v1/rentals/{id}/unlocked` acknowledges an unlock (the ride
+//!   starts at the acknowledgement);
+//! - `POST /v1/rentals/{id}/lock` delivers the lock report (sent from the
+//!   outbox; the server applies a report once per rental);
+//! - `POST /v1/bikes/{id}/reports` reports SoC, position and faults while idle.
+//!
+//! Errors say whether a retry can help ([`ClientError::retryable`]): the
+//! network and 5xx/429 answers are transient, other 4xx answers are not.
+
+use ems_core::ems::RideSetpoint;
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+use std::time::Duration;
+use thiserror::Error;
+
+/// What went wrong talking to the server.
+#[derive(Debug, Error)]
+pub enum ClientError {
+    /// No answer: connection refused, reset, timed out.
+    #[error("server unreachable: {0}")]
+    Unreachable(String),
+    /// The server answered with an error status.
+    #[error("server answered {status}: {detail}")]
+    Status {
+        /// HTTP status.
+        status: u16,
+        /// The problem+json `detail` (or the body).
+        detail: String,
+    },
+    /// The answer could not be decoded.
+    #[error("unexpected answer: {0}")]
+    Decode(String),
+}
+
+impl ClientError {
+    /// Whether trying again later can succeed.
+    pub fn retryable(&self) -> bool {
+        match self {
+            ClientError::Unreachable(_) => true,
+            ClientError::Status { status, .. } => {
+                *status >= 500 || *status == 429 || *status == 408
+            }
+            ClientError::Decode(_) => false,
+        }
+    }
+
+    /// The HTTP status, if the server answered.
+    pub fn status(&self) -> Option<u16> {
+        match self {
+            ClientError::Status { status, .. } => Some(*status),
+            _ => None,
+        }
+    }
+}
+
+/// An unlock command from the server.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct UnlockCommand {
+    /// The rental to start.
+    pub rental_id: String,
+    /// When the reservation expires (RFC 3339).
+    pub expires_at: String,
+    /// The ride's energy set-point, computed by fleetd with ems-core.
+    pub setpoint: RideSetpoint,
+}
+
+/// The ride's energy in the lock report.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RideEnergy {
+    /// Net energy the ride put into the battery, Wh (negative if it drew).
+    pub charged_wh: f64,
+    /// Mechanical assistance the motor gave, Wh.
+    pub assist_wh: f64,
+}
+
+/// The lock report (fleetd's `LockReport`): ψ_j, SoC, ride summary, position, end time.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LockReport {
+    /// The ride's energy profile ψ_j (CS Eq. 15), versioned.
+    pub psi: ems_core::ems::profile::Profile,
+    /// SoC at lock, fraction.
+    pub soc: f64,
+    /// Ride duration, s (bike-measured).
+    pub duration_s: f64,
+    /// Distance, m.
+    pub distance_m: f64,
+    /// Latitude at lock, WGS84 degrees.
+    pub lat: f64,
+    /// Longitude at lock, WGS84 degrees.
+    pub lon: f64,
+    /// When the ride ended (RFC 3339, UTC).
+    pub ended_at: String,
+    /// Energy summary.
+    pub energy: RideEnergy,
+}
+
+/// An idle report.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct IdleReport {
+    /// SoC, fraction.
+    pub soc: f64,
+    /// Latitude, WGS84 degrees.
+    pub lat: f64,
+    /// Longitude, WGS84 degrees.
+    pub lon: f64,
+    /// A fault code, if the bike has one (disables it for rental).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fault: Option<String>,
+}
+
+/// A client for one bike.
+#[derive(Debug, Clone)]
+pub struct FleetClient {
+    http: reqwest::Client,
+    base_url: String,
+    token: String,
+    bike_id: String,
+}
+
+impl FleetClient {
+    /// A client for `bike_id` at `base_url` (e.g. `http://127.0.0.1:8080`) with its bearer token.
+    pub fn new(base_url: &str, bike_id: &str, token: &str) -> Self {
+        let http = reqwest::Client::builder()
+            .connect_timeout(Duration::from_secs(5))
+            .pool_idle_timeout(Duration::from_secs(90))
+            .build()
+            .expect("a reqwest client builds with static settings");
+        Self {
+            http,
+            base_url: base_url.trim_end_matches('/').to_string(),
+            token: token.to_string(),
+            bike_id: bike_id.to_string(),
+        }
+    }
+
+    /// The bike this client speaks for.
+    pub fn bike_id(&self) -> &str {
+        &self.bike_id
+    }
+
+    async fn send(
+        &self,
+        req: reqwest::RequestBuilder,
+        timeout: Duration,
+    ) -> Result<Value, ClientError> {
+        let res = req
+            .bearer_auth(&self.token)
+            .timeout(timeout)
+            .send()
+            .await
+            .map_err(|e| ClientError::Unreachable(e.to_string()))?;
+        let status = res.status();
+        let body = res
+            .bytes()
+            .await
+            .map_err(|e| ClientError::Unreachable(e.to_string()))?;
+        if !status.is_success() {
+            let detail = serde_json::from_slice::<Value>(&body)
+                .ok()
+                .and_then(|v| v.get("detail").and_then(Value::as_str).map(String::from))
+                .unwrap_or_else(|| String::from_utf8_lossy(&body).into_owned());
+            return Err(ClientError::Status {
+                status: status.as_u16(),
+                detail,
+            });
+        }
+        if body.is_empty() {
+            return Ok(Value::Null);
+        }
+        serde_json::from_slice(&body).map_err(|e| ClientError::Decode(e.to_string()))
+    }
+
+    /// POST a JSON body to `path` (relative to the base URL).
+    pub async fn post(&self, path: &str, body: &Value) -> Result<Value, ClientError> {
+        let url = format!("{}{}", self.base_url, path);
+        self.send(self.http.post(url).json(body), Duration::from_secs(20))
+            .await
+    }
+
+    /// Long-poll for commands for up to `wait_s` seconds; unknown command
+    /// types are skipped (a newer server may send more).
+    pub async fn commands(&self, wait_s: f64) -> Result<Vec<UnlockCommand>, ClientError> {
+        let url = format!(
+            "{}/v1/bikes/{}/commands?wait_s={}",
+            self.base_url, self.bike_id, wait_s
+        );
+        let timeout = Duration::from_secs_f64(wait_s.max(0.0) + 15.0);
+        let v = self.send(self.http.get(url), timeout).await?;
+        let list = v
+            .get("commands")
+            .and_then(Value::as_array)
+            .ok_or_else(|| ClientError::Decode("no `commands` array".into()))?;
+        let mut out = Vec::new();
+        for c in list {
+            if c.get("type").and_then(Value::as_str) == Some("unlock") {
+                out.push(
+                    serde_json::from_value(c.clone())
+                        .map_err(|e| ClientError::Decode(e.to_string()))?,
+                );
+            }
+        }
+        Ok(out)
+    }
+
+    /// Acknowledge that the lock opened: the ride starts now.
+    pub async fn ack_unlocked(&self, rental_id: &str) -> Result<(), ClientError> {
+        self.post(
+            &format!("/v1/rentals/{rental_id}/unlocked"),
+            &Value::Object(Default::default()),
+        )
+        .await
+        .map(|_| ())
+    }
+
+    /// Report SoC, position and faults while idle.
+    pub async fn idle_report(&self, report: &IdleReport) -> Result<(), ClientError> {
+        let body = serde_json::to_value(report).map_err(|e| ClientError::Decode(e.to_string()))?;
+        self.post(&format!("/v1/bikes/{}/reports", self.bike_id), &body)
+            .await
+            .map(|_| ())
+    }
+}
+
+/// The server path of a rental's lock report.
+pub fn lock_path(rental_id: &str) -> String {
+    format!("/v1/rentals/{rental_id}/lock")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn transient_errors_are_retryable_and_refusals_are_not() {
+        assert!(ClientError::Unreachable("refused".into()).retryable());
+        for (status, retry) in [
+            (500, true),
+            (503, true),
+            (429, true),
+            (400, false),
+            (401, false),
+            (409, false),
+            (422, false),
+        ] {
+            let e = ClientError::Status {
+                status,
+                detail: String::new(),
+            };
+            assert_eq!(e.retryable(), retry, "{status}");
+        }
+    }
+}

@@ -1,0 +1,185 @@
+//! One bike's dealings with the fleet: the protocol steps, each a method, so
+//! the standalone agent (real time) and the fleet simulator (simulated time)
+//! compose the same code.
+//!
+//! 1. [`Session::flush_outbox`]: deliver queued lock reports, oldest first;
+//! 2. poll for an unlock ([`FleetClient::commands`]) and acknowledge it;
+//! 3. [`Session::ride`]: run the EMS built from the set-point over the ride
+//!    (no network needed);
+//! 4. [`Session::queue_lock`]: build the lock report and queue it durably,
+//!    then flush.
+//!
+//! A report the server refuses for good (404 unknown rental, 409 a different
+//! report already closed it, 422 invalid) is dropped from the outbox with an
+//! error log: resending cannot change the answer. Transient failures
+//! (unreachable, 5xx, 429) and authentication failures (401/403: an operator
+//! can fix the token) keep it queued.
+
+use crate::client::{ClientError, FleetClient, LockReport, RideEnergy, lock_path};
+use crate::hal::SimulatedBike;
+use crate::outbox::{Outbox, OutboxError};
+use crate::runtime::{RuntimeStats, run_ride};
+use ems_core::controller::MotorController;
+use ems_core::ems::{Ems, EmsSummary, RideSetpoint};
+use ems_core::error::ParamError;
+use ems_core::ride::{RideConfig, RideSummary};
+use thiserror::Error;
+
+/// Errors of a session step.
+#[derive(Debug, Error)]
+pub enum SessionError {
+    /// Talking to the server failed.
+    #[error(transparent)]
+    Client(#[from] ClientError),
+    /// The outbox could not be written: the report is *not* queued.
+    #[error(transparent)]
+    Outbox(#[from] OutboxError),
+    /// A set-point or ride configuration was invalid.
+    #[error("invalid set-point or ride: {0}")]
+    Param(#[from] ParamError),
+}
+
+/// Which controller rides the bike.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Assist {
+    /// The charge-sustaining EMS built from the unlock set-point.
+    Ems,
+    /// A plain assist that does not sustain charge (for comparison).
+    Conventional,
+}
+
+/// What one ride produced.
+#[derive(Debug, Clone)]
+pub struct RideOutcome {
+    /// Physics totals.
+    pub ride: RideSummary,
+    /// What the EMS saw (ψ_j); `None` for the conventional assist.
+    pub ems: Option<EmsSummary>,
+    /// Runtime counters.
+    pub runtime: RuntimeStats,
+}
+
+/// One bike: its client, its outbox and its (simulated) hardware.
+#[derive(Debug)]
+pub struct Session {
+    /// The API client.
+    pub client: FleetClient,
+    /// The durable outbox.
+    pub outbox: Outbox,
+    /// The bike.
+    pub bike: SimulatedBike,
+    /// Position, WGS84 degrees.
+    pub lat: f64,
+    /// Position, WGS84 degrees.
+    pub lon: f64,
+}
+
+/// How one flush went.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct FlushStats {
+    /// Messages the server accepted (or had already applied).
+    pub delivered: usize,
+    /// Messages refused for good and dropped.
+    pub dropped: usize,
+}
+
+impl Session {
+    /// Deliver queued messages oldest first; stop at the first transient
+    /// failure (returned) so the caller can back off and retry.
+    pub async fn flush_outbox(&mut self) -> Result<FlushStats, ClientError> {
+        let mut stats = FlushStats::default();
+        for entry in self.outbox.pending() {
+            match self.client.post(&entry.path, &entry.body).await {
+                Ok(_) => {
+                    self.ack(&entry.key);
+                    stats.delivered += 1;
+                }
+                Err(e) if e.retryable() || matches!(e.status(), Some(401 | 403)) => return Err(e),
+                Err(e) => {
+                    tracing::error!(key = %entry.key, error = %e, "lock report refused for good; dropping it");
+                    self.ack(&entry.key);
+                    stats.dropped += 1;
+                }
+            }
+        }
+        Ok(stats)
+    }
+
+    fn ack(&mut self, key: &str) {
+        if let Err(e) = self.outbox.ack(key) {
+            // Not fatal: the message stays queued and is resent; the server
+            // applies it once.
+            tracing::warn!(key, error = %e, "could not retire an outbox entry");
+        }
+    }
+
+    /// Ride `cfg` with the chosen assist; the EMS is built from `setpoint`.
+    pub fn ride(
+        &mut self,
+        setpoint: &RideSetpoint,
+        cfg: RideConfig,
+        assist: Assist,
+    ) -> Result<RideOutcome, SessionError> {
+        self.bike.start_ride(cfg)?;
+        let (runtime, ems) = match assist {
+            Assist::Ems => {
+                let mut ems = Ems::from_setpoint(setpoint, *self.bike.params())?;
+                let stats = run_ride(&mut ems, &mut self.bike);
+                (stats, Some(ems.finish()))
+            }
+            Assist::Conventional => {
+                let mut c = ems_core::controller::ConventionalAssist::new(*self.bike.params());
+                let stats = run_ride(&mut c as &mut dyn MotorController, &mut self.bike);
+                (stats, None)
+            }
+        };
+        let ride = self.bike.finish_ride().expect("a ride was started above");
+        Ok(RideOutcome { ride, ems, runtime })
+    }
+
+    /// The lock report of a ride that ended at `ended_at` (RFC 3339) here.
+    ///
+    /// ψ_j comes from the EMS; a ride the EMS could not profile (no
+    /// duration, or the conventional assist) reports the set-point's own
+    /// profile, so the server's EMA leaves the rider's profile unchanged.
+    pub fn lock_report(
+        &self,
+        setpoint: &RideSetpoint,
+        outcome: &RideOutcome,
+        ended_at: &str,
+    ) -> LockReport {
+        let capacity_wh = self.bike.params().battery.capacity_wh;
+        let psi = outcome
+            .ems
+            .and_then(|e| e.psi_j)
+            .unwrap_or(setpoint.profile);
+        LockReport {
+            psi,
+            soc: outcome.ride.soc_end,
+            duration_s: outcome.ride.duration_s,
+            distance_m: outcome.ride.distance_m,
+            lat: self.lat,
+            lon: self.lon,
+            ended_at: ended_at.to_string(),
+            energy: RideEnergy {
+                charged_wh: (outcome.ride.soc_end - outcome.ride.soc_start) * capacity_wh,
+                assist_wh: outcome.ride.motor_assist_energy_j / 3600.0,
+            },
+        }
+    }
+
+    /// Queue the lock report durably (idempotent by rental id).
+    pub fn queue_lock(
+        &mut self,
+        rental_id: &str,
+        report: &LockReport,
+    ) -> Result<bool, SessionError> {
+        let body = serde_json::to_value(report).map_err(OutboxError::from)?;
+        Ok(self.outbox.push(
+            &format!("lock:{rental_id}"),
+            "lock_report",
+            &lock_path(rental_id),
+            body,
+        )?)
+    }
+}
