@@ -1,0 +1,131 @@
+//! The injected clock. Everything in fleetd that asks "what time is it"
+//! (reservation expiry, lost contact, event times, rental timestamps) asks a
+//! [`Clock`], so the simulator can run fleetd in simulated time.
+//!
+//! [`ManualClock`] only moves forward, when told: by `PUT /v1/clock` (operator
+//! role, only with `CLOCK=manual`) or by [`ManualClock::set`] in-process. A
+//! manual clock lives in one process: run a single replica in simulated time.
+//!
+//! Token expiry is the exception: credentials expire in real time
+//! ([`Clock`] is not consulted), so a simulation cannot keep a stolen token alive.
+
+use std::sync::Mutex;
+
+use chrono::{DateTime, Utc};
+
+/// A source of the current time.
+pub trait Clock: Send + Sync + std::fmt::Debug + 'static {
+    /// Now, UTC.
+    fn now(&self) -> DateTime<Utc>;
+    /// The manual clock behind this one, if it can be driven.
+    fn as_manual(&self) -> Option<&ManualClock> {
+        None
+    }
+}
+
+/// The system's wall clock.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct SystemClock;
+
+impl Clock for SystemClock {
+    fn now(&self) -> DateTime<Utc> {
+        Utc::now()
+    }
+}
+
+/// A clock that moves only when set, and only forward.
+#[derive(Debug)]
+pub struct ManualClock {
+    now: Mutex<DateTime<Utc>>,
+}
+
+/// The manual clock was asked to go back in time.
+#[derive(Debug, thiserror::Error, PartialEq)]
+#[error("the clock only moves forward: it reads {current}, asked for {requested}")]
+pub struct ClockBackwards {
+    /// Current reading.
+    pub current: DateTime<Utc>,
+    /// Requested time.
+    pub requested: DateTime<Utc>,
+}
+
+impl ManualClock {
+    /// A clock reading `start`.
+    pub fn new(start: DateTime<Utc>) -> Self {
+        Self {
+            now: Mutex::new(start),
+        }
+    }
+
+    /// Move the clock to `t` (not backwards: time-ordered data such as expiries
+    /// and the event log assume a monotonic clock).
+    pub fn set(&self, t: DateTime<Utc>) -> Result<DateTime<Utc>, ClockBackwards> {
+        let mut now = self.now.lock().unwrap_or_else(|e| e.into_inner());
+        if t < *now {
+            return Err(ClockBackwards {
+                current: *now,
+                requested: t,
+            });
+        }
+        *now = t;
+        Ok(t)
+    }
+
+    /// Move the clock forward by `d`.
+    pub fn advance(&self, d: chrono::Duration) -> DateTime<Utc> {
+        let mut now = self.now.lock().unwrap_or_else(|e| e.into_inner());
+        *now += d.max(chrono::Duration::zero());
+        *now
+    }
+}
+
+impl Clock for ManualClock {
+    fn now(&self) -> DateTime<Utc> {
+        *self.now.lock().unwrap_or_else(|e| e.into_inner())
+    }
+    fn as_manual(&self) -> Option<&ManualClock> {
+        Some(self)
+    }
+}
+
+/// Milliseconds since the epoch, the storage form of a time.
+pub fn to_ms(t: DateTime<Utc>) -> i64 {
+    t.timestamp_millis()
+}
+
+/// Back from storage form.
+pub fn from_ms(ms: i64) -> DateTime<Utc> {
+    DateTime::from_timestamp_millis(ms).unwrap_or(DateTime::UNIX_EPOCH)
+}
+
+/// RFC 3339 with a `Z`, as the API writes every time.
+pub fn rfc3339(t: DateTime<Utc>) -> String {
+    t.to_rfc3339_opts(chrono::SecondsFormat::Millis, true)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn manual_clock_moves_only_forward() {
+        let t0 = DateTime::parse_from_rfc3339("2026-01-01T00:00:00Z")
+            .unwrap()
+            .to_utc();
+        let c = ManualClock::new(t0);
+        assert_eq!(c.now(), t0);
+        let t1 = c.advance(chrono::Duration::seconds(60));
+        assert_eq!(c.now(), t1);
+        assert!(c.set(t0).is_err());
+        assert_eq!(c.now(), t1);
+    }
+
+    #[test]
+    fn storage_form_round_trips() {
+        let t = DateTime::parse_from_rfc3339("2026-12-12T14:45:00.123Z")
+            .unwrap()
+            .to_utc();
+        assert_eq!(from_ms(to_ms(t)), t);
+        assert_eq!(rfc3339(t), "2026-12-12T14:45:00.123Z");
+    }
+}

@@ -1,0 +1,391 @@
+//! Riders, bikes, idle reports and the event log.
+
+use sqlx::AnyConnection;
+
+use super::{BikeRow, EventRow, NewEvent, ReportRow, RiderRow, Store, StoreResult, db};
+
+/// The columns of [`BikeRow`], with the bike's open rental joined in.
+pub(crate) const BIKE_SELECT: &str =
+    "SELECT b.id, b.bike_type, b.soc, b.lat, b.lon, b.status, b.fault, b.public_id,
+        b.last_reported, b.created_at, r.state AS rental_state, r.id AS rental_id
+     FROM bikes b
+     LEFT JOIN rentals r ON r.bike_id = b.id AND r.state IN ('reserved', 'unlocking', 'active')";
+
+/// The columns of [`RiderRow`].
+const RIDER_SELECT: &str = "SELECT r.id, r.name, r.rider_type, r.created_at, r.retired_at,
+        p.psi, p.ride_count, p.version, p.updated_at
+     FROM riders r LEFT JOIN profiles p ON p.rider_id = r.id";
+
+/// Filter of the bike list.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BikeStateFilter {
+    /// In service, no fault, no open rental.
+    Available,
+    /// Reserved (or unlocking).
+    Reserved,
+    /// On a ride.
+    InUse,
+    /// Reporting a fault.
+    Disabled,
+    /// Retired.
+    Retired,
+}
+
+impl BikeStateFilter {
+    fn sql(self) -> &'static str {
+        match self {
+            Self::Available => "b.status = 'in_service' AND b.fault IS NULL AND r.id IS NULL",
+            Self::Reserved => "r.state IN ('reserved', 'unlocking')",
+            Self::InUse => "r.state = 'active'",
+            Self::Disabled => "b.status = 'in_service' AND b.fault IS NOT NULL",
+            Self::Retired => "b.status = 'retired'",
+        }
+    }
+}
+
+/// Append one event (inside the caller's transaction).
+pub(crate) async fn insert_event(conn: &mut AnyConnection, e: &NewEvent<'_>) -> StoreResult<()> {
+    sqlx::query(
+        "INSERT INTO events (bike_id, event_type, reason, at, rental_id, battery_level, lat, lon)
+         VALUES ($1, $2, $3, $4, $5, $6, $7, $8)",
+    )
+    .bind(e.bike_id)
+    .bind(e.event_type)
+    .bind(e.reason)
+    .bind(e.at)
+    .bind(e.rental_id)
+    .bind(e.battery_level)
+    .bind(e.pos.map(|p| p.0))
+    .bind(e.pos.map(|p| p.1))
+    .execute(&mut *conn)
+    .await
+    .map_err(db)?;
+    Ok(())
+}
+
+/// Append one SoC sample (inside the caller's transaction).
+pub(crate) async fn insert_report(
+    conn: &mut AnyConnection,
+    bike_id: &str,
+    at: i64,
+    soc: f64,
+    lat: f64,
+    lon: f64,
+    source: &str,
+) -> StoreResult<()> {
+    sqlx::query("INSERT INTO bike_reports (bike_id, at, soc, lat, lon, source) VALUES ($1, $2, $3, $4, $5, $6)")
+        .bind(bike_id)
+        .bind(at)
+        .bind(soc)
+        .bind(lat)
+        .bind(lon)
+        .bind(source)
+        .execute(&mut *conn)
+        .await
+        .map_err(db)?;
+    Ok(())
+}
+
+impl Store {
+    /// Register a rider.
+    pub async fn create_rider(
+        &self,
+        id: &str,
+        name: &str,
+        rider_type: Option<&str>,
+        now: i64,
+    ) -> StoreResult<RiderRow> {
+        sqlx::query(
+            "INSERT INTO riders (id, name, rider_type, created_at) VALUES ($1, $2, $3, $4)",
+        )
+        .bind(id)
+        .bind(name)
+        .bind(rider_type)
+        .bind(now)
+        .execute(&self.write)
+        .await
+        .map_err(db)?;
+        Ok(self.rider(id).await?.expect("just inserted"))
+    }
+
+    /// A rider with their profile.
+    pub async fn rider(&self, id: &str) -> StoreResult<Option<RiderRow>> {
+        sqlx::query_as::<_, RiderRow>(&format!("{RIDER_SELECT} WHERE r.id = $1"))
+            .bind(id)
+            .fetch_optional(&self.read)
+            .await
+            .map_err(db)
+    }
+
+    /// Retire a rider (their history stays); whether they existed and were active.
+    pub async fn retire_rider(&self, id: &str, now: i64) -> StoreResult<bool> {
+        let r =
+            sqlx::query("UPDATE riders SET retired_at = $1 WHERE id = $2 AND retired_at IS NULL")
+                .bind(now)
+                .bind(id)
+                .execute(&self.write)
+                .await
+                .map_err(db)?;
+        Ok(r.rows_affected() > 0)
+    }
+
+    /// Register a bike, with its first SoC sample and a `register` event.
+    #[allow(clippy::too_many_arguments)]
+    pub async fn create_bike(
+        &self,
+        id: &str,
+        bike_type: &str,
+        soc: f64,
+        lat: f64,
+        lon: f64,
+        public_id: &str,
+        now: i64,
+    ) -> StoreResult<BikeRow> {
+        let mut tx = self.write.begin().await.map_err(db)?;
+        sqlx::query(
+            "INSERT INTO bikes (id, bike_type, soc, lat, lon, status, public_id, last_reported, created_at)
+             VALUES ($1, $2, $3, $4, $5, 'in_service', $6, $7, $7)",
+        )
+        .bind(id)
+        .bind(bike_type)
+        .bind(soc)
+        .bind(lat)
+        .bind(lon)
+        .bind(public_id)
+        .bind(now)
+        .execute(&mut *tx)
+        .await
+        .map_err(db)?;
+        insert_report(&mut tx, id, now, soc, lat, lon, "register").await?;
+        insert_event(
+            &mut tx,
+            &NewEvent {
+                bike_id: id,
+                event_type: "register",
+                reason: None,
+                at: now,
+                rental_id: None,
+                battery_level: Some(soc),
+                pos: Some((lat, lon)),
+            },
+        )
+        .await?;
+        tx.commit().await.map_err(db)?;
+        Ok(self.bike(id).await?.expect("just inserted"))
+    }
+
+    /// One bike.
+    pub async fn bike(&self, id: &str) -> StoreResult<Option<BikeRow>> {
+        sqlx::query_as::<_, BikeRow>(&format!("{BIKE_SELECT} WHERE b.id = $1"))
+            .bind(id)
+            .fetch_optional(&self.read)
+            .await
+            .map_err(db)
+    }
+
+    /// A page of bikes ordered by id, after the cursor `after`.
+    pub async fn bikes(
+        &self,
+        state: Option<BikeStateFilter>,
+        soc_min: f64,
+        soc_max: f64,
+        after: Option<&str>,
+        limit: i64,
+    ) -> StoreResult<Vec<BikeRow>> {
+        let filter = state
+            .map(|s| format!(" AND {}", s.sql()))
+            .unwrap_or_default();
+        sqlx::query_as::<_, BikeRow>(&format!(
+            "{BIKE_SELECT} WHERE b.soc >= $1 AND b.soc <= $2 AND b.id > $3{filter} ORDER BY b.id LIMIT $4"
+        ))
+        .bind(soc_min)
+        .bind(soc_max)
+        .bind(after.unwrap_or(""))
+        .bind(limit)
+        .fetch_all(&self.read)
+        .await
+        .map_err(db)
+    }
+
+    /// Every bike in service (for GBFS, the summary and the dashboard).
+    pub async fn bikes_in_service(&self) -> StoreResult<Vec<BikeRow>> {
+        sqlx::query_as::<_, BikeRow>(&format!(
+            "{BIKE_SELECT} WHERE b.status = 'in_service' ORDER BY b.id"
+        ))
+        .fetch_all(&self.read)
+        .await
+        .map_err(db)
+    }
+
+    /// Free bikes (in service, no fault, no open rental) inside a lat/lon box.
+    pub async fn free_bikes_in_box(
+        &self,
+        lat: (f64, f64),
+        lon: (f64, f64),
+    ) -> StoreResult<Vec<BikeRow>> {
+        sqlx::query_as::<_, BikeRow>(&format!(
+            "{BIKE_SELECT} WHERE b.status = 'in_service' AND b.fault IS NULL AND r.id IS NULL
+               AND b.lat BETWEEN $1 AND $2 AND b.lon BETWEEN $3 AND $4"
+        ))
+        .bind(lat.0)
+        .bind(lat.1)
+        .bind(lon.0)
+        .bind(lon.1)
+        .fetch_all(&self.read)
+        .await
+        .map_err(db)
+    }
+
+    /// Retire a bike: it leaves service and its credentials are revoked.
+    /// `Ok(false)`: unknown or already retired. A bike on an open rental cannot be retired.
+    pub async fn retire_bike(&self, id: &str, now: i64) -> StoreResult<bool> {
+        let mut tx = self.write.begin().await.map_err(db)?;
+        let open: Option<(String,)> =
+            sqlx::query_as("SELECT id FROM rentals WHERE bike_id = $1 AND state IN ('reserved', 'unlocking', 'active')")
+                .bind(id)
+                .fetch_optional(&mut *tx)
+                .await
+                .map_err(db)?;
+        if open.is_some() {
+            return Err(super::StoreError::Conflict("bike_has_open_rental"));
+        }
+        let r = sqlx::query(
+            "UPDATE bikes SET status = 'retired' WHERE id = $1 AND status = 'in_service'",
+        )
+        .bind(id)
+        .execute(&mut *tx)
+        .await
+        .map_err(db)?;
+        if r.rows_affected() == 0 {
+            return Ok(false);
+        }
+        sqlx::query(
+            "UPDATE api_tokens SET revoked_at = $1 WHERE bike_id = $2 AND revoked_at IS NULL",
+        )
+        .bind(now)
+        .bind(id)
+        .execute(&mut *tx)
+        .await
+        .map_err(db)?;
+        insert_event(
+            &mut tx,
+            &NewEvent {
+                bike_id: id,
+                event_type: "retire",
+                reason: None,
+                at: now,
+                rental_id: None,
+                battery_level: None,
+                pos: None,
+            },
+        )
+        .await?;
+        tx.commit().await.map_err(db)?;
+        Ok(true)
+    }
+
+    /// An idle report: SoC, position and fault. Appends a SoC sample and any
+    /// battery event `battery_event` decides from (old SoC, new SoC).
+    #[allow(clippy::too_many_arguments)]
+    pub async fn idle_report(
+        &self,
+        bike_id: &str,
+        soc: f64,
+        lat: f64,
+        lon: f64,
+        fault: Option<&str>,
+        now: i64,
+        battery_event: impl Fn(f64, f64) -> Option<&'static str>,
+    ) -> StoreResult<Option<BikeRow>> {
+        let mut tx = self.write.begin().await.map_err(db)?;
+        let old: Option<(f64,)> = sqlx::query_as(&format!(
+            "SELECT soc FROM bikes WHERE id = $1{}",
+            self.for_update()
+        ))
+        .bind(bike_id)
+        .fetch_optional(&mut *tx)
+        .await
+        .map_err(db)?;
+        let Some((old_soc,)) = old else {
+            return Ok(None);
+        };
+        sqlx::query("UPDATE bikes SET soc = $1, lat = $2, lon = $3, fault = $4, last_reported = $5 WHERE id = $6")
+            .bind(soc)
+            .bind(lat)
+            .bind(lon)
+            .bind(fault)
+            .bind(now)
+            .bind(bike_id)
+            .execute(&mut *tx)
+            .await
+            .map_err(db)?;
+        insert_report(&mut tx, bike_id, now, soc, lat, lon, "idle").await?;
+        if let Some(kind) = battery_event(old_soc, soc) {
+            insert_event(
+                &mut tx,
+                &NewEvent {
+                    bike_id,
+                    event_type: kind,
+                    reason: None,
+                    at: now,
+                    rental_id: None,
+                    battery_level: Some(soc),
+                    pos: Some((lat, lon)),
+                },
+            )
+            .await?;
+        }
+        tx.commit().await.map_err(db)?;
+        self.bike(bike_id).await
+    }
+
+    /// The latest `limit` SoC samples of a bike, oldest first.
+    pub async fn soc_history(&self, bike_id: &str, limit: i64) -> StoreResult<Vec<ReportRow>> {
+        let mut rows = sqlx::query_as::<_, ReportRow>(
+            "SELECT bike_id, at, soc, lat, lon, source FROM bike_reports WHERE bike_id = $1
+             ORDER BY at DESC, id DESC LIMIT $2",
+        )
+        .bind(bike_id)
+        .bind(limit)
+        .fetch_all(&self.read)
+        .await
+        .map_err(db)?;
+        rows.reverse();
+        Ok(rows)
+    }
+
+    /// SoC samples of all bikes since `from`, ordered by bike then time (at most `limit`).
+    pub async fn reports_since(&self, from: i64, limit: i64) -> StoreResult<Vec<ReportRow>> {
+        sqlx::query_as::<_, ReportRow>(
+            "SELECT bike_id, at, soc, lat, lon, source FROM bike_reports WHERE at >= $1
+             ORDER BY bike_id, at, id LIMIT $2",
+        )
+        .bind(from)
+        .bind(limit)
+        .fetch_all(&self.read)
+        .await
+        .map_err(db)
+    }
+
+    /// Events after the cursor `after_id`, oldest first, optionally of one bike or type.
+    pub async fn events(
+        &self,
+        after_id: i64,
+        bike_id: Option<&str>,
+        event_type: Option<&str>,
+        limit: i64,
+    ) -> StoreResult<Vec<EventRow>> {
+        sqlx::query_as::<_, EventRow>(
+            "SELECT id, bike_id, event_type, reason, at, rental_id, battery_level, lat, lon FROM events
+             WHERE id > $1 AND ($2 = '' OR bike_id = $2) AND ($3 = '' OR event_type = $3)
+             ORDER BY id LIMIT $4",
+        )
+        .bind(after_id)
+        .bind(bike_id.unwrap_or(""))
+        .bind(event_type.unwrap_or(""))
+        .bind(limit)
+        .fetch_all(&self.read)
+        .await
+        .map_err(db)
+    }
+}

@@ -1,0 +1,54 @@
+//! Fleet-wide aggregates: ride statistics, energy, rentals by state.
+
+use super::{Store, StoreResult, db};
+use crate::domain::fleet::RideAggregate;
+
+impl Store {
+    /// Completed rides whose bike-reported end lies within `window_ms` of the
+    /// latest bike-reported end (never the server clock), and the bikes in service.
+    pub async fn ride_aggregate(&self, window_ms: i64) -> StoreResult<RideAggregate> {
+        let (rides, mean, first, last): (i64, Option<f64>, Option<i64>, Option<i64>) = sqlx::query_as(
+            "SELECT COUNT(*), AVG(duration_s), MIN(ride_ended_at - CAST(duration_s * 1000 AS BIGINT)), MAX(ride_ended_at)
+             FROM rentals
+             WHERE state = 'completed'
+               AND ride_ended_at >= (SELECT MAX(ride_ended_at) FROM rentals WHERE state = 'completed') - $1",
+        )
+        .bind(window_ms)
+        .fetch_one(&self.read)
+        .await
+        .map_err(db)?;
+        let (bikes,): (i64,) =
+            sqlx::query_as("SELECT COUNT(*) FROM bikes WHERE status = 'in_service'")
+                .fetch_one(&self.read)
+                .await
+                .map_err(db)?;
+        Ok(RideAggregate {
+            rides,
+            mean_duration_s: mean.unwrap_or(0.0),
+            first_start_ms: first.unwrap_or(0),
+            last_end_ms: last.unwrap_or(0),
+            bikes,
+        })
+    }
+
+    /// Net energy put into batteries by rides that ended (bike-reported) since `from`, Wh,
+    /// and the number of those rides.
+    pub async fn harvested_since(&self, from: i64) -> StoreResult<(f64, i64)> {
+        let (sum, n): (Option<f64>, i64) = sqlx::query_as(
+            "SELECT SUM(charged_wh), COUNT(*) FROM rentals WHERE state = 'completed' AND ride_ended_at >= $1",
+        )
+        .bind(from)
+        .fetch_one(&self.read)
+        .await
+        .map_err(db)?;
+        Ok((sum.unwrap_or(0.0), n))
+    }
+
+    /// Number of rentals in each state.
+    pub async fn rentals_by_state(&self) -> StoreResult<Vec<(String, i64)>> {
+        sqlx::query_as("SELECT state, COUNT(*) FROM rentals GROUP BY state ORDER BY state")
+            .fetch_all(&self.read)
+            .await
+            .map_err(db)
+    }
+}

@@ -1,0 +1,297 @@
+//! Storage: the only module of fleetd that contains SQL.
+//!
+//! One [`Store`] serves SQLite and PostgreSQL through `sqlx::Any` with runtime
+//! queries (`query_as` + `FromRow`): the SQL keeps to the portable subset
+//! (`$n` placeholders, `RETURNING`, partial indexes, integer-millisecond times,
+//! JSON as text), and the few dialect differences (`FOR UPDATE`) are picked by
+//! [`Backend`]. The schemas live side by side in `migrations/sqlite/` and
+//! `migrations/postgres/` with the same numbering.
+//!
+//! SQLite allows one writer at a time: the store keeps a single-connection
+//! write pool (transactions queue in the pool instead of failing with
+//! `SQLITE_BUSY` when a deferred transaction upgrades to a write) and a pool of
+//! readers (WAL lets them run beside the writer). PostgreSQL uses one pool for both.
+
+mod bikes;
+mod fleet;
+mod rentals;
+mod rows;
+mod tokens;
+
+pub use bikes::BikeStateFilter;
+pub use rentals::{LockWrite, Locked, NewRental, Reserved};
+pub use rows::*;
+
+use std::str::FromStr;
+use std::time::Duration;
+
+use sqlx::any::{AnyConnectOptions, AnyPoolOptions};
+use sqlx::{AnyPool, Executor};
+
+/// Which database is behind the store.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Backend {
+    /// SQLite file.
+    Sqlite,
+    /// PostgreSQL.
+    Postgres,
+}
+
+/// A storage failure, already sorted into what the API needs to know.
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    /// A uniqueness or state constraint refused the change (→ 409). Holds the constraint name.
+    #[error("conflict: {0}")]
+    Conflict(&'static str),
+    /// A value constraint refused the change (→ 422). Holds the constraint name.
+    #[error("invalid: {0}")]
+    Invalid(&'static str),
+    /// The row a request names does not exist (→ 404). Holds what was missing.
+    #[error("not found: {0}")]
+    NotFound(&'static str),
+    /// The rental expired before the request (→ 410).
+    #[error("expired")]
+    Gone,
+    /// A domain rule refused a value computed inside the transaction (→ 422).
+    #[error(transparent)]
+    Domain(#[from] crate::domain::Invalid),
+    /// Anything else: the database is unreachable or a query is wrong (→ 5xx, logged).
+    #[error("database: {0}")]
+    Db(#[from] sqlx::Error),
+}
+
+/// Constraint names the API knows, with what a violation means.
+const UNIQUE_CONSTRAINTS: &[(&str, &str)] = &[
+    // SQLite reports a unique index by its columns, PostgreSQL by its name.
+    (
+        "rentals_idempotency_unique",
+        "rentals.rider_id, rentals.idempotency_key",
+    ),
+    ("rentals_one_open_per_bike", "rentals.bike_id"),
+    ("rentals_one_open_per_rider", "rentals.rider_id"),
+    ("bikes_public_id_unique", "bikes.public_id"),
+    ("api_tokens_hash_unique", "api_tokens.token_hash"),
+    ("bikes_pkey", "bikes.id"),
+    ("riders_pkey", "riders.id"),
+    ("profiles_pkey", "profiles.rider_id"),
+    ("rentals_pkey", "rentals.id"),
+];
+
+/// State-machine and append-only guards (raised by triggers).
+const GUARDS: &[&str] = &["rentals_state_transition", "events_append_only"];
+
+/// Value constraints.
+const CHECKS: &[&str] = &[
+    "rentals_completed_has_report",
+    "rentals_active_has_start",
+    "api_tokens_subject",
+];
+
+impl StoreError {
+    /// Sort a sqlx error by the constraint it names.
+    pub fn classify(e: sqlx::Error) -> Self {
+        let sqlx::Error::Database(db) = &e else {
+            return Self::Db(e);
+        };
+        let msg = db.message().to_owned();
+        let name = db.constraint().map(str::to_owned);
+        for (pg, sqlite_cols) in UNIQUE_CONSTRAINTS {
+            if name.as_deref() == Some(*pg)
+                || msg.ends_with(&format!("UNIQUE constraint failed: {sqlite_cols}"))
+            {
+                return Self::Conflict(pg);
+            }
+        }
+        for g in GUARDS {
+            if name.as_deref() == Some(*g) || msg.contains(g) {
+                return Self::Conflict(g);
+            }
+        }
+        for c in CHECKS {
+            if name.as_deref() == Some(*c) || msg.contains(c) {
+                return Self::Invalid(c);
+            }
+        }
+        match db.kind() {
+            sqlx::error::ErrorKind::CheckViolation | sqlx::error::ErrorKind::NotNullViolation => {
+                Self::Invalid("check")
+            }
+            sqlx::error::ErrorKind::ForeignKeyViolation => Self::Invalid("foreign_key"),
+            sqlx::error::ErrorKind::UniqueViolation => Self::Conflict("unique"),
+            _ if msg.contains("CHECK constraint failed") => Self::Invalid("check"),
+            _ if msg.contains("FOREIGN KEY constraint failed") => Self::Invalid("foreign_key"),
+            _ => Self::Db(e),
+        }
+    }
+}
+
+/// Result of a store call.
+pub type StoreResult<T> = Result<T, StoreError>;
+
+pub(crate) fn db<E: Into<sqlx::Error>>(e: E) -> StoreError {
+    StoreError::classify(e.into())
+}
+
+/// The storage of fleetd.
+#[derive(Debug, Clone)]
+pub struct Store {
+    write: AnyPool,
+    read: AnyPool,
+    backend: Backend,
+}
+
+static MIGRATE_SQLITE: sqlx::migrate::Migrator = sqlx::migrate!("../../migrations/sqlite");
+static MIGRATE_POSTGRES: sqlx::migrate::Migrator = sqlx::migrate!("../../migrations/postgres");
+
+impl Store {
+    /// Connect to `url` (`sqlite://PATH` is created if missing and put in WAL
+    /// mode; `postgres://…`). Does not migrate: call [`Store::migrate`].
+    pub async fn connect(url: &str) -> Result<Self, sqlx::Error> {
+        sqlx::any::install_default_drivers();
+        if url.starts_with("sqlite:") {
+            let url = if url.contains("mode=") {
+                url.to_owned()
+            } else if url.contains('?') {
+                format!("{url}&mode=rwc")
+            } else {
+                format!("{url}?mode=rwc")
+            };
+            let opts = AnyConnectOptions::from_str(&url)?;
+            let write = AnyPoolOptions::new()
+                .max_connections(1)
+                .acquire_timeout(Duration::from_secs(30))
+                .after_connect(sqlite_pragmas)
+                .connect_with(opts.clone())
+                .await?;
+            // WAL is a property of the file: set once, it stays.
+            write.execute("PRAGMA journal_mode = WAL").await?;
+            let read = AnyPoolOptions::new()
+                .max_connections(4)
+                .acquire_timeout(Duration::from_secs(30))
+                .after_connect(sqlite_pragmas)
+                .connect_with(opts)
+                .await?;
+            Ok(Self {
+                write,
+                read,
+                backend: Backend::Sqlite,
+            })
+        } else if url.starts_with("postgres:") || url.starts_with("postgresql:") {
+            let pool = AnyPoolOptions::new()
+                .max_connections(16)
+                .acquire_timeout(Duration::from_secs(30))
+                .connect(url)
+                .await?;
+            Ok(Self {
+                write: pool.clone(),
+                read: pool,
+                backend: Backend::Postgres,
+            })
+        } else {
+            Err(sqlx::Error::Configuration(
+                format!("DATABASE_URL must start with sqlite:// or postgres://, got {url:?}")
+                    .into(),
+            ))
+        }
+    }
+
+    /// Apply the migrations of this backend.
+    pub async fn migrate(&self) -> Result<(), sqlx::migrate::MigrateError> {
+        match self.backend {
+            Backend::Sqlite => MIGRATE_SQLITE.run(&self.write).await,
+            Backend::Postgres => MIGRATE_POSTGRES.run(&self.write).await,
+        }
+    }
+
+    /// Which backend this is.
+    pub fn backend(&self) -> Backend {
+        self.backend
+    }
+
+    /// Readiness: the database answers.
+    pub async fn ping(&self) -> StoreResult<()> {
+        sqlx::query("SELECT 1")
+            .execute(&self.read)
+            .await
+            .map_err(db)?;
+        Ok(())
+    }
+
+    /// Close the pools (graceful shutdown).
+    pub async fn close(&self) {
+        self.write.close().await;
+        self.read.close().await;
+    }
+
+    /// ` FOR UPDATE` where the backend has row locks (SQLite serialises writers instead).
+    fn for_update(&self) -> &'static str {
+        match self.backend {
+            Backend::Sqlite => "",
+            Backend::Postgres => " FOR UPDATE",
+        }
+    }
+
+    /// Every row of every table, as JSON, ordered by key: tests compare dumps
+    /// to prove a rejected request changed nothing.
+    pub async fn dump(&self) -> StoreResult<serde_json::Value> {
+        use sqlx::{Column, Row};
+        let tables = [
+            ("riders", "id"),
+            ("profiles", "rider_id"),
+            ("bikes", "id"),
+            ("rentals", "id"),
+            ("bike_reports", "id"),
+            ("events", "id"),
+            ("api_tokens", "id"),
+        ];
+        let mut out = serde_json::Map::new();
+        for (t, key) in tables {
+            let rows = sqlx::query(&format!("SELECT * FROM {t} ORDER BY {key}"))
+                .fetch_all(&self.read)
+                .await
+                .map_err(db)?;
+            let mut list = Vec::new();
+            for r in rows {
+                let mut obj = serde_json::Map::new();
+                for (i, c) in r.columns().iter().enumerate() {
+                    let v = if let Ok(v) = r.try_get::<Option<i64>, _>(i) {
+                        serde_json::json!(v)
+                    } else if let Ok(v) = r.try_get::<Option<f64>, _>(i) {
+                        serde_json::json!(v)
+                    } else if let Ok(v) = r.try_get::<Option<String>, _>(i) {
+                        serde_json::json!(v)
+                    } else {
+                        serde_json::json!("<undecodable>")
+                    };
+                    obj.insert(c.name().to_owned(), v);
+                }
+                list.push(serde_json::Value::Object(obj));
+            }
+            out.insert(t.to_owned(), serde_json::Value::Array(list));
+        }
+        Ok(serde_json::Value::Object(out))
+    }
+}
+
+/// Per-connection SQLite settings. busy_timeout: a reader that meets a
+/// checkpoint waits instead of failing; synchronous=NORMAL is durable in WAL
+/// mode except for the last transactions on power loss, which the bikes'
+/// outbox retries anyway.
+fn sqlite_pragmas(
+    conn: &mut sqlx::AnyConnection,
+    _meta: sqlx::pool::PoolConnectionMetadata,
+) -> futures_core_box::BoxFuture<'_, Result<(), sqlx::Error>> {
+    Box::pin(async move {
+        conn.execute(
+            "PRAGMA busy_timeout = 5000; PRAGMA foreign_keys = ON; PRAGMA synchronous = NORMAL;",
+        )
+        .await?;
+        Ok(())
+    })
+}
+
+/// A boxed future without pulling in the `futures` crate.
+mod futures_core_box {
+    /// Same shape as `futures::future::BoxFuture`.
+    pub type BoxFuture<'a, T> = std::pin::Pin<Box<dyn std::future::Future<Output = T> + Send + 'a>>;
+}

@@ -1,0 +1,67 @@
+//! Ranking of free bikes for a rider: by walking distance, and by what the
+//! fleet needs (DESIGN.md step 1: a bike low on charge is recommended to a
+//! rider, who will recharge it on the ride).
+
+/// Mean Earth radius, m (IUGG).
+pub const EARTH_RADIUS_M: f64 = 6_371_008.8;
+
+/// Great-circle distance between two WGS84 points, m (haversine).
+pub fn distance_m(lat1: f64, lon1: f64, lat2: f64, lon2: f64) -> f64 {
+    let (p1, p2) = (lat1.to_radians(), lat2.to_radians());
+    let dp = p2 - p1;
+    let dl = (lon2 - lon1).to_radians();
+    let a = (dp / 2.0).sin().powi(2) + p1.cos() * p2.cos() * (dl / 2.0).sin().powi(2);
+    2.0 * EARTH_RADIUS_M * a.sqrt().min(1.0).asin()
+}
+
+/// The latitude/longitude half-widths of a box holding a circle of `radius_m`
+/// around `lat` (used to pre-filter in the database).
+pub fn bounding_box(lat: f64, radius_m: f64) -> (f64, f64) {
+    let dlat = (radius_m / EARTH_RADIUS_M).to_degrees();
+    let coslat = lat.to_radians().cos().max(0.01);
+    (dlat, (dlat / coslat).min(180.0))
+}
+
+/// How much a bike needs charge, 0..1: how far below `target_soc` it stands,
+/// relative to the target.
+pub fn need(soc: f64, target_soc: f64) -> f64 {
+    if target_soc <= 0.0 {
+        return 0.0;
+    }
+    ((target_soc - soc) / target_soc).clamp(0.0, 1.0)
+}
+
+/// Ranking score, m (lower is better): the walking distance less a bonus of up
+/// to `need_bonus_m` for a bike that needs charge. A rider walks a little
+/// further to a needy bike, never much further.
+pub fn score_m(distance_m: f64, soc: f64, target_soc: f64, need_bonus_m: f64) -> f64 {
+    distance_m - need_bonus_m * need(soc, target_soc)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn distance_of_one_degree_of_latitude() {
+        let d = distance_m(45.0, 9.0, 46.0, 9.0);
+        assert!((d - 111_195.0).abs() < 50.0, "{d}");
+        assert_eq!(distance_m(45.0, 9.0, 45.0, 9.0), 0.0);
+    }
+
+    #[test]
+    fn a_needy_bike_a_little_further_ranks_first() {
+        let near_full = score_m(100.0, 0.9, 0.6, 300.0);
+        let further_low = score_m(250.0, 0.2, 0.6, 300.0);
+        assert!(further_low < near_full);
+        // ...but not one far away.
+        assert!(score_m(900.0, 0.0, 0.6, 300.0) > near_full);
+    }
+
+    #[test]
+    fn box_contains_the_circle() {
+        let (dlat, dlon) = bounding_box(45.0, 1000.0);
+        assert!(distance_m(45.0, 9.0, 45.0 + dlat, 9.0) >= 999.0);
+        assert!(distance_m(45.0, 9.0, 45.0, 9.0 + dlon) >= 999.0);
+    }
+}

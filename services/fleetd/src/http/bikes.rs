@@ -1,0 +1,386 @@
+//! Bikes: registration and retirement (operators), the fleet list and detail,
+//! nearby free bikes (riders), the bike's long-polled command channel and its
+//! idle reports.
+
+use std::time::Duration;
+
+use axum::Router;
+use axum::extract::State;
+use axum::http::StatusCode;
+use axum::response::{IntoResponse, Json as AxumJson};
+use axum::routing::{get, post};
+use serde::{Deserialize, Serialize};
+use serde_json::{Value, json};
+
+use super::error::{ApiError, ApiResult};
+use super::extract::{Auth, Json, Path, Query};
+use super::views;
+use crate::AppState;
+use crate::auth::{Principal, Role, create_token, new_id};
+use crate::clock::{from_ms, rfc3339};
+use crate::db::BikeStateFilter;
+use crate::domain::rental::IdleReport;
+use crate::domain::{check, fleet, nearby, setpoint};
+
+/// Routes.
+pub fn router() -> Router<AppState> {
+    Router::new()
+        .route("/v1/bikes", post(create).get(list))
+        .route("/v1/bikes/nearby", get(nearby_bikes))
+        .route("/v1/bikes/{id}", get(detail).delete(retire))
+        .route("/v1/bikes/{id}/commands", get(commands))
+        .route("/v1/bikes/{id}/reports", post(report))
+}
+
+/// Body of `POST /v1/bikes`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NewBike {
+    /// Chosen id (generated when absent).
+    #[serde(default)]
+    pub id: Option<String>,
+    /// `parallel` (the shared bike, default) or `series`.
+    #[serde(default)]
+    pub bike_type: Option<String>,
+    /// SoC, fraction.
+    pub soc: f64,
+    /// Position.
+    pub lat: f64,
+    /// Position.
+    pub lon: f64,
+}
+
+async fn create(
+    State(s): State<AppState>,
+    auth: Auth,
+    Json(b): Json<NewBike>,
+) -> ApiResult<impl IntoResponse> {
+    auth.operator()?;
+    let id = b.id.unwrap_or_else(|| new_id("bike"));
+    check::ident("id", &id)?;
+    let bike_type = b.bike_type.unwrap_or_else(|| "parallel".into());
+    if !matches!(bike_type.as_str(), "parallel" | "series") {
+        return Err(ApiError::Unprocessable(
+            "bike_type: must be parallel or series".into(),
+        ));
+    }
+    check::soc("soc", b.soc)?;
+    check::position(b.lat, b.lon)?;
+    let row = s
+        .store
+        .create_bike(
+            &id,
+            &bike_type,
+            b.soc,
+            b.lat,
+            b.lon,
+            &new_id("v"),
+            s.now_ms(),
+        )
+        .await?;
+    let tok = create_token(&s.store, Role::Bike, None, Some(&id), None).await?;
+    Ok((
+        StatusCode::CREATED,
+        AxumJson(json!({"bike": views::Bike::from(&row), "token": tok.token, "token_id": tok.id})),
+    ))
+}
+
+/// Query of `GET /v1/bikes`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ListQuery {
+    /// `available`, `reserved`, `in_use`, `disabled` or `retired`.
+    #[serde(default)]
+    pub state: Option<String>,
+    /// Lowest SoC.
+    #[serde(default)]
+    pub soc_min: Option<f64>,
+    /// Highest SoC.
+    #[serde(default)]
+    pub soc_max: Option<f64>,
+    /// Page cursor: the previous page's `next_after`.
+    #[serde(default)]
+    pub after: Option<String>,
+    /// Page size, 1–500 (default 100).
+    #[serde(default)]
+    pub limit: Option<i64>,
+}
+
+async fn list(
+    State(s): State<AppState>,
+    auth: Auth,
+    Query(q): Query<ListQuery>,
+) -> ApiResult<impl IntoResponse> {
+    auth.operator()?;
+    let state = match q.state.as_deref() {
+        None => None,
+        Some("available") => Some(BikeStateFilter::Available),
+        Some("reserved") => Some(BikeStateFilter::Reserved),
+        Some("in_use") => Some(BikeStateFilter::InUse),
+        Some("disabled") => Some(BikeStateFilter::Disabled),
+        Some("retired") => Some(BikeStateFilter::Retired),
+        Some(_) => {
+            return Err(ApiError::Unprocessable(
+                "state: must be available, reserved, in_use, disabled or retired".into(),
+            ));
+        }
+    };
+    let soc_min = check::soc("soc_min", q.soc_min.unwrap_or(0.0))?;
+    let soc_max = check::soc("soc_max", q.soc_max.unwrap_or(1.0))?;
+    let limit = q.limit.unwrap_or(100);
+    if !(1..=500).contains(&limit) {
+        return Err(ApiError::Unprocessable("limit: must be 1 to 500".into()));
+    }
+    if let Some(a) = &q.after {
+        check::ident("after", a)?;
+    }
+    let rows = s
+        .store
+        .bikes(state, soc_min, soc_max, q.after.as_deref(), limit)
+        .await?;
+    let next = (rows.len() as i64 == limit)
+        .then(|| rows.last().map(|b| b.id.clone()))
+        .flatten();
+    let bikes: Vec<views::Bike> = rows.iter().map(views::Bike::from).collect();
+    Ok(AxumJson(json!({"bikes": bikes, "next_after": next})))
+}
+
+/// Query of `GET /v1/bikes/nearby`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NearbyQuery {
+    /// Rider's position.
+    pub lat: f64,
+    /// Rider's position.
+    pub lon: f64,
+    /// Search radius, m (1–10 000, default 1000).
+    #[serde(default)]
+    pub radius_m: Option<f64>,
+    /// At most this many (1–100, default 20).
+    #[serde(default)]
+    pub limit: Option<usize>,
+}
+
+/// One entry of the nearby list.
+#[derive(Debug, Serialize)]
+pub struct NearbyBike {
+    /// Bike id (what a reservation names).
+    pub bike_id: String,
+    /// `parallel` or `series`.
+    pub bike_type: String,
+    /// Position.
+    pub lat: f64,
+    /// Position.
+    pub lon: f64,
+    /// SoC, fraction.
+    pub soc: f64,
+    /// Walking distance, m.
+    pub distance_m: f64,
+    /// How much the fleet needs this bike charged, 0..1 (ranks it up).
+    pub fleet_need: f64,
+    /// Assisted range, m (null until ems-core's range estimate lands).
+    pub range_m: Option<f64>,
+    /// The assistance to expect.
+    pub assistance: Assistance,
+}
+
+/// The assistance a rider can expect from a bike.
+#[derive(Debug, Serialize)]
+pub struct Assistance {
+    /// Whether the bike assists (above its reserve).
+    pub assists: bool,
+    /// The ride's mean battery-power goal P̄_goal for this bike, W (negative: the ride charges it).
+    pub power_goal_w: f64,
+}
+
+async fn nearby_bikes(
+    State(s): State<AppState>,
+    auth: Auth,
+    Query(q): Query<NearbyQuery>,
+) -> ApiResult<impl IntoResponse> {
+    if matches!(auth.0, Principal::Bike(_)) {
+        return Err(ApiError::Forbidden("riders and operators only".into()));
+    }
+    let (lat, lon) = check::position(q.lat, q.lon)?;
+    let radius = check::range("radius_m", q.radius_m.unwrap_or(1000.0), 1.0, 10_000.0)?;
+    let limit = q.limit.unwrap_or(20);
+    if !(1..=100).contains(&limit) {
+        return Err(ApiError::Unprocessable("limit: must be 1 to 100".into()));
+    }
+    let (dlat, dlon) = nearby::bounding_box(lat, radius);
+    let rows = s
+        .store
+        .free_bikes_in_box((lat - dlat, lat + dlat), (lon - dlon, lon + dlon))
+        .await?;
+    let (stats, _) = s.fleet_stats().await?;
+    let target = s.correction.target_soc;
+    let mut found: Vec<(f64, NearbyBike)> = Vec::new();
+    for b in rows {
+        let d = nearby::distance_m(lat, lon, b.lat, b.lon);
+        if d > radius {
+            continue;
+        }
+        let goal = setpoint::bike_goal(b.soc, stats, &s.correction, &s.bike)?;
+        let score = nearby::score_m(d, b.soc, target, s.config.nearby_need_bonus_m);
+        found.push((
+            score,
+            NearbyBike {
+                fleet_need: nearby::need(b.soc, target),
+                range_m: setpoint::assisted_range_m(b.soc, &s.bike),
+                assistance: Assistance {
+                    assists: setpoint::assists(b.soc, &s.bike),
+                    power_goal_w: goal.power_goal_w,
+                },
+                bike_id: b.id,
+                bike_type: b.bike_type,
+                lat: b.lat,
+                lon: b.lon,
+                soc: b.soc,
+                distance_m: d,
+            },
+        ));
+    }
+    found.sort_by(|a, b| {
+        a.0.total_cmp(&b.0)
+            .then_with(|| a.1.bike_id.cmp(&b.1.bike_id))
+    });
+    let bikes: Vec<NearbyBike> = found.into_iter().take(limit).map(|x| x.1).collect();
+    Ok(AxumJson(json!({"bikes": bikes})))
+}
+
+/// Query of `GET /v1/bikes/{id}`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DetailQuery {
+    /// SoC samples to include (0–1000, default 100).
+    #[serde(default)]
+    pub history: Option<i64>,
+}
+
+async fn detail(
+    State(s): State<AppState>,
+    auth: Auth,
+    Path(id): Path<String>,
+    Query(q): Query<DetailQuery>,
+) -> ApiResult<impl IntoResponse> {
+    auth.bike_or_operator(&id)?;
+    let n = q.history.unwrap_or(100);
+    if !(0..=1000).contains(&n) {
+        return Err(ApiError::Unprocessable("history: must be 0 to 1000".into()));
+    }
+    let row = s
+        .store
+        .bike(&id)
+        .await?
+        .ok_or_else(|| ApiError::NotFound("no such bike".into()))?;
+    let hist: Vec<views::SocPoint> = s
+        .store
+        .soc_history(&id, n)
+        .await?
+        .iter()
+        .map(views::SocPoint::from)
+        .collect();
+    let mut v = serde_json::to_value(views::Bike::from(&row))
+        .map_err(|e| ApiError::Internal(e.to_string()))?;
+    v["soc_history"] = json!(hist);
+    Ok(AxumJson(v))
+}
+
+async fn retire(
+    State(s): State<AppState>,
+    auth: Auth,
+    Path(id): Path<String>,
+) -> ApiResult<impl IntoResponse> {
+    auth.operator()?;
+    if s.store.retire_bike(&id, s.now_ms()).await? {
+        Ok(StatusCode::NO_CONTENT)
+    } else {
+        Err(ApiError::NotFound("no such bike in service".into()))
+    }
+}
+
+/// Query of the command long poll.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CommandsQuery {
+    /// Longest wait, s (0 answers at once; at most `LONG_POLL_MAX_S`, default that).
+    #[serde(default)]
+    pub wait_s: Option<f64>,
+}
+
+/// How often a long poll re-reads the database (unlocks asked on another
+/// replica are seen within this; those on this one wake it at once).
+const POLL_EVERY: Duration = Duration::from_millis(250);
+
+async fn commands(
+    State(s): State<AppState>,
+    auth: Auth,
+    Path(id): Path<String>,
+    Query(q): Query<CommandsQuery>,
+) -> ApiResult<impl IntoResponse> {
+    auth.bike(&id)?;
+    let max = s.config.long_poll_max.as_secs_f64();
+    let wait = check::range("wait_s", q.wait_s.unwrap_or(max), 0.0, max)?;
+    let deadline = tokio::time::Instant::now() + Duration::from_secs_f64(wait);
+    let mut stop = s.shutdown.subscribe();
+    loop {
+        // Register interest before reading, so an unlock between the read and the wait is not missed.
+        let notified = s.unlocks.notified();
+        let pending = s.store.pending_unlocks(&id).await?;
+        if !pending.is_empty() || tokio::time::Instant::now() >= deadline || *stop.borrow() {
+            let cmds: Vec<Value> = pending
+                .iter()
+                .map(|r| {
+                    json!({
+                        "type": "unlock",
+                        "rental_id": r.id,
+                        "expires_at": rfc3339(from_ms(r.expires_at)),
+                        "setpoint": serde_json::from_str::<Value>(&r.setpoint_json).unwrap_or(Value::Null),
+                    })
+                })
+                .collect();
+            return Ok(AxumJson(json!({"commands": cmds})));
+        }
+        tokio::select! {
+            _ = notified => {}
+            _ = tokio::time::sleep(POLL_EVERY) => {}
+            _ = tokio::time::sleep_until(deadline) => {}
+            _ = stop.changed() => {}
+        }
+    }
+}
+
+async fn report(
+    State(s): State<AppState>,
+    auth: Auth,
+    Path(id): Path<String>,
+    Json(r): Json<IdleReport>,
+) -> ApiResult<impl IntoResponse> {
+    auth.bike(&id)?;
+    r.validate()?;
+    let bike = s
+        .store
+        .bike(&id)
+        .await?
+        .ok_or_else(|| ApiError::NotFound("no such bike".into()))?;
+    if bike.rental_state.as_deref() == Some("active") {
+        return Err(ApiError::Conflict(
+            "the bike is on a ride: its lock report ends the ride".into(),
+        ));
+    }
+    let (low, charged) = (s.config.low_soc, s.config.charged_soc);
+    let row = s
+        .store
+        .idle_report(
+            &id,
+            r.soc,
+            r.lat,
+            r.lon,
+            r.fault.as_deref(),
+            s.now_ms(),
+            |o, n| fleet::battery_event(o, n, low, charged),
+        )
+        .await?
+        .ok_or_else(|| ApiError::NotFound("no such bike".into()))?;
+    Ok(AxumJson(views::Bike::from(&row)))
+}

@@ -1,0 +1,94 @@
+//! The HTTP API: one module per resource, each with its own `router()`, and
+//! the middleware every request passes (metrics, problem+json for every error
+//! status, body limit, timeout, panic catching, tracing).
+
+pub mod bikes;
+pub mod error;
+pub mod extract;
+pub mod fleet;
+pub mod ops;
+pub mod rentals;
+pub mod riders;
+pub mod tokens;
+pub mod views;
+
+use std::time::Instant;
+
+use axum::Router;
+use axum::extract::{DefaultBodyLimit, MatchedPath, Request, State};
+use axum::http::{StatusCode, header};
+use axum::middleware::{self, Next};
+use axum::response::{IntoResponse, Response};
+use tower_http::catch_panic::CatchPanicLayer;
+use tower_http::timeout::TimeoutLayer;
+use tower_http::trace::TraceLayer;
+
+use crate::AppState;
+use error::{ApiError, PROBLEM_JSON};
+
+/// The full router with its middleware.
+pub fn router(state: AppState) -> Router {
+    let timeout = state.config.request_timeout;
+    let body_limit = state.config.max_body_bytes;
+    Router::new()
+        .merge(ops::router())
+        .merge(tokens::router())
+        .merge(riders::router())
+        .merge(bikes::router())
+        .merge(rentals::router())
+        .merge(fleet::router())
+        .merge(crate::gbfs::router())
+        .merge(crate::dashboard::router())
+        .fallback(|| async { ApiError::NotFound("no such resource".into()) })
+        .method_not_allowed_fallback(|| async { ApiError::MethodNotAllowed })
+        .layer(DefaultBodyLimit::max(body_limit))
+        .layer(TimeoutLayer::with_status_code(
+            StatusCode::SERVICE_UNAVAILABLE,
+            timeout,
+        ))
+        .layer(middleware::from_fn(problem_for_bare_errors))
+        .layer(middleware::from_fn_with_state(
+            state.clone(),
+            record_metrics,
+        ))
+        .layer(CatchPanicLayer::custom(|_| {
+            ApiError::Internal("a handler panicked".into()).into_response()
+        }))
+        .layer(TraceLayer::new_for_http())
+        .with_state(state)
+}
+
+/// Any error response that is not problem+json yet (a timeout, a framework
+/// rejection) becomes one, so clients parse one error shape.
+async fn problem_for_bare_errors(req: Request, next: Next) -> Response {
+    let res = next.run(req).await;
+    let status = res.status();
+    let is_problem = res
+        .headers()
+        .get(header::CONTENT_TYPE)
+        .is_some_and(|v| v.as_bytes().starts_with(PROBLEM_JSON.as_bytes()));
+    if (status.is_client_error() || status.is_server_error()) && !is_problem {
+        return ApiError::from_status(status).into_response();
+    }
+    res
+}
+
+/// Count requests and latencies by matched route (not raw path: ids would
+/// make the label set unbounded).
+async fn record_metrics(State(state): State<AppState>, req: Request, next: Next) -> Response {
+    let started = Instant::now();
+    let method = req.method().as_str().to_owned();
+    let route = req
+        .extensions()
+        .get::<MatchedPath>()
+        .map(|p| p.as_str().to_owned())
+        .unwrap_or_else(|| "unmatched".to_owned());
+    let res = next.run(req).await;
+    state.metrics.observe(
+        &method,
+        &route,
+        res.status().as_u16(),
+        started.elapsed().as_secs_f64(),
+    );
+    res
+}

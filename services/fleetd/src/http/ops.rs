@@ -1,0 +1,133 @@
+//! Operations: health, readiness, Prometheus metrics, and the clock.
+
+use std::fmt::Write;
+
+use axum::extract::State;
+use axum::http::header;
+use axum::response::IntoResponse;
+use axum::routing::get;
+use axum::{Router, response::Json as AxumJson};
+use chrono::{DateTime, Utc};
+use serde::Deserialize;
+use serde_json::json;
+
+use super::error::{ApiError, ApiResult};
+use super::extract::{Auth, Json};
+use crate::AppState;
+use crate::clock::rfc3339;
+
+/// Routes.
+pub fn router() -> Router<AppState> {
+    Router::new()
+        .route("/healthz", get(healthz))
+        .route("/readyz", get(readyz))
+        .route("/metrics", get(metrics))
+        .route("/v1/clock", get(get_clock).put(set_clock))
+}
+
+/// Liveness: the process answers.
+async fn healthz() -> impl IntoResponse {
+    AxumJson(json!({"status": "ok"}))
+}
+
+/// Readiness: the database answers.
+async fn readyz(State(s): State<AppState>) -> ApiResult<impl IntoResponse> {
+    s.store
+        .ping()
+        .await
+        .map_err(|e| ApiError::Unavailable(format!("database unreachable: {e}")))?;
+    Ok(AxumJson(json!({"status": "ready"})))
+}
+
+/// Prometheus text format.
+async fn metrics(State(s): State<AppState>) -> ApiResult<impl IntoResponse> {
+    let mut out = String::new();
+    s.metrics.render(&mut out);
+    out.push_str("# HELP fleetd_rentals Rentals by state.\n# TYPE fleetd_rentals gauge\n");
+    for (state, n) in s.store.rentals_by_state().await? {
+        let _ = writeln!(out, "fleetd_rentals{{state=\"{state}\"}} {n}");
+    }
+    let bikes = s.store.bikes_in_service().await?;
+    let n = bikes.len();
+    let mean = if n > 0 {
+        bikes.iter().map(|b| b.soc).sum::<f64>() / n as f64
+    } else {
+        0.0
+    };
+    let low = bikes.iter().filter(|b| b.soc < s.config.low_soc).count();
+    let _ = writeln!(
+        out,
+        "# HELP fleetd_bikes_in_service Bikes in service.\n# TYPE fleetd_bikes_in_service gauge\nfleetd_bikes_in_service {n}"
+    );
+    let _ = writeln!(
+        out,
+        "# HELP fleetd_fleet_soc_mean Mean state of charge of the bikes in service (fraction).\n# TYPE fleetd_fleet_soc_mean gauge\nfleetd_fleet_soc_mean {mean}"
+    );
+    let _ = writeln!(
+        out,
+        "# HELP fleetd_bikes_low_soc Bikes below LOW_SOC.\n# TYPE fleetd_bikes_low_soc gauge\nfleetd_bikes_low_soc {low}"
+    );
+    Ok((
+        [(
+            header::CONTENT_TYPE,
+            "text/plain; version=0.0.4; charset=utf-8",
+        )],
+        out,
+    ))
+}
+
+/// The clock fleetd runs on (public: simulators and operators compare clocks).
+async fn get_clock(State(s): State<AppState>) -> impl IntoResponse {
+    AxumJson(json!({
+        "now": rfc3339(s.clock.now()),
+        "mode": if s.clock.as_manual().is_some() { "manual" } else { "system" },
+    }))
+}
+
+/// Body of `PUT /v1/clock`: an absolute time or a step forward.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SetClock {
+    /// New time (not before the current one).
+    #[serde(default)]
+    pub now: Option<DateTime<Utc>>,
+    /// Or: seconds to advance.
+    #[serde(default)]
+    pub advance_s: Option<f64>,
+}
+
+/// Move the manual clock (operators; only with `CLOCK=manual`). Runs the
+/// expiry sweep at the new time before answering, so expiries are visible at once.
+async fn set_clock(
+    State(s): State<AppState>,
+    auth: Auth,
+    Json(body): Json<SetClock>,
+) -> ApiResult<impl IntoResponse> {
+    auth.operator()?;
+    let Some(manual) = s.clock.as_manual() else {
+        return Err(ApiError::Conflict(
+            "the clock is the system clock; start fleetd with CLOCK=manual".into(),
+        ));
+    };
+    let now = match (body.now, body.advance_s) {
+        (Some(t), None) => manual
+            .set(t)
+            .map_err(|e| ApiError::Unprocessable(e.to_string()))?,
+        (None, Some(d)) => {
+            if !(d.is_finite() && (0.0..=1e9).contains(&d)) {
+                return Err(ApiError::Unprocessable(
+                    "advance_s must be a finite number of seconds in 0..1e9".into(),
+                ));
+            }
+            manual.advance(chrono::Duration::milliseconds((d * 1000.0) as i64))
+        }
+        _ => {
+            return Err(ApiError::Unprocessable(
+                "give exactly one of now and advance_s".into(),
+            ));
+        }
+    };
+    s.sweep().await?;
+    s.unlocks.notify_waiters();
+    Ok(AxumJson(json!({"now": rfc3339(now), "mode": "manual"})))
+}

@@ -1,0 +1,235 @@
+//! The rental lifecycle over HTTP: reserve (rider), unlock (rider), unlocked
+//! (bike), lock (bike), cancel (rider or operator), close (operator).
+
+use axum::Router;
+use axum::extract::State;
+use axum::http::{StatusCode, header};
+use axum::response::{IntoResponse, Json as AxumJson, Response};
+use axum::routing::{get, post};
+use ems_core::ems::profile::Profile;
+
+use super::error::{ApiError, ApiResult};
+use super::extract::{Auth, IdempotencyKey, Json, Path};
+use super::views;
+use crate::AppState;
+use crate::auth::{Principal, new_id};
+use crate::db::{LockWrite, Locked, NewRental, RentalRow, Reserved};
+use crate::domain::rental::{LockReport, ReservationRequest};
+use crate::domain::{check, fleet, setpoint};
+
+/// Routes.
+pub fn router() -> Router<AppState> {
+    Router::new()
+        .route("/v1/reservations", post(reserve))
+        .route("/v1/rentals/{id}", get(get_rental))
+        .route("/v1/rentals/{id}/unlock", post(unlock))
+        .route("/v1/rentals/{id}/unlocked", post(unlocked))
+        .route("/v1/rentals/{id}/cancel", post(cancel))
+        .route("/v1/rentals/{id}/close", post(close))
+        .route("/v1/rentals/{id}/lock", post(lock))
+}
+
+fn rental_json(row: &RentalRow) -> AxumJson<views::Rental> {
+    AxumJson(views::Rental::from(row))
+}
+
+async fn reserve(
+    State(s): State<AppState>,
+    auth: Auth,
+    IdempotencyKey(key): IdempotencyKey,
+    Json(req): Json<ReservationRequest>,
+) -> ApiResult<Response> {
+    req.validate()?;
+    let rider_id = match (&auth.0, &req.rider_id) {
+        (Principal::Rider(me), None) => me.clone(),
+        (Principal::Rider(me), Some(r)) if r == me => me.clone(),
+        (Principal::Rider(_), Some(_)) => {
+            return Err(ApiError::Forbidden(
+                "a rider reserves only for themself".into(),
+            ));
+        }
+        (Principal::Operator, Some(r)) => r.clone(),
+        (Principal::Operator, None) => {
+            return Err(ApiError::Unprocessable(
+                "rider_id: operators reserve on behalf of a named rider".into(),
+            ));
+        }
+        (Principal::Bike(_), _) => {
+            return Err(ApiError::Forbidden("riders and operators only".into()));
+        }
+    };
+    let (stats, source) = s.fleet_stats().await?;
+    let now = s.now_ms();
+    let request_json =
+        serde_json::to_string(&req).map_err(|e| ApiError::Internal(e.to_string()))?;
+    let route_json = req
+        .route
+        .as_ref()
+        .map(|r| serde_json::to_string(r).unwrap_or_default());
+    let id = new_id("rnt");
+    let new = NewRental {
+        id: &id,
+        bike_id: &req.bike_id,
+        rider_id: &rider_id,
+        now,
+        expires_at: now + s.config.reservation_ttl.as_millis() as i64,
+        idempotency_key: key.as_deref(),
+        request_json: &request_json,
+        route_json: route_json.as_deref(),
+    };
+    let (correction, bike, route) = (s.correction, s.bike, req.route.clone());
+    let outcome = s
+        .store
+        .reserve(&new, move |soc, psi| {
+            let profile: Option<Profile> = psi.and_then(|p| serde_json::from_str(p).ok());
+            let sp = setpoint::ride_setpoint(
+                profile.as_ref(),
+                soc,
+                stats,
+                source,
+                &correction,
+                &bike,
+                route.as_ref(),
+            )?;
+            Ok(serde_json::to_string(&sp).expect("a set-point serialises"))
+        })
+        .await?;
+    Ok(match outcome {
+        Reserved::Created(row) => (StatusCode::CREATED, rental_json(&row)).into_response(),
+        Reserved::Replayed(row) => (StatusCode::OK, rental_json(&row)).into_response(),
+    })
+}
+
+/// Load a rental the caller may act on. Riders see only theirs (others: 404);
+/// a bike acting on another bike's rental is refused (403).
+async fn load(s: &AppState, auth: &Auth, id: &str) -> ApiResult<RentalRow> {
+    check::ident("id", id).map_err(|_| ApiError::NotFound("no such rental".into()))?;
+    let row = s
+        .store
+        .rental(id)
+        .await?
+        .ok_or_else(|| ApiError::NotFound("no such rental".into()))?;
+    match &auth.0 {
+        Principal::Operator => {}
+        Principal::Rider(r) if *r == row.rider_id => {}
+        Principal::Rider(_) => return Err(ApiError::NotFound("no such rental".into())),
+        Principal::Bike(b) if *b == row.bike_id => {}
+        Principal::Bike(_) => {
+            return Err(ApiError::Forbidden(
+                "this rental belongs to another bike".into(),
+            ));
+        }
+    }
+    Ok(row)
+}
+
+async fn get_rental(
+    State(s): State<AppState>,
+    auth: Auth,
+    Path(id): Path<String>,
+) -> ApiResult<impl IntoResponse> {
+    Ok(rental_json(&load(&s, &auth, &id).await?))
+}
+
+async fn unlock(
+    State(s): State<AppState>,
+    auth: Auth,
+    Path(id): Path<String>,
+) -> ApiResult<impl IntoResponse> {
+    let row = load(&s, &auth, &id).await?;
+    if !matches!(auth.0, Principal::Rider(_)) {
+        return Err(ApiError::Forbidden("the rider unlocks".into()));
+    }
+    let row = s.store.request_unlock(&row.id, s.now_ms()).await?;
+    // Wake this process's long polls; other replicas see it on their next poll.
+    s.unlocks.notify_waiters();
+    Ok(rental_json(&row))
+}
+
+async fn unlocked(
+    State(s): State<AppState>,
+    auth: Auth,
+    Path(id): Path<String>,
+) -> ApiResult<impl IntoResponse> {
+    let row = load(&s, &auth, &id).await?;
+    auth.bike(&row.bike_id)?;
+    Ok(rental_json(
+        &s.store.ack_unlocked(&row.id, s.now_ms()).await?,
+    ))
+}
+
+async fn cancel(
+    State(s): State<AppState>,
+    auth: Auth,
+    Path(id): Path<String>,
+) -> ApiResult<impl IntoResponse> {
+    let row = load(&s, &auth, &id).await?;
+    let reason = match auth.0 {
+        Principal::Rider(_) => "rider_cancelled",
+        Principal::Operator => "operator",
+        Principal::Bike(_) => {
+            return Err(ApiError::Forbidden("riders and operators cancel".into()));
+        }
+    };
+    Ok(rental_json(
+        &s.store.cancel(&row.id, s.now_ms(), reason).await?,
+    ))
+}
+
+async fn close(
+    State(s): State<AppState>,
+    auth: Auth,
+    Path(id): Path<String>,
+) -> ApiResult<impl IntoResponse> {
+    auth.operator()?;
+    let row = load(&s, &auth, &id).await?;
+    Ok(rental_json(
+        &s.store.force_close(&row.id, s.now_ms()).await?,
+    ))
+}
+
+async fn lock(
+    State(s): State<AppState>,
+    auth: Auth,
+    Path(id): Path<String>,
+    Json(report): Json<LockReport>,
+) -> ApiResult<Response> {
+    let row = load(&s, &auth, &id).await?;
+    auth.bike(&row.bike_id)?;
+    report.validate(&s.bike)?;
+    let report_json = report.canonical();
+    let public_id = new_id("v");
+    let w = LockWrite {
+        report_json: &report_json,
+        ended_at: report.ended_at.timestamp_millis(),
+        duration_s: report.duration_s,
+        distance_m: report.distance_m,
+        soc: report.soc,
+        lat: report.lat,
+        lon: report.lon,
+        charged_wh: report.energy.charged_wh,
+        assist_wh: report.energy.assist_wh,
+        new_public_id: &public_id,
+        now: s.now_ms(),
+    };
+    let (low, charged) = (s.config.low_soc, s.config.charged_soc);
+    let psi = report.psi;
+    let outcome = s
+        .store
+        .lock(
+            &row.id,
+            &w,
+            |old| {
+                let old: Option<Profile> = old.and_then(|p| serde_json::from_str(p).ok());
+                serde_json::to_string(&setpoint::updated_profile(old.as_ref(), &psi))
+                    .expect("ψ serialises")
+            },
+            |done| serde_json::to_string(&views::Rental::from(done)).expect("a rental serialises"),
+            |o, n| fleet::battery_event(o, n, low, charged),
+        )
+        .await?;
+    let body = match outcome {
+        Locked::Applied(b) | Locked::Replayed(b) => b,
+    };
+    Ok(([(header::CONTENT_TYPE, "application/json")], body).into_response())
+}

@@ -1,0 +1,185 @@
+//! Riders: registration (operators), profile ψ and rental history with receipts.
+
+use axum::Router;
+use axum::extract::State;
+use axum::http::StatusCode;
+use axum::response::{IntoResponse, Json as AxumJson};
+use axum::routing::{get, post};
+use chrono::{DateTime, Utc};
+use serde::Deserialize;
+use serde_json::json;
+
+use super::error::{ApiError, ApiResult};
+use super::extract::{Auth, Json, Path, Query};
+use super::views;
+use crate::AppState;
+use crate::auth::{Principal, Role, create_token, new_id};
+use crate::clock::{from_ms, rfc3339};
+use crate::domain::check;
+
+/// Routes.
+pub fn router() -> Router<AppState> {
+    Router::new()
+        .route("/v1/riders", post(create))
+        .route("/v1/riders/me/profile", get(my_profile))
+        .route("/v1/riders/me/rentals", get(my_rentals))
+        .route("/v1/riders/{id}", get(get_rider).delete(retire))
+        .route("/v1/riders/{id}/profile", get(profile))
+        .route("/v1/riders/{id}/rentals", get(rentals))
+}
+
+/// Body of `POST /v1/riders`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NewRider {
+    /// Chosen id (generated when absent).
+    #[serde(default)]
+    pub id: Option<String>,
+    /// Display name.
+    #[serde(default)]
+    pub name: Option<String>,
+    /// Rider type (selects the default profile once ems-core provides them).
+    #[serde(default)]
+    pub rider_type: Option<String>,
+}
+
+async fn create(
+    State(s): State<AppState>,
+    auth: Auth,
+    Json(b): Json<NewRider>,
+) -> ApiResult<impl IntoResponse> {
+    auth.operator()?;
+    let id = b.id.unwrap_or_else(|| new_id("rider"));
+    check::ident("id", &id)?;
+    let name = b.name.unwrap_or_default();
+    check::text("name", &name, 200)?;
+    if let Some(t) = &b.rider_type {
+        check::ident("rider_type", t)?;
+    }
+    let row = s
+        .store
+        .create_rider(&id, &name, b.rider_type.as_deref(), s.now_ms())
+        .await?;
+    let tok = create_token(&s.store, Role::Rider, Some(&id), None, None).await?;
+    Ok((
+        StatusCode::CREATED,
+        AxumJson(
+            json!({"rider": views::Rider::from(&row), "token": tok.token, "token_id": tok.id}),
+        ),
+    ))
+}
+
+/// Operators see everyone; a rider only themself (others are 404: their existence is private).
+fn may_see(auth: &Auth, rider_id: &str) -> ApiResult<()> {
+    match &auth.0 {
+        Principal::Operator => Ok(()),
+        Principal::Rider(r) if r == rider_id => Ok(()),
+        Principal::Rider(_) => Err(ApiError::NotFound("no such rider".into())),
+        Principal::Bike(_) => Err(ApiError::Forbidden("riders and operators only".into())),
+    }
+}
+
+fn me(auth: &Auth) -> ApiResult<String> {
+    match &auth.0 {
+        Principal::Rider(r) => Ok(r.clone()),
+        _ => Err(ApiError::Forbidden(
+            "riders only (operators use /v1/riders/{id}/…)".into(),
+        )),
+    }
+}
+
+async fn get_rider(
+    State(s): State<AppState>,
+    auth: Auth,
+    Path(id): Path<String>,
+) -> ApiResult<impl IntoResponse> {
+    may_see(&auth, &id)?;
+    let row = s
+        .store
+        .rider(&id)
+        .await?
+        .ok_or_else(|| ApiError::NotFound("no such rider".into()))?;
+    Ok(AxumJson(views::Rider::from(&row)))
+}
+
+async fn retire(
+    State(s): State<AppState>,
+    auth: Auth,
+    Path(id): Path<String>,
+) -> ApiResult<impl IntoResponse> {
+    auth.operator()?;
+    if s.store.retire_rider(&id, s.now_ms()).await? {
+        Ok(StatusCode::NO_CONTENT)
+    } else {
+        Err(ApiError::NotFound("no such active rider".into()))
+    }
+}
+
+async fn profile_of(s: &AppState, id: &str) -> ApiResult<views::Profile> {
+    let row = s
+        .store
+        .rider(id)
+        .await?
+        .ok_or_else(|| ApiError::NotFound("no such rider".into()))?;
+    Ok(views::Profile::from(&row))
+}
+
+async fn my_profile(State(s): State<AppState>, auth: Auth) -> ApiResult<impl IntoResponse> {
+    Ok(AxumJson(profile_of(&s, &me(&auth)?).await?))
+}
+
+async fn profile(
+    State(s): State<AppState>,
+    auth: Auth,
+    Path(id): Path<String>,
+) -> ApiResult<impl IntoResponse> {
+    may_see(&auth, &id)?;
+    Ok(AxumJson(profile_of(&s, &id).await?))
+}
+
+/// Paging of a rental history.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Page {
+    /// At most this many (1–100, default 20).
+    #[serde(default)]
+    pub limit: Option<i64>,
+    /// Only rentals reserved before this time (the previous page's `next_before`).
+    #[serde(default)]
+    pub before: Option<DateTime<Utc>>,
+}
+
+async fn history(s: &AppState, id: &str, p: Page) -> ApiResult<serde_json::Value> {
+    let limit = p.limit.unwrap_or(20);
+    if !(1..=100).contains(&limit) {
+        return Err(ApiError::Unprocessable("limit: must be 1 to 100".into()));
+    }
+    s.store
+        .rider(id)
+        .await?
+        .ok_or_else(|| ApiError::NotFound("no such rider".into()))?;
+    let before = p.before.map(|t| t.timestamp_millis()).unwrap_or(i64::MAX);
+    let rows = s.store.rider_rentals(id, before, limit).await?;
+    let next = (rows.len() as i64 == limit)
+        .then(|| rfc3339(from_ms(rows.last().map(|r| r.reserved_at).unwrap_or(0))));
+    let list: Vec<views::Rental> = rows.iter().map(views::Rental::from).collect();
+    Ok(json!({"rentals": list, "next_before": next}))
+}
+
+async fn my_rentals(
+    State(s): State<AppState>,
+    auth: Auth,
+    Query(p): Query<Page>,
+) -> ApiResult<impl IntoResponse> {
+    Ok(AxumJson(history(&s, &me(&auth)?, p).await?))
+}
+
+async fn rentals(
+    State(s): State<AppState>,
+    auth: Auth,
+    Path(id): Path<String>,
+    Query(p): Query<Page>,
+) -> ApiResult<impl IntoResponse> {
+    may_see(&auth, &id)?;
+    Ok(AxumJson(history(&s, &id, p).await?))
+}
