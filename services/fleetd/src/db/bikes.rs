@@ -45,21 +45,32 @@ impl BikeStateFilter {
 
 /// Append one event (inside the caller's transaction).
 pub(crate) async fn insert_event(conn: &mut AnyConnection, e: &NewEvent<'_>) -> StoreResult<()> {
-    sqlx::query(
+    // Absent numbers are written as SQL NULL literals rather than bound: sqlx 0.8's
+    // Any driver binds a NULL double as a PostgreSQL float4, which then clashes with
+    // the float8 the same cached statement was prepared with.
+    let (level, pos) = match (e.battery_level.is_some(), e.pos.is_some()) {
+        (true, true) => ("$6", "$7, $8"),
+        (true, false) => ("$6", "NULL, NULL"),
+        (false, true) => ("NULL", "$6, $7"),
+        (false, false) => ("NULL", "NULL, NULL"),
+    };
+    let sql = format!(
         "INSERT INTO events (bike_id, event_type, reason, at, rental_id, battery_level, lat, lon)
-         VALUES ($1, $2, $3, $4, $5, $6, $7, $8)",
-    )
-    .bind(e.bike_id)
-    .bind(e.event_type)
-    .bind(e.reason)
-    .bind(e.at)
-    .bind(e.rental_id)
-    .bind(e.battery_level)
-    .bind(e.pos.map(|p| p.0))
-    .bind(e.pos.map(|p| p.1))
-    .execute(&mut *conn)
-    .await
-    .map_err(db)?;
+         VALUES ($1, $2, $3, $4, $5, {level}, {pos})"
+    );
+    let mut q = sqlx::query(&sql)
+        .bind(e.bike_id)
+        .bind(e.event_type)
+        .bind(e.reason)
+        .bind(e.at)
+        .bind(e.rental_id);
+    if let Some(l) = e.battery_level {
+        q = q.bind(l);
+    }
+    if let Some((lat, lon)) = e.pos {
+        q = q.bind(lat).bind(lon);
+    }
+    q.execute(&mut *conn).await.map_err(db)?;
     Ok(())
 }
 

@@ -1,0 +1,514 @@
+//! The whole rental lifecycle over real HTTP, on SQLite and PostgreSQL.
+
+use ems_core::ems::profile::{PROFILE_GAMMA, Profile};
+use reqwest::{Method, StatusCode};
+use serde_json::{Value, json};
+
+use super::common::{Db, Server, lock_report, psi};
+use crate::on_both;
+
+async fn vehicle_ids(s: &Server) -> Vec<Value> {
+    let (st, v) = s.get("/gbfs/v3/vehicle_status.json", None).await;
+    assert_eq!(st, StatusCode::OK);
+    v["data"]["vehicles"].as_array().unwrap().clone()
+}
+
+async fn full_ride(db: Db) {
+    let s = Server::start(db).await;
+    let (bike, bike_tok) = s.bike("b1", 0.5).await;
+    let (rider, rider_tok) = s.rider("alice").await;
+
+    // Find: the bike is nearby with its assistance.
+    let (st, v) = s
+        .get("/v1/bikes/nearby?lat=45.0705&lon=7.6805", Some(&rider_tok))
+        .await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    let first = &v["bikes"][0];
+    assert_eq!(first["bike_id"], "b1");
+    assert!(first["distance_m"].as_f64().unwrap() < 100.0);
+    assert_eq!(first["assistance"]["assists"], true);
+    let public_before = vehicle_ids(&s).await[0]["vehicle_id"].clone();
+
+    // Reserve with a route: the set-point comes from ems-core.
+    let (st, r) = s
+        .post(
+            "/v1/reservations",
+            Some(&rider_tok),
+            json!({"bike_id": bike, "route": {"distance_m": 5000.0, "expected_duration_s": 1200.0,
+                    "elevation": [{"s_m": 0.0, "z_m": 240.0}, {"s_m": 5000.0, "z_m": 260.0}]}}),
+        )
+        .await;
+    assert_eq!(st, StatusCode::CREATED, "{r}");
+    assert_eq!(r["state"], "reserved");
+    assert_eq!(r["rider_id"], rider);
+    let sp = &r["setpoint"];
+    let expected = ems_core::fleet::BikeCorrection::default()
+        .apply(&ems_core::fleet::FleetStats::default(), 0.5, 160.0)
+        .unwrap();
+    assert!(
+        (sp["goal"]["power_goal_w"].as_f64().unwrap() - expected.power_goal_w).abs() < 1e-9,
+        "{sp}"
+    );
+    assert_eq!(sp["soc_reference"]["soc_init"], 0.5);
+    assert_eq!(sp["stats_source"], "default");
+    assert!(sp["profile"].is_null(), "a new rider has no ψ yet");
+    let id = r["id"].as_str().unwrap().to_owned();
+
+    // GBFS: a reserved bike is listed, with is_reserved.
+    let vs = vehicle_ids(&s).await;
+    assert_eq!(vs.len(), 1);
+    assert_eq!(vs[0]["is_reserved"], true);
+    // ...and it is not in the nearby list any more.
+    let (_, v) = s
+        .get("/v1/bikes/nearby?lat=45.0705&lon=7.6805", Some(&rider_tok))
+        .await;
+    assert_eq!(v["bikes"].as_array().unwrap().len(), 0);
+
+    // Unlock: the bike's long poll has nothing yet...
+    let (st, v) = s
+        .get(
+            &format!("/v1/bikes/{bike}/commands?wait_s=0"),
+            Some(&bike_tok),
+        )
+        .await;
+    assert_eq!(st, StatusCode::OK);
+    assert_eq!(v["commands"], json!([]));
+    // ...then a waiting poll receives the unlock the rider asks for.
+    let poll = {
+        let (http, url, tok) = (
+            s.http.clone(),
+            format!("{}/v1/bikes/{bike}/commands?wait_s=20", s.base),
+            bike_tok.clone(),
+        );
+        tokio::spawn(async move {
+            http.get(url)
+                .bearer_auth(tok)
+                .send()
+                .await
+                .unwrap()
+                .json::<Value>()
+                .await
+                .unwrap()
+        })
+    };
+    tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+    let (st, v) = s
+        .post(
+            &format!("/v1/rentals/{id}/unlock"),
+            Some(&rider_tok),
+            json!({}),
+        )
+        .await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    assert_eq!(v["state"], "unlocking");
+    let cmds = poll.await.unwrap();
+    assert_eq!(cmds["commands"][0]["type"], "unlock");
+    assert_eq!(cmds["commands"][0]["rental_id"], id.as_str());
+    assert_eq!(cmds["commands"][0]["setpoint"], *sp);
+
+    // The bike acknowledges: the ride starts; the bike leaves the GBFS feed.
+    s.advance(5.0).await;
+    let (st, v) = s
+        .post(
+            &format!("/v1/rentals/{id}/unlocked"),
+            Some(&bike_tok),
+            json!({}),
+        )
+        .await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    assert_eq!(v["state"], "active");
+    assert_eq!(v["started_at"], "2026-06-01T08:00:05.000Z");
+    assert!(
+        vehicle_ids(&s).await.is_empty(),
+        "a bike on an active rental is not listed"
+    );
+    // A second acknowledgement is a harmless retry.
+    let (st, _) = s
+        .post(
+            &format!("/v1/rentals/{id}/unlocked"),
+            Some(&bike_tok),
+            json!({}),
+        )
+        .await;
+    assert_eq!(st, StatusCode::OK);
+
+    // Lock: the rental completes with a receipt and the profile starts at ψ_j.
+    s.advance(1200.0).await;
+    let report = lock_report(0.52, "2026-06-01T08:20:05Z");
+    let (st, first) = s
+        .post(
+            &format!("/v1/rentals/{id}/lock"),
+            Some(&bike_tok),
+            report.clone(),
+        )
+        .await;
+    assert_eq!(st, StatusCode::OK, "{first}");
+    assert_eq!(first["state"], "completed");
+    assert_eq!(first["receipt"]["energy_returned_wh"], 2.3);
+    assert_eq!(first["receipt"]["assistance_wh"], 11.5);
+    assert_eq!(first["receipt"]["duration_s"], 1200.0);
+    let (_, prof) = s.get("/v1/riders/me/profile", Some(&rider_tok)).await;
+    assert_eq!(prof["ride_count"], 1);
+    assert_eq!(prof["psi"], psi(20.0));
+
+    // The same report again: the first answer, nothing changes.
+    let before = s.dump().await;
+    let (st, again) = s
+        .post(
+            &format!("/v1/rentals/{id}/lock"),
+            Some(&bike_tok),
+            report.clone(),
+        )
+        .await;
+    assert_eq!(st, StatusCode::OK);
+    assert_eq!(again, first);
+    assert_eq!(s.dump().await, before);
+    // A different report for the closed rental is a conflict.
+    let (st, v) = s
+        .post(
+            &format!("/v1/rentals/{id}/lock"),
+            Some(&bike_tok),
+            lock_report(0.53, "2026-06-01T08:20:05Z"),
+        )
+        .await;
+    assert_eq!(st, StatusCode::CONFLICT, "{v}");
+    assert_eq!(s.dump().await, before);
+
+    // GBFS: the bike is back, under a new public id, with its new charge.
+    let vs = vehicle_ids(&s).await;
+    assert_eq!(vs.len(), 1);
+    assert_ne!(
+        vs[0]["vehicle_id"], public_before,
+        "vehicle_id rotates after every trip"
+    );
+    assert_eq!(vs[0]["current_fuel_percent"], 0.52);
+    assert_eq!(vs[0]["is_reserved"], false);
+
+    // A second ride: ψ follows the EMA of ems-core, and the set-point carries it.
+    let id2 = s.ride(&rider_tok, &bike, &bike_tok).await;
+    let (_, r2) = s.get(&format!("/v1/rentals/{id2}"), Some(&rider_tok)).await;
+    assert_eq!(r2["setpoint"]["profile"], psi(20.0));
+    let mut rep2 = lock_report(0.55, "2026-06-01T09:00:00Z");
+    rep2["psi"] = psi(50.0);
+    let (st, v) = s
+        .post(&format!("/v1/rentals/{id2}/lock"), Some(&bike_tok), rep2)
+        .await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    let old: Profile = serde_json::from_value(psi(20.0)).unwrap();
+    let ride: Profile = serde_json::from_value(psi(50.0)).unwrap();
+    let want = old.ema_update(&ride, PROFILE_GAMMA);
+    let (_, prof) = s.get("/v1/riders/me/profile", Some(&rider_tok)).await;
+    assert_eq!(prof["ride_count"], 2);
+    assert_eq!(prof["version"], 2);
+    let got: Profile = serde_json::from_value(prof["psi"].clone()).unwrap();
+    assert!((got.alpha_start_w - want.alpha_start_w).abs() < 1e-12);
+    assert_eq!(got, want);
+
+    // History with receipts, newest first; operators may read it too.
+    let (st, h) = s.get("/v1/riders/me/rentals", Some(&rider_tok)).await;
+    assert_eq!(st, StatusCode::OK);
+    let list = h["rentals"].as_array().unwrap();
+    assert_eq!(list.len(), 2);
+    assert_eq!(list[0]["id"], id2.as_str());
+    assert_eq!(list[1]["receipt"]["distance_m"], 5400.0);
+    let (st, h2) = s
+        .get(&format!("/v1/riders/{rider}/rentals"), Some(&s.op))
+        .await;
+    assert_eq!(st, StatusCode::OK);
+    assert_eq!(h2["rentals"], h["rentals"]);
+
+    // The event log tells the story in order.
+    let (st, ev) = s.get("/v1/events?bike_id=b1", Some(&s.op)).await;
+    assert_eq!(st, StatusCode::OK);
+    let types: Vec<&str> = ev["events"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e["event_type"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        &types[..6],
+        [
+            "register",
+            "reservation_start",
+            "reservation_start",
+            "trip_start",
+            "trip_end",
+            "reservation_start"
+        ]
+    );
+
+    // Bike detail with SoC history; fleet summary.
+    let (st, d) = s.get(&format!("/v1/bikes/{bike}"), Some(&s.op)).await;
+    assert_eq!(st, StatusCode::OK);
+    let hist: Vec<f64> = d["soc_history"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p["soc"].as_f64().unwrap())
+        .collect();
+    assert_eq!(hist, [0.5, 0.52, 0.55]);
+    let (st, sum) = s.get("/v1/fleet/summary", Some(&s.op)).await;
+    assert_eq!(st, StatusCode::OK, "{sum}");
+    assert_eq!(sum["bikes_in_service"], 1);
+    assert_eq!(sum["soc"]["mean"], 0.55);
+    assert!((sum["energy"]["harvested_wh"].as_f64().unwrap() - 4.6).abs() < 1e-9);
+    assert_eq!(sum["rentals"]["completed"], 2);
+    s.stop().await;
+}
+on_both!(a_full_ride_from_nearby_to_lock, full_ride);
+
+async fn expiry_and_cancel(db: Db) {
+    let s = Server::start(db).await;
+    let (bike, bike_tok) = s.bike("b1", 0.6).await;
+    let (_, rider_tok) = s.rider("bob").await;
+    let r = s.reserve(&rider_tok, &bike).await;
+    let id = r["id"].as_str().unwrap();
+    assert_eq!(r["expires_at"], "2026-06-01T08:15:00.000Z");
+    // 15 minutes later (manual clock) the reservation has expired.
+    s.advance(901.0).await;
+    let (st, v) = s.get(&format!("/v1/rentals/{id}"), Some(&rider_tok)).await;
+    assert_eq!(st, StatusCode::OK);
+    assert_eq!(v["state"], "expired");
+    let (st, v) = s
+        .post(
+            &format!("/v1/rentals/{id}/unlock"),
+            Some(&rider_tok),
+            json!({}),
+        )
+        .await;
+    assert_eq!(st, StatusCode::GONE, "{v}");
+    assert_eq!(v["status"], 410);
+    // The rider and the bike are free again; a rider may cancel.
+    let r2 = s.reserve(&rider_tok, &bike).await;
+    let id2 = r2["id"].as_str().unwrap();
+    let (st, v) = s
+        .post(
+            &format!("/v1/rentals/{id2}/cancel"),
+            Some(&rider_tok),
+            json!({}),
+        )
+        .await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    assert_eq!(v["state"], "cancelled");
+    let (st, _) = s
+        .post(
+            &format!("/v1/rentals/{id2}/cancel"),
+            Some(&rider_tok),
+            json!({}),
+        )
+        .await;
+    assert_eq!(st, StatusCode::OK, "cancelling twice is a harmless retry");
+    // Idle reports: SoC and a fault; a faulty bike is disabled in GBFS, a low one is not.
+    let (st, v) = s
+        .post(
+            &format!("/v1/bikes/{bike}/reports"),
+            Some(&bike_tok),
+            json!({"soc": 0.02, "lat": 45.0, "lon": 7.6}),
+        )
+        .await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    let (_, g) = s.get("/gbfs/v3/vehicle_status.json", None).await;
+    assert_eq!(
+        g["data"]["vehicles"][0]["is_disabled"], false,
+        "low charge is not a fault"
+    );
+    let (_, n) = s
+        .get("/v1/bikes/nearby?lat=45.0&lon=7.6", Some(&rider_tok))
+        .await;
+    assert_eq!(
+        n["bikes"][0]["assistance"]["assists"], false,
+        "below the reserve: no assistance, still rentable"
+    );
+    let (st, _) = s
+        .post(
+            &format!("/v1/bikes/{bike}/reports"),
+            Some(&bike_tok),
+            json!({"soc": 0.02, "lat": 45.0, "lon": 7.6, "fault": "motor_overheat"}),
+        )
+        .await;
+    assert_eq!(st, StatusCode::OK);
+    let (_, g) = s.get("/gbfs/v3/vehicle_status.json", None).await;
+    assert_eq!(g["data"]["vehicles"][0]["is_disabled"], true);
+    let (st, _) = s
+        .post(
+            "/v1/reservations",
+            Some(&rider_tok),
+            json!({"bike_id": bike}),
+        )
+        .await;
+    assert_eq!(st, StatusCode::CONFLICT, "a faulty bike cannot be reserved");
+    let (_, ev) = s
+        .get("/v1/events?event_type=battery_low", Some(&s.op))
+        .await;
+    assert_eq!(ev["events"].as_array().unwrap().len(), 1);
+    s.stop().await;
+}
+on_both!(
+    reservations_expire_by_the_injected_clock_and_can_be_cancelled,
+    expiry_and_cancel
+);
+
+async fn lost_contact(db: Db) {
+    let s = Server::start_with(db, |c| {
+        c.lost_contact_after = std::time::Duration::from_secs(3600)
+    })
+    .await;
+    let (bike, bike_tok) = s.bike("b1", 0.6).await;
+    let (bike2, _) = s.bike("b2", 0.6).await;
+    let (_, rider_tok) = s.rider("carol").await;
+    let id = s.ride(&rider_tok, &bike, &bike_tok).await;
+    s.advance(3601.0).await;
+    let (_, v) = s.get(&format!("/v1/rentals/{id}"), Some(&rider_tok)).await;
+    assert_eq!(v["state"], "lost_contact");
+    // The rider is free to ride another bike...
+    s.reserve(&rider_tok, &bike2).await;
+    // ...and the late report still completes the lost rental and updates the profile.
+    let (st, v) = s
+        .post(
+            &format!("/v1/rentals/{id}/lock"),
+            Some(&bike_tok),
+            lock_report(0.6, "2026-06-01T08:40:00Z"),
+        )
+        .await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    assert_eq!(v["state"], "completed");
+    let (_, p) = s.get("/v1/riders/me/profile", Some(&rider_tok)).await;
+    assert_eq!(p["ride_count"], 1);
+    let (_, ev) = s.get("/v1/events?event_type=comms_lost", Some(&s.op)).await;
+    assert_eq!(ev["events"].as_array().unwrap().len(), 1);
+    // Operators force-close a rental; a late lock completes it too.
+    let (_, bike3_tok) = s.bike("b3", 0.6).await;
+    let (_, r2_tok) = s.rider("dave").await;
+    let id3 = s.ride(&r2_tok, "b3", &bike3_tok).await;
+    let (st, v) = s
+        .post(&format!("/v1/rentals/{id3}/close"), Some(&s.op), json!({}))
+        .await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    assert_eq!(v["state"], "force_closed");
+    let (st, _) = s
+        .post(
+            &format!("/v1/rentals/{id3}/lock"),
+            Some(&bike3_tok),
+            lock_report(0.6, "2026-06-01T09:40:00Z"),
+        )
+        .await;
+    assert_eq!(st, StatusCode::OK);
+    s.stop().await;
+}
+on_both!(
+    a_ride_without_lock_becomes_lost_contact_and_a_late_report_completes_it,
+    lost_contact
+);
+
+async fn tokens_and_roles(db: Db) {
+    let s = Server::start(db).await;
+    let (bike, bike_tok) = s.bike("b1", 0.6).await;
+    // Operators issue and revoke tokens; a revoked bike credential stops working.
+    let (st, t) = s
+        .post(
+            "/v1/tokens",
+            Some(&s.op),
+            json!({"role": "bike", "bike_id": bike}),
+        )
+        .await;
+    assert_eq!(st, StatusCode::CREATED, "{t}");
+    let extra = t["token"].as_str().unwrap();
+    let (st, _) = s
+        .get(&format!("/v1/bikes/{bike}/commands?wait_s=0"), Some(extra))
+        .await;
+    assert_eq!(st, StatusCode::OK);
+    let (st, _) = s
+        .call(
+            Method::DELETE,
+            &format!("/v1/tokens/{}", t["id"].as_str().unwrap()),
+            Some(&s.op),
+            None,
+        )
+        .await;
+    assert_eq!(st, StatusCode::NO_CONTENT);
+    let (st, v) = s
+        .get(&format!("/v1/bikes/{bike}/commands?wait_s=0"), Some(extra))
+        .await;
+    assert_eq!(st, StatusCode::UNAUTHORIZED);
+    assert_eq!(v["detail"], "the token was revoked");
+    // Only hashes are stored.
+    let dump = s.dump().await.to_string();
+    assert!(!dump.contains(&bike_tok) && !dump.contains(extra));
+    // Retiring a bike revokes its credentials.
+    let (st, _) = s
+        .call(
+            Method::DELETE,
+            &format!("/v1/bikes/{bike}"),
+            Some(&s.op),
+            None,
+        )
+        .await;
+    assert_eq!(st, StatusCode::NO_CONTENT);
+    let (st, _) = s
+        .get(
+            &format!("/v1/bikes/{bike}/commands?wait_s=0"),
+            Some(&bike_tok),
+        )
+        .await;
+    assert_eq!(st, StatusCode::UNAUTHORIZED);
+    // Public endpoints need no token.
+    for p in ["/healthz", "/readyz", "/gbfs/v3/gbfs.json", "/v1/clock"] {
+        assert_eq!(s.get(p, None).await.0, StatusCode::OK, "{p}");
+    }
+    let res = s
+        .http
+        .get(format!("{}/metrics", s.base))
+        .send()
+        .await
+        .unwrap();
+    assert!(
+        res.headers()["content-type"]
+            .to_str()
+            .unwrap()
+            .starts_with("text/plain")
+    );
+    let text = res.text().await.unwrap();
+    assert!(
+        text.contains(
+            "fleetd_http_requests_total{method=\"GET\",route=\"/healthz\",status=\"200\"} 1"
+        ),
+        "{text}"
+    );
+    assert!(text.contains("fleetd_http_request_duration_seconds_bucket"));
+    assert!(text.contains("fleetd_fleet_soc_mean"));
+    s.stop().await;
+}
+on_both!(tokens_roles_and_public_endpoints, tokens_and_roles);
+
+async fn idempotent_reservation(db: Db) {
+    let s = Server::start(db).await;
+    s.bike("b1", 0.6).await;
+    let (_, rider_tok) = s.rider("erin").await;
+    let send = |key: &'static str, bike: &'static str| {
+        s.http
+            .post(format!("{}/v1/reservations", s.base))
+            .bearer_auth(&rider_tok)
+            .header("Idempotency-Key", key)
+            .json(&json!({"bike_id": bike}))
+            .send()
+    };
+    let a = send("k1", "b1").await.unwrap();
+    assert_eq!(a.status(), StatusCode::CREATED);
+    let a: Value = a.json().await.unwrap();
+    let b = send("k1", "b1").await.unwrap();
+    assert_eq!(b.status(), StatusCode::OK, "a retry finds the first rental");
+    let b: Value = b.json().await.unwrap();
+    assert_eq!(a["id"], b["id"]);
+    let c = send("k1", "b2").await.unwrap();
+    assert_eq!(
+        c.status(),
+        StatusCode::UNPROCESSABLE_ENTITY,
+        "same key, different request"
+    );
+    s.stop().await;
+}
+on_both!(
+    a_retried_reservation_with_the_same_key_is_applied_once,
+    idempotent_reservation
+);
