@@ -1,10 +1,242 @@
-//! The operator dashboard at `/dashboard`: placeholder until the page lands.
+//! The operator dashboard at `/dashboard`: one server-rendered HTML page with
+//! inline SVG charts, no JavaScript and no build step. It reloads itself every
+//! `DASHBOARD_REFRESH_S` seconds (`<meta http-equiv="refresh">`).
+//!
+//! A browser opens it by URL, so besides the `Authorization` header it accepts
+//! the operator token as `?token=` (the refresh keeps it). Prefer a proxy that
+//! adds the header in production: URLs end up in logs.
+
+use std::fmt::Write;
 
 use axum::Router;
+use axum::extract::State;
+use axum::http::header;
+use axum::http::request::Parts;
+use axum::response::IntoResponse;
+use axum::routing::get;
+use serde::Deserialize;
 
 use crate::AppState;
+use crate::auth::{Principal, Refused, authenticate};
+use crate::clock::{from_ms, rfc3339};
+use crate::domain::fleet::{SocSample, mean_soc_series};
+use crate::http::error::{ApiError, ApiResult};
+use crate::http::extract::{Query, bearer};
+use crate::http::fleet::build_summary;
 
 /// Routes.
 pub fn router() -> Router<AppState> {
-    Router::new()
+    Router::new().route("/dashboard", get(page))
+}
+
+/// Query of the page.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PageQuery {
+    /// Operator token (for browsers).
+    #[serde(default)]
+    pub token: Option<String>,
+}
+
+/// Escape text for HTML.
+fn esc(s: &str) -> String {
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+        .replace('"', "&quot;")
+}
+
+fn pct(x: f64) -> String {
+    format!("{:.1} %", x * 100.0)
+}
+
+async fn page(
+    State(s): State<AppState>,
+    parts: Parts,
+    Query(q): Query<PageQuery>,
+) -> ApiResult<impl IntoResponse> {
+    let token = bearer(&parts).or(q.token.clone()).ok_or_else(|| {
+        ApiError::Unauthorized("send an operator token (Authorization header or ?token=)".into())
+    })?;
+    match authenticate(&s.store, &token).await? {
+        Ok(Principal::Operator) => {}
+        Ok(_) => return Err(ApiError::Forbidden("operators only".into())),
+        Err(Refused::Revoked) => {
+            return Err(ApiError::Unauthorized("the token was revoked".into()));
+        }
+        Err(Refused::Expired) => return Err(ApiError::Unauthorized("the token expired".into())),
+        Err(Refused::Unknown) => return Err(ApiError::Unauthorized("unknown token".into())),
+    }
+    let sum = build_summary(&s, 86_400.0, s.config.low_soc).await?;
+    let now = s.now_ms();
+    let from = now - 86_400_000;
+    let mut samples: Vec<SocSample> = s
+        .store
+        .reports_since(from, 200_000)
+        .await?
+        .into_iter()
+        .map(|r| SocSample {
+            after_ride: r.source == "lock",
+            bike_id: r.bike_id,
+            at_ms: r.at,
+            soc: r.soc,
+        })
+        .collect();
+    samples.sort_by_key(|x| x.at_ms);
+    let series = mean_soc_series(&samples, from, now, 48);
+    let open = s
+        .store
+        .rentals_in_states(&["reserved", "unlocking", "active"], 50)
+        .await?;
+    let lost = s.store.rentals_in_states(&["lost_contact"], 50).await?;
+
+    let mut h = String::new();
+    let refresh = s.config.dashboard_refresh_s.max(1);
+    let _ = write!(
+        h,
+        r##"<!doctype html><html lang="en"><head><meta charset="utf-8">
+<meta http-equiv="refresh" content="{refresh}">
+<title>sustain fleet</title>
+<style>
+body{{font-family:system-ui,sans-serif;margin:1.5rem;color:#1b1b1b;background:#fafafa}}
+h1{{font-size:1.4rem;margin:0 0 .3rem}} h2{{font-size:1.05rem;margin:1.2rem 0 .4rem}}
+.cards{{display:flex;gap:1rem;flex-wrap:wrap}} .card{{background:#fff;border:1px solid #ddd;border-radius:6px;padding:.6rem 1rem;min-width:9rem}}
+.card b{{display:block;font-size:1.6rem}} .grid{{display:grid;grid-template-columns:repeat(auto-fit,minmax(420px,1fr));gap:1rem}}
+table{{border-collapse:collapse;background:#fff}} td,th{{border:1px solid #ddd;padding:.2rem .5rem;text-align:left}}
+.low{{color:#b00020;font-weight:bold}} small{{color:#666}}
+</style></head><body>
+<h1>sustain fleet</h1><small>as of <span id="as-of">{as_of}</span>, refreshes every {refresh} s</small>
+<div class="cards">
+<div class="card">bikes in service<b id="bikes-in-service">{n}</b></div>
+<div class="card">mean SoC<b id="mean-soc">{mean}</b></div>
+<div class="card">median SoC<b id="median-soc">{median}</b></div>
+<div class="card">below {low}<b id="bikes-at-risk" class="low">{below}</b></div>
+<div class="card">open rentals<b id="open-rentals-count">{open_n}</b></div>
+<div class="card">lost contact<b id="lost-contacts-count">{lost_n}</b></div>
+</div><div class="grid">"##,
+        as_of = esc(&sum.as_of),
+        n = sum.bikes_in_service,
+        mean = sum.soc.mean.map(pct).unwrap_or_else(|| "–".into()),
+        median = sum.soc.median.map(pct).unwrap_or_else(|| "–".into()),
+        low = pct(sum.low_soc),
+        below = sum.bikes_below_low_soc,
+        open_n = open.len(),
+        lost_n = lost.len(),
+    );
+
+    // SoC histogram.
+    let max = sum
+        .soc
+        .histogram
+        .iter()
+        .map(|b| b.count)
+        .max()
+        .unwrap_or(0)
+        .max(1) as f64;
+    h.push_str(r##"<section><h2>SoC histogram</h2><svg id="histogram" width="420" height="180" role="img" aria-label="SoC histogram">"##);
+    for (i, b) in sum.soc.histogram.iter().enumerate() {
+        let hgt = 140.0 * b.count as f64 / max;
+        let x = 10 + i * 40;
+        let _ = write!(
+            h,
+            r##"<g class="bin" data-from="{f}" data-count="{c}"><rect x="{x}" y="{y:.1}" width="34" height="{hgt:.1}" fill="{color}"/><text x="{tx}" y="{ty:.1}" font-size="11" text-anchor="middle">{c}</text><text x="{tx}" y="175" font-size="10" text-anchor="middle">{lbl}</text></g>"##,
+            f = b.from,
+            c = b.count,
+            y = 150.0 - hgt,
+            color = if b.to <= sum.low_soc + 1e-9 {
+                "#c62828"
+            } else {
+                "#2e7d32"
+            },
+            tx = x + 17,
+            ty = 146.0 - hgt,
+            lbl = format_args!("{:.0}–{:.0}", b.from * 100.0, b.to * 100.0),
+        );
+    }
+    h.push_str("</svg></section>");
+
+    // Mean SoC over the last day.
+    h.push_str(r##"<section><h2>fleet mean SoC, last 24 h</h2><svg id="mean-soc-series" width="420" height="180" role="img" aria-label="mean SoC over time"><rect x="30" y="10" width="380" height="150" fill="#fff" stroke="#ccc"/>"##);
+    let pts: Vec<String> = series
+        .iter()
+        .enumerate()
+        .filter_map(|(i, (_, m))| {
+            m.map(|m| {
+                format!(
+                    "{:.1},{:.1}",
+                    30.0 + 380.0 * (i as f64 + 1.0) / series.len() as f64,
+                    160.0 - 150.0 * m
+                )
+            })
+        })
+        .collect();
+    let _ = write!(
+        h,
+        r##"<polyline points="{}" fill="none" stroke="#1565c0" stroke-width="2"/><text x="2" y="14" font-size="10">100%</text><text x="8" y="162" font-size="10">0%</text></svg><small id="series-points">{} points</small></section>"##,
+        pts.join(" "),
+        pts.len()
+    );
+
+    // Energy.
+    let e = &sum.energy;
+    let emax = e.harvested_wh.abs().max(e.idle_drained_wh).max(1e-9);
+    let _ = write!(
+        h,
+        r##"<section><h2>energy, last 24 h</h2><svg width="420" height="90" role="img" aria-label="harvested versus drained">
+<rect x="110" y="10" width="{hw:.1}" height="25" fill="#2e7d32"/><text x="0" y="28" font-size="12">harvested</text>
+<rect x="110" y="50" width="{dw:.1}" height="25" fill="#c62828"/><text x="0" y="68" font-size="12">idle drain</text></svg>
+<p>harvested by rides <b id="harvested-wh">{h:.1} Wh</b> in {rides} rides · drained while idle <b id="drained-wh">{d:.1} Wh</b></p>
+<p><small>ν = {nu:.2} rides/bike/day, t̄ = {t:.0} s ({src:?}), P̄_goal = {goal}</small></p></section>"##,
+        hw = 300.0 * e.harvested_wh.max(0.0) / emax,
+        dw = 300.0 * e.idle_drained_wh / emax,
+        h = e.harvested_wh,
+        d = e.idle_drained_wh,
+        rides = e.rides,
+        nu = sum.stats.rides_per_bike_per_day,
+        t = sum.stats.mean_ride_s,
+        src = sum.stats.source,
+        goal = sum
+            .stats
+            .power_goal_w
+            .map(|w| format!("{w:.2} W"))
+            .unwrap_or_else(|| "–".into()),
+    );
+    h.push_str("</div>");
+
+    // Tables.
+    h.push_str(r##"<h2>bikes at risk</h2><table id="at-risk"><tr><th>bike</th><th>SoC</th><th>state</th></tr>"##);
+    for b in &sum.at_risk {
+        let _ = write!(
+            h,
+            r##"<tr><td>{}</td><td class="low">{}</td><td>{}</td></tr>"##,
+            esc(&b.bike_id),
+            pct(b.soc),
+            b.state
+        );
+    }
+    h.push_str("</table>");
+    for (title, id, rows) in [
+        ("open rentals", "open-rentals", &open),
+        ("lost contacts", "lost-contacts", &lost),
+    ] {
+        let _ = write!(
+            h,
+            r##"<h2>{title}</h2><table id="{id}"><tr><th>rental</th><th>bike</th><th>rider</th><th>state</th><th>since</th></tr>"##
+        );
+        for r in rows.iter() {
+            let since = r.started_at.unwrap_or(r.reserved_at);
+            let _ = write!(
+                h,
+                "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+                esc(&r.id),
+                esc(&r.bike_id),
+                esc(&r.rider_id),
+                esc(&r.state),
+                rfc3339(from_ms(since))
+            );
+        }
+        h.push_str("</table>");
+    }
+    h.push_str("</body></html>");
+    Ok(([(header::CONTENT_TYPE, "text/html; charset=utf-8")], h))
 }

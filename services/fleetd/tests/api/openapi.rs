@@ -1,1 +1,372 @@
-//! TODO
+//! openapi.yaml and the router agree: every documented operation exists, every
+//! route is documented, and real answers match the documented statuses and schemas.
+
+use std::collections::BTreeSet;
+use std::path::Path;
+
+use reqwest::{Method, StatusCode};
+use serde_json::{Value, json};
+
+use super::common::{Db, Server, lock_report};
+
+/// The OpenAPI document as JSON.
+pub fn spec() -> Value {
+    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../openapi.yaml"))
+        .unwrap();
+    let y: serde_yaml::Value = serde_yaml::from_str(&text).unwrap();
+    serde_json::to_value(y).unwrap()
+}
+
+/// (method, path template) of every documented operation.
+pub fn documented(spec: &Value) -> BTreeSet<(String, String)> {
+    let mut out = BTreeSet::new();
+    for (path, item) in spec["paths"].as_object().unwrap() {
+        for (m, _) in item.as_object().unwrap() {
+            out.insert((m.to_uppercase(), path.clone()));
+        }
+    }
+    out
+}
+
+/// The statuses documented for an operation.
+pub fn statuses(spec: &Value, method: &str, path: &str) -> BTreeSet<u16> {
+    spec["paths"][path][method.to_lowercase()]["responses"]
+        .as_object()
+        .unwrap_or_else(|| panic!("{method} {path} is not documented"))
+        .keys()
+        .map(|k| k.parse().unwrap())
+        .collect()
+}
+
+/// Routes registered in the source: `.route("PATH", get(..).post(..))`.
+fn routes_in_source() -> BTreeSet<(String, String)> {
+    let mut out = BTreeSet::new();
+    let mut stack = vec![Path::new(env!("CARGO_MANIFEST_DIR")).join("src")];
+    while let Some(dir) = stack.pop() {
+        for e in std::fs::read_dir(dir).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+                continue;
+            }
+            let text = std::fs::read_to_string(&p).unwrap();
+            let mut rest = text.as_str();
+            while let Some(i) = rest.find(".route(\"") {
+                rest = &rest[i + 8..];
+                let end = rest.find('"').unwrap();
+                let path = rest[..end].to_owned();
+                // The method list runs to the closing parenthesis of `.route(`.
+                let mut depth = 1;
+                let mut j = end + 1;
+                let bytes = rest.as_bytes();
+                while depth > 0 {
+                    match bytes[j] {
+                        b'(' => depth += 1,
+                        b')' => depth -= 1,
+                        _ => {}
+                    }
+                    j += 1;
+                }
+                let call = &rest[end + 1..j];
+                for m in ["get", "post", "put", "delete", "patch"] {
+                    let direct =
+                        call.contains(&format!(" {m}(")) || call.contains(&format!("\n{m}("));
+                    let chained = call.contains(&format!(".{m}("));
+                    let first = call
+                        .trim_start_matches([',', ' ', '\n'])
+                        .starts_with(&format!("{m}("));
+                    if direct || chained || first {
+                        out.insert((m.to_uppercase(), path.clone()));
+                    }
+                }
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn the_spec_is_openapi_3_1_with_schemas_and_status_tables() {
+    let s = spec();
+    assert_eq!(s["openapi"], "3.1.0");
+    for (m, p) in documented(&s) {
+        let op = &s["paths"][&p][m.to_lowercase()];
+        assert!(op["summary"].is_string(), "{m} {p}: summary");
+        let responses = op["responses"].as_object().unwrap();
+        assert!(!responses.is_empty(), "{m} {p}: responses");
+        for (code, r) in responses {
+            let r = if let Some(rf) = r["$ref"].as_str() {
+                &s["components"]["responses"][rf.rsplit('/').next().unwrap()]
+            } else {
+                r
+            };
+            assert!(r["description"].is_string(), "{m} {p} {code}: description");
+            if code != "204" {
+                let content = r["content"]
+                    .as_object()
+                    .unwrap_or_else(|| panic!("{m} {p} {code}: content"));
+                for (ct, c) in content {
+                    assert!(c["schema"].is_object(), "{m} {p} {code} {ct}: schema");
+                    if code.starts_with('4') || code.starts_with('5') {
+                        assert_eq!(ct, "application/problem+json", "{m} {p} {code}");
+                    }
+                }
+            }
+        }
+        if m == "POST" || m == "PUT" {
+            let has_body = op["requestBody"]["content"]["application/json"]["schema"].is_object();
+            let statuses: Vec<&String> = responses.keys().collect();
+            // Operations that read a JSON body document 400, 413 and 415.
+            if has_body {
+                for c in ["400", "413", "415", "422"] {
+                    assert!(
+                        statuses.contains(&&c.to_owned()),
+                        "{m} {p} reads a body: document {c}"
+                    );
+                }
+            }
+        }
+        if op["security"] != json!([]) {
+            assert!(
+                responses.contains_key("401"),
+                "{m} {p}: authenticated operations document 401"
+            );
+        }
+    }
+}
+
+#[test]
+fn every_route_is_documented_and_every_documented_operation_is_routed() {
+    let doc = documented(&spec());
+    let src = routes_in_source();
+    let undocumented: Vec<_> = src.difference(&doc).collect();
+    let unrouted: Vec<_> = doc.difference(&src).collect();
+    assert!(
+        undocumented.is_empty(),
+        "routes missing from openapi.yaml: {undocumented:?}"
+    );
+    assert!(
+        unrouted.is_empty(),
+        "openapi.yaml operations with no route: {unrouted:?}"
+    );
+}
+
+fn concrete(path: &str) -> String {
+    path.replace("{id}", "nope")
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_live_router_answers_every_documented_operation_with_a_documented_status() {
+    let spec = spec();
+    let s = Server::start(Db::Sqlite).await;
+    for (m, p) in documented(&spec) {
+        let method = Method::from_bytes(m.as_bytes()).unwrap();
+        let (st, ct, body) = s
+            .call_full(method, &concrete(&p), None, Some(json!({})))
+            .await;
+        assert_ne!(st, StatusCode::METHOD_NOT_ALLOWED, "{m} {p} is not routed");
+        assert!(
+            !(st == StatusCode::NOT_FOUND && body["detail"] == "no such resource"),
+            "{m} {p} is not routed"
+        );
+        assert!(
+            statuses(&spec, &m, &p).contains(&st.as_u16()),
+            "{m} {p} answered {st}, not documented"
+        );
+        if !st.is_success() {
+            assert_eq!(ct, "application/problem+json", "{m} {p}");
+        }
+    }
+    s.stop().await;
+}
+
+/// Validate `value` against a schema of the spec's components.
+fn check_schema(spec: &Value, schema: &Value, value: &Value, what: &str) {
+    let mut root = schema.clone();
+    if let Some(o) = root.as_object_mut() {
+        o.insert("components".into(), spec["components"].clone());
+    } else {
+        return;
+    }
+    let v = jsonschema::options()
+        .with_draft(jsonschema::Draft::Draft202012)
+        .should_validate_formats(true)
+        .build(&root)
+        .unwrap_or_else(|e| panic!("{what}: bad schema: {e}"));
+    let errors: Vec<String> = v
+        .iter_errors(value)
+        .map(|e| format!("{} at {}", e, e.instance_path))
+        .collect();
+    assert!(errors.is_empty(), "{what}: {errors:?}\n{value}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn answers_match_the_documented_schemas() {
+    let spec = spec();
+    let s = Server::start(Db::Sqlite).await;
+    let op = s.op.clone();
+    let (bike, bike_tok) = s.bike("b1", 0.4).await;
+    let (rider, rider_tok) = s.rider("gina").await;
+    let r = s.reserve(&rider_tok, &bike).await;
+    let id = r["id"].as_str().unwrap().to_owned();
+    s.post(
+        &format!("/v1/rentals/{id}/unlock"),
+        Some(&rider_tok),
+        json!({}),
+    )
+    .await;
+    type Call<'a> = (&'a str, &'a str, String, Option<&'a str>, Option<Value>);
+    let calls: Vec<Call> = vec![
+        ("GET", "/healthz", "/healthz".into(), None, None),
+        ("GET", "/readyz", "/readyz".into(), None, None),
+        ("GET", "/v1/clock", "/v1/clock".into(), None, None),
+        (
+            "GET",
+            "/v1/bikes/{id}/commands",
+            format!("/v1/bikes/{bike}/commands?wait_s=0"),
+            Some(&bike_tok),
+            None,
+        ),
+        (
+            "POST",
+            "/v1/rentals/{id}/unlocked",
+            format!("/v1/rentals/{id}/unlocked"),
+            Some(&bike_tok),
+            Some(json!({})),
+        ),
+        (
+            "GET",
+            "/v1/rentals/{id}",
+            format!("/v1/rentals/{id}"),
+            Some(&rider_tok),
+            None,
+        ),
+        (
+            "POST",
+            "/v1/rentals/{id}/lock",
+            format!("/v1/rentals/{id}/lock"),
+            Some(&bike_tok),
+            Some(lock_report(0.41, "2026-06-01T08:20:00Z")),
+        ),
+        (
+            "GET",
+            "/v1/riders/me/profile",
+            "/v1/riders/me/profile".into(),
+            Some(&rider_tok),
+            None,
+        ),
+        (
+            "GET",
+            "/v1/riders/me/rentals",
+            "/v1/riders/me/rentals".into(),
+            Some(&rider_tok),
+            None,
+        ),
+        (
+            "GET",
+            "/v1/riders/{id}",
+            format!("/v1/riders/{rider}"),
+            Some(&op),
+            None,
+        ),
+        (
+            "GET",
+            "/v1/riders/{id}/profile",
+            format!("/v1/riders/{rider}/profile"),
+            Some(&op),
+            None,
+        ),
+        (
+            "GET",
+            "/v1/riders/{id}/rentals",
+            format!("/v1/riders/{rider}/rentals"),
+            Some(&op),
+            None,
+        ),
+        (
+            "GET",
+            "/v1/bikes",
+            "/v1/bikes?limit=10".into(),
+            Some(&op),
+            None,
+        ),
+        (
+            "GET",
+            "/v1/bikes/nearby",
+            "/v1/bikes/nearby?lat=45.07&lon=7.68".into(),
+            Some(&rider_tok),
+            None,
+        ),
+        (
+            "GET",
+            "/v1/bikes/{id}",
+            format!("/v1/bikes/{bike}"),
+            Some(&op),
+            None,
+        ),
+        (
+            "POST",
+            "/v1/bikes/{id}/reports",
+            format!("/v1/bikes/{bike}/reports"),
+            Some(&bike_tok),
+            Some(json!({"soc": 0.4, "lat": 45.0, "lon": 7.0})),
+        ),
+        (
+            "GET",
+            "/v1/fleet/summary",
+            "/v1/fleet/summary".into(),
+            Some(&op),
+            None,
+        ),
+        ("GET", "/v1/events", "/v1/events".into(), Some(&op), None),
+        (
+            "POST",
+            "/v1/tokens",
+            "/v1/tokens".into(),
+            Some(&op),
+            Some(json!({"role": "operator", "expires_in_s": 60})),
+        ),
+        (
+            "PUT",
+            "/v1/clock",
+            "/v1/clock".into(),
+            Some(&op),
+            Some(json!({"advance_s": 1})),
+        ),
+        (
+            "POST",
+            "/v1/reservations",
+            "/v1/reservations".into(),
+            Some(&rider_tok),
+            Some(json!({"bike_id": "b1"})),
+        ),
+        (
+            "GET",
+            "/gbfs/v3/gbfs.json",
+            "/gbfs/v3/gbfs.json".into(),
+            None,
+            None,
+        ),
+        (
+            "GET",
+            "/gbfs/v3/vehicle_status.json",
+            "/gbfs/v3/vehicle_status.json".into(),
+            None,
+            None,
+        ),
+    ];
+    for (m, tpl, path, tok, body) in calls {
+        let method = Method::from_bytes(m.as_bytes()).unwrap();
+        let (st, ct, v) = s.call_full(method, &path, tok, body).await;
+        assert!(
+            statuses(&spec, m, tpl).contains(&st.as_u16()),
+            "{m} {path}: {st} not documented: {v}"
+        );
+        let resp = &spec["paths"][tpl][m.to_lowercase()]["responses"][st.as_u16().to_string()];
+        let ct_key = ct.split(';').next().unwrap().to_owned();
+        let schema = &resp["content"][&ct_key]["schema"];
+        assert!(schema.is_object(), "{m} {path}: no schema for {st} {ct}");
+        check_schema(&spec, schema, &v, &format!("{m} {path} {st}"));
+    }
+    s.stop().await;
+}

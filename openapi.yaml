@@ -1,0 +1,2132 @@
+# fleetd's HTTP API. A test (services/fleetd/tests/api/openapi.rs) fails when this file and the router disagree.
+openapi: 3.1.0
+info:
+  title: fleetd
+  version: 0.1.0
+  license:
+    name: Apache-2.0
+    identifier: Apache-2.0
+  description: 'The sustain fleet back-end. Authenticate with `Authorization: Bearer <token>` (operators get one from `fleetd
+    token create --role operator`; `POST /v1/riders` and `POST /v1/bikes` answer with the new rider''s or bike''s token).
+    SI units, SoC as a fraction 0..1, RFC 3339 UTC times, durations in seconds.
+
+
+    Every error is `application/problem+json`:
+
+
+    | status | meaning |
+
+    | --- | --- |
+
+    | 400 | Malformed: not JSON, wrong types, missing or unknown fields, unparsable query |
+
+    | 401 | Missing, unknown, expired or revoked token |
+
+    | 403 | This role may not do this (or a bike acting for another bike) |
+
+    | 404 | No such resource (or another rider''s) |
+
+    | 409 | Conflicts with the current state (open rental, closed rental, different lock report) |
+
+    | 410 | The reservation expired |
+
+    | 413 | Body larger than MAX_BODY_BYTES |
+
+    | 415 | Body not sent as application/json |
+
+    | 422 | Well-formed but invalid values (NaN/Infinity-free ranges, SoC outside 0..1, negative durations, wrong ψ version)
+    |
+
+    | 503 | Database unreachable (readiness) or request timed out |
+
+
+    A rejected request changes no state.'
+servers:
+- url: http://127.0.0.1:8080
+tags:
+- name: operations
+- name: auth
+- name: riders
+- name: bikes
+- name: rentals
+- name: fleet
+- name: gbfs
+paths:
+  /healthz:
+    get:
+      summary: Liveness
+      description: 'Roles: public.'
+      responses:
+        '200':
+          description: OK
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Status'
+      security: []
+      tags:
+      - operations
+  /readyz:
+    get:
+      summary: 'Readiness: the database answers'
+      description: 'Roles: public.'
+      responses:
+        '200':
+          description: OK
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Status'
+        '503':
+          $ref: '#/components/responses/P503'
+      security: []
+      tags:
+      - operations
+  /metrics:
+    get:
+      summary: Prometheus metrics (text format 0.0.4)
+      description: 'Roles: public.'
+      responses:
+        '200':
+          description: OK
+          content:
+            text/plain:
+              schema:
+                type: string
+      security: []
+      tags:
+      - operations
+  /v1/clock:
+    get:
+      summary: The clock fleetd runs on
+      description: 'Roles: public.'
+      responses:
+        '200':
+          description: OK
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Clock'
+      security: []
+      tags:
+      - operations
+    put:
+      summary: Move the manual clock (CLOCK=manual only)
+      description: 'Give `now` (not before the current time) or `advance_s`. Runs the expiry / lost-contact sweep at the new
+        time before answering. 409 when fleetd runs on the system clock.
+
+
+        Roles: operator.'
+      responses:
+        '200':
+          description: OK
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Clock'
+        '400':
+          $ref: '#/components/responses/P400'
+        '401':
+          $ref: '#/components/responses/P401'
+        '403':
+          $ref: '#/components/responses/P403'
+        '409':
+          $ref: '#/components/responses/P409'
+        '413':
+          $ref: '#/components/responses/P413'
+        '415':
+          $ref: '#/components/responses/P415'
+        '422':
+          $ref: '#/components/responses/P422'
+      security:
+      - bearer: []
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/SetClock'
+      tags:
+      - operations
+  /v1/tokens:
+    post:
+      summary: Issue a token (printed once; only its hash is stored)
+      description: 'Roles: operator.'
+      responses:
+        '201':
+          description: Created
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/IssuedToken'
+        '400':
+          $ref: '#/components/responses/P400'
+        '401':
+          $ref: '#/components/responses/P401'
+        '403':
+          $ref: '#/components/responses/P403'
+        '413':
+          $ref: '#/components/responses/P413'
+        '415':
+          $ref: '#/components/responses/P415'
+        '422':
+          $ref: '#/components/responses/P422'
+      security:
+      - bearer: []
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/NewToken'
+      tags:
+      - auth
+  /v1/tokens/{id}:
+    delete:
+      summary: Revoke a token
+      description: 'Roles: operator.'
+      responses:
+        '204':
+          description: Revoked
+        '400':
+          $ref: '#/components/responses/P400'
+        '401':
+          $ref: '#/components/responses/P401'
+        '403':
+          $ref: '#/components/responses/P403'
+        '404':
+          $ref: '#/components/responses/P404'
+        '422':
+          $ref: '#/components/responses/P422'
+      security:
+      - bearer: []
+      parameters:
+      - name: id
+        in: path
+        required: true
+        schema:
+          type: string
+          pattern: ^[A-Za-z0-9_.-]{1,64}$
+        description: Token id (tok_…)
+      tags:
+      - auth
+  /v1/riders:
+    post:
+      summary: Register a rider (answers with a rider token)
+      description: 'Roles: operator.'
+      responses:
+        '201':
+          description: Created
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/RiderCreated'
+        '400':
+          $ref: '#/components/responses/P400'
+        '401':
+          $ref: '#/components/responses/P401'
+        '403':
+          $ref: '#/components/responses/P403'
+        '409':
+          $ref: '#/components/responses/P409'
+        '413':
+          $ref: '#/components/responses/P413'
+        '415':
+          $ref: '#/components/responses/P415'
+        '422':
+          $ref: '#/components/responses/P422'
+      security:
+      - bearer: []
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/NewRider'
+      tags:
+      - riders
+  /v1/riders/me/profile:
+    get:
+      summary: The caller's profile ψ
+      description: 'Roles: rider.'
+      responses:
+        '200':
+          description: OK
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Profile'
+        '401':
+          $ref: '#/components/responses/P401'
+        '403':
+          $ref: '#/components/responses/P403'
+        '404':
+          $ref: '#/components/responses/P404'
+      security:
+      - bearer: []
+      tags:
+      - riders
+  /v1/riders/me/rentals:
+    get:
+      summary: The caller's rentals with receipts, newest first
+      description: 'Roles: rider.'
+      responses:
+        '200':
+          description: OK
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/RentalPage'
+        '400':
+          $ref: '#/components/responses/P400'
+        '401':
+          $ref: '#/components/responses/P401'
+        '403':
+          $ref: '#/components/responses/P403'
+        '404':
+          $ref: '#/components/responses/P404'
+        '422':
+          $ref: '#/components/responses/P422'
+      security:
+      - bearer: []
+      parameters:
+      - &id001
+        name: limit
+        in: query
+        required: false
+        schema:
+          type: integer
+          minimum: 1
+          maximum: 100
+          default: 20
+        description: Page size
+      - &id002
+        name: before
+        in: query
+        required: false
+        schema: &id005
+          type: string
+          format: date-time
+        description: Only rentals reserved before this time (the previous page's next_before)
+      tags:
+      - riders
+  /v1/riders/{id}:
+    get:
+      summary: A rider
+      description: 'Roles: operator, or the rider themself (others: 404).'
+      responses:
+        '200':
+          description: OK
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Rider'
+        '400':
+          $ref: '#/components/responses/P400'
+        '401':
+          $ref: '#/components/responses/P401'
+        '403':
+          $ref: '#/components/responses/P403'
+        '404':
+          $ref: '#/components/responses/P404'
+      security:
+      - bearer: []
+      parameters:
+      - name: id
+        in: path
+        required: true
+        schema:
+          type: string
+          pattern: ^[A-Za-z0-9_.-]{1,64}$
+        description: Identifier
+      tags:
+      - riders
+    delete:
+      summary: Retire a rider (history stays)
+      description: 'Roles: operator.'
+      responses:
+        '204':
+          description: Retired
+        '400':
+          $ref: '#/components/responses/P400'
+        '401':
+          $ref: '#/components/responses/P401'
+        '403':
+          $ref: '#/components/responses/P403'
+        '404':
+          $ref: '#/components/responses/P404'
+      security:
+      - bearer: []
+      parameters:
+      - name: id
+        in: path
+        required: true
+        schema:
+          type: string
+          pattern: ^[A-Za-z0-9_.-]{1,64}$
+        description: Identifier
+      tags:
+      - riders
+  /v1/riders/{id}/profile:
+    get:
+      summary: A rider's profile ψ
+      description: 'Roles: operator, or the rider themself (others: 404).'
+      responses:
+        '200':
+          description: OK
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Profile'
+        '400':
+          $ref: '#/components/responses/P400'
+        '401':
+          $ref: '#/components/responses/P401'
+        '403':
+          $ref: '#/components/responses/P403'
+        '404':
+          $ref: '#/components/responses/P404'
+      security:
+      - bearer: []
+      parameters:
+      - name: id
+        in: path
+        required: true
+        schema:
+          type: string
+          pattern: ^[A-Za-z0-9_.-]{1,64}$
+        description: Identifier
+      tags:
+      - riders
+  /v1/riders/{id}/rentals:
+    get:
+      summary: A rider's rentals with receipts
+      description: 'Roles: operator, or the rider themself (others: 404).'
+      responses:
+        '200':
+          description: OK
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/RentalPage'
+        '400':
+          $ref: '#/components/responses/P400'
+        '401':
+          $ref: '#/components/responses/P401'
+        '403':
+          $ref: '#/components/responses/P403'
+        '404':
+          $ref: '#/components/responses/P404'
+        '422':
+          $ref: '#/components/responses/P422'
+      security:
+      - bearer: []
+      parameters:
+      - name: id
+        in: path
+        required: true
+        schema:
+          type: string
+          pattern: ^[A-Za-z0-9_.-]{1,64}$
+        description: Identifier
+      - *id001
+      - *id002
+      tags:
+      - riders
+  /v1/bikes:
+    post:
+      summary: Register a bike (answers with the bike's token)
+      description: 'Roles: operator.'
+      responses:
+        '201':
+          description: Created
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/BikeCreated'
+        '400':
+          $ref: '#/components/responses/P400'
+        '401':
+          $ref: '#/components/responses/P401'
+        '403':
+          $ref: '#/components/responses/P403'
+        '409':
+          $ref: '#/components/responses/P409'
+        '413':
+          $ref: '#/components/responses/P413'
+        '415':
+          $ref: '#/components/responses/P415'
+        '422':
+          $ref: '#/components/responses/P422'
+      security:
+      - bearer: []
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/NewBike'
+      tags:
+      - bikes
+    get:
+      summary: Bikes, paginated by id, filterable by state and SoC
+      description: 'Roles: operator.'
+      responses:
+        '200':
+          description: OK
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/BikePage'
+        '400':
+          $ref: '#/components/responses/P400'
+        '401':
+          $ref: '#/components/responses/P401'
+        '403':
+          $ref: '#/components/responses/P403'
+        '422':
+          $ref: '#/components/responses/P422'
+      security:
+      - bearer: []
+      parameters:
+      - name: state
+        in: query
+        required: false
+        schema:
+          type: string
+          enum:
+          - available
+          - reserved
+          - in_use
+          - disabled
+          - retired
+        description: Derived state
+      - name: soc_min
+        in: query
+        required: false
+        schema: &id003
+          type: number
+          minimum: 0
+          maximum: 1
+        description: Lowest SoC
+      - name: soc_max
+        in: query
+        required: false
+        schema: *id003
+        description: Highest SoC
+      - name: after
+        in: query
+        required: false
+        schema:
+          type: string
+        description: 'Cursor: the previous page''s next_after'
+      - name: limit
+        in: query
+        required: false
+        schema:
+          type: integer
+          minimum: 1
+          maximum: 500
+          default: 100
+        description: Page size
+      tags:
+      - bikes
+  /v1/bikes/nearby:
+    get:
+      summary: Free bikes near a position, ranked by distance and fleet need
+      description: 'Score = walking distance − NEARBY_NEED_BONUS_M × fleet_need, lowest first: a bike that needs charge is
+        recommended a little ahead of a nearer full one.
+
+
+        Roles: rider, operator.'
+      responses:
+        '200':
+          description: OK
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/NearbyList'
+        '400':
+          $ref: '#/components/responses/P400'
+        '401':
+          $ref: '#/components/responses/P401'
+        '403':
+          $ref: '#/components/responses/P403'
+        '422':
+          $ref: '#/components/responses/P422'
+      security:
+      - bearer: []
+      parameters:
+      - name: lat
+        in: query
+        required: true
+        schema:
+          type: number
+          minimum: -90
+          maximum: 90
+        description: Latitude (WGS84)
+      - name: lon
+        in: query
+        required: true
+        schema:
+          type: number
+          minimum: -180
+          maximum: 180
+        description: Longitude (WGS84)
+      - name: radius_m
+        in: query
+        required: false
+        schema:
+          type: number
+          minimum: 1
+          maximum: 10000
+          default: 1000
+        description: Search radius, m
+      - name: limit
+        in: query
+        required: false
+        schema:
+          type: integer
+          minimum: 1
+          maximum: 100
+          default: 20
+        description: At most this many
+      tags:
+      - bikes
+  /v1/bikes/{id}:
+    get:
+      summary: A bike with its SoC history
+      description: 'Roles: operator, or the bike itself.'
+      responses:
+        '200':
+          description: OK
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/BikeDetail'
+        '400':
+          $ref: '#/components/responses/P400'
+        '401':
+          $ref: '#/components/responses/P401'
+        '403':
+          $ref: '#/components/responses/P403'
+        '404':
+          $ref: '#/components/responses/P404'
+        '422':
+          $ref: '#/components/responses/P422'
+      security:
+      - bearer: []
+      parameters:
+      - name: id
+        in: path
+        required: true
+        schema:
+          type: string
+          pattern: ^[A-Za-z0-9_.-]{1,64}$
+        description: Identifier
+      - name: history
+        in: query
+        required: false
+        schema:
+          type: integer
+          minimum: 0
+          maximum: 1000
+          default: 100
+        description: SoC samples to include
+      tags:
+      - bikes
+    delete:
+      summary: Retire a bike (revokes its tokens)
+      description: 'Roles: operator.'
+      responses:
+        '204':
+          description: Retired
+        '400':
+          $ref: '#/components/responses/P400'
+        '401':
+          $ref: '#/components/responses/P401'
+        '403':
+          $ref: '#/components/responses/P403'
+        '404':
+          $ref: '#/components/responses/P404'
+        '409':
+          $ref: '#/components/responses/P409'
+      security:
+      - bearer: []
+      parameters:
+      - name: id
+        in: path
+        required: true
+        schema:
+          type: string
+          pattern: ^[A-Za-z0-9_.-]{1,64}$
+        description: Identifier
+      tags:
+      - bikes
+  /v1/bikes/{id}/commands:
+    get:
+      summary: Long poll for commands (the unlock with its set-point)
+      description: 'Returns `{"commands": []}` when the wait ends with nothing to do. An unlock command stays pending until
+        the bike acknowledges it with POST /v1/rentals/{id}/unlocked.
+
+
+        Roles: the bike itself.'
+      responses:
+        '200':
+          description: OK
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Commands'
+        '400':
+          $ref: '#/components/responses/P400'
+        '401':
+          $ref: '#/components/responses/P401'
+        '403':
+          $ref: '#/components/responses/P403'
+        '422':
+          $ref: '#/components/responses/P422'
+      security:
+      - bearer: []
+      parameters:
+      - name: id
+        in: path
+        required: true
+        schema:
+          type: string
+          pattern: ^[A-Za-z0-9_.-]{1,64}$
+        description: Identifier
+      - name: wait_s
+        in: query
+        required: false
+        schema:
+          type: number
+          minimum: 0
+          maximum: 25
+        description: Longest wait, s (default LONG_POLL_MAX_S); answers at once when a command is pending
+      tags:
+      - bikes
+  /v1/bikes/{id}/reports:
+    post:
+      summary: 'Idle report: SoC, position, fault'
+      description: '409 while the bike is on a ride (its lock report ends the ride). A non-null `fault` disables the bike
+        (GBFS is_disabled) until a report clears it.
+
+
+        Roles: the bike itself.'
+      responses:
+        '200':
+          description: OK
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Bike'
+        '400':
+          $ref: '#/components/responses/P400'
+        '401':
+          $ref: '#/components/responses/P401'
+        '403':
+          $ref: '#/components/responses/P403'
+        '404':
+          $ref: '#/components/responses/P404'
+        '409':
+          $ref: '#/components/responses/P409'
+        '413':
+          $ref: '#/components/responses/P413'
+        '415':
+          $ref: '#/components/responses/P415'
+        '422':
+          $ref: '#/components/responses/P422'
+      security:
+      - bearer: []
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/IdleReport'
+      parameters:
+      - name: id
+        in: path
+        required: true
+        schema:
+          type: string
+          pattern: ^[A-Za-z0-9_.-]{1,64}$
+        description: Identifier
+      tags:
+      - bikes
+  /v1/reservations:
+    post:
+      summary: Reserve a bike; the answer carries the ride's set-point
+      description: '409: the bike or the rider already has an open rental, or the bike is retired or faulty. 404: unknown
+        bike or rider.
+
+
+        Roles: rider (for themself), operator (with rider_id).'
+      responses:
+        '200':
+          description: The rental an earlier request with the same Idempotency-Key created
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Rental'
+        '201':
+          description: Created
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Rental'
+        '400':
+          $ref: '#/components/responses/P400'
+        '401':
+          $ref: '#/components/responses/P401'
+        '403':
+          $ref: '#/components/responses/P403'
+        '404':
+          $ref: '#/components/responses/P404'
+        '409':
+          $ref: '#/components/responses/P409'
+        '413':
+          $ref: '#/components/responses/P413'
+        '415':
+          $ref: '#/components/responses/P415'
+        '422':
+          $ref: '#/components/responses/P422'
+      security:
+      - bearer: []
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/ReservationRequest'
+      parameters:
+      - name: Idempotency-Key
+        in: header
+        required: false
+        schema:
+          type: string
+          minLength: 1
+          maxLength: 128
+        description: A retry with the same key and body returns the first rental (200); with a different body, 422.
+      tags:
+      - rentals
+  /v1/rentals/{id}:
+    get:
+      summary: A rental
+      description: 'Roles: its rider (others: 404), its bike (others: 403), operator.'
+      responses:
+        '200':
+          description: OK
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Rental'
+        '401':
+          $ref: '#/components/responses/P401'
+        '403':
+          $ref: '#/components/responses/P403'
+        '404':
+          $ref: '#/components/responses/P404'
+      security:
+      - bearer: []
+      parameters: &id004
+      - name: id
+        in: path
+        required: true
+        schema:
+          type: string
+          pattern: ^[A-Za-z0-9_.-]{1,64}$
+        description: Rental id
+      tags:
+      - rentals
+  /v1/rentals/{id}/unlock:
+    post:
+      summary: 'The rider asks to unlock: reserved → unlocking'
+      description: 'Idempotent. 410 when the reservation expired.
+
+
+        Roles: its rider.'
+      responses:
+        '200':
+          description: OK
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Rental'
+        '401':
+          $ref: '#/components/responses/P401'
+        '403':
+          $ref: '#/components/responses/P403'
+        '404':
+          $ref: '#/components/responses/P404'
+        '409':
+          $ref: '#/components/responses/P409'
+        '410':
+          $ref: '#/components/responses/P410'
+      security:
+      - bearer: []
+      parameters: *id004
+      tags:
+      - rentals
+  /v1/rentals/{id}/unlocked:
+    post:
+      summary: 'The bike acknowledges the unlock: the ride starts now'
+      description: 'Idempotent. 409 when the rider has not asked to unlock.
+
+
+        Roles: its bike.'
+      responses:
+        '200':
+          description: OK
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Rental'
+        '401':
+          $ref: '#/components/responses/P401'
+        '403':
+          $ref: '#/components/responses/P403'
+        '404':
+          $ref: '#/components/responses/P404'
+        '409':
+          $ref: '#/components/responses/P409'
+        '410':
+          $ref: '#/components/responses/P410'
+      security:
+      - bearer: []
+      parameters: *id004
+      tags:
+      - rentals
+  /v1/rentals/{id}/cancel:
+    post:
+      summary: Cancel a reservation
+      description: 'Idempotent. 409 once the ride has started.
+
+
+        Roles: its rider, operator.'
+      responses:
+        '200':
+          description: OK
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Rental'
+        '401':
+          $ref: '#/components/responses/P401'
+        '403':
+          $ref: '#/components/responses/P403'
+        '404':
+          $ref: '#/components/responses/P404'
+        '409':
+          $ref: '#/components/responses/P409'
+        '410':
+          $ref: '#/components/responses/P410'
+      security:
+      - bearer: []
+      parameters: *id004
+      tags:
+      - rentals
+  /v1/rentals/{id}/close:
+    post:
+      summary: Force-close an open rental
+      description: 'A late lock report still completes a force-closed rental.
+
+
+        Roles: operator.'
+      responses:
+        '200':
+          description: OK
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Rental'
+        '401':
+          $ref: '#/components/responses/P401'
+        '403':
+          $ref: '#/components/responses/P403'
+        '404':
+          $ref: '#/components/responses/P404'
+        '409':
+          $ref: '#/components/responses/P409'
+      security:
+      - bearer: []
+      parameters: *id004
+      tags:
+      - rentals
+  /v1/rentals/{id}/lock:
+    post:
+      summary: 'Lock report: closes the rental and updates the rider''s ψ in one transaction'
+      description: 'The same report again returns the first answer and changes nothing; a different report for a completed
+        rental is 409. Accepted for active, lost_contact and force_closed rentals.
+
+
+        Roles: its bike.'
+      responses:
+        '200':
+          description: OK
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Rental'
+        '400':
+          $ref: '#/components/responses/P400'
+        '401':
+          $ref: '#/components/responses/P401'
+        '403':
+          $ref: '#/components/responses/P403'
+        '404':
+          $ref: '#/components/responses/P404'
+        '409':
+          $ref: '#/components/responses/P409'
+        '413':
+          $ref: '#/components/responses/P413'
+        '415':
+          $ref: '#/components/responses/P415'
+        '422':
+          $ref: '#/components/responses/P422'
+      security:
+      - bearer: []
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/LockReport'
+      parameters: *id004
+      tags:
+      - rentals
+  /v1/fleet/summary:
+    get:
+      summary: Fleet summary
+      description: 'Roles: operator.'
+      responses:
+        '200':
+          description: OK
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/FleetSummary'
+        '400':
+          $ref: '#/components/responses/P400'
+        '401':
+          $ref: '#/components/responses/P401'
+        '403':
+          $ref: '#/components/responses/P403'
+        '422':
+          $ref: '#/components/responses/P422'
+      security:
+      - bearer: []
+      parameters:
+      - name: window_s
+        in: query
+        required: false
+        schema:
+          type: number
+          minimum: 60
+          maximum: 2592000
+          default: 86400
+        description: Energy window, s
+      - name: low_soc
+        in: query
+        required: false
+        schema: *id003
+        description: At-risk threshold (default LOW_SOC)
+      tags:
+      - fleet
+  /v1/events:
+    get:
+      summary: Append-only vehicle event log (MDS-like)
+      description: 'Roles: operator.'
+      responses:
+        '200':
+          description: OK
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/EventPage'
+        '400':
+          $ref: '#/components/responses/P400'
+        '401':
+          $ref: '#/components/responses/P401'
+        '403':
+          $ref: '#/components/responses/P403'
+        '422':
+          $ref: '#/components/responses/P422'
+      security:
+      - bearer: []
+      parameters:
+      - name: after
+        in: query
+        required: false
+        schema:
+          type: integer
+          minimum: 0
+        description: 'Cursor: events after this id'
+      - name: limit
+        in: query
+        required: false
+        schema:
+          type: integer
+          minimum: 1
+          maximum: 1000
+          default: 100
+        description: Page size
+      - name: bike_id
+        in: query
+        required: false
+        schema:
+          type: string
+        description: Only this bike
+      - name: event_type
+        in: query
+        required: false
+        schema:
+          type: string
+        description: Only this event type
+      tags:
+      - fleet
+  /gbfs/v3/gbfs.json:
+    get:
+      summary: GBFS v3.0 gbfs.json
+      description: 'Validates against the official GBFS v3.0 schema of this file.
+
+
+        Roles: public.'
+      responses:
+        '200':
+          description: OK
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/GbfsFeed'
+      security: []
+      tags:
+      - gbfs
+  /gbfs/v3/system_information.json:
+    get:
+      summary: GBFS v3.0 system_information.json
+      description: 'Validates against the official GBFS v3.0 schema of this file.
+
+
+        Roles: public.'
+      responses:
+        '200':
+          description: OK
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/GbfsFeed'
+      security: []
+      tags:
+      - gbfs
+  /gbfs/v3/vehicle_types.json:
+    get:
+      summary: GBFS v3.0 vehicle_types.json
+      description: 'Validates against the official GBFS v3.0 schema of this file.
+
+
+        Roles: public.'
+      responses:
+        '200':
+          description: OK
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/GbfsFeed'
+      security: []
+      tags:
+      - gbfs
+  /gbfs/v3/vehicle_status.json:
+    get:
+      summary: GBFS v3.0 vehicle_status.json
+      description: 'Validates against the official GBFS v3.0 schema of this file.
+
+
+        Roles: public.'
+      responses:
+        '200':
+          description: OK
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/GbfsFeed'
+      security: []
+      tags:
+      - gbfs
+  /dashboard:
+    get:
+      summary: Operator dashboard (HTML, refreshes itself)
+      description: 'Roles: operator (Authorization header or ?token=).'
+      responses:
+        '200':
+          description: OK
+          content:
+            text/html:
+              schema:
+                type: string
+        '401':
+          $ref: '#/components/responses/P401'
+        '403':
+          $ref: '#/components/responses/P403'
+      security:
+      - bearer: []
+      parameters:
+      - name: token
+        in: query
+        required: false
+        schema:
+          type: string
+        description: Operator token, for browsers that open the page by URL
+      tags:
+      - fleet
+components:
+  securitySchemes:
+    bearer:
+      type: http
+      scheme: bearer
+  responses:
+    P400:
+      description: 'Malformed: not JSON, wrong types, missing or unknown fields, unparsable query'
+      content:
+        application/problem+json:
+          schema:
+            $ref: '#/components/schemas/Problem'
+    P401:
+      description: Missing, unknown, expired or revoked token
+      content:
+        application/problem+json:
+          schema:
+            $ref: '#/components/schemas/Problem'
+    P403:
+      description: This role may not do this (or a bike acting for another bike)
+      content:
+        application/problem+json:
+          schema:
+            $ref: '#/components/schemas/Problem'
+    P404:
+      description: No such resource (or another rider's)
+      content:
+        application/problem+json:
+          schema:
+            $ref: '#/components/schemas/Problem'
+    P409:
+      description: Conflicts with the current state (open rental, closed rental, different lock report)
+      content:
+        application/problem+json:
+          schema:
+            $ref: '#/components/schemas/Problem'
+    P410:
+      description: The reservation expired
+      content:
+        application/problem+json:
+          schema:
+            $ref: '#/components/schemas/Problem'
+    P413:
+      description: Body larger than MAX_BODY_BYTES
+      content:
+        application/problem+json:
+          schema:
+            $ref: '#/components/schemas/Problem'
+    P415:
+      description: Body not sent as application/json
+      content:
+        application/problem+json:
+          schema:
+            $ref: '#/components/schemas/Problem'
+    P422:
+      description: Well-formed but invalid values (NaN/Infinity-free ranges, SoC outside 0..1, negative durations, wrong ψ
+        version)
+      content:
+        application/problem+json:
+          schema:
+            $ref: '#/components/schemas/Problem'
+    P503:
+      description: Database unreachable (readiness) or request timed out
+      content:
+        application/problem+json:
+          schema:
+            $ref: '#/components/schemas/Problem'
+  schemas:
+    Problem:
+      type: object
+      properties:
+        type:
+          type: string
+        title:
+          type: string
+        status:
+          type: integer
+        detail:
+          type: string
+      required:
+      - type
+      - title
+      - status
+      - detail
+      additionalProperties: false
+      description: RFC 9457 problem details; 5xx details are never sent.
+    Status:
+      type: object
+      properties:
+        status:
+          type: string
+      required:
+      - status
+      additionalProperties: false
+    Clock:
+      type: object
+      properties:
+        now: *id005
+        mode:
+          type: string
+          enum:
+          - system
+          - manual
+      required:
+      - now
+      - mode
+      additionalProperties: false
+    SetClock:
+      type: object
+      properties:
+        now: *id005
+        advance_s:
+          type: number
+          minimum: 0
+      required:
+      - now
+      - advance_s
+      additionalProperties: false
+      description: Exactly one of now and advance_s.
+    NewToken:
+      type: object
+      properties:
+        role:
+          type: string
+          enum:
+          - operator
+          - rider
+          - bike
+        rider_id:
+          type: string
+        bike_id:
+          type: string
+        expires_in_s:
+          type: integer
+          minimum: 1
+      required:
+      - role
+      additionalProperties: false
+    IssuedToken:
+      type: object
+      properties:
+        id:
+          type: string
+        token:
+          type: string
+        role:
+          type: string
+      required:
+      - id
+      - token
+      - role
+      additionalProperties: false
+    NewRider:
+      type: object
+      properties:
+        id:
+          type: string
+          pattern: ^[A-Za-z0-9_.-]{1,64}$
+        name:
+          type: string
+          maxLength: 200
+        rider_type:
+          type: string
+      required:
+      - id
+      - name
+      - rider_type
+      additionalProperties: false
+    Rider:
+      type: object
+      properties:
+        id:
+          type: string
+        name:
+          type: string
+        rider_type:
+          type:
+          - string
+          - 'null'
+        created_at: *id005
+        retired_at: &id006
+          type:
+          - string
+          - 'null'
+          format: date-time
+      required:
+      - id
+      - name
+      - rider_type
+      - created_at
+      - retired_at
+      additionalProperties: false
+    RiderCreated:
+      type: object
+      properties:
+        rider:
+          $ref: '#/components/schemas/Rider'
+        token:
+          type: string
+        token_id:
+          type: string
+      required:
+      - rider
+      - token
+      - token_id
+      additionalProperties: false
+    Psi:
+      type: object
+      properties:
+        version:
+          type: integer
+          const: 1
+        cruise_speed_mean_mps:
+          type: number
+          minimum: 0
+          maximum: 20
+          description: v̄_cruise, m/s
+        cruise_speed_var_m2ps2:
+          type: number
+          minimum: 0
+          maximum: 100
+          description: σ²_cruise, m²/s²
+        cruise_fraction:
+          type: number
+          minimum: 0
+          maximum: 1
+          description: ρ_cruise
+        cruise_efficiency:
+          type: number
+          minimum: 1
+          maximum: 20
+          description: η̄* (mechanical / battery energy in cruise regeneration)
+        alpha_start_w:
+          type: number
+          minimum: 0
+          maximum: 1000
+          description: α₂, W
+        alpha_uphill_w:
+          type: number
+          minimum: 0
+          maximum: 1000
+          description: α₃, W
+        beta_braking_w:
+          type: number
+          minimum: -1000
+          maximum: 0
+          description: β_braking, W
+        beta_downhill_w:
+          type: number
+          minimum: -1000
+          maximum: 0
+          description: β_downhill, W
+      required:
+      - version
+      - cruise_speed_mean_mps
+      - cruise_speed_var_m2ps2
+      - cruise_fraction
+      - cruise_efficiency
+      - alpha_start_w
+      - alpha_uphill_w
+      - beta_braking_w
+      - beta_downhill_w
+      additionalProperties: false
+      description: ψ_j / ψ (CS paper Eq. 15), versioned, SI units.
+    Profile:
+      type: object
+      properties:
+        rider_id:
+          type: string
+        psi:
+          oneOf:
+          - $ref: '#/components/schemas/Psi'
+          - type: 'null'
+        ride_count:
+          type: integer
+        version:
+          type: integer
+        updated_at: *id006
+      required:
+      - rider_id
+      - psi
+      - ride_count
+      - version
+      - updated_at
+      additionalProperties: false
+    NewBike:
+      type: object
+      properties:
+        id:
+          type: string
+          pattern: ^[A-Za-z0-9_.-]{1,64}$
+        bike_type:
+          type: string
+          enum:
+          - parallel
+          - series
+          default: parallel
+        soc: *id003
+        lat:
+          type: number
+          minimum: -90
+          maximum: 90
+        lon:
+          type: number
+          minimum: -180
+          maximum: 180
+      required:
+      - soc
+      - lat
+      - lon
+      additionalProperties: false
+    Bike:
+      type: object
+      properties:
+        id: &id008
+          type: string
+        bike_type: &id009
+          type: string
+        state: &id010
+          type: string
+          enum:
+          - available
+          - reserved
+          - in_use
+          - disabled
+          - retired
+        soc: *id003
+        lat: &id007
+          type: number
+        lon: *id007
+        fault: &id011
+          type:
+          - string
+          - 'null'
+        last_reported: *id005
+        created_at: *id005
+        rental_id: &id012
+          type:
+          - string
+          - 'null'
+      required:
+      - id
+      - bike_type
+      - state
+      - soc
+      - lat
+      - lon
+      - fault
+      - last_reported
+      - created_at
+      - rental_id
+      additionalProperties: false
+    BikeCreated:
+      type: object
+      properties:
+        bike:
+          $ref: '#/components/schemas/Bike'
+        token:
+          type: string
+        token_id:
+          type: string
+      required:
+      - bike
+      - token
+      - token_id
+      additionalProperties: false
+    BikeDetail:
+      type: object
+      description: A bike with its latest SoC samples, oldest first.
+      properties:
+        id: *id008
+        bike_type: *id009
+        state: *id010
+        soc: *id003
+        lat: *id007
+        lon: *id007
+        fault: *id011
+        last_reported: *id005
+        created_at: *id005
+        rental_id: *id012
+        soc_history:
+          type: array
+          items:
+            type: object
+            properties:
+              at: *id005
+              soc: *id003
+              source:
+                type: string
+                enum:
+                - register
+                - idle
+                - lock
+            required:
+            - at
+            - soc
+            - source
+            additionalProperties: false
+      required:
+      - id
+      - bike_type
+      - state
+      - soc
+      - lat
+      - lon
+      - fault
+      - last_reported
+      - created_at
+      - rental_id
+      - soc_history
+      additionalProperties: false
+    BikePage:
+      type: object
+      properties:
+        bikes:
+          type: array
+          items:
+            $ref: '#/components/schemas/Bike'
+        next_after:
+          type:
+          - string
+          - 'null'
+      required:
+      - bikes
+      - next_after
+      additionalProperties: false
+    NearbyList:
+      type: object
+      properties:
+        bikes:
+          type: array
+          items:
+            type: object
+            properties:
+              bike_id:
+                type: string
+              bike_type:
+                type: string
+              lat: *id007
+              lon: *id007
+              soc: *id003
+              distance_m: *id007
+              fleet_need: *id003
+              range_m:
+                type:
+                - number
+                - 'null'
+                description: null until ems-core's range estimate lands
+              assistance:
+                type: object
+                properties:
+                  assists:
+                    type: boolean
+                  power_goal_w:
+                    type: number
+                    description: 'P̄_goal for this bike, W (negative: the ride charges it)'
+                required:
+                - assists
+                - power_goal_w
+                additionalProperties: false
+            required:
+            - bike_id
+            - bike_type
+            - lat
+            - lon
+            - soc
+            - distance_m
+            - fleet_need
+            - range_m
+            - assistance
+            additionalProperties: false
+      required:
+      - bikes
+      additionalProperties: false
+    Commands:
+      type: object
+      properties:
+        commands:
+          type: array
+          items:
+            type: object
+            properties:
+              type:
+                type: string
+                const: unlock
+              rental_id:
+                type: string
+              expires_at: *id005
+              setpoint:
+                $ref: '#/components/schemas/Setpoint'
+            required:
+            - type
+            - rental_id
+            - expires_at
+            - setpoint
+            additionalProperties: false
+      required:
+      - commands
+      additionalProperties: false
+    IdleReport:
+      type: object
+      properties:
+        soc: *id003
+        lat:
+          type: number
+          minimum: -90
+          maximum: 90
+        lon:
+          type: number
+          minimum: -180
+          maximum: 180
+        fault:
+          type:
+          - string
+          - 'null'
+      required:
+      - soc
+      - lat
+      - lon
+      additionalProperties: false
+    Route:
+      type: object
+      properties:
+        distance_m:
+          type: number
+          minimum: 1
+          maximum: 200000
+        expected_duration_s:
+          type: number
+          minimum: 1
+          maximum: 86400
+        elevation:
+          type: array
+          minItems: 2
+          maxItems: 10000
+          items:
+            type: object
+            properties:
+              s_m:
+                type: number
+                minimum: 0
+              z_m: *id007
+            required:
+            - s_m
+            - z_m
+            additionalProperties: false
+        gpx:
+          type: string
+          maxLength: 200000
+      required:
+      - distance_m
+      - expected_duration_s
+      additionalProperties: false
+      description: Elevation points with strictly increasing s_m, or GPX text (not both).
+    ReservationRequest:
+      type: object
+      properties:
+        bike_id:
+          type: string
+        rider_id:
+          type: string
+        route:
+          $ref: '#/components/schemas/Route'
+      required:
+      - bike_id
+      additionalProperties: false
+    Setpoint:
+      type: object
+      description: 'The ride''s set-point, computed with ems-core: fleet statistics, P̄_goal with the per-bike correction,
+        SoC₀(t) reference; initial_u and gains are null until ems-core''s setpoint module lands.'
+      properties:
+        version:
+          type: integer
+        fleet_stats:
+          type: object
+          properties:
+            rides_per_bike_per_day: *id007
+            mean_ride_s: *id007
+            idle_load_w: *id007
+          required:
+          - rides_per_bike_per_day
+          - mean_ride_s
+          - idle_load_w
+          additionalProperties: false
+        stats_source:
+          type: string
+          enum:
+          - default
+          - measured
+        goal:
+          type: object
+          properties:
+            fleet_goal_w: *id007
+            correction_w: *id007
+            power_goal_w: *id007
+            saturated:
+              type: boolean
+          required:
+          - fleet_goal_w
+          - correction_w
+          - power_goal_w
+          - saturated
+          additionalProperties: false
+        soc_reference:
+          type: object
+          properties:
+            soc_init: *id003
+            power_goal_w: *id007
+            capacity_wh: *id007
+            cap_soc: *id003
+          required:
+          - soc_init
+          - power_goal_w
+          - capacity_wh
+          - cap_soc
+          additionalProperties: false
+        profile:
+          oneOf:
+          - $ref: '#/components/schemas/Psi'
+          - type: 'null'
+        route:
+          oneOf:
+          - $ref: '#/components/schemas/Route'
+          - type: 'null'
+        initial_u: {}
+        gains: {}
+      required:
+      - version
+      - fleet_stats
+      - stats_source
+      - goal
+      - soc_reference
+      - profile
+      - route
+      - initial_u
+      - gains
+    Receipt:
+      type: object
+      properties:
+        distance_m: *id007
+        duration_s: *id007
+        ended_at: *id005
+        soc_start: *id003
+        soc_end: *id003
+        energy_returned_wh: *id007
+        assistance_wh: *id007
+      required:
+      - distance_m
+      - duration_s
+      - ended_at
+      - soc_start
+      - soc_end
+      - energy_returned_wh
+      - assistance_wh
+      additionalProperties: false
+    Rental:
+      type: object
+      properties:
+        id:
+          type: string
+        bike_id:
+          type: string
+        rider_id:
+          type: string
+        state:
+          type: string
+          enum:
+          - reserved
+          - unlocking
+          - active
+          - completed
+          - cancelled
+          - expired
+          - lost_contact
+          - force_closed
+        reserved_at: *id005
+        expires_at: *id005
+        unlock_requested_at: *id006
+        started_at: *id006
+        closed_at: *id006
+        route:
+          oneOf:
+          - $ref: '#/components/schemas/Route'
+          - type: 'null'
+        setpoint:
+          $ref: '#/components/schemas/Setpoint'
+        receipt:
+          oneOf:
+          - $ref: '#/components/schemas/Receipt'
+          - type: 'null'
+      required:
+      - id
+      - bike_id
+      - rider_id
+      - state
+      - reserved_at
+      - expires_at
+      - unlock_requested_at
+      - started_at
+      - closed_at
+      - route
+      - setpoint
+      - receipt
+      additionalProperties: false
+    RentalPage:
+      type: object
+      properties:
+        rentals:
+          type: array
+          items:
+            $ref: '#/components/schemas/Rental'
+        next_before: *id006
+      required:
+      - rentals
+      - next_before
+      additionalProperties: false
+    LockReport:
+      type: object
+      properties:
+        psi:
+          $ref: '#/components/schemas/Psi'
+        soc: *id003
+        duration_s:
+          type: number
+          minimum: 0
+          maximum: 86400
+        distance_m:
+          type: number
+          minimum: 0
+          maximum: 500000
+        lat:
+          type: number
+          minimum: -90
+          maximum: 90
+        lon:
+          type: number
+          minimum: -180
+          maximum: 180
+        ended_at: *id005
+        energy:
+          type: object
+          properties:
+            charged_wh:
+              type: number
+              description: Net energy into the battery over the ride, Wh
+            assist_wh:
+              type: number
+              minimum: 0
+          required:
+          - charged_wh
+          - assist_wh
+          additionalProperties: false
+      required:
+      - psi
+      - soc
+      - duration_s
+      - distance_m
+      - lat
+      - lon
+      - ended_at
+      - energy
+      additionalProperties: false
+    FleetSummary:
+      type: object
+      required:
+      - as_of
+      - bikes_in_service
+      - soc
+      - low_soc
+      - bikes_below_low_soc
+      - at_risk
+      - energy
+      - stats
+      - rentals
+      properties:
+        as_of: *id005
+        bikes_in_service:
+          type: integer
+        soc:
+          type: object
+          properties:
+            mean:
+              type:
+              - number
+              - 'null'
+            median:
+              type:
+              - number
+              - 'null'
+            histogram:
+              type: array
+              items:
+                type: object
+                properties:
+                  from: *id007
+                  to: *id007
+                  count:
+                    type: integer
+                required:
+                - from
+                - to
+                - count
+                additionalProperties: false
+          required:
+          - mean
+          - median
+          - histogram
+          additionalProperties: false
+        low_soc: *id003
+        bikes_below_low_soc:
+          type: integer
+        at_risk:
+          type: array
+          items:
+            type: object
+            properties:
+              bike_id:
+                type: string
+              soc: *id003
+              state:
+                type: string
+            required:
+            - bike_id
+            - soc
+            - state
+            additionalProperties: false
+        energy:
+          type: object
+          properties:
+            window_s: *id007
+            harvested_wh: *id007
+            idle_drained_wh: *id007
+            rides:
+              type: integer
+          required:
+          - window_s
+          - harvested_wh
+          - idle_drained_wh
+          - rides
+          additionalProperties: false
+        stats:
+          type: object
+          properties:
+            source:
+              type: string
+              enum:
+              - default
+              - measured
+            rides_per_bike_per_day: *id007
+            mean_ride_s: *id007
+            idle_load_w: *id007
+            power_goal_w:
+              type:
+              - number
+              - 'null'
+          required:
+          - source
+          - rides_per_bike_per_day
+          - mean_ride_s
+          - idle_load_w
+          - power_goal_w
+          additionalProperties: false
+        rentals:
+          type: object
+          additionalProperties:
+            type: integer
+          description: Rentals by state
+    Event:
+      type: object
+      properties:
+        id:
+          type: integer
+        vehicle_id:
+          type: string
+        event_type:
+          type: string
+          enum:
+          - reservation_start
+          - reservation_cancel
+          - trip_start
+          - trip_end
+          - comms_lost
+          - comms_restored
+          - battery_low
+          - battery_charged
+          - register
+          - retire
+        event_type_reason:
+          type:
+          - string
+          - 'null'
+        timestamp: *id005
+        trip_id:
+          type:
+          - string
+          - 'null'
+        battery_level:
+          type:
+          - number
+          - 'null'
+        lat:
+          type:
+          - number
+          - 'null'
+        lon:
+          type:
+          - number
+          - 'null'
+      required:
+      - id
+      - vehicle_id
+      - event_type
+      - event_type_reason
+      - timestamp
+      - trip_id
+      - battery_level
+      - lat
+      - lon
+      additionalProperties: false
+    EventPage:
+      type: object
+      properties:
+        events:
+          type: array
+          items:
+            $ref: '#/components/schemas/Event'
+        next_after:
+          type: integer
+      required:
+      - events
+      - next_after
+      additionalProperties: false
+    GbfsFeed:
+      type: object
+      properties:
+        last_updated: *id005
+        ttl:
+          type: integer
+          minimum: 0
+        version:
+          type: string
+          const: '3.0'
+        data:
+          type: object
+      required:
+      - last_updated
+      - ttl
+      - version
+      - data
+      additionalProperties: false
