@@ -12,11 +12,18 @@ struct Counting;
 
 static ALLOCS: AtomicUsize = AtomicUsize::new(0);
 
+thread_local! {
+    // Count only on the thread under test: the test harness allocates on its own threads.
+    static COUNTING: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
 // SAFETY: forwards to the system allocator, only counting calls.
 #[allow(unsafe_code)]
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::SeqCst);
+        if COUNTING.try_with(|c| c.get()).unwrap_or(false) {
+            ALLOCS.fetch_add(1, Ordering::SeqCst);
+        }
         // SAFETY: same contract as the caller's.
         unsafe { System.alloc(layout) }
     }
@@ -68,11 +75,18 @@ fn an_ems_step_allocates_nothing() {
             battery_power_w: 30.0 * ((k as f64) * 0.01).cos(),
         });
     }
+    // The counter works: a Vec allocates while counting.
+    COUNTING.with(|c| c.set(true));
+    let probe = std::hint::black_box(vec![1u8; 16]);
+    COUNTING.with(|c| c.set(false));
+    assert!(ALLOCS.load(Ordering::SeqCst) >= 1 && probe.len() == 16);
     let before = ALLOCS.load(Ordering::SeqCst);
     let mut acc = 0.0;
+    COUNTING.with(|c| c.set(true));
     for s in &inputs {
         acc += ems.step(s, 0.01).current_a;
     }
+    COUNTING.with(|c| c.set(false));
     let after = ALLOCS.load(Ordering::SeqCst);
     assert!(acc.is_finite());
     assert_eq!(after - before, 0, "EMS steps allocated");

@@ -87,10 +87,15 @@ impl Manoeuvre {
 /// - u1 (cruise regeneration scale) ∈ [0, 3]: at 3 the nominal cruise curve
 ///   (−1.2 A at 18 km/h) takes about 50 W from a rider who needs ~47 W to
 ///   hold 18 km/h on flat, the most we would ask anyone;
-/// - u2 (start assistance scale) ∈ [0.2, 1.5]: a shared e-bike always helps
-///   a little at starts; 1.5 reaches the current limit near 10 km/h;
-/// - u3 (uphill compensation share) ∈ [0.05, 0.6]: DESIGN.md, a full compensation
-///   makes the rider stop pedalling and the uphill state chatter;
+/// - u2 (start assistance scale) ∈ [0.5, 1.5]: a shared e-bike always helps
+///   at starts, where pedalling efficiency is lowest (CS paper IV-A.1), so the
+///   energy balance may halve the start help but never remove it; 1.5 reaches
+///   the current limit near 10 km/h;
+/// - u3 (uphill compensation share) ∈ [0.2, 0.6]: at least a fifth of the climb
+///   is carried on any ride (without it, Algorithm 1, which walks the largest
+///   |α| first, takes the climbing help away before anything else); the upper
+///   bound is DESIGN.md's: a full compensation makes the rider stop pedalling
+///   and the uphill state chatter;
 /// - u4 (cruise regeneration cut-off speed) ∈ [8, 20] km/h, in m/s.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -104,7 +109,7 @@ pub struct ControlBounds {
 impl Default for ControlBounds {
     fn default() -> Self {
         Self {
-            lower: [0.0, 0.2, 0.05, 8.0 / 3.6],
+            lower: [0.0, 0.5, 0.2, 8.0 / 3.6],
             upper: [3.0, 1.5, 0.6, 20.0 / 3.6],
         }
     }
@@ -562,7 +567,15 @@ pub struct CurveParams {
     /// Speed below which braking and downhill regeneration stop, m/s (net harvest ≈ 0 there).
     pub regen_min_speed_mps: f64,
     /// Share of the net downhill force (gravity minus resistances) the downhill map absorbs.
+    /// 1: the bike holds its speed on the descent; the paper regenerates downhill "in the
+    /// attempt to maximize the regenerated energy", and whatever the motor does not take
+    /// the rider would burn in the friction brake.
     pub downhill_share: f64,
+    /// Cruise regeneration fades out between these two accelerations, m/s²: the paper's
+    /// cruise is "pedalling at constant medium-to-high speed"; a rider sprinting on the
+    /// flat is not cruising, and braking against a sprint would add to the torque peaks
+    /// the EMS is meant to shave.
+    pub cruise_accel_fade_mps2: (f64, f64),
     /// Cruise regeneration curve (Fig. 9): speeds, m/s.
     pub cruise_speed_mps: [f64; 6],
     /// Cruise regeneration curve: currents, A (≤ 0).
@@ -576,7 +589,8 @@ impl Default for CurveParams {
             start_min_current_a: 2.0,
             braking_share: 1.0,
             regen_min_speed_mps: 1.5,
-            downhill_share: 0.5,
+            downhill_share: 1.0,
+            cruise_accel_fade_mps2: (0.15, 0.4),
             // Zero below 8 km/h (uncomfortable cadence, high transmission friction), then
             // rising: about +35 % of the 47 W needed to hold 18 km/h on flat at u1 = 1.
             cruise_speed_mps: [
@@ -738,6 +752,8 @@ pub struct LimitFlags {
     pub regen_taper: bool,
     /// Cruise regeneration off because the speed is below the cut-off u4.
     pub below_u4: bool,
+    /// Cruise regeneration reduced because the rider accelerates.
+    pub accelerating: bool,
     /// The current change was slew-rate limited.
     pub slew_limited: bool,
 }
@@ -787,7 +803,12 @@ pub struct Assist {
     epac: EpacParams,
     in_reserve: bool,
     last_command_a: f64,
+    last_speed_mps: f64,
+    accel_mps2: f64,
 }
+
+/// Time constant of the acceleration estimate, s.
+const ACCEL_FILTER_S: f64 = 0.5;
 
 impl Assist {
     /// The assistance layer for `bike` with the given designs.
@@ -803,6 +824,8 @@ impl Assist {
             epac,
             in_reserve: false,
             last_command_a: 0.0,
+            last_speed_mps: 0.0,
+            accel_mps2: 0.0,
         }
     }
 
@@ -829,6 +852,12 @@ impl Assist {
             .classifier
             .step(s.speed_mps, s.cadence_rpm, s.slope_rad, s.dt_s);
         let v = s.speed_mps;
+        if s.dt_s > 0.0 {
+            let raw = (v - self.last_speed_mps) / s.dt_s;
+            let a = (s.dt_s / ACCEL_FILTER_S).min(1.0);
+            self.accel_mps2 += a * (raw - self.accel_mps2);
+        }
+        self.last_speed_mps = v;
         let mut limits = LimitFlags::default();
         let (nominal, scaled) = match c.manoeuvre {
             Manoeuvre::Start => {
@@ -842,7 +871,12 @@ impl Assist {
             Manoeuvre::Cruise => {
                 let n = self.curves.cruise_a(v);
                 if v >= u[3] {
-                    (n, u[0] * n)
+                    let (a0, a1) = self.curves.params().cruise_accel_fade_mps2;
+                    let fade = math::clamp((a1 - self.accel_mps2) / (a1 - a0).max(1e-6), 0.0, 1.0);
+                    if fade < 1.0 {
+                        limits.accelerating = true;
+                    }
+                    (n, u[0] * n * fade)
                 } else {
                     limits.below_u4 = true;
                     (n, 0.0)

@@ -298,6 +298,27 @@ fn bisect_u4(
     0.5 * (lo + hi)
 }
 
+/// Priority of the closed-loop regulators (CS paper IV-B.2: "a priority level
+/// defined as before"): u1 first, then u2 and u3 by decreasing |α_k|, u4 last.
+///
+/// Why u1 first rather than the largest |α| (which Algorithm 1 uses): α_k is an
+/// *average* authority, but u2 and u3 act on the battery power only while a
+/// start or a climb is under way, a few per cent of the ride. A regulator on u3
+/// moved during flat riding has no effect until the next climb, so the loop is
+/// open in between and u3 winds from bound to bound (measured in the ride
+/// simulation: u3 swinging 0.05 ↔ 0.6 within minutes). u1 scales cruise
+/// regeneration, active about half of the time in short, frequent spells, so
+/// its authority is there when the regulator moves it. The paper's own
+/// simulation (Fig. 11) shows u1 as the only modulated variable, and it already
+/// makes one exception (u4 last) for the rider's sake.
+pub fn regulator_priority(alpha: &[f64; 4]) -> [u8; 4] {
+    if math::abs(alpha[2]) > math::abs(alpha[1]) {
+        [0, 2, 1, 3]
+    } else {
+        [0, 1, 2, 3]
+    }
+}
+
 /// Gains of the daisy-chain regulators, Eq. (16): R_k(s) = (1/α_k)·(I/s)·1/(1 + s/p).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -324,10 +345,13 @@ impl RegulatorGains {
         crossover_rad_per_s: f64,
         filter_pole_rad_per_s: f64,
     ) -> Self {
+        // A regulator with negligible authority is skipped (DESIGN.md): zero gain rather
+        // than a huge I/α that would turn noise into full-range moves.
+        let min_authority_w = 0.05;
         let mut integral_gain = [0.0; 4];
-        for k in 0..4 {
-            integral_gain[k] = if math::abs(alpha[k]) > 1e-12 {
-                crossover_rad_per_s / alpha[k]
+        for (g, a) in integral_gain.iter_mut().zip(alpha) {
+            *g = if math::abs(a) >= min_authority_w {
+                crossover_rad_per_s / a
             } else {
                 0.0
             };
@@ -338,7 +362,7 @@ impl RegulatorGains {
             alpha_w: alpha,
             integral_gain,
             priority,
-            min_authority_w: 0.05,
+            min_authority_w,
         }
     }
 }

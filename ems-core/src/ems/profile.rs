@@ -141,9 +141,9 @@ impl Profile {
     /// or EMS models change.
     pub fn default_for(rider: RiderType) -> Self {
         let (v, var, rho, eta, a2, a3, bb, bd) = match rider {
-            RiderType::Sedentary => (3.748, 0.7710, 0.4550, 1.504, 7.931, 23.23, -1.364, -3.036),
-            RiderType::Fit => (4.484, 1.742, 0.5840, 1.684, 3.397, 21.57, -2.508, -3.746),
-            RiderType::Athletic => (5.193, 2.955, 0.6250, 1.698, 2.466, 7.779, -2.902, -4.110),
+            RiderType::Sedentary => (3.747, 0.7735, 0.4552, 1.517, 7.075, 21.74, -1.374, -3.397),
+            RiderType::Fit => (4.483, 1.744, 0.5843, 1.605, 3.353, 19.51, -2.512, -4.430),
+            RiderType::Athletic => (5.195, 2.954, 0.6248, 1.641, 2.435, 7.753, -2.899, -4.464),
         };
         Self {
             version: PROFILE_VERSION,
