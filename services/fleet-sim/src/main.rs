@@ -1,19 +1,28 @@
-//! fleet-sim: single rides, the papers' experiments and whole fleets.
+//! fleet-sim: simulated rides, the papers' experiments and whole fleets.
+//!
+//! Every subcommand prints exactly one JSON object on stdout with `--json`
+//! (a short human summary otherwise); logs and progress go to stderr.
+//! `main` only parses arguments and dispatches.
 
 mod ems_cmd;
+mod plot;
+mod ride_cmd;
 
 use clap::{Parser, Subcommand};
+use std::process::ExitCode;
 
-/// Command line of fleet-sim.
-#[derive(Parser, Debug)]
-#[command(name = "fleet-sim", about = "Simulated riders and bikes")]
+/// Simulated riders and bikes for the sustain fleet.
+#[derive(Debug, Parser)]
+#[command(name = "fleet-sim", version, about)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
 }
 
-#[derive(Subcommand, Debug)]
+#[derive(Debug, Subcommand)]
 enum Command {
+    /// Simulate one ride: trip generator, cyclist, plant and motor controller.
+    Ride(ride_cmd::RideArgs),
     /// Profiling over successive rentals (CS Fig. 13).
     Rentals(ems_cmd::RentalsArgs),
     /// Muscular vs EMS bike on the same trips (CS Fig. 16).
@@ -28,13 +37,22 @@ enum Command {
     EmsProfiles(ems_cmd::ProfilesArgs),
 }
 
-fn main() -> anyhow::Result<()> {
-    match Cli::parse().command {
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Ride(args) => ride_cmd::run(&args),
         Command::Rentals(a) => ems_cmd::run_rentals(&a),
         Command::Effort(a) => ems_cmd::run_effort(&a),
         Command::Days(a) => ems_cmd::run_days(&a),
         Command::Steep(a) => ems_cmd::run_steep(&a),
         Command::EmsProfiles(a) => ems_cmd::run_profiles(&a),
         Command::RideEms(a) => ems_cmd::run_ride_ems(&a),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("fleet-sim: error: {e:#}");
+            ExitCode::FAILURE
+        }
     }
 }
