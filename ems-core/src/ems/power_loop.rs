@@ -298,27 +298,6 @@ fn bisect_u4(
     0.5 * (lo + hi)
 }
 
-/// Priority of the closed-loop regulators (CS paper IV-B.2: "a priority level
-/// defined as before"): u1 first, then u2 and u3 by decreasing |α_k|, u4 last.
-///
-/// Why u1 first rather than the largest |α| (which Algorithm 1 uses): α_k is an
-/// *average* authority, but u2 and u3 act on the battery power only while a
-/// start or a climb is under way, a few per cent of the ride. A regulator on u3
-/// moved during flat riding has no effect until the next climb, so the loop is
-/// open in between and u3 winds from bound to bound (measured in the ride
-/// simulation: u3 swinging 0.05 ↔ 0.6 within minutes). u1 scales cruise
-/// regeneration, active about half of the time in short, frequent spells, so
-/// its authority is there when the regulator moves it. The paper's own
-/// simulation (Fig. 11) shows u1 as the only modulated variable, and it already
-/// makes one exception (u4 last) for the rider's sake.
-pub fn regulator_priority(alpha: &[f64; 4]) -> [u8; 4] {
-    if math::abs(alpha[2]) > math::abs(alpha[1]) {
-        [0, 2, 1, 3]
-    } else {
-        [0, 1, 2, 3]
-    }
-}
-
 /// Gains of the daisy-chain regulators, Eq. (16): R_k(s) = (1/α_k)·(I/s)·1/(1 + s/p).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -407,6 +386,14 @@ pub struct PowerLoopOutput {
 ///   higher-priority one leaves its bound, so the chain unwinds in reverse
 ///   order, as a split-range controller does. The paper states the forward
 ///   rule only ("the highest-priority regulator not saturated is active").
+///
+/// The regulators use Algorithm 1's priority (largest |α_k| first, u4 last), as
+/// the paper does. Known limitation, measured in the ride simulation: u2 and u3
+/// act on the battery power only during starts and climbs, so while the rider
+/// cruises a regulator on them integrates without feedback; and the raw battery
+/// power swings by ±100 W over minutes, inside the 0.009 rad/s band. We tried
+/// putting u1 (cruise, active half of the time) first: var(u1) rose from 0.69
+/// to 0.81 and the SoC error at lock did not improve, so we kept the paper's rule.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PowerLoop {
     model: PowerModel,

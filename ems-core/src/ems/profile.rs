@@ -141,9 +141,9 @@ impl Profile {
     /// or EMS models change.
     pub fn default_for(rider: RiderType) -> Self {
         let (v, var, rho, eta, a2, a3, bb, bd) = match rider {
-            RiderType::Sedentary => (3.747, 0.7735, 0.4552, 1.517, 7.075, 21.74, -1.374, -3.397),
-            RiderType::Fit => (4.483, 1.744, 0.5843, 1.605, 3.353, 19.51, -2.512, -4.430),
-            RiderType::Athletic => (5.195, 2.954, 0.6248, 1.641, 2.435, 7.753, -2.899, -4.464),
+            RiderType::Sedentary => (4.03, 0.4201, 0.5798, 1.523, 2.922, 20.25, -1.566, -5.688),
+            RiderType::Fit => (5.01, 0.7082, 0.604, 1.734, 2.298, 6.335, -2.848, -7.906),
+            RiderType::Athletic => (5.939, 1.253, 0.6461, 1.82, 1.878, 9.814, -3.41, -5.322),
         };
         Self {
             version: PROFILE_VERSION,

@@ -17,7 +17,7 @@ use crate::ParamError;
 use crate::ems::assist::{ControlBounds, CurveParams, DEFAULT_U0};
 use crate::ems::power_loop::{
     DEFAULT_CROSSOVER_RAD_PER_S, DEFAULT_FILTER_POLE_RAD_PER_S, InitResult, PowerModel,
-    RegulatorGains, initialize, regulator_priority,
+    RegulatorGains, initialize,
 };
 use crate::ems::profile::Profile;
 use crate::ems::soc_loop::SocLoopGains;
@@ -221,7 +221,7 @@ impl RideSetpoint {
 ///    hills better than the habits do).
 /// 4. Algorithm 1 from u₀ = [`DEFAULT_U0`] for P_ref = P̄_goal,i.
 /// 5. Eq. (16) gains from the sensitivities at ū (α4 is re-evaluated live by the loop),
-///    regulators in the order of [`regulator_priority`].
+///    regulators in Algorithm 1's priority order.
 pub fn compute_setpoint(input: &SetpointInput) -> Result<RideSetpoint, ParamError> {
     input.params.validate()?;
     input.profile.validate()?;
@@ -256,7 +256,7 @@ pub fn compute_setpoint(input: &SetpointInput) -> Result<RideSetpoint, ParamErro
     let alpha = model.sensitivities(&init.u);
     let gains = RegulatorGains::new(
         alpha,
-        regulator_priority(&alpha),
+        init.priority,
         DEFAULT_CROSSOVER_RAD_PER_S,
         DEFAULT_FILTER_POLE_RAD_PER_S,
     );
