@@ -85,6 +85,9 @@ fn a_soft_stop_from_20_kmh_puts_energy_back() {
     let mut ems = ems_for(Profile::default_for(RiderType::Fit), 0.6);
     let (e_batt, e_fric) = soft_stop(&mut ems);
     let (m_batt, m_fric) = soft_stop(&mut NoAssist);
+    eprintln!(
+        "soft stop: EMS battery {e_batt:.0} J, friction {e_fric:.0} J; muscular friction {m_fric:.0} J"
+    );
     // Kinetic energy at 20 km/h: ½·100·5.56² = 1.54 kJ.
     assert!(e_batt < -100.0, "battery energy during the stop {e_batt} J");
     assert!(m_batt.abs() < 1e-6, "muscular bike: {m_batt}");
