@@ -132,9 +132,11 @@ impl Motor {
     }
 
     /// Apply the driver's and the EPAC rules' limits to a current command:
-    /// `|I| ≤ I_max`; `|P_m| ≤` rated power; no assistance (I > 0) above the
-    /// cut-off speed (EN 15194). NaN/∞ commands become zero. Regeneration is
-    /// allowed at any speed. Returns the applied current and what acted.
+    /// `|I| ≤ I_max`; assistance `P_m ≤` the rated 250 W and none above the
+    /// cut-off speed (EN 15194 limits assistance only). Regeneration is
+    /// limited by the current limit alone: braking peaks are short and the
+    /// 250 W rating is a continuous (thermal) one. NaN/∞ commands become
+    /// zero. Returns the applied current and what acted.
     pub fn limit_current(&self, current_a: f64, speed_mps: f64) -> (f64, MotorLimits) {
         let mut flags = MotorLimits::default();
         if !current_a.is_finite() {
@@ -149,12 +151,12 @@ impl Motor {
             i = 0.0;
         }
         let omega = abs(self.wheel_speed_radps(speed_mps));
-        if omega > 0.0 {
+        if omega > 0.0 && i > 0.0 {
             let i_power =
                 self.params.rated_power_w / (self.params.torque_constant_nm_per_a * omega);
-            if abs(i) > i_power {
+            if i > i_power {
                 flags.power = true;
-                i = if i > 0.0 { i_power } else { -i_power };
+                i = i_power;
             }
         }
         (i, flags)
@@ -270,9 +272,12 @@ mod tests {
         let (i, f) = m.limit_current(10.0, kmh_to_mps(26.0));
         assert_eq!(i, 0.0);
         assert!(f.cutoff);
-        // Regeneration is still allowed above the cut-off.
+        // Regeneration is still allowed above the cut-off, and above 250 W.
         let (i, _) = m.limit_current(-3.0, kmh_to_mps(30.0));
         assert_eq!(i, -3.0);
+        let (i, f) = m.limit_current(-15.0, kmh_to_mps(25.0));
+        assert_eq!(i, -15.0);
+        assert!(!f.power);
         // 15 A at 24 km/h would be 343 W: cut to 250 W.
         let v = kmh_to_mps(24.0);
         let (i, f) = m.limit_current(15.0, v);

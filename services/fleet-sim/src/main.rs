@@ -31,8 +31,6 @@ enum Command {
     Days(ems_cmd::DaysArgs),
     /// A steep trip with and without adaptive profiling (CS Figs. 14-15).
     Steep(ems_cmd::SteepArgs),
-    /// One ride on the EMS bike (the EMS side of `ride --assist ems`).
-    RideEms(ems_cmd::RideEmsArgs),
     /// Derive the default profiles of new riders from simulated rides.
     EmsProfiles(ems_cmd::ProfilesArgs),
 }
@@ -46,7 +44,6 @@ fn main() -> ExitCode {
         Command::Days(a) => ems_cmd::run_days(&a),
         Command::Steep(a) => ems_cmd::run_steep(&a),
         Command::EmsProfiles(a) => ems_cmd::run_profiles(&a),
-        Command::RideEms(a) => ems_cmd::run_ride_ems(&a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -8,10 +8,13 @@
 //! series) and `ride.svg` (speed, slope and the cruise-speed distribution,
 //! like the CS paper's Figs. 5 and 10).
 
+use crate::ems_cmd;
 use crate::plot;
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
-use ems_core::controller::{MotorController, NoAssist};
+use ems_core::controller::{ConventionalAssist, MotorController, NoAssist};
+use ems_core::ems::Ems;
+use ems_core::ems::profile::Profile;
 use ems_core::params::BikeParams;
 use ems_core::ride::{RideConfig, RideStep, RideSummary, simulate_ride};
 use ems_core::rider::RiderType;
@@ -46,6 +49,20 @@ impl From<RiderArg> for RiderType {
 pub enum AssistArg {
     /// The muscular bike: no motor action (the loads still drain the battery).
     None,
+    /// The charge-sustaining EMS with the rider type's default profile.
+    Ems,
+    /// A plain cadence-sensor assist that does not sustain charge.
+    Conventional,
+}
+
+impl AssistArg {
+    fn name(self) -> &'static str {
+        match self {
+            AssistArg::None => "none",
+            AssistArg::Ems => "ems",
+            AssistArg::Conventional => "conventional",
+        }
+    }
 }
 
 /// Arguments of `fleet-sim ride`.
@@ -89,6 +106,10 @@ struct RideReport {
     rate_hz: f64,
     #[serde(flatten)]
     summary: RideSummary,
+    /// With `--assist ems`: the set-point, the EMS summary (ψ_j, control
+    /// variables, energy by manoeuvre) and the SoC reference at lock.
+    #[serde(flatten, skip_serializing_if = "Option::is_none")]
+    ems: Option<serde_json::Map<String, serde_json::Value>>,
 }
 
 /// Load a bike parameter file by its extension.
@@ -137,8 +158,22 @@ pub fn run(args: &RideArgs) -> Result<()> {
         cfg.bike = load_params(path)?;
         cfg.trip.vehicle = cfg.bike.vehicle;
     }
+    if let Some(dir) = &args.out {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    // The EMS ride's own figures (u, motor power, SoC against SoC₀, like the
+    // CS paper's Figs. 11–12) and its JSON come from the EMS experiment
+    // runner; the same seed and set-point make it the very ride simulated below.
+    let mut ems = None;
     let mut controller: Box<dyn MotorController> = match args.assist {
         AssistArg::None => Box::new(NoAssist),
+        AssistArg::Conventional => Box::new(ConventionalAssist::new(cfg.bike)),
+        AssistArg::Ems => {
+            let (_, extra) = ems_cmd::ride_ems_json(&cfg, args.out.as_deref())?;
+            ems = extra.as_object().cloned();
+            let sp = ems_cmd::setpoint_for(Profile::default_for(rider), cfg.soc_start, cfg.bike)?;
+            Box::new(Ems::from_setpoint(&sp, cfg.bike)?)
+        }
     };
     let mut series = Series::default();
     let record = args.out.is_some();
@@ -148,7 +183,6 @@ pub fn run(args: &RideArgs) -> Result<()> {
         }
     })?;
     if let Some(dir) = &args.out {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         series.write_csv(&dir.join("ride.csv"))?;
         series.plot(&dir.join("ride.svg"), rider.name())?;
         series.plot_energy(&dir.join("ride_energy.svg"))?;
@@ -160,11 +194,10 @@ pub fn run(args: &RideArgs) -> Result<()> {
     let report = RideReport {
         rider: rider.name(),
         seed: args.seed,
-        assist: match args.assist {
-            AssistArg::None => "none",
-        },
+        assist: args.assist.name(),
         rate_hz: args.rate_hz,
         summary,
+        ems,
     };
     let stdout = std::io::stdout();
     let mut out = stdout.lock();

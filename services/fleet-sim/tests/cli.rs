@@ -11,17 +11,11 @@ fn fleet_sim(args: &[&str]) -> Output {
 }
 
 fn ride_json(extra: &[&str]) -> Value {
-    let mut args = vec![
-        "ride",
-        "--rider",
-        "fit",
-        "--duration-s",
-        "300",
-        "--assist",
-        "none",
-        "--json",
-    ];
+    let mut args = vec!["ride", "--rider", "fit", "--duration-s", "300", "--json"];
     args.extend_from_slice(extra);
+    if !extra.contains(&"--assist") {
+        args.extend_from_slice(&["--assist", "none"]);
+    }
     if !extra.contains(&"--seed") {
         args.extend_from_slice(&["--seed", "7"]);
     }
@@ -203,4 +197,29 @@ fn out_dir_gets_the_time_series_and_the_plots() {
             "{svg}"
         );
     }
+}
+
+#[test]
+fn the_ems_charges_the_battery_where_a_conventional_assist_drains_it() {
+    let none = ride_json(&[]);
+    let ems = ride_json(&["--assist", "ems"]);
+    let conventional = ride_json(&["--assist", "conventional"]);
+    let soc_gain = |v: &Value| v["soc_end"].as_f64().unwrap() - v["soc_start"].as_f64().unwrap();
+    assert!(soc_gain(&ems) > 0.0, "EMS: {}", soc_gain(&ems));
+    assert!(
+        soc_gain(&conventional) < soc_gain(&none),
+        "conventional drains more than the loads"
+    );
+    assert_eq!(ems["assist"], "ems");
+    assert!(
+        ems["setpoint"]["initial_u"].is_array(),
+        "the set-point is reported"
+    );
+    assert!(ems["ems"]["psi_j"].is_object(), "ψ_j is reported");
+    // Same trip: the reference is the same, so the distances stay close.
+    let (d0, d1) = (
+        none["distance_m"].as_f64().unwrap(),
+        ems["distance_m"].as_f64().unwrap(),
+    );
+    assert!((d0 - d1).abs() < 0.03 * d0, "{d0} vs {d1}");
 }
