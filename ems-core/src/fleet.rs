@@ -36,7 +36,12 @@ impl Default for FleetStats {
 impl FleetStats {
     /// The riding fraction of the day f = ν·t̄_ride/86 400; must satisfy 0 < f < 1.
     pub fn riding_fraction(&self) -> Result<f64, ParamError> {
-        check_range("fleet.rides_per_bike_per_day", self.rides_per_bike_per_day, 0.0, 1000.0)?;
+        check_range(
+            "fleet.rides_per_bike_per_day",
+            self.rides_per_bike_per_day,
+            0.0,
+            1000.0,
+        )?;
         check_range("fleet.mean_ride_s", self.mean_ride_s, 0.0, DAY_S)?;
         check_range("fleet.idle_load_w", self.idle_load_w, 0.0, 100.0)?;
         let f = self.rides_per_bike_per_day * self.mean_ride_s / DAY_S;
@@ -201,7 +206,10 @@ mod tests {
             cap_soc: 0.9,
         };
         assert!((r.at(1200.0) - (0.6 + 2.3 / 160.0)).abs() < 1e-12);
-        let high = SocReference { soc_init: 0.895, ..r };
+        let high = SocReference {
+            soc_init: 0.895,
+            ..r
+        };
         assert_eq!(high.at(1200.0), 0.9);
         assert_eq!(high.rate_per_s(1200.0), 0.0);
     }

@@ -22,7 +22,8 @@
 //! - [`controller`]: the sensor/command types every motor controller speaks;
 //! - [`ride`]: one ride simulated end to end (trip + rider + plant + controller);
 //! - [`ems`]: the charge-sustaining EMS of the shared bike;
-//! - [`fleet`]: the fleet-level reference (P̄_goal, SoC₀(t)) and the per-bike correction.
+//! - [`fleet`]: the fleet-level reference (P̄_goal, SoC₀(t)) and the per-bike correction;
+//! - `plan` (with `alloc`): the minimum-energy ride planner of the A* paper.
 #![cfg_attr(not(feature = "std"), no_std)]
 #![warn(missing_docs)]
 
@@ -38,6 +39,8 @@ pub mod fleet;
 pub mod math;
 // pub mod motor;
 pub mod params;
+#[cfg(feature = "alloc")]
+pub mod plan;
 // pub mod plant;
 // pub mod ride;
 // pub mod rider;

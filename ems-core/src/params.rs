@@ -51,7 +51,12 @@ impl VehicleParams {
             0.5,
             1.5,
         )?;
-        check_range("vehicle.friction_n_s_per_m", self.friction_n_s_per_m, 0.0, 10.0)
+        check_range(
+            "vehicle.friction_n_s_per_m",
+            self.friction_n_s_per_m,
+            0.0,
+            10.0,
+        )
     }
 }
 
@@ -159,7 +164,12 @@ impl BatteryParams {
     /// Reject non-physical values.
     pub fn validate(&self) -> Result<(), ParamError> {
         check_range("battery.capacity_wh", self.capacity_wh, 1.0, 10_000.0)?;
-        check_range("battery.nominal_voltage_v", self.nominal_voltage_v, 6.0, 100.0)?;
+        check_range(
+            "battery.nominal_voltage_v",
+            self.nominal_voltage_v,
+            6.0,
+            100.0,
+        )?;
         check_range(
             "battery.regen_taper_start_soc",
             self.regen_taper_start_soc,

@@ -51,14 +51,34 @@ impl Profile {
                 reason: "unsupported profile version",
             });
         }
-        check_range("profile.cruise_speed_mean_mps", self.cruise_speed_mean_mps, 0.0, 20.0)?;
-        check_range("profile.cruise_speed_var_m2ps2", self.cruise_speed_var_m2ps2, 0.0, 100.0)?;
+        check_range(
+            "profile.cruise_speed_mean_mps",
+            self.cruise_speed_mean_mps,
+            0.0,
+            20.0,
+        )?;
+        check_range(
+            "profile.cruise_speed_var_m2ps2",
+            self.cruise_speed_var_m2ps2,
+            0.0,
+            100.0,
+        )?;
         check_range("profile.cruise_fraction", self.cruise_fraction, 0.0, 1.0)?;
-        check_range("profile.cruise_efficiency", self.cruise_efficiency, 1.0, 20.0)?;
+        check_range(
+            "profile.cruise_efficiency",
+            self.cruise_efficiency,
+            1.0,
+            20.0,
+        )?;
         check_range("profile.alpha_start_w", self.alpha_start_w, 0.0, 1000.0)?;
         check_range("profile.alpha_uphill_w", self.alpha_uphill_w, 0.0, 1000.0)?;
         check_range("profile.beta_braking_w", self.beta_braking_w, -1000.0, 0.0)?;
-        check_range("profile.beta_downhill_w", self.beta_downhill_w, -1000.0, 0.0)
+        check_range(
+            "profile.beta_downhill_w",
+            self.beta_downhill_w,
+            -1000.0,
+            0.0,
+        )
     }
 
     /// The EMA of Eq. (17): ψ(k+1) = γ·ψ(k) + (1 − γ)·ψ_j.
@@ -70,8 +90,10 @@ impl Profile {
         let g = gamma;
         let h = 1.0 - gamma;
         let mean = g * self.cruise_speed_mean_mps + h * ride.cruise_speed_mean_mps;
-        let m2_old = self.cruise_speed_var_m2ps2 + self.cruise_speed_mean_mps * self.cruise_speed_mean_mps;
-        let m2_new = ride.cruise_speed_var_m2ps2 + ride.cruise_speed_mean_mps * ride.cruise_speed_mean_mps;
+        let m2_old =
+            self.cruise_speed_var_m2ps2 + self.cruise_speed_mean_mps * self.cruise_speed_mean_mps;
+        let m2_new =
+            ride.cruise_speed_var_m2ps2 + ride.cruise_speed_mean_mps * ride.cruise_speed_mean_mps;
         let var = (g * m2_old + h * m2_new - mean * mean).max(0.0);
         Profile {
             version: PROFILE_VERSION,

@@ -1,0 +1,531 @@
+//! Admissible heuristics for the A* planner: the paper's Eq. (28) and a tighter
+//! bound, a Lagrangian relaxation of the time budget solved by a coarse backward
+//! dynamic programme over the remaining route.
+//!
+//! Both start from an identity that holds for every control (see [`super::model`]):
+//! `P_e = (k_v/k_i)·T_em·x2 + R_c·i²`, and from the energy balance of Eq. (2):
+//! `∫T_em·x2 dt = ΔT_kin + m·g·Δz + |T_0|·Δx1 + |α|·∫x2³ dt + β·∫x2² dt`.
+//! With `c = k_v/k_i` the cost-to-go from (t, s, x2) is therefore
+//! `E = c·(½J(x2_f² − x2²) + m·g·(z_f − z) + |T_0|·(x1_f − x1) + drag + viscous) + copper + aux·τ`
+//! exactly, with τ = T − t and every term but `−c·½J·x2²` and the potential term
+//! non-negative.
+//!
+//! **Eq. (28)** keeps `c·(−½J·x2² + m·g·Δz + |T_0|·Δx1)` and bounds the drag by
+//! Eq. (23), `|α|·Δx1³/τ²` (Jensen), dropping the copper loss. Two details the paper
+//! leaves open: the final position is free in `[D, L]` (route end L), so the
+//! potential and friction terms take their minimum over `s_f ∈ [max(s, D), L]`;
+//! and the final kinetic energy, ≥ 0, is dropped (a lower bound).
+//!
+//! **The Lagrangian chunk bound.** Eq. (28) misses the copper loss `R_c·i²`, which is
+//! about a third of the energy on a climb, and it treats the route as one stretch. Cut
+//! the rest of the route `[s, D]` into chunks of length Δs (boundaries `b_j`). On a chunk
+//! crossed in moving time τ_j with speeds x2_a → x2_b at its ends (Δv = x2_b − x2_a),
+//! Jensen and Cauchy–Schwarz give
+//! `drag + viscous ≥ c·(|α|X³/τ_j² + β·X²/τ_j)` (X = chunk length in rad) and
+//! `copper ≥ (R_c/k_i²)·max(0, A)²/τ_j` with
+//! `A = J·Δv + (|T_0| − T_g,max)·τ_j + |α|X²/τ_j + β·X ≤ ∫T_em dt`
+//! (T_g,max the largest slope torque on the chunk). The chunk times must satisfy
+//! `Σ τ_j ≤ τ`; for any λ ≥ 0, weak duality gives
+//! `E_rest ≥ min over speeds and times of Σ_j [chunk_j(Δv_j, τ_j) + λ·τ_j] − λ·τ`,
+//! which no longer couples the chunks through time. The inner minimum is a backward
+//! DP over boundary speed cells (width δv): from cell a to cell b the speed change is
+//! at least `(b − a − 1)·δv`, and the chunk bound is non-decreasing in Δv, so the DP
+//! value is a lower bound for every speed inside the cells. The minimum over τ_j is
+//! taken over geometric τ intervals, each bounded below by its worst corner, so it is
+//! a lower bound too (never a sampled minimum, which could overshoot). The DP is run for
+//! a few λ (multiples of the flat-route dual value) and the heuristic takes the best.
+//! The partial chunk between s and the next boundary is dropped (its terms are ≥ 0).
+//!
+//! Both bounds are admissible for the continuous model (every step above is an
+//! inequality); the test `heuristic_never_exceeds_the_exact_cost_to_go` checks them
+//! against the exact reference on sampled states.
+
+use alloc::vec;
+use alloc::vec::Vec;
+
+use super::model::BikeModel;
+use super::profile::Profile;
+
+/// Margin on the top speed inside an edge (nodes are pruned at `x2_max`, the speed
+/// between two nodes may overshoot it a little).
+const SPEED_MARGIN: f64 = 1.1;
+
+/// One chunk of the route as the bound sees it.
+#[derive(Debug, Clone, Copy)]
+struct ChunkGeometry {
+    /// Length X, rad.
+    x_rad: f64,
+    /// Largest slope torque on the chunk, N·m.
+    tg_max: f64,
+    /// Smallest slope torque on the chunk, N·m.
+    tg_min: f64,
+}
+
+/// Settings of the chunk bound.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BoundSettings {
+    /// Chunk length Δs, m.
+    pub chunk_m: f64,
+    /// Speed cell width δv of the backward DP, rad/s.
+    pub speed_cell_rad_s: f64,
+    /// Ratio between successive τ interval ends (> 1).
+    pub tau_ratio: f64,
+    /// Multiples of the flat-route dual value λ₀ for which the DP is solved.
+    pub lambda_multiples: [f64; 10],
+}
+
+impl Default for BoundSettings {
+    fn default() -> Self {
+        Self {
+            chunk_m: 20.0,
+            speed_cell_rad_s: 0.25,
+            tau_ratio: 1.04,
+            lambda_multiples: [0.0, 0.35, 0.6, 0.8, 0.9, 1.0, 1.12, 1.3, 1.7, 2.5],
+        }
+    }
+}
+
+/// The precomputed heuristic for one planning problem (route, time budget, distance).
+#[derive(Debug, Clone)]
+pub struct Heuristic {
+    c: f64,
+    half_j: f64,
+    t0_abs: f64,
+    alpha_abs: f64,
+    beta: f64,
+    mg: f64,
+    rw: f64,
+    aux_w: f64,
+    duration_s: f64,
+    target_m: f64,
+    route_m: f64,
+    /// Profile abscissae, m.
+    point_s_m: Vec<f64>,
+    /// Suffix minimum of Φ(s) = m·g·z(s) + |T_0|·s/R_w over `[s_i, L]` (exact per segment).
+    phi_suffix_min: Vec<f64>,
+    /// Chunk boundaries (a boundary at D), m.
+    boundaries_m: Vec<f64>,
+    lambdas: Vec<f64>,
+    /// `v_table[(l * nb + j) * ns + a]` = DP value at boundary j, speed cell a, for λ_l.
+    v_table: Vec<f64>,
+    /// Prefix minimum over cells 0..=a of `v_table`.
+    v_prefix_min: Vec<f64>,
+    /// Number of speed cells ns.
+    n_cells: usize,
+    /// Speed cell width, rad/s.
+    cell_rad_s: f64,
+    /// Largest slope torque on the chunk that ends at boundary j (j ≥ 1), N·m.
+    chunk_tg_max: Vec<f64>,
+    k_cu: f64,
+    inertia: f64,
+    use_chunks: bool,
+}
+
+/// Φ(s) = m·g·z(s) + |T_0|·s/R_w: the potential and friction work from 0 to s, J.
+#[inline]
+fn phi(profile: &Profile, mg: f64, t0_over_rw: f64, s_m: f64) -> f64 {
+    mg * profile.z(s_m) + t0_over_rw * s_m
+}
+
+/// Exact minimum of Φ over `[a, b]`: Φ is quadratic on each profile segment (the slope
+/// is linear), so its minimum is at an end or where Φ' = m·g·σ(s) + |T_0|/R_w = 0.
+fn phi_min(profile: &Profile, mg: f64, t0_over_rw: f64, a: f64, b: f64) -> f64 {
+    let f = |s: f64| phi(profile, mg, t0_over_rw, s);
+    let mut best = f(a).min(f(b));
+    let pts = profile.s_points_m();
+    let sl = profile.slope_points();
+    let i0 = pts.partition_point(|&p| p <= a).saturating_sub(1);
+    let mut i = i0;
+    while i + 1 < pts.len() && pts[i] < b {
+        let (sa, sb) = (pts[i].max(a), pts[i + 1].min(b));
+        best = best.min(f(sa)).min(f(sb));
+        // Root of the linear Φ' on this segment.
+        let (d0, d1) = (mg * sl[i] + t0_over_rw, mg * sl[i + 1] + t0_over_rw);
+        if d0 < 0.0 && d1 > 0.0 {
+            let r = pts[i] + (pts[i + 1] - pts[i]) * d0 / (d0 - d1);
+            if r > sa && r < sb {
+                best = best.min(f(r));
+            }
+        }
+        i += 1;
+    }
+    best
+}
+
+impl Heuristic {
+    /// Precompute the heuristic for a ride of `duration_s` that must reach `target_m`
+    /// (≤ the route length) with speeds up to `max_speed_rad_s`.
+    /// `with_chunk_bound = false` gives the paper's Eq. (28) alone.
+    pub fn new(
+        model: &BikeModel,
+        profile: &Profile,
+        duration_s: f64,
+        target_m: f64,
+        max_speed_rad_s: f64,
+        settings: &BoundSettings,
+        with_chunk_bound: bool,
+    ) -> Self {
+        let rw = model.wheel_radius_m;
+        let t0_abs = -model.friction_total_nm();
+        let mg = model.mass_kg * crate::math::G_MPS2;
+        let route_m = profile.length_m();
+        let point_s_m: Vec<f64> = profile.s_points_m().to_vec();
+        let n = point_s_m.len();
+        let mut phi_suffix_min = vec![0.0; n];
+        phi_suffix_min[n - 1] = phi(profile, mg, t0_abs / rw, route_m);
+        for i in (0..n - 1).rev() {
+            let seg = phi_min(profile, mg, t0_abs / rw, point_s_m[i], point_s_m[i + 1]);
+            phi_suffix_min[i] = seg.min(phi_suffix_min[i + 1]);
+        }
+        let mut h = Self {
+            c: model.kv_over_ki(),
+            half_j: 0.5 * model.inertia_kg_m2,
+            t0_abs,
+            alpha_abs: -model.drag_coeff_nm_s2_per_rad2,
+            beta: model.viscous_nm_s_per_rad,
+            mg,
+            rw,
+            aux_w: model.aux_power_w,
+            duration_s,
+            target_m,
+            route_m,
+            point_s_m,
+            phi_suffix_min,
+            boundaries_m: Vec::new(),
+            lambdas: Vec::new(),
+            v_table: Vec::new(),
+            v_prefix_min: Vec::new(),
+            n_cells: 0,
+            cell_rad_s: 1.0,
+            chunk_tg_max: Vec::new(),
+            k_cu: 0.0,
+            inertia: model.inertia_kg_m2,
+            use_chunks: with_chunk_bound,
+        };
+        if with_chunk_bound {
+            h.build_chunks(model, profile, max_speed_rad_s, settings);
+        }
+        h
+    }
+
+    /// Φ(s), J.
+    fn phi_at(&self, profile: &Profile, s_m: f64) -> f64 {
+        phi(profile, self.mg, self.t0_abs / self.rw, s_m)
+    }
+
+    /// min over s_f ∈ [max(s, D), L] of Φ(s_f).
+    fn phi_min_from(&self, profile: &Profile, s_m: f64) -> f64 {
+        let from = s_m.max(self.target_m);
+        if from >= self.route_m {
+            return self.phi_at(profile, self.route_m);
+        }
+        let i = self.point_s_m.partition_point(|&p| p <= from);
+        let k = self.t0_abs / self.rw;
+        let head = if i < self.point_s_m.len() {
+            phi_min(profile, self.mg, k, from, self.point_s_m[i])
+        } else {
+            self.phi_at(profile, from)
+        };
+        if i < self.phi_suffix_min.len() {
+            head.min(self.phi_suffix_min[i])
+        } else {
+            head
+        }
+    }
+
+    fn build_chunks(
+        &mut self,
+        model: &BikeModel,
+        profile: &Profile,
+        max_speed_rad_s: f64,
+        st: &BoundSettings,
+    ) {
+        let d = self.target_m;
+        let step = st.chunk_m.max(1.0);
+        // Boundaries every Δs up to D, one at D, then on to the farthest reachable point
+        // (top speed with a 10 % margin over the whole budget) or the route end.
+        let s_end = self
+            .route_m
+            .min(d.max(1.1 * max_speed_rad_s * self.rw * self.duration_s));
+        let mut b = Vec::new();
+        let mut s = 0.0;
+        while s < d - 1e-9 {
+            b.push(s);
+            s += step;
+        }
+        b.push(d);
+        let mut s = d + step;
+        while s < s_end - 1e-9 {
+            b.push(s);
+            s += step;
+        }
+        if s_end > d + 1e-9 {
+            b.push(s_end);
+        }
+        let nb = b.len();
+        let dv = st.speed_cell_rad_s;
+        let nv = libm::ceil(max_speed_rad_s / dv) as usize + 3;
+        let jj = 2.0 * self.half_j;
+        let k_cu = model.coil_resistance_ohm
+            / (model.current_const_nm_per_a * model.current_const_nm_per_a);
+        let kphi = self.t0_abs / self.rw;
+        // Flat-route dual value λ₀: minus the derivative of the one-chunk flat bound
+        // with respect to the time, at the full budget.
+        let x_all = d / self.rw;
+        let flat = |tau: f64| {
+            let bb = self.t0_abs * tau + self.alpha_abs * x_all * x_all / tau + self.beta * x_all;
+            self.c
+                * (self.alpha_abs * x_all * x_all * x_all / (tau * tau)
+                    + self.beta * x_all * x_all / tau)
+                + k_cu * bb * bb / tau
+        };
+        let t = self.duration_s;
+        let lambda0 = ((flat(0.99 * t) - flat(1.01 * t)) / (0.02 * t)).max(1.0);
+        self.lambdas = st.lambda_multiples.iter().map(|m| m * lambda0).collect();
+        let nl = self.lambdas.len();
+        let ns = nv + 1;
+        self.n_cells = ns;
+        self.cell_rad_s = dv;
+        self.k_cu = k_cu;
+        self.v_table = vec![0.0; nl * nb * ns];
+        self.chunk_tg_max = vec![0.0; nb];
+        // Chunk geometry: length (rad), largest slope torque, exact Φ change, and for
+        // boundaries at or beyond D the value of stopping inside the next chunk.
+        let mut chunks = Vec::with_capacity(nb);
+        let mut stop = vec![f64::INFINITY; nb];
+        for j in 0..nb - 1 {
+            let (a, e) = (b[j], b[j + 1]);
+            let (slope_min, slope_max) = profile.slope_range(a, e);
+            let tg_max = model.slope_torque_nm(slope_min);
+            let tg_min = model.slope_torque_nm(slope_max);
+            let dphi = self.c * (self.phi_at(profile, e) - self.phi_at(profile, a));
+            chunks.push(((e - a) / self.rw, tg_max, tg_min, dphi));
+            self.chunk_tg_max[j + 1] = tg_max;
+            if a >= d - 1e-9 {
+                stop[j] =
+                    self.c * (phi_min(profile, self.mg, kphi, a, e) - self.phi_at(profile, a));
+            }
+        }
+        stop[nb - 1] =
+            self.c * (self.phi_min_from(profile, b[nb - 1]) - self.phi_at(profile, b[nb - 1]));
+        let n_dv = 2 * nv + 1; // index n + nv for n = b − a in −nv..=nv
+        let mut psi = vec![0.0; n_dv];
+        let mut v_next = vec![0.0; nv + 1];
+        let mut v_cur = vec![0.0; nv + 1];
+        let ratio = st.tau_ratio.max(1.001);
+        for (l, &lambda) in self.lambdas.iter().enumerate() {
+            v_next.iter_mut().for_each(|v| *v = stop[nb - 1]);
+            let last = (l * nb + nb - 1) * ns;
+            self.v_table[last..last + ns].copy_from_slice(&v_next);
+            for j in (0..nb - 1).rev() {
+                let (x, tg_max, tg_min, dphi) = chunks[j];
+                let geo = ChunkGeometry {
+                    x_rad: x,
+                    tg_max,
+                    tg_min,
+                };
+                self.chunk_psi(
+                    &geo,
+                    lambda,
+                    jj,
+                    k_cu,
+                    dv,
+                    nv,
+                    max_speed_rad_s,
+                    ratio,
+                    &mut psi,
+                );
+                for a in 0..=nv {
+                    let mut best = stop[j];
+                    for bi in 0..=nv {
+                        let v = psi[bi + nv - a] + dphi + v_next[bi];
+                        if v < best {
+                            best = v;
+                        }
+                    }
+                    v_cur[a] = best;
+                }
+                let at = (l * nb + j) * ns;
+                self.v_table[at..at + ns].copy_from_slice(&v_cur);
+                core::mem::swap(&mut v_cur, &mut v_next);
+            }
+        }
+        self.boundaries_m = b;
+        self.v_prefix_min = self.v_table.clone();
+        for row in self.v_prefix_min.chunks_mut(ns) {
+            for a in 1..ns {
+                row[a] = row[a].min(row[a - 1]);
+            }
+        }
+    }
+
+    /// Lower bound of the DP value from the exact speed `x2_rad_s` short of boundary
+    /// `next`, for λ index `l`: the partial chunk up to the boundary costs at least
+    /// `min_τ [λ·τ + (R_c/k_i²)·max(0, q + a·τ)²/τ] = 2q·(√(k(λ + k·a²)) + k·a)` for a
+    /// speed-up `q = J·(v_b − x2) > 0` and `a = |T_0| − T_g,max ≥ 0` (else 0): one cannot
+    /// reach a high speed at the boundary for free.
+    fn continue_from(&self, l: usize, next: usize, x2_rad_s: f64) -> f64 {
+        let nb = self.boundaries_m.len();
+        let ns = self.n_cells;
+        let row = (l * nb + next) * ns;
+        let a0 = ((x2_rad_s / self.cell_rad_s) as usize).min(ns - 1);
+        let mut best = self.v_prefix_min[row + a0];
+        let a = self.t0_abs - self.chunk_tg_max[next];
+        if a < 0.0 {
+            return self.v_prefix_min[row + ns - 1];
+        }
+        let k = self.k_cu;
+        let root = libm::sqrt(k * (self.lambdas[l] + k * a * a)) + k * a;
+        for b in a0 + 1..ns {
+            let q = self.inertia * (b as f64 * self.cell_rad_s - x2_rad_s);
+            let v = 2.0 * q.max(0.0) * root + self.v_table[row + b];
+            if v < best {
+                best = v;
+            }
+        }
+        best
+    }
+
+    /// Lower bound of one chunk's cost plus λ·τ, for every cell difference n = b − a,
+    /// written to `psi[n + nv]`.
+    ///
+    /// The copper term uses both sides of `∫T_em dt`: the lower bound `A_lb` (a climb
+    /// needs motoring current) and the upper bound
+    /// `A_ub = J·Δv_max + (|T_0| − T_g,min)·τ + (|α|·x2_max + β)·X` (a descent that
+    /// does not speed the bike up needs braking current, since `∫x2² dt ≤ x2_max·X`).
+    #[allow(clippy::too_many_arguments)]
+    fn chunk_psi(
+        &self,
+        geo: &ChunkGeometry,
+        lambda: f64,
+        jj: f64,
+        k_cu: f64,
+        dv: f64,
+        nv: usize,
+        max_speed_rad_s: f64,
+        ratio: f64,
+        psi: &mut [f64],
+    ) {
+        let x_rad = geo.x_rad;
+        let a_coef = self.t0_abs - geo.tg_max;
+        let b_coef = self.alpha_abs * x_rad * x_rad;
+        let c_lin = self.beta * x_rad;
+        let vmax = SPEED_MARGIN * max_speed_rad_s.max(1e-3);
+        let ub_coef = self.t0_abs - geo.tg_min;
+        let ub_const = (self.alpha_abs * vmax + self.beta) * x_rad;
+        let phi = |tau: f64| {
+            self.c
+                * (self.alpha_abs * x_rad * x_rad * x_rad / (tau * tau)
+                    + self.beta * x_rad * x_rad / tau)
+        };
+        // Smallest A-offset B(τ) = a·τ + b/τ + βX over [lo, hi].
+        let b_min = |lo: f64, hi: f64| {
+            let tau = if a_coef > 0.0 && b_coef > 0.0 {
+                crate::math::clamp(libm::sqrt(b_coef / a_coef), lo, hi)
+            } else if a_coef > 0.0 {
+                lo
+            } else {
+                hi
+            };
+            a_coef * tau + b_coef / tau + c_lin
+        };
+        psi.iter_mut().for_each(|p| *p = f64::INFINITY);
+        let tau0 = x_rad / vmax;
+        let tau_end = self.duration_s.max(tau0 * 2.0);
+        let mut lo = 0.0;
+        let mut hi = tau0;
+        loop {
+            let base = phi(hi) + lambda * lo;
+            let bmin = b_min(lo.max(1e-9), hi);
+            // Largest A_ub offset over [lo, hi] (linear in τ).
+            let ub_max = ub_coef * if ub_coef > 0.0 { hi } else { lo } + ub_const;
+            let mut worst_best = f64::NEG_INFINITY;
+            for (idx, p) in psi.iter_mut().enumerate() {
+                let n = idx as f64 - nv as f64;
+                let a_lb = jj * (n - 1.0) * dv + bmin;
+                let a_ub = jj * (n + 1.0) * dv + ub_max;
+                let mag = a_lb.max(-a_ub);
+                let cu = if mag > 0.0 {
+                    k_cu * mag * mag / hi
+                } else {
+                    0.0
+                };
+                let v = base + cu;
+                if v < *p {
+                    *p = v;
+                }
+                worst_best = worst_best.max(*p);
+            }
+            if hi >= tau_end || (lambda > 0.0 && lambda * hi >= worst_best) {
+                break;
+            }
+            lo = hi;
+            hi *= ratio;
+        }
+        // τ beyond the last interval: every term but λ·τ is ≥ 0.
+        let tail = lambda * hi;
+        for p in psi.iter_mut() {
+            if tail < *p {
+                *p = tail;
+            }
+        }
+    }
+
+    /// The paper's Eq. (28) heuristic (generalised to a free final position in [D, L]
+    /// and to the auxiliary load), J, at time `t_s`, angle `x1_rad`, speed `x2_rad_s`.
+    pub fn eq28_j(&self, profile: &Profile, t_s: f64, x1_rad: f64, x2_rad_s: f64) -> f64 {
+        let tau = self.duration_s - t_s;
+        if tau <= 0.0 {
+            return 0.0;
+        }
+        self.base_j(profile, tau, x1_rad, x2_rad_s) + self.drag_jensen_j(tau, x1_rad)
+    }
+
+    fn base_j(&self, profile: &Profile, tau: f64, x1_rad: f64, x2_rad_s: f64) -> f64 {
+        let s = x1_rad * self.rw;
+        let phi_here = self.mg * profile.z(s) + self.t0_abs * x1_rad;
+        self.aux_w * tau
+            + self.c
+                * (-self.half_j * x2_rad_s * x2_rad_s + self.phi_min_from(profile, s) - phi_here)
+    }
+
+    fn drag_jensen_j(&self, tau: f64, x1_rad: f64) -> f64 {
+        let x = (self.target_m / self.rw - x1_rad).max(0.0);
+        self.c * (self.alpha_abs * x * x * x / (tau * tau) + self.beta * x * x / tau)
+    }
+
+    /// The planner's heuristic, J: the larger of Eq. (28) and the chunk bound.
+    pub fn value_j(&self, profile: &Profile, t_s: f64, x1_rad: f64, x2_rad_s: f64) -> f64 {
+        let tau = self.duration_s - t_s;
+        if tau <= 0.0 {
+            return 0.0;
+        }
+        let eq28 = self.base_j(profile, tau, x1_rad, x2_rad_s) + self.drag_jensen_j(tau, x1_rad);
+        if !self.use_chunks {
+            return eq28;
+        }
+        let s = x1_rad * self.rw;
+        let b = &self.boundaries_m;
+        let nb = b.len();
+        let next = b.partition_point(|&p| p <= s);
+        let common = self.aux_w * tau - self.c * self.half_j * x2_rad_s * x2_rad_s;
+        let here = self.phi_at(profile, s);
+        let chunk = if next >= nb {
+            // Beyond the last boundary: stop anywhere up to the route end.
+            self.c * (self.phi_min_from(profile, s) - here)
+        } else {
+            let mut cont = f64::NEG_INFINITY;
+            for (l, &lambda) in self.lambdas.iter().enumerate() {
+                cont = cont.max(self.continue_from(l, next, x2_rad_s) - lambda * tau);
+            }
+            let pass = self.c * (self.phi_at(profile, b[next]) - here) + cont;
+            if s >= self.target_m {
+                let k = self.t0_abs / self.rw;
+                pass.min(self.c * (phi_min(profile, self.mg, k, s, b[next]) - here))
+            } else {
+                pass
+            }
+        };
+        eq28.max(common + chunk)
+    }
+}

@@ -1,0 +1,219 @@
+//! Tests of the planner: exact reference against the constant voltage, the heuristics
+//! against the cost-to-go of a feasible control, A* against the exact optimum on a
+//! short ride, the service API's refusals and the range estimate.
+
+use super::*;
+use crate::math;
+use crate::plan::exact::{ExactSettings, best_constant, solve_exact};
+use crate::plan::heuristic::{BoundSettings, Heuristic};
+use crate::plan::profile::validation_route;
+use alloc::string::ToString;
+use alloc::vec;
+
+const V_KMH: f64 = 15.0;
+
+fn ride(d_m: f64) -> (Profile, f64) {
+    (validation_route(d_m + 50.0), d_m / (V_KMH / 3.6))
+}
+
+#[test]
+fn exact_optimum_saves_at_least_ten_percent_against_the_best_constant_voltage() {
+    let m = BikeModel::paper();
+    let (route, t) = ride(500.0);
+    let (uc, c) = best_constant(&m, &route, t, 500.0).unwrap();
+    let sol = solve_exact(
+        &m,
+        &route,
+        t,
+        500.0,
+        &Control::constant(uc, t),
+        &ExactSettings::default(),
+    )
+    .unwrap();
+    // Both controls cover exactly the distance the average speed implies.
+    let d_exact = sol.sim.end.x1_rad * m.wheel_radius_m;
+    let d_const = c.end.x1_rad * m.wheel_radius_m;
+    assert!((d_exact - 500.0).abs() < 1e-3 && (d_const - 500.0).abs() < 1e-3);
+    let (e, ec) = (sol.sim.end.energy_j, c.end.energy_j);
+    assert!(ec - e >= 0.10 * ec.abs(), "exact {e} J vs constant {ec} J");
+}
+
+#[test]
+fn heuristics_never_exceed_the_cost_to_go_of_the_exact_optimum() {
+    // Any feasible control's remaining cost bounds the true cost-to-go from above, so an
+    // admissible heuristic must stay below the exact optimum's remaining cost at every
+    // state it passes through (and at the start, below the optimum itself).
+    let m = BikeModel::paper();
+    for &(d, flat) in &[(250.0, false), (500.0, false), (400.0, true)] {
+        let route = if flat {
+            Profile::from_fn(d + 50.0, 1.0, |_| 0.0).unwrap()
+        } else {
+            validation_route(d + 50.0)
+        };
+        let t = d / (V_KMH / 3.6);
+        let (uc, _) = best_constant(&m, &route, t, d).unwrap();
+        let sol = solve_exact(
+            &m,
+            &route,
+            t,
+            d,
+            &Control::constant(uc, t),
+            &ExactSettings::default(),
+        )
+        .unwrap();
+        let total = sol.sim.end.energy_j;
+        let h = Heuristic::new(&m, &route, t, d, 25.0, &BoundSettings::default(), true);
+        // Walk along the optimum, sampling states every knot.
+        let c = &sol.control;
+        let mut st = SimState::default();
+        let mut checked = 0;
+        for k in 0..c.t_s.len() {
+            if k > 0 {
+                let seg = c.t_s[k] - c.t_s[k - 1];
+                m.advance(&route, &mut st, c.voltage_v[k - 1], c.voltage_v[k], seg, 50);
+            }
+            if k % 10 != 0 {
+                continue;
+            }
+            let to_go = total - st.energy_j;
+            let hv = h.value_j(&route, st.t_s, st.x1_rad, st.x2_rad_s);
+            let h28 = h.eq28_j(&route, st.t_s, st.x1_rad, st.x2_rad_s);
+            assert!(
+                hv <= to_go + 1.0,
+                "d {d} t {}: h {hv} J > cost-to-go {to_go} J",
+                st.t_s
+            );
+            assert!(h28 <= hv + 1e-9, "the chunk bound is never below Eq. (28)");
+            checked += 1;
+        }
+        assert!(checked > 5);
+    }
+}
+
+#[test]
+fn astar_is_within_tolerance_of_the_exact_optimum_on_a_short_ride() {
+    let m = BikeModel::paper();
+    let d = 120.0;
+    let route = validation_route(d + 30.0);
+    let t = d / (V_KMH / 3.6);
+    let mut s = AstarSettings::default();
+    s.dt_s = 2.0;
+    let r = plan_profile(&m, &route, t, V_KMH, &s, true).unwrap();
+    let exact = r.exact_energy_wh.unwrap();
+    assert!((r.distance_m - d).abs() < 1e-3, "{}", r.distance_m);
+    let tol = (0.01 * exact.abs()).max(0.05);
+    assert!(
+        (r.energy_wh - exact).abs() <= tol,
+        "A* {} Wh vs exact {exact} Wh",
+        r.energy_wh
+    );
+    assert!(r.heuristic_start_wh <= exact + 1e-9);
+    assert_eq!(r.control.t_s.len(), r.speed_mps.len());
+}
+
+fn request(points: Vec<ElevationPoint>, duration_s: f64, kmh: f64) -> PlanRequest {
+    PlanRequest {
+        points: Some(points),
+        gpx: None,
+        duration_s,
+        min_avg_speed_kmh: kmh,
+        bike: BikeKind::Paper,
+        exact: false,
+    }
+}
+
+fn pts(s: &[f64]) -> Vec<ElevationPoint> {
+    s.iter()
+        .map(|&s_m| ElevationPoint { s_m, z_m: 0.0 })
+        .collect()
+}
+
+#[test]
+fn refuses_a_profile_shorter_than_the_time_budget_implies() {
+    let err = plan(&request(pts(&[0.0, 100.0]), 60.0, 15.0)).unwrap_err();
+    assert!(matches!(err, PlanError::ProfileTooShort { .. }), "{err}");
+    assert!(err.to_string().contains("needs 250.0 m"), "{err}");
+}
+
+#[test]
+fn refuses_non_increasing_and_nan_points() {
+    let err = plan(&request(pts(&[0.0, 50.0, 40.0, 500.0]), 60.0, 15.0)).unwrap_err();
+    assert!(
+        matches!(err, PlanError::Profile(ProfileError::NotIncreasing { .. })),
+        "{err}"
+    );
+    let mut p = pts(&[0.0, 500.0]);
+    p[1].z_m = f64::NAN;
+    let err = plan(&request(p, 60.0, 15.0)).unwrap_err();
+    assert!(
+        matches!(err, PlanError::Profile(ProfileError::NotFinite { .. })),
+        "{err}"
+    );
+}
+
+#[test]
+fn refuses_an_infeasible_speed_and_bad_numbers() {
+    let err = plan(&request(pts(&[0.0, 5000.0]), 60.0, 80.0)).unwrap_err();
+    assert!(matches!(err, PlanError::Infeasible { .. }), "{err}");
+    let err = plan(&request(pts(&[0.0, 5000.0]), f64::NAN, 15.0)).unwrap_err();
+    assert!(matches!(err, PlanError::Duration(_)), "{err}");
+    let err = plan(&request(pts(&[0.0, 5000.0]), 60.0, -1.0)).unwrap_err();
+    assert!(matches!(err, PlanError::Speed(_)), "{err}");
+}
+
+#[test]
+fn refuses_both_or_neither_route_input_and_oversized_gpx() {
+    let mut r = request(pts(&[0.0, 500.0]), 60.0, 15.0);
+    r.gpx = Some("<gpx></gpx>".to_string());
+    assert_eq!(plan(&r).unwrap_err(), PlanError::RouteInput("both"));
+    r.points = None;
+    r.gpx = None;
+    assert_eq!(plan(&r).unwrap_err(), PlanError::RouteInput("neither"));
+    r.gpx = Some("<gpx>".to_string() + &" ".repeat(profile::MAX_TEXT_BYTES));
+    assert!(matches!(
+        plan(&r).unwrap_err(),
+        PlanError::Profile(ProfileError::TooLarge { .. })
+    ));
+}
+
+#[test]
+fn request_json_round_trips() {
+    let r = request(pts(&[0.0, 500.0]), 60.0, 15.0);
+    let text = serde_json::to_string(&r).unwrap();
+    assert_eq!(serde_json::from_str::<PlanRequest>(&text).unwrap(), r);
+}
+
+#[test]
+fn range_estimate_of_the_fleet_bike() {
+    let p = BikeParams::default();
+    let r = range_estimate(&p, 0.6, RANGE_SPEED_MPS).unwrap();
+    // Independent check: steady cruise on the flat from the CS-paper forces.
+    let v = RANGE_SPEED_MPS;
+    let f = p.vehicle.rolling_coeff * p.vehicle.mass_kg * math::G_MPS2
+        + 0.5 * p.vehicle.air_density_kg_per_m3 * p.vehicle.drag_area_m2 * v * v
+        + p.vehicle.friction_n_s_per_m * v
+        + p.motor.iron_loss_w_s_per_rad / p.vehicle.wheel_radius_m;
+    let i = f * p.vehicle.wheel_radius_m / p.motor.torque_constant_nm_per_a;
+    let power = f * v + p.motor.winding_resistance_ohm * i * i + p.loads.riding_w;
+    let usable = (0.6 - p.battery.reserve_soc) * p.battery.capacity_j();
+    assert!((r.current_range_m - usable / (power / v)).abs() < 1e-6 * r.current_range_m);
+    assert!(r.max_range_m > r.current_range_m);
+    assert_eq!(
+        range_estimate(&p, p.battery.reserve_soc, v)
+            .unwrap()
+            .current_range_m,
+        0.0
+    );
+    assert!(matches!(range_estimate(&p, 1.5, v), Err(PlanError::Soc(_))));
+}
+
+#[test]
+fn flat_ride_of_the_fleet_bike_plans() {
+    let m = bike_model(BikeKind::Fleet);
+    let route = Profile::new(vec![0.0, 200.0], vec![0.0, 0.0]).unwrap();
+    let mut s = default_settings(&m);
+    s.dt_s = 4.0;
+    let r = plan_profile(&m, &route, 40.0, 15.0, &s, false).unwrap();
+    assert!((r.distance_m - 40.0 * 15.0 / 3.6).abs() < 1e-3);
+    assert!(r.energy_wh > 0.0);
+}
