@@ -515,6 +515,19 @@ pub fn parse_profile(text: &str) -> Result<Profile, ProfileError> {
     }
 }
 
+/// The smooth validation route of this crate (the A* paper's altitude profile is not
+/// published, DESIGN.md): a descent then climbs, `z(s) = 10·cos(2πs/1400 m) +
+/// 3·sin(2πs/450 m + 0.5)`, grades up to about 8.7 %, sampled every metre over
+/// `length_m`. Rides of 250 m to 3 km start at s = 0 on it, as the paper's rides of
+/// 250 m to 1000 m start on its Fig. 1 profile.
+pub fn validation_route(length_m: f64) -> Profile {
+    let two_pi = 2.0 * core::f64::consts::PI;
+    Profile::from_fn(length_m, 1.0, |s| {
+        10.0 * math::cos(two_pi * s / 1400.0) + 3.0 * math::sin(two_pi * s / 450.0 + 0.5)
+    })
+    .expect("the validation route is valid by construction")
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -599,17 +612,4 @@ mod tests {
             Err(ProfileError::TooLarge { .. })
         ));
     }
-}
-
-/// The smooth validation route of this crate (the A* paper's altitude profile is not
-/// published, DESIGN.md): a descent then climbs, `z(s) = 10·cos(2πs/1400 m) +
-/// 3·sin(2πs/450 m + 0.5)`, grades up to about 8.7 %, sampled every metre over
-/// `length_m`. Rides of 250 m to 3 km start at s = 0 on it, as the paper's rides of
-/// 250 m to 1000 m start on its Fig. 1 profile.
-pub fn validation_route(length_m: f64) -> Profile {
-    let two_pi = 2.0 * core::f64::consts::PI;
-    Profile::from_fn(length_m, 1.0, |s| {
-        10.0 * math::cos(two_pi * s / 1400.0) + 3.0 * math::sin(two_pi * s / 450.0 + 0.5)
-    })
-    .expect("the validation route is valid by construction")
 }

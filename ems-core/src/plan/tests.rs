@@ -96,8 +96,10 @@ fn astar_is_within_tolerance_of_the_exact_optimum_on_a_short_ride() {
     let d = 120.0;
     let route = validation_route(d + 30.0);
     let t = d / (V_KMH / 3.6);
-    let mut s = AstarSettings::default();
-    s.dt_s = 2.0;
+    let s = AstarSettings {
+        dt_s: 2.0,
+        ..AstarSettings::default()
+    };
     let r = plan_profile(&m, &route, t, V_KMH, &s, true).unwrap();
     let exact = r.exact_energy_wh.unwrap();
     assert!((r.distance_m - d).abs() < 1e-3, "{}", r.distance_m);
