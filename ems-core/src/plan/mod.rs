@@ -157,7 +157,8 @@ pub struct PlanReport {
     /// Net battery energy of the returned control re-simulated at 100 Hz, Wh
     /// (regeneration negative).
     pub energy_wh: f64,
-    /// Distance the re-simulated control covers, m (= v̄·T up to 0.1 mm).
+    /// Distance the re-simulated control covers, m (≥ v̄·T; equal up to 0.1 mm whenever
+    /// the plan fell short before the distance correction).
     pub distance_m: f64,
     /// Time budget, s.
     pub duration_s: f64,

@@ -219,3 +219,32 @@ fn flat_ride_of_the_fleet_bike_plans() {
     assert!((r.distance_m - 40.0 * 15.0 / 3.6).abs() < 1e-3);
     assert!(r.energy_wh > 0.0);
 }
+
+/// Prints the rows of docs/VALIDATION.md "Ride planner" (run with `--ignored --nocapture`).
+#[test]
+#[ignore]
+fn validation_table() {
+    let m = BikeModel::paper();
+    for &d in &[60.0, 120.0, 250.0, 500.0, 1000.0, 2000.0, 3000.0] {
+        let (route, t) = ride(d);
+        let (uc, c) = best_constant(&m, &route, t, d).unwrap();
+        let sol = solve_exact(&m, &route, t, d, &Control::constant(uc, t), &ExactSettings::default())
+            .unwrap();
+        let h = Heuristic::new(&m, &route, t, d, 25.0, &BoundSettings::default(), true);
+        let (e, ec) = (sol.sim.end.energy_j / J_PER_WH, c.end.energy_j / J_PER_WH);
+        let astar = if d <= 250.0 {
+            let t0 = std::time::Instant::now();
+            let r = plan_profile(&m, &route, t, V_KMH, &AstarSettings::default(), false).unwrap();
+            std::format!("{:.4} | {:+.2} % | {} | {:.1}", r.energy_wh, 100.0 * (r.energy_wh - e) / e.abs(), r.nodes_expanded, t0.elapsed().as_secs_f64())
+        } else {
+            "not run | | |".into()
+        };
+        std::println!(
+            "| {d} | {t:.0} | {e:.4} | {ec:.4} ({uc:.2} V) | {:.1} % | {:.4} | {:.4} | {:.3} | {astar} |",
+            100.0 * (ec - e) / ec.abs(),
+            h.value_j(&route, 0.0, 0.0, 0.0) / J_PER_WH,
+            h.eq28_j(&route, 0.0, 0.0, 0.0) / J_PER_WH,
+            sol.pontryagin_residual_v,
+        );
+    }
+}
