@@ -14,7 +14,11 @@
 //!   kept. Every path of the graph is then a true trajectory of the model under its
 //!   control, so the graph's cost is the control's real cost (up to the edge integrator)
 //!   and rounding cannot drift the position; the price is that the merge makes the
-//!   search optimal over representatives rather than over the exact graph.
+//!   search optimal over representatives rather than over the exact graph. Within a
+//!   cell the representative is the node of smallest `f = g + h` (not `g`: a cell spans
+//!   positions, and the node behind always spent less). Coarser cells than the paper's
+//!   (`dx1_rad`, `merge_voltage`) shrink the search at a measured cost in energy
+//!   (docs/VALIDATION.md).
 //! - Edges: the model integrated over `[t_k, t_{k+1}]` by RK4 sub-steps; cost = battery
 //!   energy (Eq. 8), negative when regenerating.
 //! - Goal: `t = T` with `s ≥ D = v̄_min·T` (the average-speed constraint, Eq. 10).
@@ -68,6 +72,9 @@ pub struct AstarSettings {
     pub bound: BoundSettings,
     /// Node budget: the search gives up after generating this many nodes.
     pub max_nodes: usize,
+    /// Merge nodes that differ only in the voltage knot in force (the cell key then
+    /// omits `u_k`).
+    pub merge_voltage: bool,
     /// Most nodes expanded per time layer (`usize::MAX`: none, plain A*). See the
     /// module docs: a cap makes the search a best-first beam, no longer optimal.
     pub max_expansions_per_layer: usize,
@@ -87,6 +94,7 @@ impl Default for AstarSettings {
             bound: BoundSettings::default(),
             max_nodes: 20_000_000,
             max_expansions_per_layer: usize::MAX,
+            merge_voltage: false,
         }
     }
 }
@@ -278,12 +286,14 @@ impl<'a> Search<'a> {
         let key = |layer: u32, x1: f64, x2: f64, iu: u16| -> u64 {
             let c1 = (x1 / dx1) as u64 & 0xFF_FFFF;
             let c2 = (x2 / dx2) as u64 & 0xFFF;
-            ((layer as u64) << 46) | (c1 << 22) | (c2 << 10) | iu as u64
+            let iu = if st.merge_voltage { 0 } else { iu as u64 };
+            ((layer as u64) << 46) | (c1 << 22) | (c2 << 10) | iu
         };
         let w = st.weight.max(1.0);
         let mut nodes: Vec<Node> = Vec::with_capacity(1 << 16);
         let mut open = BinaryHeap::with_capacity(1 << 16);
         let mut cells = CellTable::new();
+        let mut fvals: Vec<f64> = Vec::with_capacity(1 << 16);
         let h0 = self.heuristic.value_j(self.profile, 0.0, 0.0, 0.0);
         for iu in 0..nu as u16 {
             let idx = nodes.len() as u32;
@@ -296,6 +306,7 @@ impl<'a> Search<'a> {
                 iu,
             });
             cells.insert(key(0, 0.0, 0.0, iu), idx);
+            fvals.push(w * h0);
             open.push(Entry {
                 f: w * h0,
                 layer: 0,
@@ -337,8 +348,12 @@ impl<'a> Search<'a> {
                 }
                 let layer = (k + 1) as u32;
                 let kk = key(layer, s.x1_rad, s.x2_rad_s, iu);
+                let h = self
+                    .heuristic
+                    .value_j(self.profile, t1, s.x1_rad, s.x2_rad_s);
+                let f = s.energy_j + w * h;
                 if let Some(old) = cells.get(kk)
-                    && nodes[old as usize].g <= s.energy_j
+                    && fvals[old as usize] <= f
                 {
                     continue;
                 }
@@ -355,14 +370,8 @@ impl<'a> Search<'a> {
                     iu,
                 });
                 cells.insert(kk, idx);
-                let h = self
-                    .heuristic
-                    .value_j(self.profile, t1, s.x1_rad, s.x2_rad_s);
-                open.push(Entry {
-                    f: s.energy_j + w * h,
-                    layer,
-                    idx,
-                });
+                fvals.push(f);
+                open.push(Entry { f, layer, idx });
             }
         }
         Err(SearchFailure::NoPath)

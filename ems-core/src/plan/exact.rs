@@ -137,8 +137,8 @@ impl Default for ExactSettings {
         Self {
             knot_s: 0.5,
             dt_s: 0.02,
-            inner_iterations: 400,
-            outer_iterations: 12,
+            inner_iterations: 1500,
+            outer_iterations: 20,
         }
     }
 }

@@ -80,7 +80,7 @@ impl Default for BoundSettings {
             chunk_m: 20.0,
             speed_cell_rad_s: 0.25,
             tau_ratio: 1.04,
-            lambda_multiples: [0.0, 0.35, 0.6, 0.8, 0.9, 1.0, 1.12, 1.3, 1.7, 2.5],
+            lambda_multiples: [0.0, 0.15, 0.3, 0.45, 0.6, 0.8, 1.0, 1.3, 1.8, 2.5],
         }
     }
 }
@@ -492,6 +492,21 @@ impl Heuristic {
     fn drag_jensen_j(&self, tau: f64, x1_rad: f64) -> f64 {
         let x = (self.target_m / self.rw - x1_rad).max(0.0);
         self.c * (self.alpha_abs * x * x * x / (tau * tau) + self.beta * x * x / tau)
+    }
+
+    /// Diagnostics: (λ, bound from the start at rest) for every λ of the chunk bound.
+    pub fn dual_values_at_start(&self) -> Vec<(f64, f64)> {
+        let nb = self.boundaries_m.len();
+        (0..self.lambdas.len())
+            .map(|l| {
+                let lam = self.lambdas[l];
+                let next = if nb > 1 { 1 } else { 0 };
+                (
+                    lam,
+                    self.continue_from(l, next, 0.0) - lam * self.duration_s,
+                )
+            })
+            .collect()
     }
 
     /// The planner's heuristic, J: the larger of Eq. (28) and the chunk bound.

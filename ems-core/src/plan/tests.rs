@@ -96,10 +96,7 @@ fn astar_is_within_tolerance_of_the_exact_optimum_on_a_short_ride() {
     let d = 120.0;
     let route = validation_route(d + 30.0);
     let t = d / (V_KMH / 3.6);
-    let s = AstarSettings {
-        dt_s: 2.0,
-        ..AstarSettings::default()
-    };
+    let s = default_settings(&m);
     let r = plan_profile(&m, &route, t, V_KMH, &s, true).unwrap();
     let exact = r.exact_energy_wh.unwrap();
     assert!((r.distance_m - d).abs() < 1e-3, "{}", r.distance_m);
@@ -228,14 +225,29 @@ fn validation_table() {
     for &d in &[60.0, 120.0, 250.0, 500.0, 1000.0, 2000.0, 3000.0] {
         let (route, t) = ride(d);
         let (uc, c) = best_constant(&m, &route, t, d).unwrap();
-        let sol = solve_exact(&m, &route, t, d, &Control::constant(uc, t), &ExactSettings::default())
-            .unwrap();
+        let sol = solve_exact(
+            &m,
+            &route,
+            t,
+            d,
+            &Control::constant(uc, t),
+            &ExactSettings::default(),
+        )
+        .unwrap();
         let h = Heuristic::new(&m, &route, t, d, 25.0, &BoundSettings::default(), true);
         let (e, ec) = (sol.sim.end.energy_j / J_PER_WH, c.end.energy_j / J_PER_WH);
-        let astar = if d <= 250.0 {
+        let astar = if d <= 1000.0 {
             let t0 = std::time::Instant::now();
-            let r = plan_profile(&m, &route, t, V_KMH, &AstarSettings::default(), false).unwrap();
-            std::format!("{:.4} | {:+.2} % | {} | {:.1}", r.energy_wh, 100.0 * (r.energy_wh - e) / e.abs(), r.nodes_expanded, t0.elapsed().as_secs_f64())
+            match plan_profile(&m, &route, t, V_KMH, &default_settings(&m), false) {
+                Ok(r) => std::format!(
+                    "{:.4} | {:+.2} % | {} | {:.1}",
+                    r.energy_wh,
+                    100.0 * (r.energy_wh - e) / e.abs(),
+                    r.nodes_expanded,
+                    t0.elapsed().as_secs_f64()
+                ),
+                Err(err) => std::format!("{err} | | | {:.1}", t0.elapsed().as_secs_f64()),
+            }
         } else {
             "not run | | |".into()
         };
@@ -246,5 +258,86 @@ fn validation_table() {
             h.eq28_j(&route, 0.0, 0.0, 0.0) / J_PER_WH,
             sol.pontryagin_residual_v,
         );
+    }
+}
+
+#[test]
+#[ignore]
+fn explore() {
+    let m = BikeModel::paper();
+    let env = |k: &str, d: f64| {
+        std::env::var(k)
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(d)
+    };
+    for &(d, e) in &[(120.0, 2.3144), (250.0, 0.6030)] {
+        let (route, t) = ride(d);
+        let s = AstarSettings {
+            dt_s: env("DT", 2.0),
+            dx1_rad: Some(env("DX1", 1.0)),
+            dx2_rad_s: env("DX2", 0.5),
+            merge_voltage: env("MU", 0.0) > 0.0,
+            max_nodes: 5_000_000,
+            ..AstarSettings::default()
+        };
+        let t0 = std::time::Instant::now();
+        match plan_profile(&m, &route, t, V_KMH, &s, false) {
+            Ok(r) => std::println!(
+                "d {d} {:.4} ({:+.2} %) exp {} {:?}",
+                r.energy_wh,
+                100.0 * (r.energy_wh - e) / e,
+                r.nodes_expanded,
+                t0.elapsed()
+            ),
+            Err(err) => std::println!("d {d} {err}"),
+        }
+    }
+}
+
+#[test]
+#[ignore]
+fn exact_convergence() {
+    let m = BikeModel::paper();
+    let d = 1000.0;
+    let (route, t) = ride(d);
+    let (uc, _) = best_constant(&m, &route, t, d).unwrap();
+    for &(inner, outer) in &[(400, 12), (1500, 20)] {
+        let s = ExactSettings {
+            inner_iterations: inner,
+            outer_iterations: outer,
+            ..ExactSettings::default()
+        };
+        let sol = solve_exact(&m, &route, t, d, &Control::constant(uc, t), &s).unwrap();
+        std::println!(
+            "inner {inner} outer {outer}: {:.4} Wh residual {:.3} V gamma {:.3}",
+            sol.sim.end.energy_j / J_PER_WH,
+            sol.pontryagin_residual_v,
+            sol.gamma_j_per_rad
+        );
+    }
+}
+
+#[test]
+#[ignore]
+fn explore_h() {
+    let m = BikeModel::paper();
+    for &(d, e) in &[
+        (250.0, 0.6030),
+        (1000.0, 9.8035),
+        (2000.0, 18.7178),
+        (3000.0, 37.8121),
+    ] {
+        let (route, t) = ride(d);
+        let t0 = std::time::Instant::now();
+        let h = Heuristic::new(&m, &route, t, d, 25.0, &BoundSettings::default(), true);
+        std::println!(
+            "d {d} h0 {:.4} exact {e} build {:?}",
+            h.value_j(&route, 0.0, 0.0, 0.0) / J_PER_WH,
+            t0.elapsed()
+        );
+        for (l, v) in h.dual_values_at_start() {
+            std::println!("   lambda {l:.1} W: {:.4} Wh", v / J_PER_WH);
+        }
     }
 }
