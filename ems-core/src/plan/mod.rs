@@ -200,18 +200,15 @@ pub fn bike_model(kind: BikeKind) -> BikeModel {
     }
 }
 
-/// Default search settings for a bike and ride: the paper's quanta (Δu = 4 V,
-/// Δx2 = 0.5 rad/s) and Δt = 2 s; nodes merged per position cell of 3 rad (≈ 1 m)
-/// whatever their voltage knot (see [`AstarSettings::merge_voltage`]: on the validation
-/// rides this costs under 1 % of energy on 120 m and buys 20× fewer expansions than the
-/// paper's `Δx1 = Δx2·Δt` cells); a budget of 2 million nodes so that a service call
-/// stays bounded ([`PlanError::Budget`]). For the fleet bike Δu = 3 V (12 levels over
-/// its 36 V) and a top speed of 25 km/h + 10 %.
+/// Default search settings for a bike and ride: the paper's quanta and cells
+/// (Δu = 4 V, Δx2 = 0.5 rad/s, Δx1 = Δx2·Δt) with Δt = 2 s, and a budget of 3 million
+/// nodes so that a service call stays bounded ([`PlanError::Budget`]). Coarser cells
+/// (`dx1_rad`, `merge_voltage`) are much faster but lose accuracy on the validation
+/// rides (docs/VALIDATION.md). For the fleet bike Δu = 3 V (12 levels over its 36 V)
+/// and a top speed of 25 km/h + 10 %.
 pub fn default_settings(model: &BikeModel) -> AstarSettings {
     let mut s = AstarSettings {
-        dx1_rad: Some(3.0),
-        merge_voltage: true,
-        max_nodes: 2_000_000,
+        max_nodes: 3_000_000,
         ..AstarSettings::default()
     };
     if model.max_voltage_v < 40.0 {

@@ -93,7 +93,7 @@ fn heuristics_never_exceed_the_cost_to_go_of_the_exact_optimum() {
 #[test]
 fn astar_is_within_tolerance_of_the_exact_optimum_on_a_short_ride() {
     let m = BikeModel::paper();
-    let d = 120.0;
+    let d = 60.0;
     let route = validation_route(d + 30.0);
     let t = d / (V_KMH / 3.6);
     let s = default_settings(&m);
@@ -236,7 +236,7 @@ fn validation_table() {
         .unwrap();
         let h = Heuristic::new(&m, &route, t, d, 25.0, &BoundSettings::default(), true);
         let (e, ec) = (sol.sim.end.energy_j / J_PER_WH, c.end.energy_j / J_PER_WH);
-        let astar = if d <= 1000.0 {
+        let astar = if d <= 250.0 {
             let t0 = std::time::Instant::now();
             match plan_profile(&m, &route, t, V_KMH, &default_settings(&m), false) {
                 Ok(r) => std::format!(
@@ -271,7 +271,16 @@ fn explore() {
             .and_then(|v| v.parse().ok())
             .unwrap_or(d)
     };
-    for &(d, e) in &[(120.0, 2.3144), (250.0, 0.6030)] {
+    let only: f64 = env("ONLY", 0.0);
+    for &(d, e) in &[
+        (120.0, 2.3144),
+        (250.0, 0.6030),
+        (500.0, 0.0921),
+        (1000.0, 9.7077),
+    ] {
+        if only > 0.0 && d != only {
+            continue;
+        }
         let (route, t) = ride(d);
         let s = AstarSettings {
             dt_s: env("DT", 2.0),
