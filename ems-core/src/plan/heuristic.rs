@@ -34,11 +34,20 @@
 //! taken over geometric τ intervals, each bounded below by its worst corner, so it is
 //! a lower bound too (never a sampled minimum, which could overshoot). The DP is run for
 //! a few λ (multiples of the flat-route dual value) and the heuristic takes the best.
-//! The partial chunk between s and the next boundary is dropped (its terms are ≥ 0).
+//! The partial chunk between s and the next boundary keeps only the copper needed to
+//! speed up from the current speed to the boundary speed (a closed form, see
+//! `continue_from`); its other terms are ≥ 0 and dropped. Beyond D the DP goes on to the
+//! farthest reachable point, with at each boundary the option to stop inside the next
+//! chunk (the final position is free in [D, L]).
 //!
 //! Both bounds are admissible for the continuous model (every step above is an
-//! inequality); the test `heuristic_never_exceeds_the_exact_cost_to_go` checks them
-//! against the exact reference on sampled states.
+//! inequality); the test `heuristics_never_exceed_the_cost_to_go_of_the_exact_optimum`
+//! checks them against the exact optimum's cost-to-go on sampled states.
+//!
+//! Known looseness (measured in docs/VALIDATION.md: 40–60 % of the optimum on hills,
+//! negative on descents): the final kinetic energy is dropped (as if it could be
+//! regenerated for free), the copper bound on braking assumes the drag of the top speed,
+//! and each chunk gets one speed cell of slack.
 
 use alloc::vec;
 use alloc::vec::Vec;
