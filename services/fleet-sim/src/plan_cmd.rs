@@ -36,6 +36,10 @@ pub struct PlanArgs {
     /// Print the plan as one JSON object on stdout.
     #[arg(long)]
     pub json: bool,
+    /// Also draw the voltage and speed against time as an SVG (like the paper's
+    /// Figs. 12–15; the exact optimum and the constant voltage too with `--exact`).
+    #[arg(long)]
+    pub svg: Option<PathBuf>,
 }
 
 fn parse_bike(s: &str) -> Result<BikeKind, String> {
@@ -96,6 +100,11 @@ pub fn run(args: PlanArgs) -> Result<()> {
         "done in {elapsed_ms:.0} ms: {:.4} Wh, {} nodes expanded",
         report.energy_wh, report.nodes_expanded
     );
+    if let Some(path) = &args.svg {
+        draw(path, &model, &route, &report)
+            .with_context(|| format!("cannot draw {}", path.display()))?;
+        eprintln!("wrote {}", path.display());
+    }
     if args.json {
         let mut v = serde_json::to_value(&report)?;
         v["elapsed_ms"] = serde_json::json!(elapsed_ms);
@@ -109,5 +118,101 @@ pub fn run(args: PlanArgs) -> Result<()> {
             println!("exact optimum {e:.4} Wh, best constant voltage {c:.4} Wh");
         }
     }
+    Ok(())
+}
+
+/// Speed of `control` re-simulated on `model`, sampled at its knots, m/s.
+fn speeds(model: &plan::BikeModel, route: &plan::Profile, c: &plan::ControlReport) -> Vec<f64> {
+    let control = plan::Control {
+        t_s: c.t_s.clone(),
+        voltage_v: c.voltage_v.clone(),
+    };
+    plan::simulate(model, route, &control, plan::model::FINE_DT_S).knot_speed_mps
+}
+
+/// Two panels: voltage (V) and speed (km/h) against time.
+fn draw(
+    path: &std::path::Path,
+    model: &plan::BikeModel,
+    route: &plan::Profile,
+    r: &plan::PlanReport,
+) -> Result<()> {
+    use plotters::prelude::*;
+    let root = SVGBackend::new(path, (900, 640)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let panels = root.split_evenly((2, 1));
+    let mut series: Vec<(String, plan::ControlReport, RGBColor)> =
+        vec![("A*".to_string(), r.control.clone(), RED)];
+    if let Some(c) = &r.exact_control {
+        series.push(("exact".to_string(), c.clone(), BLUE));
+    }
+    if let Some(u) = r.constant_voltage_v {
+        series.push((
+            "constant".to_string(),
+            plan::ControlReport {
+                t_s: (0..=200).map(|k| r.duration_s * k as f64 / 200.0).collect(),
+                voltage_v: vec![u; 201],
+            },
+            BLACK,
+        ));
+    }
+    let title = format!(
+        "{:.0} m in {:.0} s: A* {:.3} Wh{}",
+        r.distance_m,
+        r.duration_s,
+        r.energy_wh,
+        match (r.exact_energy_wh, r.constant_energy_wh) {
+            (Some(e), Some(c)) => format!(", exact {e:.3} Wh, constant {c:.3} Wh"),
+            _ => String::new(),
+        }
+    );
+    let u_max = model.max_voltage_v;
+    let mut top = ChartBuilder::on(&panels[0])
+        .caption(&title, ("sans-serif", 18))
+        .margin(10)
+        .x_label_area_size(30)
+        .y_label_area_size(45)
+        .build_cartesian_2d(0.0..r.duration_s, 0.0..u_max * 1.05)?;
+    top.configure_mesh()
+        .x_desc("t (s)")
+        .y_desc("voltage (V)")
+        .draw()?;
+    for (name, c, color) in &series {
+        let pts: Vec<(f64, f64)> = c
+            .t_s
+            .iter()
+            .copied()
+            .zip(c.voltage_v.iter().copied())
+            .collect();
+        let color = *color;
+        top.draw_series(LineSeries::new(pts, color))?
+            .label(name.as_str())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
+    }
+    top.configure_series_labels()
+        .background_style(WHITE)
+        .border_style(BLACK)
+        .draw()?;
+    let mut bottom = ChartBuilder::on(&panels[1])
+        .margin(10)
+        .x_label_area_size(30)
+        .y_label_area_size(45)
+        .build_cartesian_2d(0.0..r.duration_s, 0.0..35.0)?;
+    bottom
+        .configure_mesh()
+        .x_desc("t (s)")
+        .y_desc("speed (km/h)")
+        .draw()?;
+    for (_, c, color) in &series {
+        let v = speeds(model, route, c);
+        let pts: Vec<(f64, f64)> = c
+            .t_s
+            .iter()
+            .copied()
+            .zip(v.iter().map(|x| x * 3.6))
+            .collect();
+        bottom.draw_series(LineSeries::new(pts, *color))?;
+    }
+    root.present()?;
     Ok(())
 }
