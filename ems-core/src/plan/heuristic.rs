@@ -127,6 +127,10 @@ pub struct Heuristic {
     chunk_tg_max: Vec<f64>,
     k_cu: f64,
     inertia: f64,
+    /// k_v²/(4·R_c): the most power regeneration can return per unit x2², W·s²/rad².
+    regen_w_per_rad2_s2: f64,
+    /// Top speed with margin, rad/s.
+    regen_speed_rad_s: f64,
     use_chunks: bool,
 }
 
@@ -209,6 +213,8 @@ impl Heuristic {
             chunk_tg_max: Vec::new(),
             k_cu: 0.0,
             inertia: model.inertia_kg_m2,
+            regen_w_per_rad2_s2: 0.0,
+            regen_speed_rad_s: 0.0,
             use_chunks: with_chunk_bound,
         };
         if with_chunk_bound {
@@ -302,6 +308,8 @@ impl Heuristic {
         // boundaries at or beyond D the value of stopping inside the next chunk.
         let mut chunks = Vec::with_capacity(nb);
         let mut stop = vec![f64::INFINITY; nb];
+        // Length (rad) of the piece in which a stop at boundary j may end.
+        let mut stop_x = vec![0.0; nb];
         for j in 0..nb - 1 {
             let (a, e) = (b[j], b[j + 1]);
             let (slope_min, slope_max) = profile.slope_range(a, e);
@@ -313,17 +321,27 @@ impl Heuristic {
             if a >= d - 1e-9 {
                 stop[j] =
                     self.c * (phi_min(profile, self.mg, kphi, a, e) - self.phi_at(profile, a));
+                stop_x[j] = (e - a) / self.rw;
             }
         }
         stop[nb - 1] =
             self.c * (self.phi_min_from(profile, b[nb - 1]) - self.phi_at(profile, b[nb - 1]));
+        stop_x[nb - 1] = (self.route_m - b[nb - 1]).max(0.0) / self.rw;
+        self.regen_w_per_rad2_s2 = model.speed_const_v_s_per_rad * model.speed_const_v_s_per_rad
+            / (4.0 * model.coil_resistance_ohm);
+        self.regen_speed_rad_s = SPEED_MARGIN * max_speed_rad_s;
+        // Value of stopping after boundary j with a speed in cell a (see `stop_value`).
+        let stop_at =
+            |h: &Self, j: usize, a: usize| h.stop_value(stop[j], a as f64 * dv, stop_x[j]);
         let n_dv = 2 * nv + 1; // index n + nv for n = b − a in −nv..=nv
         let mut psi = vec![0.0; n_dv];
         let mut v_next = vec![0.0; nv + 1];
         let mut v_cur = vec![0.0; nv + 1];
         let ratio = st.tau_ratio.max(1.001);
         for (l, &lambda) in self.lambdas.iter().enumerate() {
-            v_next.iter_mut().for_each(|v| *v = stop[nb - 1]);
+            for (a, v) in v_next.iter_mut().enumerate() {
+                *v = stop_at(self, nb - 1, a);
+            }
             let last = (l * nb + nb - 1) * ns;
             self.v_table[last..last + ns].copy_from_slice(&v_next);
             for j in (0..nb - 1).rev() {
@@ -345,7 +363,11 @@ impl Heuristic {
                     &mut psi,
                 );
                 for a in 0..=nv {
-                    let mut best = stop[j];
+                    let mut best = if stop[j].is_finite() {
+                        stop_at(self, j, a)
+                    } else {
+                        f64::INFINITY
+                    };
                     for bi in 0..=nv {
                         let v = psi[bi + nv - a] + dphi + v_next[bi];
                         if v < best {
@@ -366,6 +388,19 @@ impl Heuristic {
                 row[a] = row[a].min(row[a - 1]);
             }
         }
+    }
+
+    /// Value of ending the ride in a piece of length `x_rad` entered at speed ≥ `v_rad_s`,
+    /// measured like the DP (the kinetic energy at entry already credited through the
+    /// telescoped `−c·½J·x2²`): the larger of two lower bounds of the piece's cost,
+    /// `phi_part` (the energy identity with the final kinetic energy, drag and copper
+    /// dropped) and `c·½J·v² − k_v²/(4R_c)·x2_max·X`: with `u ≥ 0` the battery can take at
+    /// most `(k_v·x2)²/(4R_c)` (Eq. 5 minimised over u), and `∫x2² dt ≤ x2_max·X`. The
+    /// second says that kinetic energy left at the end of the route cannot all be
+    /// regenerated in the last metres.
+    fn stop_value(&self, phi_part: f64, v_rad_s: f64, x_rad: f64) -> f64 {
+        let regen = self.regen_w_per_rad2_s2 * self.regen_speed_rad_s * x_rad;
+        phi_part.max(self.c * self.half_j * v_rad_s * v_rad_s - regen)
     }
 
     /// Lower bound of the DP value from the exact speed `x2_rad_s` short of boundary
@@ -536,7 +571,8 @@ impl Heuristic {
         let here = self.phi_at(profile, s);
         let chunk = if next >= nb {
             // Beyond the last boundary: stop anywhere up to the route end.
-            self.c * (self.phi_min_from(profile, s) - here)
+            let x = (self.route_m - s).max(0.0) / self.rw;
+            self.stop_value(self.c * (self.phi_min_from(profile, s) - here), x2_rad_s, x)
         } else {
             let mut cont = f64::NEG_INFINITY;
             for (l, &lambda) in self.lambdas.iter().enumerate() {
@@ -545,7 +581,9 @@ impl Heuristic {
             let pass = self.c * (self.phi_at(profile, b[next]) - here) + cont;
             if s >= self.target_m {
                 let k = self.t0_abs / self.rw;
-                pass.min(self.c * (phi_min(profile, self.mg, k, s, b[next]) - here))
+                let x = (b[next] - s).max(0.0) / self.rw;
+                let stop_here = self.c * (phi_min(profile, self.mg, k, s, b[next]) - here);
+                pass.min(self.stop_value(stop_here, x2_rad_s, x))
             } else {
                 pass
             }
