@@ -44,6 +44,12 @@
 //! inequality); the test `heuristics_never_exceed_the_cost_to_go_of_the_exact_optimum`
 //! checks them against the exact optimum's cost-to-go on sampled states.
 //!
+//! A second bound caps what a chunk can return: with `u ≥ 0` the battery takes at most
+//! `(k_v·x2)²/(4R_c)` (Eq. 5 minimised over u), so a chunk's energy is at least
+//! `−k_v²/(4R_c)·x2_max·X`; the DP takes the larger of the two bounds per chunk (this is
+//! what limits the credit for the potential energy of a descent that the identity-based
+//! bound hands out almost in full), and the same cap bounds the final kinetic energy.
+//!
 //! Known looseness (measured in docs/VALIDATION.md: 40–60 % of the optimum on hills,
 //! negative on descents): the final kinetic energy is dropped (as if it could be
 //! regenerated for free), the copper bound on braking assumes the drag of the top speed,
@@ -346,6 +352,12 @@ impl Heuristic {
             self.v_table[last..last + ns].copy_from_slice(&v_next);
             for j in (0..nb - 1).rev() {
                 let (x, tg_max, tg_min, dphi) = chunks[j];
+                // Second bound of the chunk (see the module docs): the battery takes at
+                // most k_v²/(4R_c)·x2_max·X whatever the control, minus the box's largest
+                // kinetic-energy gain that the telescoped term will add back.
+                let regen_floor = -self.regen_w_per_rad2_s2 * self.regen_speed_rad_s * x
+                    + lambda * x / self.regen_speed_rad_s;
+                let ck = self.c * self.half_j * dv * dv;
                 let geo = ChunkGeometry {
                     x_rad: x,
                     tg_max,
@@ -369,7 +381,9 @@ impl Heuristic {
                         f64::INFINITY
                     };
                     for bi in 0..=nv {
-                        let v = psi[bi + nv - a] + dphi + v_next[bi];
+                        let (hi, lo) = ((bi + 1) as f64, a as f64);
+                        let alt = regen_floor - ck * (hi * hi - lo * lo);
+                        let v = (psi[bi + nv - a] + dphi).max(alt) + v_next[bi];
                         if v < best {
                             best = v;
                         }

@@ -261,6 +261,7 @@ fn validation_table() {
     }
 }
 
+/// Diagnostic: A* with cell settings from the environment (`DT`, `DX1`, `DX2`, `MU`, `ONLY`).
 #[test]
 #[ignore]
 fn explore() {
@@ -304,6 +305,7 @@ fn explore() {
     }
 }
 
+/// Diagnostic: the exact solver's energy and Eq. (15) residual against its iteration counts.
 #[test]
 #[ignore]
 fn exact_convergence() {
@@ -329,11 +331,15 @@ fn exact_convergence() {
 
 #[test]
 #[ignore]
+/// Diagnostic: the heuristic at the start against the exact optimum, per λ.
 fn explore_h() {
     let m = BikeModel::paper();
     for &(d, e) in &[
+        (60.0, 2.6814),
+        (120.0, 2.3144),
         (250.0, 0.6030),
-        (1000.0, 9.8035),
+        (500.0, 0.0921),
+        (1000.0, 9.7077),
         (2000.0, 18.7178),
         (3000.0, 37.8121),
     ] {
