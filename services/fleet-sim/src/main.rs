@@ -5,6 +5,7 @@
 //! `main` only parses arguments and dispatches.
 
 mod ems_cmd;
+mod plan_cmd;
 mod plot;
 mod ride_cmd;
 
@@ -33,6 +34,8 @@ enum Command {
     Steep(ems_cmd::SteepArgs),
     /// Derive the default profiles of new riders from simulated rides.
     EmsProfiles(ems_cmd::ProfilesArgs),
+    /// Plan the minimum-energy control of a ride along an elevation profile.
+    Plan(plan_cmd::PlanArgs),
 }
 
 fn main() -> ExitCode {
@@ -44,6 +47,7 @@ fn main() -> ExitCode {
         Command::Days(a) => ems_cmd::run_days(&a),
         Command::Steep(a) => ems_cmd::run_steep(&a),
         Command::EmsProfiles(a) => ems_cmd::run_profiles(&a),
+        Command::Plan(a) => plan_cmd::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
