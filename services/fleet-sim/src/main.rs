@@ -5,6 +5,7 @@
 //! `main` only parses arguments and dispatches.
 
 mod ems_cmd;
+mod fleet;
 mod plan_cmd;
 mod plot;
 mod ride_cmd;
@@ -36,9 +37,17 @@ enum Command {
     EmsProfiles(ems_cmd::ProfilesArgs),
     /// Plan the minimum-energy control of a ride along an elevation profile.
     Plan(plan_cmd::PlanArgs),
+    /// A whole fleet through a real fleetd, in simulated time.
+    Fleet(fleet::FleetArgs),
 }
 
 fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
+        )
+        .init();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Ride(args) => ride_cmd::run(&args),
@@ -48,6 +57,7 @@ fn main() -> ExitCode {
         Command::Steep(a) => ems_cmd::run_steep(&a),
         Command::EmsProfiles(a) => ems_cmd::run_profiles(&a),
         Command::Plan(a) => plan_cmd::run(a),
+        Command::Fleet(a) => fleet::run(&a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
