@@ -1,1 +1,171 @@
-//! TODO
+//! GBFS v3.0: every feed validates against the official schema (formats
+//! checked), and the rules schemas cannot check hold.
+
+use reqwest::StatusCode;
+use serde_json::{Value, json};
+
+use super::common::{Db, Server, lock_report};
+
+fn validator(file: &str) -> jsonschema::Validator {
+    let path = format!(
+        "{}/../../../shared/gbfs-json-schema/v3.0/{file}",
+        env!("CARGO_MANIFEST_DIR")
+    );
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
+    let mut schema: Value = serde_json::from_str(&text).unwrap();
+    // The official files' `$id` carries a fragment (`…gbfs.md#gbfsjson`), which is
+    // not a valid base URI for a resolver; the schemas have no `$ref`, so dropping it
+    // changes nothing that is validated.
+    schema.as_object_mut().unwrap().remove("$id");
+    jsonschema::options()
+        .should_validate_formats(true)
+        .build(&schema)
+        .unwrap_or_else(|e| panic!("{file}: {e}"))
+}
+
+fn assert_valid(file: &str, feed: &Value) {
+    let v = validator(file);
+    let errors: Vec<String> = v
+        .iter_errors(feed)
+        .map(|e| format!("{e} at {}", e.instance_path))
+        .collect();
+    assert!(errors.is_empty(), "{file}: {errors:?}\n{feed}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn feeds_validate_against_the_official_schemas_and_follow_the_rules() {
+    let s = Server::start_with(Db::Sqlite, |c| {
+        c.public_url = Some("https://fleet.example.org".into())
+    })
+    .await;
+    let (_, _) = s.bike("free", 0.7).await;
+    let (reserved, _) = s.bike("reserved", 0.6).await;
+    let (riding, riding_tok) = s.bike("riding", 0.6).await;
+    let (faulty, faulty_tok) = s.bike("faulty", 0.6).await;
+    let (low, low_tok) = s.bike("low", 0.6).await;
+    let (_, r1) = s.rider("r1").await;
+    let (_, r2) = s.rider("r2").await;
+    s.reserve(&r1, &reserved).await;
+    let ride = s.ride(&r2, &riding, &riding_tok).await;
+    let (st, _) = s
+        .post(
+            &format!("/v1/bikes/{faulty}/reports"),
+            Some(&faulty_tok),
+            json!({"soc": 0.6, "lat": 45.0, "lon": 7.0, "fault": "brake_sensor"}),
+        )
+        .await;
+    assert_eq!(st, StatusCode::OK);
+    let (st, _) = s
+        .post(
+            &format!("/v1/bikes/{low}/reports"),
+            Some(&low_tok),
+            json!({"soc": 0.01, "lat": 45.0, "lon": 7.0}),
+        )
+        .await;
+    assert_eq!(st, StatusCode::OK);
+
+    let (st, g) = s.get("/gbfs/v3/gbfs.json", None).await;
+    assert_eq!(st, StatusCode::OK);
+    assert_valid("gbfs.json", &g);
+    // Formats are checked: a bad time or URL would fail.
+    let mut bad = g.clone();
+    bad["last_updated"] = json!("yesterday");
+    assert!(!validator("gbfs.json").is_valid(&bad));
+    bad = g.clone();
+    bad["data"]["feeds"][0]["url"] = json!("not a url");
+    assert!(!validator("gbfs.json").is_valid(&bad));
+    for f in g["data"]["feeds"].as_array().unwrap() {
+        let url = f["url"].as_str().unwrap();
+        assert!(
+            url.starts_with("https://fleet.example.org/gbfs/v3/"),
+            "absolute URLs from PUBLIC_URL: {url}"
+        );
+    }
+    let names: Vec<&str> = g["data"]["feeds"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        names,
+        ["system_information", "vehicle_types", "vehicle_status"]
+    );
+    for name in ["system_information", "vehicle_types", "vehicle_status"] {
+        let (st, feed) = s.get(&format!("/gbfs/v3/{name}.json"), None).await;
+        assert_eq!(st, StatusCode::OK);
+        assert_valid(&format!("{name}.json"), &feed);
+        assert_eq!(feed["version"], "3.0");
+        assert!(feed["ttl"].as_u64().is_some());
+    }
+    let (_, vt) = s.get("/gbfs/v3/vehicle_types.json", None).await;
+    let t = &vt["data"]["vehicle_types"][0];
+    assert_eq!(t["propulsion_type"], "electric_assist");
+    assert_eq!(t["rated_power"], 250);
+    assert_eq!(t["max_permitted_speed"], 25);
+    assert!(t["max_range_meters"].as_f64().unwrap() > 0.0);
+    let (_, si) = s.get("/gbfs/v3/system_information.json", None).await;
+    assert_eq!(si["data"]["system_id"], "sustain");
+    assert_eq!(si["data"]["timezone"], "Etc/UTC");
+
+    let (_, vs) = s.get("/gbfs/v3/vehicle_status.json", None).await;
+    let vehicles = vs["data"]["vehicles"].as_array().unwrap();
+    assert_eq!(
+        vehicles.len(),
+        4,
+        "the bike on an active rental is not listed: {vs}"
+    );
+    let ids: Vec<&str> = vehicles
+        .iter()
+        .map(|v| v["vehicle_id"].as_str().unwrap())
+        .collect();
+    for internal in ["free", "reserved", "riding", "faulty", "low"] {
+        assert!(
+            !ids.contains(&internal),
+            "public ids are not the internal ids"
+        );
+    }
+    let by_soc = |soc: f64| {
+        vehicles
+            .iter()
+            .filter(|v| v["current_fuel_percent"] == json!(soc))
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(by_soc(0.7)[0]["is_reserved"], false);
+    let reserved_v = vehicles.iter().find(|v| v["is_reserved"] == true).unwrap();
+    assert_eq!(reserved_v["is_disabled"], false);
+    let disabled: Vec<_> = vehicles
+        .iter()
+        .filter(|v| v["is_disabled"] == true)
+        .collect();
+    assert_eq!(
+        disabled.len(),
+        1,
+        "only the faulty bike is disabled, not the low one"
+    );
+    assert_eq!(by_soc(0.01)[0]["is_disabled"], false);
+
+    // After the trip the bike is listed again under a fresh id.
+    let (st, _) = s
+        .post(
+            &format!("/v1/rentals/{ride}/lock"),
+            Some(&riding_tok),
+            lock_report(0.63, "2026-06-01T08:20:00Z"),
+        )
+        .await;
+    assert_eq!(st, StatusCode::OK);
+    let (_, vs2) = s.get("/gbfs/v3/vehicle_status.json", None).await;
+    assert_valid("vehicle_status.json", &vs2);
+    let back = vs2["data"]["vehicles"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|v| v["current_fuel_percent"] == json!(0.63))
+        .unwrap()
+        .clone();
+    assert!(
+        !ids.contains(&back["vehicle_id"].as_str().unwrap()),
+        "a new id after the trip"
+    );
+    s.stop().await;
+}
