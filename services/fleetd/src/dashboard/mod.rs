@@ -135,7 +135,7 @@ table{{border-collapse:collapse;background:#fff}} td,th{{border:1px solid #ddd;p
         .max(1) as f64;
     h.push_str(r##"<section><h2>SoC histogram</h2><svg id="histogram" width="420" height="180" role="img" aria-label="SoC histogram">"##);
     for (i, b) in sum.soc.histogram.iter().enumerate() {
-        let hgt = 140.0 * b.count as f64 / max;
+        let hgt = 125.0 * b.count as f64 / max;
         let x = 10 + i * 40;
         let _ = write!(
             h,
