@@ -1343,6 +1343,12 @@ components:
           maxLength: 200
         rider_type:
           type: string
+          enum:
+          - sedentary
+          - fit
+          - athletic
+          default: fit
+          description: Selects ems-core's default profile until the rider's first ride.
       required:
       - id
       - name
@@ -1748,33 +1754,20 @@ components:
       additionalProperties: false
     Setpoint:
       type: object
-      description: 'The ride''s set-point, computed with ems-core: fleet statistics, P̄_goal with the per-bike correction,
-        SoC₀(t) reference; initial_u and gains are null until ems-core''s setpoint module lands.'
+      description: 'ems-core''s RideSetpoint (version 1), computed at reservation with ems_core::ems::setpoint::compute_setpoint:
+        P̄_goal with the per-bike correction, the SoC₀(t) reference, the initial u from Algorithm 1 and the regulator gains.
+        The bike deserialises it as ems_core::ems::setpoint::RideSetpoint.'
       properties:
         version:
           type: integer
-        fleet_stats:
-          type: object
-          properties:
-            rides_per_bike_per_day: *id007
-            mean_ride_s: *id007
-            idle_load_w: *id007
-          required:
-          - rides_per_bike_per_day
-          - mean_ride_s
-          - idle_load_w
-          additionalProperties: false
-        stats_source:
-          type: string
-          enum:
-          - default
-          - measured
+          const: 1
         goal:
           type: object
           properties:
-            fleet_goal_w: *id007
-            correction_w: *id007
-            power_goal_w: *id007
+            fleet_goal_w: &id013
+              type: number
+            correction_w: *id013
+            power_goal_w: *id013
             saturated:
               type: boolean
           required:
@@ -1782,40 +1775,55 @@ components:
           - correction_w
           - power_goal_w
           - saturated
-          additionalProperties: false
         soc_reference:
           type: object
           properties:
-            soc_init: *id003
-            power_goal_w: *id007
-            capacity_wh: *id007
-            cap_soc: *id003
+            soc_init:
+              type: number
+              minimum: 0
+              maximum: 1
+            power_goal_w: *id013
+            capacity_wh: *id013
+            cap_soc:
+              type: number
+              minimum: 0
+              maximum: 1
           required:
           - soc_init
           - power_goal_w
           - capacity_wh
           - cap_soc
-          additionalProperties: false
+        expected_duration_s: *id013
+        initial_u:
+          type: array
+          items: *id013
+          minItems: 4
+          maxItems: 4
+          description: '[u1, u2, u3, u4 (m/s)]'
+        bounds:
+          type: object
+        init:
+          type: object
+        gains:
+          type: object
+        soc_gains:
+          type: object
+        model_offset_w: *id013
         profile:
-          oneOf:
-          - $ref: '#/components/schemas/Psi'
-          - type: 'null'
-        route:
-          oneOf:
-          - $ref: '#/components/schemas/Route'
-          - type: 'null'
-        initial_u: {}
-        gains: {}
+          $ref: '#/components/schemas/Psi'
       required:
       - version
-      - fleet_stats
-      - stats_source
       - goal
       - soc_reference
-      - profile
-      - route
+      - expected_duration_s
       - initial_u
+      - bounds
+      - init
       - gains
+      - soc_gains
+      - model_offset_w
+      - profile
+      additionalProperties: false
     Receipt:
       type: object
       properties:

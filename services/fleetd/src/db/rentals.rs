@@ -164,12 +164,12 @@ impl Store {
         Ok(())
     }
 
-    /// Reserve a bike. `setpoint(soc, psi_json)` computes the set-point JSON
-    /// from the bike's SoC and the rider's stored ψ, inside the transaction.
+    /// Reserve a bike. `setpoint(soc, psi_json, rider_type)` computes the set-point
+    /// JSON from the bike's SoC and the rider's stored ψ and type, inside the transaction.
     pub async fn reserve(
         &self,
         r: &NewRental<'_>,
-        setpoint: impl FnOnce(f64, Option<&str>) -> Result<String, crate::domain::Invalid>,
+        setpoint: impl FnOnce(f64, Option<&str>, Option<&str>) -> Result<String, crate::domain::Invalid>,
     ) -> StoreResult<Reserved> {
         if let Some(key) = r.idempotency_key {
             if let Some(found) = self.rental_by_key(r.rider_id, key).await? {
@@ -199,7 +199,7 @@ impl Store {
     async fn reserve_tx(
         &self,
         r: &NewRental<'_>,
-        setpoint: impl FnOnce(f64, Option<&str>) -> Result<String, crate::domain::Invalid>,
+        setpoint: impl FnOnce(f64, Option<&str>, Option<&str>) -> Result<String, crate::domain::Invalid>,
     ) -> StoreResult<RentalRow> {
         let mut tx = self.write.begin().await.map_err(db)?;
         self.expire_stale(&mut tx, r.bike_id, r.rider_id, r.now)
@@ -219,20 +219,20 @@ impl Store {
         if fault.is_some() {
             return Err(StoreError::Conflict("bike_disabled"));
         }
-        let rider: Option<(Option<i64>, Option<String>)> = sqlx::query_as(
-            "SELECT r.retired_at, p.psi FROM riders r LEFT JOIN profiles p ON p.rider_id = r.id WHERE r.id = $1",
+        let rider: Option<(Option<i64>, Option<String>, Option<String>)> = sqlx::query_as(
+            "SELECT r.retired_at, p.psi, r.rider_type FROM riders r LEFT JOIN profiles p ON p.rider_id = r.id WHERE r.id = $1",
         )
         .bind(r.rider_id)
         .fetch_optional(&mut *tx)
         .await
         .map_err(db)?;
-        let Some((retired, psi)) = rider else {
+        let Some((retired, psi, rider_type)) = rider else {
             return Err(StoreError::NotFound("rider"));
         };
         if retired.is_some() {
             return Err(StoreError::Conflict("rider_retired"));
         }
-        let setpoint_json = setpoint(soc, psi.as_deref())?;
+        let setpoint_json = setpoint(soc, psi.as_deref(), rider_type.as_deref())?;
         sqlx::query(
             "INSERT INTO rentals (id, bike_id, rider_id, state, reserved_at, expires_at, idempotency_key,
                                   request_json, route_json, setpoint_json, soc_start)

@@ -1,27 +1,25 @@
 //! The ride's set-point: the only module of fleetd that calls ems-core for
 //! set-points, ranges and profiles, so the physics stays in ems-core.
 //!
-//! What ems-core provides today and is used here: the fleet goal P̄_goal
-//! ([`FleetStats::power_goal_w`]) with the per-bike correction
-//! ([`BikeCorrection::apply`]), the SoC₀(t) reference ([`SocReference`]), the
-//! profile EMA ([`Profile::ema_update`]) and the fleet bike's parameters.
+//! Used from ems-core: [`compute_setpoint`] (P̄_goal with the per-bike
+//! correction, SoC₀(t), the initial u from Algorithm 1, the regulator gains),
+//! the default profile per rider type ([`Profile::default_for`]), the profile
+//! EMA ([`Profile::ema_update`]), the fleet goal and the fleet bike's parameters.
 //!
-//! Pending in ems-core (the fields are in the wire form, `null` until then):
-//! the initial u from Algorithm 1 and the controller gains
-//! (`ems_core::ems::setpoint`), default profiles per rider type, the planned
-//! route energy and the assisted range estimate (`ems_core::plan`). When they
-//! land, only this module changes.
+//! Pending in ems-core: the route planner and range estimate (`ems_core::plan`).
+//! Until it lands a reservation's route is stored and returned but does not
+//! shape the set-point ([`PlannedRoute`] needs the planned battery energy), and
+//! the assisted range is unknown ([`assisted_range_m`] returns `None`).
 
 use ems_core::ems::profile::{PROFILE_GAMMA, Profile};
-use ems_core::fleet::{BikeCorrection, CorrectedGoal, FleetStats, SocReference};
+use ems_core::ems::setpoint::{RideSetpoint, SetpointInput, compute_setpoint};
+use ems_core::fleet::{BikeCorrection, CorrectedGoal, FleetStats};
 use ems_core::params::BikeParams;
+use ems_core::rider::RiderType;
 use serde::{Deserialize, Serialize};
 
 use super::Invalid;
 use super::rental::Route;
-
-/// Version of [`RideSetpoint`]'s wire form.
-pub const SETPOINT_VERSION: u32 = 1;
 
 /// Where the fleet statistics of a set-point came from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -33,59 +31,41 @@ pub enum StatsSource {
     Measured,
 }
 
-/// The set-point a bike receives with its unlock command.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct RideSetpoint {
-    /// Wire version ([`SETPOINT_VERSION`]).
-    pub version: u32,
-    /// Fleet statistics the goal was computed from.
-    pub fleet_stats: FleetStats,
-    /// Whether they were measured or defaults.
-    pub stats_source: StatsSource,
-    /// P̄_goal for this bike with its terms (W; negative charges the battery).
-    pub goal: CorrectedGoal,
-    /// The SoC₀(t) reference of the ride.
-    pub soc_reference: SocReference,
-    /// The rider's ψ, or `null` for a rider without rides yet.
-    pub profile: Option<Profile>,
-    /// The reservation's route, if one was given.
-    pub route: Option<Route>,
-    /// Initial assistance scales u from Algorithm 1 (pending in ems-core: `null`).
-    pub initial_u: Option<serde_json::Value>,
-    /// Controller gains (pending in ems-core: `null`).
-    pub gains: Option<serde_json::Value>,
+/// The rider type a stored name means (`sedentary`, `fit`, `athletic`); riders
+/// registered without one ride with the `fit` default.
+pub fn rider_type(name: Option<&str>) -> Result<RiderType, Invalid> {
+    match name {
+        None => Ok(RiderType::Fit),
+        Some(n) => serde_json::from_value(serde_json::Value::String(n.to_owned()))
+            .map_err(|_| Invalid::new("rider_type", "must be sedentary, fit or athletic")),
+    }
 }
 
-/// Compute the set-point of a ride on a bike at `soc`.
+/// The profile a rider rides with: their own ψ, or ems-core's default for their type.
+pub fn profile_or_default(stored: Option<&Profile>, rider: RiderType) -> Profile {
+    stored
+        .copied()
+        .unwrap_or_else(|| Profile::default_for(rider))
+}
+
+/// Compute the set-point of a ride on a bike at `soc` (ems-core's [`compute_setpoint`]).
 pub fn ride_setpoint(
-    profile: Option<&Profile>,
+    profile: Profile,
     soc: f64,
     stats: FleetStats,
-    stats_source: StatsSource,
     correction: &BikeCorrection,
     bike: &BikeParams,
-    route: Option<&Route>,
+    _route: Option<&Route>,
 ) -> Result<RideSetpoint, Invalid> {
-    let goal = correction.apply(&stats, soc, bike.battery.capacity_wh)?;
-    let soc_reference = SocReference {
-        soc_init: soc,
-        power_goal_w: goal.power_goal_w,
-        capacity_wh: bike.battery.capacity_wh,
-        // The reference stops where regeneration starts to taper: above it the
-        // battery cannot follow (ems-core's SocReference caps there).
-        cap_soc: bike.battery.regen_taper_start_soc,
-    };
-    Ok(RideSetpoint {
-        version: SETPOINT_VERSION,
-        fleet_stats: stats,
-        stats_source,
-        goal,
-        soc_reference,
-        profile: profile.copied(),
-        route: route.cloned(),
-        initial_u: None,
-        gains: None,
-    })
+    Ok(compute_setpoint(&SetpointInput {
+        profile,
+        soc,
+        stats,
+        correction: *correction,
+        params: *bike,
+        // Needs the planner's route energy (ems_core::plan, pending).
+        route: None,
+    })?)
 }
 
 /// The per-bike goal alone (for the nearby list's "assistance to expect").
@@ -104,13 +84,10 @@ pub fn assists(soc: f64, bike: &BikeParams) -> bool {
     soc > bike.battery.reserve_soc
 }
 
-/// The rider's new ψ after a ride: Eq. (17) with γ from ems-core; a first ride
-/// starts the profile at ψ_j.
-pub fn updated_profile(old: Option<&Profile>, ride: &Profile) -> Profile {
-    match old {
-        Some(p) => p.ema_update(ride, PROFILE_GAMMA),
-        None => *ride,
-    }
+/// The rider's new ψ after a ride: Eq. (17) with γ from ems-core, from their
+/// stored ψ or, on a first ride, from the default of their type.
+pub fn updated_profile(old: Option<&Profile>, rider: RiderType, ride: &Profile) -> Profile {
+    profile_or_default(old, rider).ema_update(ride, PROFILE_GAMMA)
 }
 
 /// Fleet statistics with ems-core's idle load of the fleet bike.
@@ -139,13 +116,13 @@ mod tests {
     use super::*;
 
     #[test]
-    fn setpoint_carries_ems_core_goal_and_reference() {
+    fn setpoint_comes_from_ems_core() {
         let bike = BikeParams::default();
+        let p = profile_or_default(None, RiderType::Fit);
         let s = ride_setpoint(
-            None,
+            p,
             0.6,
             default_stats(&bike),
-            StatsSource::Default,
             &BikeCorrection::default(),
             &bike,
             None,
@@ -154,32 +131,27 @@ mod tests {
         // At the correction's target SoC the goal is the fleet goal, −6.9 W with the defaults.
         assert!((s.goal.power_goal_w + 6.9).abs() < 1e-9, "{:?}", s.goal);
         assert_eq!(s.soc_reference.soc_init, 0.6);
-        assert!(s.soc_reference.at(1200.0) > 0.6);
+        assert_eq!(s.profile, Profile::default_for(RiderType::Fit));
+        s.validate().unwrap();
     }
 
     #[test]
     fn impossible_stats_are_rejected_not_used() {
         let bike = BikeParams::default();
         let bad = fleet_stats(1000.0, 3600.0, &bike);
-        assert!(
-            ride_setpoint(
-                None,
-                0.5,
-                bad,
-                StatsSource::Measured,
-                &BikeCorrection::default(),
-                &bike,
-                None
-            )
-            .is_err()
-        );
+        let p = profile_or_default(None, RiderType::Fit);
+        assert!(ride_setpoint(p, 0.5, bad, &BikeCorrection::default(), &bike, None).is_err());
     }
 
     #[test]
-    fn first_ride_starts_the_profile() {
+    fn first_ride_blends_into_the_type_default() {
         let psi = crate::domain::rental::tests_support::psi();
-        assert_eq!(updated_profile(None, &psi), psi);
-        let twice = updated_profile(Some(&psi), &psi);
-        assert!((twice.alpha_start_w - psi.alpha_start_w).abs() < 1e-12);
+        let d = Profile::default_for(RiderType::Athletic);
+        assert_eq!(
+            updated_profile(None, RiderType::Athletic, &psi),
+            d.ema_update(&psi, PROFILE_GAMMA)
+        );
+        assert_eq!(rider_type(Some("sedentary")).unwrap(), RiderType::Sedentary);
+        assert!(rider_type(Some("couch")).is_err());
     }
 }

@@ -58,7 +58,7 @@ async fn reserve(
             return Err(ApiError::Forbidden("riders and operators only".into()));
         }
     };
-    let (stats, source) = s.fleet_stats().await?;
+    let (stats, _source) = s.fleet_stats().await?;
     let now = s.now_ms();
     let request_json =
         serde_json::to_string(&req).map_err(|e| ApiError::Internal(e.to_string()))?;
@@ -80,17 +80,12 @@ async fn reserve(
     let (correction, bike, route) = (s.correction, s.bike, req.route.clone());
     let outcome = s
         .store
-        .reserve(&new, move |soc, psi| {
-            let profile: Option<Profile> = psi.and_then(|p| serde_json::from_str(p).ok());
-            let sp = setpoint::ride_setpoint(
-                profile.as_ref(),
-                soc,
-                stats,
-                source,
-                &correction,
-                &bike,
-                route.as_ref(),
-            )?;
+        .reserve(&new, move |soc, psi, rider_type| {
+            let stored: Option<Profile> = psi.and_then(|p| serde_json::from_str(p).ok());
+            let profile =
+                setpoint::profile_or_default(stored.as_ref(), setpoint::rider_type(rider_type)?);
+            let sp =
+                setpoint::ride_setpoint(profile, soc, stats, &correction, &bike, route.as_ref())?;
             Ok(serde_json::to_string(&sp).expect("a set-point serialises"))
         })
         .await?;
@@ -197,6 +192,12 @@ async fn lock(
     let row = load(&s, &auth, &id).await?;
     auth.bike(&row.bike_id)?;
     report.validate(&s.bike)?;
+    let rider = s
+        .store
+        .rider(&row.rider_id)
+        .await?
+        .ok_or_else(|| ApiError::NotFound("no such rider".into()))?;
+    let kind = setpoint::rider_type(rider.rider_type.as_deref())?;
     let report_json = report.canonical();
     let public_id = new_id("v");
     let w = LockWrite {
@@ -221,7 +222,7 @@ async fn lock(
             &w,
             |old| {
                 let old: Option<Profile> = old.and_then(|p| serde_json::from_str(p).ok());
-                serde_json::to_string(&setpoint::updated_profile(old.as_ref(), &psi))
+                serde_json::to_string(&setpoint::updated_profile(old.as_ref(), kind, &psi))
                     .expect("ψ serialises")
             },
             |done| serde_json::to_string(&views::Rental::from(done)).expect("a rental serialises"),

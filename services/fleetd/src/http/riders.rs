@@ -38,7 +38,7 @@ pub struct NewRider {
     /// Display name.
     #[serde(default)]
     pub name: Option<String>,
-    /// Rider type (selects the default profile once ems-core provides them).
+    /// `sedentary`, `fit` (default) or `athletic`: selects ems-core's default profile.
     #[serde(default)]
     pub rider_type: Option<String>,
 }
@@ -53,9 +53,7 @@ async fn create(
     check::ident("id", &id)?;
     let name = b.name.unwrap_or_default();
     check::text("name", &name, 200)?;
-    if let Some(t) = &b.rider_type {
-        check::ident("rider_type", t)?;
-    }
+    crate::domain::setpoint::rider_type(b.rider_type.as_deref())?;
     let row = s
         .store
         .create_rider(&id, &name, b.rider_type.as_deref(), s.now_ms())

@@ -1,6 +1,7 @@
 //! The whole rental lifecycle over real HTTP, on SQLite and PostgreSQL.
 
 use ems_core::ems::profile::{PROFILE_GAMMA, Profile};
+use ems_core::rider::RiderType;
 use reqwest::{Method, StatusCode};
 use serde_json::{Value, json};
 
@@ -50,8 +51,17 @@ async fn full_ride(db: Db) {
         "{sp}"
     );
     assert_eq!(sp["soc_reference"]["soc_init"], 0.5);
-    assert_eq!(sp["stats_source"], "default");
-    assert!(sp["profile"].is_null(), "a new rider has no ψ yet");
+    let default = Profile::default_for(RiderType::Fit);
+    assert_eq!(
+        sp["profile"],
+        serde_json::to_value(default).unwrap(),
+        "a new rider rides with the default ψ"
+    );
+    assert_eq!(
+        sp["initial_u"].as_array().unwrap().len(),
+        4,
+        "Algorithm 1 ran: {sp}"
+    );
     let id = r["id"].as_str().unwrap().to_owned();
 
     // GBFS: a reserved bike is listed, with is_reserved.
@@ -149,7 +159,9 @@ async fn full_ride(db: Db) {
     assert_eq!(first["receipt"]["duration_s"], 1200.0);
     let (_, prof) = s.get("/v1/riders/me/profile", Some(&rider_tok)).await;
     assert_eq!(prof["ride_count"], 1);
-    assert_eq!(prof["psi"], psi(20.0));
+    let ride1: Profile = serde_json::from_value(psi(20.0)).unwrap();
+    let after1 = default.ema_update(&ride1, PROFILE_GAMMA);
+    assert_eq!(prof["psi"], serde_json::to_value(after1).unwrap());
 
     // The same report again: the first answer, nothing changes.
     let before = s.dump().await;
@@ -187,16 +199,18 @@ async fn full_ride(db: Db) {
     // A second ride: ψ follows the EMA of ems-core, and the set-point carries it.
     let id2 = s.ride(&rider_tok, &bike, &bike_tok).await;
     let (_, r2) = s.get(&format!("/v1/rentals/{id2}"), Some(&rider_tok)).await;
-    assert_eq!(r2["setpoint"]["profile"], psi(20.0));
+    assert_eq!(
+        r2["setpoint"]["profile"],
+        serde_json::to_value(after1).unwrap()
+    );
     let mut rep2 = lock_report(0.55, "2026-06-01T09:00:00Z");
     rep2["psi"] = psi(50.0);
     let (st, v) = s
         .post(&format!("/v1/rentals/{id2}/lock"), Some(&bike_tok), rep2)
         .await;
     assert_eq!(st, StatusCode::OK, "{v}");
-    let old: Profile = serde_json::from_value(psi(20.0)).unwrap();
     let ride: Profile = serde_json::from_value(psi(50.0)).unwrap();
-    let want = old.ema_update(&ride, PROFILE_GAMMA);
+    let want = after1.ema_update(&ride, PROFILE_GAMMA);
     let (_, prof) = s.get("/v1/riders/me/profile", Some(&rider_tok)).await;
     assert_eq!(prof["ride_count"], 2);
     assert_eq!(prof["version"], 2);
