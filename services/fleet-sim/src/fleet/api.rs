@@ -60,10 +60,15 @@ impl Api {
         let v: Value = if body.is_empty() {
             Value::Null
         } else {
-            serde_json::from_slice(&body).unwrap_or_else(|_| Value::String(String::from_utf8_lossy(&body).into()))
+            serde_json::from_slice(&body)
+                .unwrap_or_else(|_| Value::String(String::from_utf8_lossy(&body).into()))
         };
         if !(200..300).contains(&status) {
-            let detail = v.get("detail").and_then(Value::as_str).map(String::from).unwrap_or_else(|| v.to_string());
+            let detail = v
+                .get("detail")
+                .and_then(Value::as_str)
+                .map(String::from)
+                .unwrap_or_else(|| v.to_string());
             return Err(HttpError { status, detail });
         }
         Ok(v)
@@ -71,19 +76,34 @@ impl Api {
 
     /// GET `path` with a bearer token.
     pub async fn get(&self, token: &str, path: &str) -> Result<Value, HttpError> {
-        self.send(self.http.get(format!("{}{}", self.base, path)).bearer_auth(token)).await
+        self.send(
+            self.http
+                .get(format!("{}{}", self.base, path))
+                .bearer_auth(token),
+        )
+        .await
     }
 
     /// POST JSON to `path` with a bearer token.
     pub async fn post(&self, token: &str, path: &str, body: &Value) -> Result<Value, HttpError> {
-        self.send(self.http.post(format!("{}{}", self.base, path)).bearer_auth(token).json(body))
-            .await
+        self.send(
+            self.http
+                .post(format!("{}{}", self.base, path))
+                .bearer_auth(token)
+                .json(body),
+        )
+        .await
     }
 
     /// PUT JSON to `path` with a bearer token.
     pub async fn put(&self, token: &str, path: &str, body: &Value) -> Result<Value, HttpError> {
-        self.send(self.http.put(format!("{}{}", self.base, path)).bearer_auth(token).json(body))
-            .await
+        self.send(
+            self.http
+                .put(format!("{}{}", self.base, path))
+                .bearer_auth(token)
+                .json(body),
+        )
+        .await
     }
 
     /// Issue a token (operator only) and return the bearer string.

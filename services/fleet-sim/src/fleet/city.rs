@@ -138,7 +138,10 @@ pub fn day_requests(riders: &[RiderHabits], day: u32, rng: &mut Pcg64Mcg) -> Vec
         for _ in 0..poisson(r.rides_per_day, rng) {
             let tod = time_of_day_s(rng);
             let (from, to) = if rng.random_bool(0.1) {
-                (if tod < 12.0 * 3600.0 { r.home } else { r.work }, Place::random(rng))
+                (
+                    if tod < 12.0 * 3600.0 { r.home } else { r.work },
+                    Place::random(rng),
+                )
             } else if tod < 13.0 * 3600.0 {
                 (r.home, r.work)
             } else {
@@ -165,7 +168,9 @@ mod tests {
     fn demand_matches_the_requested_rides_per_day() {
         let mut rng = Pcg64Mcg::seed_from_u64(1);
         let riders = make_riders(300, 600.0, &mut rng);
-        let n: usize = (0..10).map(|d| day_requests(&riders, d, &mut rng).len()).sum();
+        let n: usize = (0..10)
+            .map(|d| day_requests(&riders, d, &mut rng).len())
+            .sum();
         let per_day = n as f64 / 10.0;
         assert!((per_day - 600.0).abs() < 30.0, "{per_day}");
     }
@@ -173,8 +178,14 @@ mod tests {
     #[test]
     fn haversine_of_a_known_distance() {
         // One degree of latitude is 111.2 km on the mean sphere.
-        let a = Place { lat: 45.0, lon: 9.0 };
-        let b = Place { lat: 46.0, lon: 9.0 };
+        let a = Place {
+            lat: 45.0,
+            lon: 9.0,
+        };
+        let b = Place {
+            lat: 46.0,
+            lon: 9.0,
+        };
         assert!((a.distance_m(&b) - 111_195.0).abs() < 10.0);
     }
 }

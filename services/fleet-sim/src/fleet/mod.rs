@@ -152,7 +152,13 @@ async fn run_async(cfg: &FleetConfig, args: &FleetArgs) -> Result<serde_json::Va
         _ => server::Server::in_process(&[]).await?,
     };
     let outboxes = tempfile::tempdir().context("outbox directory")?;
-    let sim = sim::FleetSim::setup(cfg, &server.base_url, &server.operator_token, outboxes.path()).await?;
+    let sim = sim::FleetSim::setup(
+        cfg,
+        &server.base_url,
+        &server.operator_token,
+        outboxes.path(),
+    )
+    .await?;
     let rider_ids = sim.rider_ids();
     let (api, operator) = sim.api();
     let setup_s = started.elapsed().as_secs_f64();
@@ -160,12 +166,21 @@ async fn run_async(cfg: &FleetConfig, args: &FleetArgs) -> Result<serde_json::Va
     let outcome = sim.run().await?;
     let run_s = ran.elapsed().as_secs_f64();
     let applied = sim::FleetSim::profile_updates(&api, &operator, &rider_ids).await?;
-    let metrics = api.get(&operator, "/metrics").await.map(|v| v.as_str().unwrap_or_default().to_string()).unwrap_or_default();
+    let metrics = api
+        .get(&operator, "/metrics")
+        .await
+        .map(|v| v.as_str().unwrap_or_default().to_string())
+        .unwrap_or_default();
     let server_errors: u64 = metrics
         .lines()
         .filter(|l| l.starts_with("fleetd_http_requests_total") && l.contains("status=\"5"))
         .filter_map(|l| l.rsplit(' ').next()?.parse::<u64>().ok())
         .sum();
+    let rentals_completed: u64 = metrics
+        .lines()
+        .find(|l| l.starts_with("fleetd_rentals{state=\"completed\"}"))
+        .and_then(|l| l.rsplit(' ').next()?.parse().ok())
+        .unwrap_or(0);
     server.shutdown().await?;
     let n = outcome.final_soc.len() as f64;
     let mean_end = outcome.final_soc.iter().sum::<f64>() / n;
@@ -178,6 +193,7 @@ async fn run_async(cfg: &FleetConfig, args: &FleetArgs) -> Result<serde_json::Va
         "seed": cfg.seed,
         "rides": outcome.rides,
         "lock_reports_applied": applied,
+        "rentals_completed": rentals_completed,
         "lock_reports_pending": outcome.pending_reports,
         "rides_per_bike_per_day": outcome.rides as f64 / (n * cfg.days as f64),
         "unserved_requests": outcome.unserved,
@@ -198,7 +214,9 @@ async fn run_async(cfg: &FleetConfig, args: &FleetArgs) -> Result<serde_json::Va
     });
     if let Some(dir) = &args.out {
         std::fs::create_dir_all(dir)?;
-        let hours: Vec<f64> = (0..outcome.hourly_mean_soc.len()).map(|h| h as f64 / 24.0).collect();
+        let hours: Vec<f64> = (0..outcome.hourly_mean_soc.len())
+            .map(|h| h as f64 / 24.0)
+            .collect();
         let pct: Vec<f64> = outcome.hourly_mean_soc.iter().map(|s| s * 100.0).collect();
         plot::time_series(
             &dir.join("fleet_soc.svg"),

@@ -45,8 +45,11 @@ impl Server {
         for (k, v) in extra_env {
             env.insert(k.to_string(), v.to_string());
         }
-        let config = Config::from_lookup(|k| env.get(k).cloned()).map_err(|e| anyhow::anyhow!("{e}"))?;
-        let store = Store::connect(&config.database_url).await.context("opening the SQLite database")?;
+        let config =
+            Config::from_lookup(|k| env.get(k).cloned()).map_err(|e| anyhow::anyhow!("{e}"))?;
+        let store = Store::connect(&config.database_url)
+            .await
+            .context("opening the SQLite database")?;
         store.migrate().await.context("migrating")?;
         let operator = create_token(&store, Role::Operator, None, None, None)
             .await

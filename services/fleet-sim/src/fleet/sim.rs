@@ -88,8 +88,12 @@ enum Kind {
         outcome: Box<RideOutcome>,
         to: Place,
     },
-    Flush { bike: usize },
-    IdleReport { bike: usize },
+    Flush {
+        bike: usize,
+    },
+    IdleReport {
+        bike: usize,
+    },
     Sample,
     Day(u32),
 }
@@ -166,11 +170,22 @@ fn rfc3339(t_s: f64) -> String {
 
 impl<'a> FleetSim<'a> {
     /// Register the fleet and the riders on the server.
-    pub async fn setup(cfg: &'a FleetConfig, base_url: &str, operator: &str, outbox_dir: &Path) -> Result<Self> {
+    pub async fn setup(
+        cfg: &'a FleetConfig,
+        base_url: &str,
+        operator: &str,
+        outbox_dir: &Path,
+    ) -> Result<Self> {
         anyhow::ensure!(cfg.bikes > 0, "--bikes must be at least 1");
         anyhow::ensure!(cfg.days > 0, "--days must be at least 1");
-        anyhow::ensure!(cfg.rides_per_day.is_finite() && cfg.rides_per_day > 0.0 && cfg.rides_per_day <= 50.0, "--rides-per-day must be in (0, 50]");
-        anyhow::ensure!((0.0..=1.0).contains(&cfg.soc_start), "--soc-start must be a fraction in 0..1");
+        anyhow::ensure!(
+            cfg.rides_per_day.is_finite() && cfg.rides_per_day > 0.0 && cfg.rides_per_day <= 50.0,
+            "--rides-per-day must be in (0, 50]"
+        );
+        anyhow::ensure!(
+            (0.0..=1.0).contains(&cfg.soc_start),
+            "--soc-start must be a fraction in 0..1"
+        );
         let api = Api::new(base_url);
         let mut rng = Pcg64Mcg::seed_from_u64(cfg.seed);
         let mut bikes = Vec::with_capacity(cfg.bikes);
@@ -178,10 +193,16 @@ impl<'a> FleetSim<'a> {
         for b in 0..cfg.bikes {
             let id = format!("sim-bike-{b:05}");
             let place = Place::random(&mut rng);
-            api.post(operator, "/v1/bikes", &json!({"id": id, "soc": cfg.soc_start, "lat": place.lat, "lon": place.lon}))
-                .await
-                .with_context(|| format!("registering {id}"))?;
-            let token = api.token(operator, json!({"role": "bike", "bike_id": id})).await?;
+            api.post(
+                operator,
+                "/v1/bikes",
+                &json!({"id": id, "soc": cfg.soc_start, "lat": place.lat, "lon": place.lon}),
+            )
+            .await
+            .with_context(|| format!("registering {id}"))?;
+            let token = api
+                .token(operator, json!({"role": "bike", "bike_id": id}))
+                .await?;
             let outbox = Outbox::open(outbox_dir.join(format!("{id}.outbox")))?;
             let session = Session {
                 client: FleetClient::new(base_url, &id, &token),
@@ -199,21 +220,36 @@ impl<'a> FleetSim<'a> {
                 min_soc: cfg.soc_start,
             });
         }
-        let n_riders = cfg.riders.unwrap_or(((cfg.bikes as f64) * 1.5).ceil() as usize).max(1);
+        let n_riders = cfg
+            .riders
+            .unwrap_or(((cfg.bikes as f64) * 1.5).ceil() as usize)
+            .max(1);
         let habits = make_riders(n_riders, cfg.bikes as f64 * cfg.rides_per_day, &mut rng);
         let mut riders = Vec::with_capacity(n_riders);
         for (i, h) in habits.into_iter().enumerate() {
             let id = format!("sim-rider-{i:05}");
-            api.post(operator, "/v1/riders", &json!({"id": id, "rider_type": h.kind.name()}))
-                .await
-                .with_context(|| format!("registering {id}"))?;
-            let token = api.token(operator, json!({"role": "rider", "rider_id": id})).await?;
-            riders.push(SimRider { id, token, habits: h });
+            api.post(
+                operator,
+                "/v1/riders",
+                &json!({"id": id, "rider_type": h.kind.name()}),
+            )
+            .await
+            .with_context(|| format!("registering {id}"))?;
+            let token = api
+                .token(operator, json!({"role": "rider", "rider_id": id}))
+                .await?;
+            riders.push(SimRider {
+                id,
+                token,
+                habits: h,
+            });
         }
         let progress = indicatif::ProgressBar::new(cfg.days as u64 * 24);
         progress.set_style(
-            indicatif::ProgressStyle::with_template("{bar:40} simulated hour {pos}/{len} {msg} ({elapsed})")
-                .expect("a valid template"),
+            indicatif::ProgressStyle::with_template(
+                "{bar:40} simulated hour {pos}/{len} {msg} ({elapsed})",
+            )
+            .expect("a valid template"),
         );
         Ok(Self {
             cfg,
@@ -233,7 +269,11 @@ impl<'a> FleetSim<'a> {
 
     fn push(&mut self, t_s: f64, kind: Kind) {
         self.seq += 1;
-        self.queue.push(Reverse(Event { t_s, seq: self.seq, kind }));
+        self.queue.push(Reverse(Event {
+            t_s,
+            seq: self.seq,
+            kind,
+        }));
     }
 
     async fn set_clock(&mut self, t_s: f64) -> Result<()> {
@@ -267,8 +307,11 @@ impl<'a> FleetSim<'a> {
             self.set_clock(ev.t_s).await?;
             match ev.kind {
                 Kind::Day(d) => {
-                    let mut rng = Pcg64Mcg::seed_from_u64(self.cfg.seed.wrapping_mul(1_000_003).wrapping_add(d as u64));
-                    let habits: Vec<RiderHabits> = self.riders.iter().map(|r| r.habits.clone()).collect();
+                    let mut rng = Pcg64Mcg::seed_from_u64(
+                        self.cfg.seed.wrapping_mul(1_000_003).wrapping_add(d as u64),
+                    );
+                    let habits: Vec<RiderHabits> =
+                        self.riders.iter().map(|r| r.habits.clone()).collect();
                     for r in day_requests(&habits, d, &mut rng) {
                         self.push(r.t_s, Kind::Request(r));
                     }
@@ -281,10 +324,12 @@ impl<'a> FleetSim<'a> {
                     for b in &mut self.bikes {
                         b.idle_to(t);
                     }
-                    let mean = self.bikes.iter().map(|b| b.session.bike.soc()).sum::<f64>() / self.bikes.len() as f64;
+                    let mean = self.bikes.iter().map(|b| b.session.bike.soc()).sum::<f64>()
+                        / self.bikes.len() as f64;
                     self.out.hourly_mean_soc.push(mean);
                     self.progress.set_position((t / 3600.0) as u64);
-                    self.progress.set_message(format!("{} rides, mean SoC {:.3}", self.out.rides, mean));
+                    self.progress
+                        .set_message(format!("{} rides, mean SoC {:.3}", self.out.rides, mean));
                     if t + 3600.0 <= end_s {
                         self.push(t + 3600.0, Kind::Sample);
                     }
@@ -351,7 +396,10 @@ impl<'a> FleetSim<'a> {
     /// One rider's wish to ride: find, reserve, unlock, ride.
     async fn serve(&mut self, t_s: f64, r: super::city::Request) -> Result<()> {
         let rider = &self.riders[r.rider];
-        let path = format!("/v1/bikes/nearby?lat={}&lon={}&radius_m=1500&limit=10", r.from.lat, r.from.lon);
+        let path = format!(
+            "/v1/bikes/nearby?lat={}&lon={}&radius_m=1500&limit=10",
+            r.from.lat, r.from.lon
+        );
         let list = match self.api.get(&rider.token, &path).await {
             Ok(v) => v,
             Err(e) => {
@@ -365,7 +413,12 @@ impl<'a> FleetSim<'a> {
             .or_else(|| list.get("bikes").and_then(Value::as_array))
             .map(|a| {
                 a.iter()
-                    .filter_map(|b| Some((b.get("bike_id")?.as_str()?.to_string(), b.get("distance_m")?.as_f64()?)))
+                    .filter_map(|b| {
+                        Some((
+                            b.get("bike_id")?.as_str()?.to_string(),
+                            b.get("distance_m")?.as_f64()?,
+                        ))
+                    })
                     .collect()
             })
             .unwrap_or_default();
@@ -378,7 +431,15 @@ impl<'a> FleetSim<'a> {
         }
         let mut rental = None;
         for (bike_id, _) in candidates.iter().take(3) {
-            match self.api.post(&rider.token, "/v1/reservations", &json!({"bike_id": bike_id})).await {
+            match self
+                .api
+                .post(
+                    &rider.token,
+                    "/v1/reservations",
+                    &json!({"bike_id": bike_id}),
+                )
+                .await
+            {
                 Ok(v) => {
                     rental = Some(v);
                     break;
@@ -395,12 +456,25 @@ impl<'a> FleetSim<'a> {
             self.out.unserved += 1;
             return Ok(());
         };
-        let rental_id = rental["id"].as_str().ok_or_else(|| anyhow!("rental without id: {rental}"))?.to_string();
+        let rental_id = rental["id"]
+            .as_str()
+            .ok_or_else(|| anyhow!("rental without id: {rental}"))?
+            .to_string();
         let bike_id = rental["bike_id"].as_str().unwrap_or_default().to_string();
         let Some(&b) = self.bike_index.get(&bike_id) else {
-            return Err(anyhow!("fleetd reserved a bike the simulation does not know: {bike_id}"));
+            return Err(anyhow!(
+                "fleetd reserved a bike the simulation does not know: {bike_id}"
+            ));
         };
-        if let Err(e) = self.api.post(&rider.token, &format!("/v1/rentals/{rental_id}/unlock"), &json!({})).await {
+        if let Err(e) = self
+            .api
+            .post(
+                &rider.token,
+                &format!("/v1/rentals/{rental_id}/unlock"),
+                &json!({}),
+            )
+            .await
+        {
             tracing::warn!(error = %e, "unlock request failed");
             self.out.errors += 1;
             return Ok(());
@@ -409,17 +483,30 @@ impl<'a> FleetSim<'a> {
         let bike = &mut self.bikes[b];
         bike.idle_to(t_s);
         // The bike learns of the unlock by polling its commands.
-        let cmds = bike.session.client.commands(0.0).await.map_err(|e| anyhow!("command poll: {e}"))?;
+        let cmds = bike
+            .session
+            .client
+            .commands(0.0)
+            .await
+            .map_err(|e| anyhow!("command poll: {e}"))?;
         let Some(cmd) = cmds.into_iter().find(|c| c.rental_id == rental_id) else {
-            return Err(anyhow!("bike {bike_id} got no unlock command for {rental_id}"));
+            return Err(anyhow!(
+                "bike {bike_id} got no unlock command for {rental_id}"
+            ));
         };
-        bike.session.client.ack_unlocked(&rental_id).await.map_err(|e| anyhow!("unlock ack: {e}"))?;
+        bike.session
+            .client
+            .ack_unlocked(&rental_id)
+            .await
+            .map_err(|e| anyhow!("unlock ack: {e}"))?;
         let seed = self.rng.random::<u64>();
         let mut ride = RideConfig::new(kind, ride_duration_s(kind, &r.from, &r.to), seed);
         ride.rate_hz = self.cfg.rate_hz;
         let outcome = bike.session.ride(&cmd.setpoint, ride, self.cfg.assist)?;
         bike.busy = true;
-        bike.min_soc = bike.min_soc.min(outcome.ride.soc_start.min(outcome.ride.soc_end));
+        bike.min_soc = bike
+            .min_soc
+            .min(outcome.ride.soc_start.min(outcome.ride.soc_end));
         let t_end = t_s + outcome.ride.duration_s;
         self.push(
             t_end,
@@ -438,7 +525,10 @@ impl<'a> FleetSim<'a> {
     pub async fn profile_updates(api: &Api, operator: &str, rider_ids: &[String]) -> Result<u64> {
         let mut n = 0;
         for id in rider_ids {
-            let v = api.get(operator, &format!("/v1/riders/{id}/profile")).await.map_err(|e| anyhow!("{e}"))?;
+            let v = api
+                .get(operator, &format!("/v1/riders/{id}/profile"))
+                .await
+                .map_err(|e| anyhow!("{e}"))?;
             n += v.get("ride_count").and_then(Value::as_u64).unwrap_or(0);
         }
         Ok(n)

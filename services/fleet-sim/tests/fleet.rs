@@ -1,0 +1,71 @@
+//! The whole rental loop over HTTP: a simulated fleet through a real fleetd.
+
+use serde_json::Value;
+use std::process::Command;
+
+fn fleet(args: &[&str]) -> Value {
+    let out = Command::new(env!("CARGO_BIN_EXE_fleet-sim"))
+        .arg("fleet")
+        .args(args)
+        .arg("--json")
+        .output()
+        .expect("fleet-sim runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("one JSON object")
+}
+
+#[test]
+fn every_lock_report_of_twenty_bikes_over_three_days_is_applied_exactly_once() {
+    let v = fleet(&["--bikes", "20", "--days", "3", "--seed", "5"]);
+    let rides = v["rides"].as_u64().unwrap();
+    assert!(rides > 100, "{v}");
+    // Completed rentals counted by fleetd = profile updates applied = rides locked.
+    assert_eq!(v["rentals_completed"].as_u64().unwrap(), rides, "{v}");
+    assert_eq!(v["lock_reports_applied"].as_u64().unwrap(), rides, "{v}");
+    assert_eq!(v["lock_reports_pending"].as_u64().unwrap(), 0);
+    assert_eq!(v["server_5xx"].as_u64().unwrap(), 0, "{v}");
+    assert_eq!(v["errors"].as_u64().unwrap(), 0, "{v}");
+    // The EMS fleet holds its charge over three days.
+    let end = v["fleet_mean_soc_end"].as_f64().unwrap();
+    assert!((end - 0.6).abs() < 0.03, "fleet mean SoC {end}");
+    assert_eq!(v["bikes_ever_below_5pct"].as_u64().unwrap(), 0);
+}
+
+#[test]
+fn the_same_seed_gives_the_same_fleet() {
+    let a = fleet(&["--bikes", "8", "--days", "1", "--seed", "3"]);
+    let b = fleet(&["--bikes", "8", "--days", "1", "--seed", "3"]);
+    for key in [
+        "rides",
+        "unserved_requests",
+        "final_soc",
+        "hourly_mean_soc",
+        "soc_min",
+    ] {
+        assert_eq!(a[key], b[key], "{key}");
+    }
+}
+
+#[test]
+fn a_conventional_fleet_runs_down_where_the_ems_fleet_does_not() {
+    let ems = fleet(&["--bikes", "10", "--days", "2", "--seed", "2"]);
+    let conv = fleet(&[
+        "--bikes",
+        "10",
+        "--days",
+        "2",
+        "--seed",
+        "2",
+        "--assist",
+        "conventional",
+    ]);
+    let (e, c) = (
+        ems["fleet_mean_soc_end"].as_f64().unwrap(),
+        conv["fleet_mean_soc_end"].as_f64().unwrap(),
+    );
+    assert!(c < e - 0.05, "conventional {c} vs EMS {e}");
+}
