@@ -16,11 +16,13 @@ mod bikes;
 mod fleet;
 mod rentals;
 mod rows;
+mod seed;
 mod tokens;
 
 pub use bikes::BikeStateFilter;
 pub use rentals::{LockWrite, Locked, NewRental, Reserved};
 pub use rows::*;
+pub use seed::SeedSlot;
 
 use std::str::FromStr;
 use std::time::Duration;

@@ -481,9 +481,23 @@ impl Store {
                 }
             }
         }
+        // The answer is rendered from the row as it will be, so the rental is
+        // written once, answer included (no re-read inside the transaction).
+        let mut done = row.clone();
+        done.state = "completed".into();
+        done.closed_at = Some(w.now);
+        done.lock_report_json = Some(w.report_json.to_owned());
+        done.ride_ended_at = Some(w.ended_at);
+        done.duration_s = Some(w.duration_s);
+        done.distance_m = Some(w.distance_m);
+        done.soc_end = Some(w.soc);
+        done.charged_wh = Some(w.charged_wh);
+        done.assist_wh = Some(w.assist_wh);
+        let answer = render(&done);
         let r = sqlx::query(
             "UPDATE rentals SET state = 'completed', closed_at = $1, lock_report_json = $2, ride_ended_at = $3,
-                 duration_s = $4, distance_m = $5, soc_end = $6, charged_wh = $7, assist_wh = $8
+                 duration_s = $4, distance_m = $5, soc_end = $6, charged_wh = $7, assist_wh = $8,
+                 lock_response_json = $11
              WHERE id = $9 AND state = $10",
         )
         .bind(w.now)
@@ -496,6 +510,7 @@ impl Store {
         .bind(w.assist_wh)
         .bind(id)
         .bind(&row.state)
+        .bind(&answer)
         .execute(&mut *tx)
         .await
         .map_err(db)?;
@@ -550,14 +565,6 @@ impl Store {
             )
             .await?;
         }
-        let done = self.rental_in(&mut tx, id, false).await?.expect("exists");
-        let answer = render(&done);
-        sqlx::query("UPDATE rentals SET lock_response_json = $1 WHERE id = $2")
-            .bind(&answer)
-            .bind(id)
-            .execute(&mut *tx)
-            .await
-            .map_err(db)?;
         tx.commit().await.map_err(db)?;
         Ok(Locked::Applied(answer))
     }

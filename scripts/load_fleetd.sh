@@ -1,0 +1,61 @@
+#!/usr/bin/env bash
+# Load test of fleetd (docs/BENCHMARKS.md, "fleetd"): for SQLite and PostgreSQL,
+# start a fresh fleetd, then drive the lock path (distinct pre-seeded active
+# rentals: every request is the real closing transaction with the profile EMA)
+# and the reservation path (distinct free bikes and riders), at concurrency 32
+# for 20 s each. Prints one JSON line per run: req/s, p50, p99, errors.
+#
+#   scripts/load_fleetd.sh                 # both backends, release build
+#   PROFILE=dev DURATION=5 scripts/load_fleetd.sh sqlite
+#
+# Traffic stays on 127.0.0.1; every run is bounded in time and requests.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+PROFILE="${PROFILE:-release}"
+DURATION="${DURATION:-20}"
+CONCURRENCY="${CONCURRENCY:-32}"
+SLOTS="${SLOTS:-60000}"
+PORT="${PORT:-18080}"
+PG_ADMIN="${DATABASE_URL_PG:-postgres://postgres@127.0.0.1:5432/test}"
+BACKENDS=("${@:-sqlite postgres}")
+read -r -a BACKENDS <<< "${BACKENDS[*]}"
+
+cargo build --profile "$PROFILE" -p fleetd --bin fleetd --example load >&2
+dir="$PROFILE"; [ "$PROFILE" = dev ] && dir=debug
+BIN="target/$dir/fleetd"
+LOAD="target/$dir/examples/load"
+TMP="$(mktemp -d)"
+trap 'rm -rf "$TMP"' EXIT
+
+run() {
+  local backend="$1" url="$2"
+  DATABASE_URL="$url" "$BIN" migrate
+  DATABASE_URL="$url" BIND="127.0.0.1:$PORT" LOG_FORMAT=json RUST_LOG=warn "$BIN" serve 2>"$TMP/fleetd.log" &
+  local pid=$!
+  for _ in $(seq 1 100); do
+    curl -fsS "http://127.0.0.1:$PORT/readyz" >/dev/null 2>&1 && break
+    sleep 0.1
+  done
+  for mode in lock reserve; do
+    echo "== $backend $mode: concurrency $CONCURRENCY, ${DURATION} s" >&2
+    "$LOAD" --url "http://127.0.0.1:$PORT" --database-url "$url" --mode "$mode" \
+      --concurrency "$CONCURRENCY" --duration-s "$DURATION" --slots "$SLOTS" \
+      | sed "s/^{/{\"backend\":\"$backend\",/"
+  done
+  kill -TERM "$pid"
+  wait "$pid" || true
+}
+
+for b in "${BACKENDS[@]}"; do
+  case "$b" in
+    sqlite) run sqlite "sqlite://$TMP/load.db" ;;
+    postgres)
+      db="fleetd_load_$$"
+      psql -q "$PG_ADMIN" -c "CREATE DATABASE $db"
+      run postgres "${PG_ADMIN%/*}/$db"
+      psql -q "$PG_ADMIN" -c "DROP DATABASE $db WITH (FORCE)"
+      ;;
+    *) echo "unknown backend $b (sqlite or postgres)" >&2; exit 2 ;;
+  esac
+done

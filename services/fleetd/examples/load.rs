@@ -1,0 +1,174 @@
+//! Load driver for fleetd (used by scripts/load_fleetd.sh).
+//!
+//! Seeds distinct slots straight into the server's database (bikes, riders,
+//! tokens and, for `--mode lock`, active rentals), then drives the chosen path
+//! over HTTP at a fixed concurrency for a fixed time, every request on its own
+//! slot so each does the real transaction:
+//!
+//! - `lock`: `POST /v1/rentals/{id}/lock` (closes the rental, EMA on the profile);
+//! - `reserve`: `POST /v1/reservations` (expiry sweep, set-point via ems-core, insert).
+//!
+//! Prints one JSON object on stdout: requests, errors, req/s, p50 and p99 (ms).
+//!
+//! ```text
+//! cargo run --release -p fleetd --example load -- --url http://127.0.0.1:18080 \
+//!     --database-url sqlite:///tmp/load.db --mode lock --concurrency 32 --duration-s 20 --slots 80000
+//! ```
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::{Duration, Instant};
+
+use clap::Parser;
+use ems_core::params::BikeParams;
+use ems_core::rider::RiderType;
+use fleetd::auth::hash_token;
+use fleetd::db::{SeedSlot, Store};
+use fleetd::domain::setpoint;
+use serde_json::json;
+
+#[derive(Debug, Parser)]
+struct Args {
+    /// fleetd base URL.
+    #[arg(long)]
+    url: String,
+    /// The server's database (seeded directly).
+    #[arg(long)]
+    database_url: String,
+    /// `lock` or `reserve`.
+    #[arg(long)]
+    mode: String,
+    /// Simultaneous requests.
+    #[arg(long, default_value_t = 32)]
+    concurrency: usize,
+    /// How long to drive, s.
+    #[arg(long, default_value_t = 20.0)]
+    duration_s: f64,
+    /// Slots to seed (the run stops early if they run out).
+    #[arg(long, default_value_t = 60_000)]
+    slots: usize,
+}
+
+#[tokio::main]
+async fn main() -> anyhow::Result<()> {
+    let a = Args::parse();
+    let lock = match a.mode.as_str() {
+        "lock" => true,
+        "reserve" => false,
+        m => anyhow::bail!("--mode must be lock or reserve, got {m}"),
+    };
+    let prefix = format!("{}{}", a.mode, std::process::id());
+    let store = Store::connect(&a.database_url).await?;
+    let slots: Vec<SeedSlot> = (0..a.slots)
+        .map(|i| SeedSlot {
+            bike_id: format!("{prefix}b{i}"),
+            rider_id: format!("{prefix}r{i}"),
+            rental_id: format!("{prefix}x{i}"),
+            bike_token_hash: hash_token(&format!("sus_{prefix}b{i}")),
+            rider_token_hash: hash_token(&format!("sus_{prefix}r{i}")),
+        })
+        .collect();
+    let bike = BikeParams::default();
+    let sp = setpoint::ride_setpoint(
+        setpoint::profile_or_default(None, RiderType::Fit),
+        0.6,
+        setpoint::default_stats(&bike),
+        &ems_core::fleet::BikeCorrection::default(),
+        &bike,
+        None,
+    )?;
+    let seed_started = Instant::now();
+    let now = chrono::Utc::now().timestamp_millis();
+    store
+        .seed(&slots, lock, now, &serde_json::to_string(&sp)?)
+        .await?;
+    eprintln!(
+        "seeded {} slots in {:.1} s",
+        slots.len(),
+        seed_started.elapsed().as_secs_f64()
+    );
+    store.close().await;
+
+    let http = reqwest::Client::builder()
+        .pool_max_idle_per_host(a.concurrency)
+        .build()?;
+    let next = Arc::new(AtomicUsize::new(0));
+    let deadline = Instant::now() + Duration::from_secs_f64(a.duration_s);
+    let started = Instant::now();
+    let mut workers = Vec::new();
+    for _ in 0..a.concurrency {
+        let (http, next, url, prefix) = (http.clone(), next.clone(), a.url.clone(), prefix.clone());
+        let n = a.slots;
+        workers.push(tokio::spawn(async move {
+            let mut lat = Vec::new();
+            let mut errors = 0u64;
+            loop {
+                let i = next.fetch_add(1, Ordering::Relaxed);
+                if i >= n || Instant::now() >= deadline {
+                    break;
+                }
+                let t = Instant::now();
+                let req = if lock {
+                    let body = json!({
+                        "psi": ems_core::ems::profile::Profile::default_for(RiderType::Fit),
+                        "soc": 0.61, "duration_s": 1200.0, "distance_m": 5000.0,
+                        "lat": 45.071, "lon": 7.681, "ended_at": chrono::Utc::now().to_rfc3339(),
+                        "energy": {"charged_wh": 2.3, "assist_wh": 10.0}
+                    });
+                    http.post(format!("{url}/v1/rentals/{prefix}x{i}/lock"))
+                        .bearer_auth(format!("sus_{prefix}b{i}"))
+                        .json(&body)
+                } else {
+                    http.post(format!("{url}/v1/reservations"))
+                        .bearer_auth(format!("sus_{prefix}r{i}"))
+                        .json(&json!({"bike_id": format!("{prefix}b{i}")}))
+                };
+                match req.send().await {
+                    Ok(r) if r.status().is_success() => {
+                        let _ = r.bytes().await;
+                        lat.push(t.elapsed());
+                    }
+                    Ok(r) => {
+                        errors += 1;
+                        if errors <= 3 {
+                            eprintln!("{}: {}", r.status(), r.text().await.unwrap_or_default());
+                        }
+                    }
+                    Err(e) => {
+                        errors += 1;
+                        if errors <= 3 {
+                            eprintln!("{e}");
+                        }
+                    }
+                }
+            }
+            (lat, errors)
+        }));
+    }
+    let mut lat = Vec::new();
+    let mut errors = 0;
+    for w in workers {
+        let (l, e) = w.await?;
+        lat.extend(l);
+        errors += e;
+    }
+    let elapsed = started.elapsed().as_secs_f64();
+    lat.sort();
+    let pct = |p: f64| {
+        lat.get(((lat.len() as f64 * p) as usize).min(lat.len().saturating_sub(1)))
+            .map(|d| d.as_secs_f64() * 1000.0)
+            .unwrap_or(0.0)
+    };
+    let out = json!({
+        "mode": a.mode,
+        "concurrency": a.concurrency,
+        "requests": lat.len(),
+        "errors": errors,
+        "elapsed_s": elapsed,
+        "req_per_s": lat.len() as f64 / elapsed,
+        "p50_ms": pct(0.50),
+        "p99_ms": pct(0.99),
+    });
+    println!("{out}");
+    Ok(())
+}
