@@ -140,6 +140,7 @@ impl Store {
     }
 
     /// Expire the stale reservations of a bike or a rider (inside a transaction).
+    /// Two updates rather than one with `OR`, so each uses its index.
     async fn expire_stale(
         &self,
         conn: &mut AnyConnection,
@@ -147,19 +148,20 @@ impl Store {
         rider_id: &str,
         now: i64,
     ) -> StoreResult<()> {
-        let expired: Vec<(String, String)> = sqlx::query_as(
-            "UPDATE rentals SET state = 'expired', closed_at = $1
-             WHERE (bike_id = $2 OR rider_id = $3) AND state IN ('reserved', 'unlocking') AND expires_at <= $1
-             RETURNING id, bike_id",
-        )
-        .bind(now)
-        .bind(bike_id)
-        .bind(rider_id)
-        .fetch_all(&mut *conn)
-        .await
-        .map_err(db)?;
-        for (id, bike) in expired {
-            event(conn, &bike, "reservation_cancel", Some("expired"), now, &id).await?;
+        for (col, key) in [("bike_id", bike_id), ("rider_id", rider_id)] {
+            let expired: Vec<(String, String)> = sqlx::query_as(&format!(
+                "UPDATE rentals SET state = 'expired', closed_at = $1
+                 WHERE {col} = $2 AND state IN ('reserved', 'unlocking') AND expires_at <= $1
+                 RETURNING id, bike_id"
+            ))
+            .bind(now)
+            .bind(key)
+            .fetch_all(&mut *conn)
+            .await
+            .map_err(db)?;
+            for (id, bike) in expired {
+                event(conn, &bike, "reservation_cancel", Some("expired"), now, &id).await?;
+            }
         }
         Ok(())
     }
