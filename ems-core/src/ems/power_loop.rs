@@ -324,10 +324,13 @@ impl RegulatorGains {
         crossover_rad_per_s: f64,
         filter_pole_rad_per_s: f64,
     ) -> Self {
+        // A regulator with negligible authority is skipped (DESIGN.md): zero gain rather
+        // than a huge I/α that would turn noise into full-range moves.
+        let min_authority_w = 0.05;
         let mut integral_gain = [0.0; 4];
-        for k in 0..4 {
-            integral_gain[k] = if math::abs(alpha[k]) > 1e-12 {
-                crossover_rad_per_s / alpha[k]
+        for (g, a) in integral_gain.iter_mut().zip(alpha) {
+            *g = if math::abs(a) >= min_authority_w {
+                crossover_rad_per_s / a
             } else {
                 0.0
             };
@@ -338,7 +341,7 @@ impl RegulatorGains {
             alpha_w: alpha,
             integral_gain,
             priority,
-            min_authority_w: 0.05,
+            min_authority_w,
         }
     }
 }
@@ -383,6 +386,14 @@ pub struct PowerLoopOutput {
 ///   higher-priority one leaves its bound, so the chain unwinds in reverse
 ///   order, as a split-range controller does. The paper states the forward
 ///   rule only ("the highest-priority regulator not saturated is active").
+///
+/// The regulators use Algorithm 1's priority (largest |α_k| first, u4 last), as
+/// the paper does. Known limitation, measured in the ride simulation: u2 and u3
+/// act on the battery power only during starts and climbs, so while the rider
+/// cruises a regulator on them integrates without feedback; and the raw battery
+/// power swings by ±100 W over minutes, inside the 0.009 rad/s band. We tried
+/// putting u1 (cruise, active half of the time) first: var(u1) rose from 0.69
+/// to 0.81 and the SoC error at lock did not improve, so we kept the paper's rule.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PowerLoop {
     model: PowerModel,

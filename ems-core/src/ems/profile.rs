@@ -141,9 +141,9 @@ impl Profile {
     /// or EMS models change.
     pub fn default_for(rider: RiderType) -> Self {
         let (v, var, rho, eta, a2, a3, bb, bd) = match rider {
-            RiderType::Sedentary => (3.748, 0.7710, 0.4550, 1.504, 7.931, 23.23, -1.364, -3.036),
-            RiderType::Fit => (4.484, 1.742, 0.5840, 1.684, 3.397, 21.57, -2.508, -3.746),
-            RiderType::Athletic => (5.193, 2.955, 0.6250, 1.698, 2.466, 7.779, -2.902, -4.110),
+            RiderType::Sedentary => (4.03, 0.4201, 0.5798, 1.523, 2.922, 20.25, -1.566, -5.688),
+            RiderType::Fit => (5.01, 0.7082, 0.604, 1.734, 2.298, 6.335, -2.848, -7.906),
+            RiderType::Athletic => (5.939, 1.253, 0.6461, 1.82, 1.878, 9.814, -3.41, -5.322),
         };
         Self {
             version: PROFILE_VERSION,

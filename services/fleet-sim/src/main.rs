@@ -5,6 +5,8 @@
 //! `main` only parses arguments and dispatches.
 
 mod ems_cmd;
+mod fleet;
+mod plan_cmd;
 mod plot;
 mod ride_cmd;
 
@@ -31,13 +33,21 @@ enum Command {
     Days(ems_cmd::DaysArgs),
     /// A steep trip with and without adaptive profiling (CS Figs. 14-15).
     Steep(ems_cmd::SteepArgs),
-    /// One ride on the EMS bike (the EMS side of `ride --assist ems`).
-    RideEms(ems_cmd::RideEmsArgs),
     /// Derive the default profiles of new riders from simulated rides.
     EmsProfiles(ems_cmd::ProfilesArgs),
+    /// Plan the minimum-energy control of a ride along an elevation profile.
+    Plan(plan_cmd::PlanArgs),
+    /// A whole fleet through a real fleetd, in simulated time.
+    Fleet(fleet::FleetArgs),
 }
 
 fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
+        )
+        .init();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Ride(args) => ride_cmd::run(&args),
@@ -46,7 +56,8 @@ fn main() -> ExitCode {
         Command::Days(a) => ems_cmd::run_days(&a),
         Command::Steep(a) => ems_cmd::run_steep(&a),
         Command::EmsProfiles(a) => ems_cmd::run_profiles(&a),
-        Command::RideEms(a) => ems_cmd::run_ride_ems(&a),
+        Command::Plan(a) => plan_cmd::run(a),
+        Command::Fleet(a) => fleet::run(&a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
