@@ -6,10 +6,10 @@
 //! the default profile per rider type ([`Profile::default_for`]), the profile
 //! EMA ([`Profile::ema_update`]), the fleet goal and the fleet bike's parameters.
 //!
-//! Pending in ems-core: the route planner and range estimate (`ems_core::plan`).
-//! Until it lands a reservation's route is stored and returned but does not
-//! shape the set-point ([`PlannedRoute`] needs the planned battery energy), and
-//! the assisted range is unknown ([`assisted_range_m`] returns `None`).
+//! Not yet wired: the route planner (`ems_core::plan`) for reservations: a
+//! reservation's route is stored and returned but does not
+//! shape the set-point ([`PlannedRoute`] needs the planned battery energy).
+//! Ranges come from ems-core's range estimate ([`assisted_range_m`]).
 
 use ems_core::ems::profile::{PROFILE_GAMMA, Profile};
 use ems_core::ems::setpoint::{RideSetpoint, SetpointInput, compute_setpoint};
@@ -105,10 +105,16 @@ pub fn default_stats(bike: &BikeParams) -> FleetStats {
     fleet_stats(d.rides_per_bike_per_day, d.mean_ride_s, bike)
 }
 
-/// Assisted range of a bike at `soc`, m: pending in ems-core (`ems_core::plan`),
-/// so `None` and the GBFS feed omits `current_range_meters` until it lands.
-pub fn assisted_range_m(_soc: f64, _bike: &BikeParams) -> Option<f64> {
-    None
+/// Cruise speed at which fleet ranges are quoted, m/s (15 km/h, a calm city pace;
+/// a parameter of [`ems_core::plan::range_estimate`], not a formula of ours).
+pub const RANGE_SPEED_MPS: f64 = 15.0 / 3.6;
+
+/// Assisted range of a bike at `soc`, m: ems-core's motor-only flat-road estimate
+/// ([`ems_core::plan::range_estimate`]), conservative as GBFS needs.
+pub fn assisted_range_m(soc: f64, bike: &BikeParams) -> Option<f64> {
+    ems_core::plan::range_estimate(bike, soc, RANGE_SPEED_MPS)
+        .ok()
+        .map(|r| r.current_range_m)
 }
 
 #[cfg(test)]

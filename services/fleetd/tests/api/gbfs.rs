@@ -144,6 +144,10 @@ async fn feeds_validate_against_the_official_schemas_and_follow_the_rules() {
         "only the faulty bike is disabled, not the low one"
     );
     assert_eq!(by_soc(0.01)[0]["is_disabled"], false);
+    // Ranges from ems-core's estimate: none below the reserve, more with more charge.
+    assert_eq!(by_soc(0.01)[0]["current_range_meters"], 0.0);
+    let r07 = by_soc(0.7)[0]["current_range_meters"].as_f64().unwrap();
+    assert!(r07 > 0.0 && r07 < t["max_range_meters"].as_f64().unwrap());
 
     // After the trip the bike is listed again under a fresh id.
     let (st, _) = s
