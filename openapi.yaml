@@ -1633,7 +1633,7 @@ components:
                 type:
                 - number
                 - 'null'
-                description: null until ems-core's range estimate lands
+                description: ems-core's motor-only range estimate at 15 km/h; null if it cannot be computed
               assistance:
                 type: object
                 properties:

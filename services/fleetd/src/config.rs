@@ -21,7 +21,7 @@
 //! | `LOW_SOC` | `0.2` | "bikes at risk" threshold and `battery_low` event level |
 //! | `CHARGED_SOC` | `0.8` | `battery_charged` event level |
 //! | `NEARBY_NEED_BONUS_M` | `300` | how many metres of walking a fully needy bike is worth in the nearby ranking |
-//! | `VEHICLE_MAX_RANGE_M` | `60000` | declared assisted range of a full fleet bike for GBFS (until ems-core's range estimate lands) |
+//! | `VEHICLE_MAX_RANGE_M` | `60000` | fallback GBFS max_range_meters when ems-core's range estimate fails |
 //! | `GBFS_SYSTEM_ID` | `sustain` | GBFS `system_id` |
 //! | `GBFS_NAME` | `sustain e-bikes` | GBFS system name |
 //! | `GBFS_LANGUAGE` | `en` | the feeds' language |

@@ -178,7 +178,7 @@ pub struct NearbyBike {
     pub distance_m: f64,
     /// How much the fleet needs this bike charged, 0..1 (ranks it up).
     pub fleet_need: f64,
-    /// Assisted range, m (null until ems-core's range estimate lands).
+    /// Assisted range, m (ems-core range estimate).
     pub range_m: Option<f64>,
     /// The assistance to expect.
     pub assistance: Assistance,
