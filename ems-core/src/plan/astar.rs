@@ -1,67 +1,83 @@
-//! The A* search of the paper's Section 4 over the sampled time, state and
-//! piecewise-affine voltage.
+//! The A* search of the planner: a distance-indexed graph with the time budget priced
+//! by a Lagrange multiplier.
 //!
-//! - Time (Eq. 17): `t_k = k·Δt`, `k = 0..k_f = ceil(T/Δt)`, the last step shortened so
-//!   that `t_{k_f} = T` exactly.
-//! - Control (Eqs. 19–20): at each `t_k` the next knot `u_{k+1}` is chosen in
-//!   `{0, Δu, …, u_max}`; the voltage is linear between knots. The knot in force is part
-//!   of a node (two nodes with the same state but different `u_k` have different
-//!   successors), and `u_0` is free.
-//! - State (Eq. 18): cells of `Δx1 × Δx2` with `Δx1 = Δx2·Δt` (paper's coherence rule).
-//!   Where the paper rounds the state to the nearest grid point, we keep the exact
-//!   continuous state in the node and use the cell only to merge nodes (the "hybrid A*"
-//!   of Dolgov et al. 2008): per cell `(k, x1, x2, u_k)` only the cheapest node found is
-//!   kept. Every path of the graph is then a true trajectory of the model under its
-//!   control, so the graph's cost is the control's real cost (up to the edge integrator)
-//!   and rounding cannot drift the position; the price is that the merge makes the
-//!   search optimal over representatives rather than over the exact graph. Within a
-//!   cell the representative is the node of smallest `f = g + h` (not `g`: a cell spans
-//!   positions, and the node behind always spent less). Coarser cells than the paper's
-//!   (`dx1_rad`, `merge_voltage`) shrink the search at a measured cost in energy
-//!   (docs/VALIDATION.md).
-//! - Edges: the model integrated over `[t_k, t_{k+1}]` by RK4 sub-steps; cost = battery
-//!   energy (Eq. 8), negative when regenerating.
-//! - Goal: `t = T` with `s ≥ D = v̄_min·T` (the average-speed constraint, Eq. 10).
-//!   Nodes that can no longer reach D at the top speed, that exceed the top speed
-//!   `x2_max` (paper: 25 rad/s) or leave the route are pruned.
-//! - Order: `f = g + w·h` with the heuristic of [`super::heuristic`]; `w = 1` is A*
-//!   proper; `w > 1` (weighted A*, Pohl 1970) trades optimality for speed.
+//! **Why not the paper's time grid.** Section 4 samples time (Eq. 17), state (Eq. 18)
+//! and voltage (Eqs. 19–20) and runs A* with the bound of Eq. (28). Every time layer
+//! then holds a wide band of positions whose costs differ by less than the heuristic's
+//! error, and the search grows exponentially with the distance (the previous version
+//! of this module: 2.8 M nodes for 250 m, the 1 km ride out of reach).
 //!
-//! Storage is a node arena, a binary heap and an open-addressing cell table (no
-//! `std` hash map, so this runs under `alloc` alone).
+//! **Priced time.** Minimise `E + λ·T` instead of `E` subject to `T = T_budget`
+//! (Lagrangian relaxation of the average-speed constraint, Eq. 10). For a fixed
+//! price λ (W) the time is no longer part of the state: a state is the position and
+//! speed, and two states at the same position with about the same speed can be merged
+//! keeping the cheaper one (dominance), so the graph is polynomial: position layers ×
+//! speed cells × voltage levels. The arrival time `T(λ)` is non-increasing in λ (the
+//! usual monotonicity of a parametric optimum: for `λ₁ < λ₂`, optimality of each plan
+//! at its own price gives `(λ₂ − λ₁)·(T₁ − T₂) ≥ 0`); [`Search::run`] brackets the
+//! budget and bisects λ (geometrically) until the plan arrives within
+//! [`AstarSettings::time_tol_s`] of the budget. The graph is discrete, so `T(λ)`
+//! jumps; both ends of the final bracket are corrected to the exact distance and
+//! re-simulated, and the cheaper is returned.
+//!
+//! **The graph.** Layers are the positions `s_j = j·Δs` (`Δs` =
+//! [`AstarSettings::ds_m`], the last one at D exactly). A node is the state on crossing
+//! `s_j` and the voltage knot in force there (Eq. 19: `u ∈ {0, Δu, …, u_max}`). An edge
+//! chooses the next knot `u_{j+1}` and holds the piecewise-affine voltage of Eq. (20):
+//! linear *in time* from `u_j` to `u_{j+1}` over the time `τ` the bike needs to reach
+//! `s_{j+1}`. `τ` is found by a few Newton steps on the integrated position (the
+//! derivative is the end speed), so each edge is one exact segment of a
+//! piecewise-affine control, and the returned knots `(t_j, u_j)` re-simulate the path
+//! the search costed. Nodes keep their exact continuous state (the "hybrid A*" of
+//! Dolgov et al. 2008); the cells (layer, speed cell Δx2, knot) only merge nodes: per
+//! cell the node of smallest `f = g + h` is kept, with `g = E + λ·t`.
+//!
+//! **Heuristic.** [`Heuristic::priced`]: the Lagrangian chunk bound of
+//! [`super::heuristic`] with the single multiplier λ (no duality gap left to pay for)
+//! and the route cut at D, evaluated at the node's exact state. It is admissible by
+//! construction (every step is an inequality on the continuous model) and checked on
+//! random states against the priced cost-to-go of a fine search
+//! (`priced_heuristic_is_admissible_on_random_states`). A* is run with `f = g + w·h`;
+//! `w = 1` is A* proper.
+//!
+//! Storage is a node arena, a binary heap and an open-addressing cell table (no `std`
+//! hash map, so this runs under `alloc` alone).
 
 use alloc::collections::BinaryHeap;
 use alloc::vec;
 use alloc::vec::Vec;
 use core::cmp::Ordering;
 
+use super::exact::meet_distance;
 use super::heuristic::{BoundSettings, Heuristic};
-use super::model::{BikeModel, Control, SimState};
+use super::model::{BikeModel, Control, SimResult, SimState};
 use super::profile::Profile;
 
 /// Which heuristic the search uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum HeuristicKind {
-    /// The paper's Eq. (28).
-    Eq28,
-    /// The larger of Eq. (28) and the Lagrangian chunk bound.
+    /// `h = 0`: Dijkstra's algorithm on the same graph (a reference, and the fine
+    /// cost-to-go of the admissibility test).
+    Zero,
+    /// The priced Lagrangian chunk bound ([`Heuristic::priced`]).
     ChunkBound,
 }
 
 /// Discretisation and search settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AstarSettings {
-    /// Time step Δt, s.
-    pub dt_s: f64,
+    /// Position step Δs between layers, m.
+    pub ds_m: f64,
+    /// First position step from the start, m; the steps grow by this much per layer
+    /// up to `ds_m`.
+    pub start_step_m: f64,
     /// Voltage quantum Δu, V (paper: 4 V).
     pub du_v: f64,
-    /// Speed cell Δx2, rad/s (paper: 0.5 rad/s).
+    /// Speed cell Δx2 of the merge, rad/s.
     pub dx2_rad_s: f64,
-    /// Position cell Δx1, rad; `None` for the paper's `Δx2·Δt`.
-    pub dx1_rad: Option<f64>,
-    /// RK4 sub-steps per edge.
-    pub substeps: usize,
+    /// Largest RK4 step inside an edge, s.
+    pub max_step_s: f64,
     /// Top speed x2_max, rad/s (paper: 25 rad/s).
     pub max_speed_rad_s: f64,
     /// Heuristic weight w (1 = A*).
@@ -70,31 +86,33 @@ pub struct AstarSettings {
     pub heuristic: HeuristicKind,
     /// Settings of the chunk bound.
     pub bound: BoundSettings,
-    /// Node budget: the search gives up after generating this many nodes.
+    /// Node budget of one priced search: it gives up after generating this many nodes.
     pub max_nodes: usize,
     /// Merge nodes that differ only in the voltage knot in force (the cell key then
-    /// omits `u_k`).
+    /// omits `u_j`).
     pub merge_voltage: bool,
-    /// Most nodes expanded per time layer (`usize::MAX`: none, plain A*). See the
-    /// module docs: a cap makes the search a best-first beam, no longer optimal.
-    pub max_expansions_per_layer: usize,
+    /// Most priced searches of the λ bisection.
+    pub max_price_iterations: usize,
+    /// Stop the bisection when the plan arrives within this of the budget, s.
+    pub time_tol_s: f64,
 }
 
 impl Default for AstarSettings {
     fn default() -> Self {
         Self {
-            dt_s: 2.0,
+            ds_m: 10.0,
+            start_step_m: 1.0,
             du_v: 4.0,
-            dx2_rad_s: 0.5,
-            dx1_rad: None,
-            substeps: 4,
+            dx2_rad_s: 0.25,
+            max_step_s: 0.75,
             max_speed_rad_s: 25.0,
             weight: 1.0,
             heuristic: HeuristicKind::ChunkBound,
             bound: BoundSettings::default(),
-            max_nodes: 20_000_000,
-            max_expansions_per_layer: usize::MAX,
+            max_nodes: 2_000_000,
             merge_voltage: false,
+            max_price_iterations: 30,
+            time_tol_s: 0.05,
         }
     }
 }
@@ -102,34 +120,59 @@ impl Default for AstarSettings {
 /// Outcome of a search.
 #[derive(Debug, Clone, PartialEq)]
 pub struct AstarResult {
-    /// The voltage knots of the cheapest path found (at `t_k`).
+    /// The planned voltage knots after the exact distance correction.
     pub control: Control,
-    /// The path's cost as the search integrated it, J.
+    /// Its fine re-simulation (the energy every report uses).
+    pub sim: SimResult,
+    /// The chosen path's energy as the search integrated it, J.
     pub graph_energy_j: f64,
-    /// Final state of the path.
-    pub end: SimState,
-    /// Nodes taken from the open list and expanded.
+    /// The price of time of the chosen path, W.
+    pub price_w: f64,
+    /// Arrival time at D of the chosen path on the graph, s.
+    pub graph_time_s: f64,
+    /// Nodes taken from the open list and expanded, summed over the priced searches.
     pub nodes_expanded: usize,
-    /// Nodes created (pushed).
+    /// Nodes created (pushed), summed over the priced searches.
     pub nodes_generated: usize,
-    /// Heuristic at the start state, J.
+    /// Priced searches run.
+    pub price_iterations: usize,
+    /// Lower bound of the optimum from the heuristic, `max_λ h_λ(start) − λ·T`, J
+    /// (weak duality; valid when the optimum reaches D at the end of the budget).
     pub heuristic_start_j: f64,
 }
 
 /// Why the search found no path.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum SearchFailure {
-    /// The open list emptied: no control reaches the distance in time.
+    /// No control reaches the distance in time.
     NoPath,
     /// The node budget ran out.
     Budget,
+}
+
+/// One priced search's path.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PricedPath {
+    /// Knots `(t_j, u_j)` at the layer crossings, up to the arrival at D.
+    pub control: Control,
+    /// Energy to D, J.
+    pub energy_j: f64,
+    /// Arrival time at D, s.
+    pub time_s: f64,
+    /// Nodes expanded.
+    pub nodes_expanded: usize,
+    /// Nodes generated.
+    pub nodes_generated: usize,
+    /// Heuristic at the start, J (priced: `E + λ·T` units).
+    pub heuristic_start_j: f64,
 }
 
 #[derive(Debug, Clone, Copy)]
 struct Node {
     x1: f64,
     x2: f64,
-    g: f64,
+    t: f64,
+    e: f64,
     parent: u32,
     layer: u32,
     iu: u16,
@@ -140,6 +183,8 @@ struct Entry {
     f: f64,
     layer: u32,
     idx: u32,
+    /// A stop at the node (a goal, at or beyond D) rather than its expansion.
+    stop: bool,
 }
 
 impl PartialEq for Entry {
@@ -154,7 +199,7 @@ impl PartialOrd for Entry {
     }
 }
 impl Ord for Entry {
-    /// Min-heap on f; ties go to the deeper node (fewer expansions on plateaus).
+    /// Min-heap on f; ties go to the deeper node.
     fn cmp(&self, o: &Self) -> Ordering {
         o.f.total_cmp(&self.f).then(self.layer.cmp(&o.layer))
     }
@@ -217,6 +262,11 @@ impl CellTable {
     }
 }
 
+/// Longest edge, s: a segment that takes longer is a stall, not a ride.
+const MAX_EDGE_S: f64 = 120.0;
+/// Position tolerance of the edge's Newton iteration, m.
+const EDGE_TOL_M: f64 = 1e-3;
+
 /// The search problem: a bike, a route, a time budget and a distance to reach.
 #[derive(Debug)]
 pub struct Search<'a> {
@@ -225,11 +275,14 @@ pub struct Search<'a> {
     duration_s: f64,
     target_m: f64,
     settings: AstarSettings,
-    heuristic: Heuristic,
+    /// Layer positions, m (0 first, then D, then on to the route end).
+    layers_m: Vec<f64>,
+    /// Index of the layer at D.
+    goal_layer: usize,
 }
 
 impl<'a> Search<'a> {
-    /// Prepare a search (precomputes the heuristic). `target_m ≤ profile.length_m()`.
+    /// Prepare a search. `target_m ≤ profile.length_m()`.
     pub fn new(
         model: &'a BikeModel,
         profile: &'a Profile,
@@ -237,121 +290,234 @@ impl<'a> Search<'a> {
         target_m: f64,
         settings: AstarSettings,
     ) -> Self {
-        let heuristic = Heuristic::new(
-            model,
-            profile,
-            duration_s,
-            target_m,
-            settings.max_speed_rad_s,
-            &settings.bound,
-            settings.heuristic == HeuristicKind::ChunkBound,
-        );
+        // Layers every Δs, but shorter from the start (steps of 1 m, 2 m, … up to Δs):
+        // from rest the bike covers the first metres slowly, and a 10 m first edge would
+        // hold one voltage ramp for ~5 s, too coarse for the launch the optimum makes.
+        let ds = settings.ds_m.max(1e-3);
+        let mut layers_m = vec![0.0];
+        let mut s = 0.0;
+        let mut k = 1.0;
+        while s + 1e-9 < target_m {
+            let step = (settings.start_step_m.max(1e-3) * k).min(ds);
+            s = (s + step).min(target_m);
+            if target_m - s < 0.25 * ds {
+                s = target_m;
+            }
+            layers_m.push(s);
+            k += 1.0;
+        }
+        // The final position is free in [D, L] (Section 3.1): layers go on beyond D to
+        // the route end, or as far as the top speed could carry the bike in T.
+        let goal_layer = layers_m.len() - 1;
+        let s_end = profile
+            .length_m()
+            .min(target_m.max(settings.max_speed_rad_s * model.wheel_radius_m * duration_s));
+        while s + 1e-9 < s_end {
+            s = (s + ds).min(s_end);
+            layers_m.push(s);
+        }
         Self {
             model,
             profile,
             duration_s,
             target_m,
             settings,
-            heuristic,
+            layers_m,
+            goal_layer,
         }
     }
 
-    /// The heuristic in use.
-    pub fn heuristic(&self) -> &Heuristic {
-        &self.heuristic
+    /// Number of position layers after the start (the last at D).
+    pub fn n_layers(&self) -> usize {
+        self.layers_m.len() - 1
     }
 
-    /// Number of time steps k_f (Eq. 17).
-    pub fn n_steps(&self) -> usize {
-        libm::ceil(self.duration_s / self.settings.dt_s - 1e-9).max(1.0) as usize
+    /// Position of layer j, m.
+    pub fn layer_m(&self, j: usize) -> f64 {
+        self.layers_m[j.min(self.layers_m.len() - 1)]
     }
 
-    /// Time of knot k, s.
-    pub fn knot_time_s(&self, k: usize) -> f64 {
-        (k as f64 * self.settings.dt_s).min(self.duration_s)
+    /// The layer at (or just below) position `s_m`.
+    pub fn layer_at(&self, s_m: f64) -> usize {
+        self.layers_m
+            .partition_point(|&p| p <= s_m + 1e-9)
+            .saturating_sub(1)
     }
 
-    /// Run A* from rest at s = 0.
-    pub fn run(&self) -> Result<AstarResult, SearchFailure> {
+    /// The heuristic of a priced search at price `price_w` (λ plus the auxiliary load).
+    pub fn priced_heuristic(&self, price_w: f64) -> Heuristic {
+        Heuristic::priced(
+            self.model,
+            self.profile,
+            self.duration_s,
+            self.target_m,
+            self.settings.max_speed_rad_s,
+            &self.settings.bound,
+            price_w,
+        )
+    }
+
+    /// Integrate one edge from `(x1, x2)` with the voltage linear in time from `u_a_v`
+    /// to `u_b_v` over the time the bike takes to reach `target_x1_rad`. Returns the
+    /// end state (`t_s` = the edge's duration, `energy_j` = its energy), or `None`
+    /// when the bike stalls or the edge takes longer than [`MAX_EDGE_S`].
+    pub fn edge(
+        &self,
+        x1_rad: f64,
+        x2_rad_s: f64,
+        u_a_v: f64,
+        u_b_v: f64,
+        target_x1_rad: f64,
+    ) -> Option<SimState> {
+        let m = self.model;
+        let rw = m.wheel_radius_m;
+        let dist = target_x1_rad - x1_rad;
+        if dist <= 0.0 {
+            return Some(SimState {
+                t_s: 0.0,
+                x1_rad,
+                x2_rad_s,
+                energy_j: 0.0,
+            });
+        }
+        // First guess from the acceleration at the mean voltage: dist = v·τ + ½a·τ².
+        let um = 0.5 * (u_a_v + u_b_v);
+        let a = m.accel_rad_s2(
+            m.current_a(um, x2_rad_s),
+            x2_rad_s,
+            self.profile.slope(x1_rad * rw),
+        );
+        let disc = x2_rad_s * x2_rad_s + 2.0 * a * dist;
+        let mut tau = if disc > 0.0 && x2_rad_s + libm::sqrt(disc) > 1e-9 {
+            2.0 * dist / (x2_rad_s + libm::sqrt(disc))
+        } else if x2_rad_s > 1e-6 {
+            dist / x2_rad_s
+        } else {
+            return None;
+        };
+        let mut st = SimState::default();
+        for _ in 0..8 {
+            if !(tau > 0.0 && tau <= MAX_EDGE_S) {
+                return None;
+            }
+            st = SimState {
+                t_s: 0.0,
+                x1_rad,
+                x2_rad_s,
+                energy_j: 0.0,
+            };
+            let n = libm::ceil(tau / self.settings.max_step_s).max(1.0) as usize;
+            m.advance(self.profile, &mut st, u_a_v, u_b_v, tau, n);
+            let err = target_x1_rad - st.x1_rad;
+            if libm::fabs(err) * rw < EDGE_TOL_M {
+                return Some(st);
+            }
+            if st.x2_rad_s < 1e-3 {
+                // Stalled short of the boundary (or stopped exactly there).
+                if err > 0.0 {
+                    return None;
+                }
+                tau *= 0.7;
+                continue;
+            }
+            tau += err / st.x2_rad_s;
+        }
+        (libm::fabs(target_x1_rad - st.x1_rad) * rw < 0.05).then_some(st)
+    }
+
+    /// One A* search of the graph with time priced at `lambda_w` (W).
+    pub fn run_priced(&self, lambda_w: f64) -> Result<PricedPath, SearchFailure> {
+        let h = match self.settings.heuristic {
+            HeuristicKind::Zero => None,
+            HeuristicKind::ChunkBound => {
+                Some(self.priced_heuristic(lambda_w + self.model.aux_power_w))
+            }
+        };
+        self.run_priced_from(lambda_w, h.as_ref(), 0.0, 0.0)
+    }
+
+    /// A priced search from position `s0_m` (which must be a layer position) at speed
+    /// `x2_0_rad_s`, with heuristic `h` (`None`: h = 0). The admissibility test uses it
+    /// for the cost-to-go of random states.
+    pub fn run_priced_from(
+        &self,
+        lambda_w: f64,
+        h: Option<&Heuristic>,
+        s0_m: f64,
+        x2_0_rad_s: f64,
+    ) -> Result<PricedPath, SearchFailure> {
         let st = &self.settings;
         let m = self.model;
-        let kf = self.n_steps();
+        let nl = self.n_layers();
         let nu = (libm::floor(m.max_voltage_v / st.du_v + 1e-9) as usize + 1).min(1024);
         let volts = |iu: u16| (iu as f64 * st.du_v).min(m.max_voltage_v);
-        let dx1 = st.dx1_rad.unwrap_or(st.dx2_rad_s * st.dt_s).max(1e-6);
         let dx2 = st.dx2_rad_s.max(1e-6);
         let rw = m.wheel_radius_m;
-        let target_x1 = self.target_m / rw;
-        let route_x1 = self.profile.length_m() / rw;
-        let key = |layer: u32, x1: f64, x2: f64, iu: u16| -> u64 {
-            let c1 = (x1 / dx1) as u64 & 0xFF_FFFF;
-            let c2 = (x2 / dx2) as u64 & 0xFFF;
+        let key = |layer: u32, x2: f64, iu: u16| -> u64 {
+            let c2 = (x2 / dx2) as u64 & 0xF_FFFF;
             let iu = if st.merge_voltage { 0 } else { iu as u64 };
-            ((layer as u64) << 46) | (c1 << 22) | (c2 << 10) | iu
+            ((layer as u64) << 32) | (c2 << 11) | iu
         };
+        let hval = |x1: f64, x2: f64| h.map_or(0.0, |h| h.priced_value_j(self.profile, x1, x2));
         let w = st.weight.max(1.0);
-        let mut nodes: Vec<Node> = Vec::with_capacity(1 << 16);
-        let mut open = BinaryHeap::with_capacity(1 << 16);
+        let j0 = self.layer_at(s0_m);
+        let x1_0 = s0_m / rw;
+        let mut nodes: Vec<Node> = Vec::with_capacity(1 << 14);
+        let mut fvals: Vec<f64> = Vec::with_capacity(1 << 14);
+        let mut open = BinaryHeap::with_capacity(1 << 14);
         let mut cells = CellTable::new();
-        let mut fvals: Vec<f64> = Vec::with_capacity(1 << 16);
-        let h0 = self.heuristic.value_j(self.profile, 0.0, 0.0, 0.0);
+        let h0 = hval(x1_0, x2_0_rad_s);
         for iu in 0..nu as u16 {
             let idx = nodes.len() as u32;
             nodes.push(Node {
-                x1: 0.0,
-                x2: 0.0,
-                g: 0.0,
+                x1: x1_0,
+                x2: x2_0_rad_s,
+                t: 0.0,
+                e: 0.0,
                 parent: u32::MAX,
-                layer: 0,
+                layer: j0 as u32,
                 iu,
             });
-            cells.insert(key(0, 0.0, 0.0, iu), idx);
+            cells.insert(key(j0 as u32, x2_0_rad_s, iu), idx);
             fvals.push(w * h0);
             open.push(Entry {
                 f: w * h0,
-                layer: 0,
+                layer: j0 as u32,
                 idx,
+                stop: false,
             });
         }
         let mut expanded = 0usize;
-        let mut per_layer = vec![0usize; kf + 1];
         while let Some(e) = open.pop() {
             let n = nodes[e.idx as usize];
-            if cells.get(key(n.layer, n.x1, n.x2, n.iu)) != Some(e.idx) {
-                continue; // a cheaper node replaced it in its cell
+            if cells.get(key(n.layer, n.x2, n.iu)) != Some(e.idx)
+                || (!e.stop && fvals[e.idx as usize] < e.f)
+            {
+                continue; // replaced in its cell, or a stale entry
             }
-            let k = n.layer as usize;
-            if k == kf {
+            let j = n.layer as usize;
+            if e.stop {
                 return Ok(self.reconstruct(&nodes, e.idx, expanded, h0));
             }
-            if per_layer[k] >= st.max_expansions_per_layer {
+            if j >= nl {
                 continue;
             }
-            per_layer[k] += 1;
             expanded += 1;
-            let t0 = self.knot_time_s(k);
-            let t1 = self.knot_time_s(k + 1);
+            let target_x1 = self.layer_m(j + 1) / rw;
             let u0 = volts(n.iu);
             for iu in 0..nu as u16 {
-                let mut s = SimState {
-                    t_s: t0,
-                    x1_rad: n.x1,
-                    x2_rad_s: n.x2,
-                    energy_j: n.g,
+                let Some(s) = self.edge(n.x1, n.x2, u0, volts(iu), target_x1) else {
+                    continue;
                 };
-                m.advance(self.profile, &mut s, u0, volts(iu), t1 - t0, st.substeps);
-                if s.x2_rad_s > st.max_speed_rad_s
-                    || s.x1_rad > route_x1
-                    || s.x1_rad + st.max_speed_rad_s * (self.duration_s - t1) < target_x1
-                {
+                if s.x2_rad_s > st.max_speed_rad_s {
                     continue;
                 }
-                let layer = (k + 1) as u32;
-                let kk = key(layer, s.x1_rad, s.x2_rad_s, iu);
-                let h = self
-                    .heuristic
-                    .value_j(self.profile, t1, s.x1_rad, s.x2_rad_s);
-                let f = s.energy_j + w * h;
+                let t = n.t + s.t_s;
+                let en = n.e + s.energy_j;
+                let g = en + lambda_w * t;
+                let layer = (j + 1) as u32;
+                let kk = key(layer, s.x2_rad_s, iu);
+                let f = g + w * hval(s.x1_rad, s.x2_rad_s);
                 if let Some(old) = cells.get(kk)
                     && fvals[old as usize] <= f
                 {
@@ -364,20 +530,135 @@ impl<'a> Search<'a> {
                 nodes.push(Node {
                     x1: s.x1_rad,
                     x2: s.x2_rad_s,
-                    g: s.energy_j,
+                    t,
+                    e: en,
                     parent: e.idx,
                     layer,
                     iu,
                 });
                 cells.insert(kk, idx);
                 fvals.push(f);
-                open.push(Entry { f, layer, idx });
+                open.push(Entry {
+                    f,
+                    layer,
+                    idx,
+                    stop: false,
+                });
+                if j + 1 >= self.goal_layer {
+                    open.push(Entry {
+                        f: g,
+                        layer,
+                        idx,
+                        stop: true,
+                    });
+                }
             }
         }
         Err(SearchFailure::NoPath)
     }
 
-    fn reconstruct(&self, nodes: &[Node], goal: u32, expanded: usize, h0: f64) -> AstarResult {
+    /// The same priced graph solved by a forward dynamic programme, layer by layer
+    /// (every edge goes from layer j to j + 1, so the graph is a DAG and negative edge
+    /// costs, regeneration, need no special care). Cells keep the node of smallest
+    /// `g = E + λ·t`. This is the reference the A* result and the heuristic are checked
+    /// against; it expands every reachable cell.
+    pub fn run_priced_dp(
+        &self,
+        lambda_w: f64,
+        s0_m: f64,
+        x2_0_rad_s: f64,
+    ) -> Result<PricedPath, SearchFailure> {
+        let st = &self.settings;
+        let m = self.model;
+        let nl = self.n_layers();
+        let nu = (libm::floor(m.max_voltage_v / st.du_v + 1e-9) as usize + 1).min(1024);
+        let volts = |iu: u16| (iu as f64 * st.du_v).min(m.max_voltage_v);
+        let dx2 = st.dx2_rad_s.max(1e-6);
+        let rw = m.wheel_radius_m;
+        let key = |x2: f64, iu: u16| -> u64 {
+            let c2 = (x2 / dx2) as u64 & 0xF_FFFF;
+            let iu = if st.merge_voltage { 0 } else { iu as u64 };
+            (c2 << 11) | iu
+        };
+        let j0 = self.layer_at(s0_m);
+        let mut nodes: Vec<Node> = Vec::new();
+        let mut layer: Vec<u32> = Vec::new();
+        for iu in 0..nu as u16 {
+            layer.push(nodes.len() as u32);
+            nodes.push(Node {
+                x1: s0_m / rw,
+                x2: x2_0_rad_s,
+                t: 0.0,
+                e: 0.0,
+                parent: u32::MAX,
+                layer: j0 as u32,
+                iu,
+            });
+        }
+        let mut expanded = 0usize;
+        let g_of = |n: &Node| n.e + lambda_w * n.t;
+        let mut goal: Option<(f64, u32)> = None;
+        for j in j0..nl {
+            let target_x1 = self.layer_m(j + 1) / rw;
+            let mut cells = CellTable::new();
+            let mut next: Vec<u32> = Vec::new();
+            for &i in &layer {
+                let n = nodes[i as usize];
+                expanded += 1;
+                for iu in 0..nu as u16 {
+                    let Some(s) = self.edge(n.x1, n.x2, volts(n.iu), volts(iu), target_x1) else {
+                        continue;
+                    };
+                    if s.x2_rad_s > st.max_speed_rad_s {
+                        continue;
+                    }
+                    let node = Node {
+                        x1: s.x1_rad,
+                        x2: s.x2_rad_s,
+                        t: n.t + s.t_s,
+                        e: n.e + s.energy_j,
+                        parent: i,
+                        layer: (j + 1) as u32,
+                        iu,
+                    };
+                    let g = node.e + lambda_w * node.t;
+                    let kk = key(s.x2_rad_s, iu);
+                    match cells.get(kk) {
+                        Some(old) => {
+                            let o = &nodes[old as usize];
+                            if o.e + lambda_w * o.t > g {
+                                nodes[old as usize] = node;
+                            }
+                        }
+                        None => {
+                            if nodes.len() >= st.max_nodes {
+                                return Err(SearchFailure::Budget);
+                            }
+                            cells.insert(kk, nodes.len() as u32);
+                            next.push(nodes.len() as u32);
+                            nodes.push(node);
+                        }
+                    }
+                }
+            }
+            if j + 1 >= self.goal_layer {
+                for &i in &next {
+                    let g = g_of(&nodes[i as usize]);
+                    if goal.is_none_or(|(best, _)| g < best) {
+                        goal = Some((g, i));
+                    }
+                }
+            }
+            if next.is_empty() {
+                break;
+            }
+            layer = next;
+        }
+        let (_, goal) = goal.ok_or(SearchFailure::NoPath)?;
+        Ok(self.reconstruct(&nodes, goal, expanded, 0.0))
+    }
+
+    fn reconstruct(&self, nodes: &[Node], goal: u32, expanded: usize, h0: f64) -> PricedPath {
         let mut path = Vec::new();
         let mut i = goal;
         while i != u32::MAX {
@@ -385,24 +666,157 @@ impl<'a> Search<'a> {
             i = nodes[i as usize].parent;
         }
         path.reverse();
-        let t_s = (0..path.len()).map(|k| self.knot_time_s(k)).collect();
-        let voltage_v = path
-            .iter()
-            .map(|n| (n.iu as f64 * self.settings.du_v).min(self.model.max_voltage_v))
-            .collect();
+        let du = self.settings.du_v;
+        let umax = self.model.max_voltage_v;
         let last = nodes[goal as usize];
-        AstarResult {
-            control: Control { t_s, voltage_v },
-            graph_energy_j: last.g,
-            end: SimState {
-                t_s: self.duration_s,
-                x1_rad: last.x1,
-                x2_rad_s: last.x2,
-                energy_j: last.g,
+        PricedPath {
+            control: Control {
+                t_s: path.iter().map(|n| n.t).collect(),
+                voltage_v: path.iter().map(|n| (n.iu as f64 * du).min(umax)).collect(),
             },
+            energy_j: last.e,
+            time_s: last.t,
             nodes_expanded: expanded,
             nodes_generated: nodes.len(),
             heuristic_start_j: h0,
         }
+    }
+
+    /// First price of the bisection, W: the dual value of a steady cruise on the flat
+    /// at the mean speed `v̄ = D/T`. Minimising `(P(v) + λ)/v` per metre gives
+    /// `λ = v·P'(v) − P(v)` (the time price at which cruising at v̄ is optimal).
+    fn initial_price_w(&self) -> f64 {
+        let m = self.model;
+        let x2 = self.target_m / self.duration_s / m.wheel_radius_m;
+        let h = 0.01 * x2.max(0.1);
+        match (
+            m.cruise_power_w(x2 - h),
+            m.cruise_power_w(x2 + h),
+            m.cruise_power_w(x2),
+        ) {
+            (Some(a), Some(b), Some(p)) => (x2 * (b - a) / (2.0 * h) - p).max(1.0),
+            _ => 100.0,
+        }
+    }
+
+    /// Plan: bisect the price λ until the priced A* arrives at D within the time
+    /// tolerance of the budget, then correct the bracketing plans to end exactly at D at
+    /// `T` ([`meet_distance`]: a constant voltage shift, re-simulated at 100 Hz) and keep
+    /// the cheaper re-simulated one.
+    pub fn run(&self) -> Result<AstarResult, SearchFailure> {
+        let big_t = self.duration_s;
+        let mut expanded = 0usize;
+        let mut generated = 0usize;
+        let mut iterations = 0usize;
+        let mut h_start = f64::NEG_INFINITY;
+        // (λ, path) with the path late (time > T) / on time or early (time ≤ T).
+        let mut late: Option<(f64, PricedPath)> = None;
+        let mut early: Option<(f64, PricedPath)> = None;
+        let mut lambda = self.initial_price_w();
+        let mut last_err = None;
+        while iterations < self.settings.max_price_iterations.max(1) {
+            iterations += 1;
+            let p = match self.run_priced(lambda) {
+                Ok(p) => p,
+                Err(f) => {
+                    // A failure at a high price (too fast to be feasible) is not the end
+                    // of the bisection; at a low price it is.
+                    last_err = Some(f);
+                    if late.is_none() && early.is_none() {
+                        break;
+                    }
+                    lambda = match (&late, &early) {
+                        (Some((l, _)), _) => 0.5 * (lambda + l),
+                        _ => 0.5 * lambda,
+                    };
+                    continue;
+                }
+            };
+            expanded += p.nodes_expanded;
+            generated += p.nodes_generated;
+            h_start = h_start.max(p.heuristic_start_j - lambda * big_t);
+            let dt = p.time_s - big_t;
+            let done = libm::fabs(dt) <= self.settings.time_tol_s;
+            if dt > 0.0 {
+                late = Some((lambda, p));
+            } else {
+                early = Some((lambda, p));
+            }
+            if done {
+                break;
+            }
+            lambda = match (&late, &early) {
+                (Some((lo, _)), Some((hi, _))) => {
+                    if hi / lo < 1.0 + 1e-6 {
+                        break;
+                    }
+                    libm::sqrt(lo * hi)
+                }
+                (Some((lo, _)), None) => lo * 2.0,
+                (None, Some((hi, _))) => {
+                    if *hi < 1e-3 {
+                        break; // early even when time is free: a descent
+                    }
+                    hi * 0.5
+                }
+                (None, None) => unreachable!("one of the two was just set"),
+            };
+        }
+        if late.is_none() && early.is_none() {
+            return Err(last_err.unwrap_or(SearchFailure::NoPath));
+        }
+        let mut best: Option<AstarResult> = None;
+        for (lambda, p) in [late, early].into_iter().flatten() {
+            let c = self.fit_to_budget(&p.control);
+            let Some((control, sim)) = meet_distance(self.model, self.profile, &c, self.target_m)
+            else {
+                continue;
+            };
+            if best
+                .as_ref()
+                .is_none_or(|b| sim.end.energy_j < b.sim.end.energy_j)
+            {
+                best = Some(AstarResult {
+                    control,
+                    sim,
+                    graph_energy_j: p.energy_j,
+                    price_w: lambda,
+                    graph_time_s: p.time_s,
+                    nodes_expanded: 0,
+                    nodes_generated: 0,
+                    price_iterations: 0,
+                    heuristic_start_j: 0.0,
+                });
+            }
+        }
+        let mut r = best.ok_or(SearchFailure::NoPath)?;
+        r.nodes_expanded = expanded;
+        r.nodes_generated = generated;
+        r.price_iterations = iterations;
+        r.heuristic_start_j = h_start;
+        Ok(r)
+    }
+
+    /// The control over exactly `[0, T]`: cut at T (the voltage interpolated there) when
+    /// the plan arrives late, or extended to T at 0 V (the bike rolls on past D, which
+    /// the free final position allows) when it arrives early.
+    fn fit_to_budget(&self, c: &Control) -> Control {
+        let big_t = self.duration_s;
+        let mut out = Control::default();
+        for (k, (&t, &u)) in c.t_s.iter().zip(&c.voltage_v).enumerate() {
+            if t < big_t - 1e-9 {
+                out.t_s.push(t);
+                out.voltage_v.push(u);
+            } else {
+                let (t0, u0) = (c.t_s[k.saturating_sub(1)], c.voltage_v[k.saturating_sub(1)]);
+                let w = if t > t0 { (big_t - t0) / (t - t0) } else { 1.0 };
+                out.t_s.push(big_t);
+                out.voltage_v.push(u0 + w * (u - u0));
+                return out;
+            }
+        }
+        out.t_s.push(big_t);
+        out.voltage_v.push(0.0);
+        out
     }
 }

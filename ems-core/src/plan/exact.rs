@@ -53,27 +53,52 @@ pub fn meet_distance(
         return Some((control.clone(), base));
     }
     let umax = model.max_voltage_v;
-    let (mut lo, mut hi) = if d0 < target_m {
-        if distance_m(model, profile, &control.shifted(umax, umax), FINE_DT_S) < target_m {
+    let f = |d: f64| distance_m(model, profile, &control.shifted(d, umax), FINE_DT_S) - target_m;
+    let (mut lo, mut hi, mut f_lo, mut f_hi) = if d0 < target_m {
+        let f_max = f(umax);
+        if f_max < 0.0 {
             return None;
         }
-        (0.0, umax)
+        (0.0, umax, d0 - target_m, f_max)
     } else {
-        (-umax, 0.0)
-    };
-    if d0 > target_m && distance_m(model, profile, &control.shifted(lo, umax), FINE_DT_S) > target_m
-    {
-        return Some((control.clone(), base));
-    }
-    for _ in 0..60 {
-        let mid = 0.5 * (lo + hi);
-        if distance_m(model, profile, &control.shifted(mid, umax), FINE_DT_S) < target_m {
-            lo = mid;
-        } else {
-            hi = mid;
+        let f_min = f(-umax);
+        if f_min > 0.0 {
+            return Some((control.clone(), base));
         }
+        (-umax, 0.0, f_min, d0 - target_m)
+    };
+    // Regula falsi with the Illinois modification on the shift δ (distance is
+    // increasing and smooth in δ, so this converges in a handful of fine simulations
+    // where bisection needed ~35; at 10 km each costs ~40 ms). The root is kept
+    // bracketed, and `hi` always covers the distance.
+    let mut side = 0i32;
+    for _ in 0..60 {
         if hi - lo < 1e-9 {
             break;
+        }
+        let mid = if f_hi > f_lo {
+            (lo - f_lo * (hi - lo) / (f_hi - f_lo)).clamp(lo, hi)
+        } else {
+            0.5 * (lo + hi)
+        };
+        let fm = f(mid);
+        if fm < 0.0 {
+            lo = mid;
+            f_lo = fm;
+            if side == -1 {
+                f_hi *= 0.5;
+            }
+            side = -1;
+        } else {
+            hi = mid;
+            f_hi = fm;
+            if fm <= DISTANCE_TOL_M {
+                break;
+            }
+            if side == 1 {
+                f_lo *= 0.5;
+            }
+            side = 1;
         }
     }
     let c = control.shifted(hi, umax);

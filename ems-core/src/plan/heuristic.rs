@@ -224,9 +224,81 @@ impl Heuristic {
             use_chunks: with_chunk_bound,
         };
         if with_chunk_bound {
-            h.build_chunks(model, profile, max_speed_rad_s, settings);
+            h.build_chunks(model, profile, max_speed_rad_s, settings, None);
         }
         h
+    }
+
+    /// The chunk bound of a *priced* problem, for the distance-indexed search of
+    /// [`super::astar`]: a lower bound of the cost-to-go `E + p·τ` from a state
+    /// `(s, x2)` to a stop anywhere in `[D, L]` (`D = target_m`), for a fixed price of time
+    /// `p = price_w` (W; the search's Lagrange multiplier λ plus the auxiliary load).
+    ///
+    /// It is the backward DP of the module docs with a single multiplier `p` and the
+    /// route cut at D: once time is priced there is no time budget left to dualise, so
+    /// the weak-duality step is an equality and the bound is tight up to the per-chunk
+    /// relaxations (Jensen on the drag, Cauchy–Schwarz on the copper loss, one speed
+    /// cell of slack, the largest slope torque of the chunk). `duration_s` only bounds
+    /// the τ intervals that are resolved (and the farthest boundary beyond D); beyond
+    /// them the bound falls back to `p·τ` (still a lower bound).
+    pub fn priced(
+        model: &BikeModel,
+        profile: &Profile,
+        duration_s: f64,
+        target_m: f64,
+        max_speed_rad_s: f64,
+        settings: &BoundSettings,
+        price_w: f64,
+    ) -> Self {
+        let mut h = Self::new(
+            model,
+            profile,
+            duration_s,
+            target_m,
+            max_speed_rad_s,
+            settings,
+            false,
+        );
+        h.aux_w = 0.0;
+        h.use_chunks = true;
+        h.build_chunks(
+            model,
+            profile,
+            max_speed_rad_s,
+            settings,
+            Some(price_w.max(0.0)),
+        );
+        h
+    }
+
+    /// The priced lower bound of [`Heuristic::priced`] at angle `x1_rad` and speed
+    /// `x2_rad_s`, J: [`Heuristic::value_j`] without the dualised budget (no `−λ·τ`):
+    /// `−c·½J·x2²` plus `c·(Φ(b) − Φ(s))` to the next chunk boundary `b` and the DP
+    /// value from there, or, at or beyond D, the smaller of that and stopping before
+    /// `b` (which is ≤ 0: stopping here costs nothing more).
+    pub fn priced_value_j(&self, profile: &Profile, x1_rad: f64, x2_rad_s: f64) -> f64 {
+        let s = x1_rad * self.rw;
+        let b = &self.boundaries_m;
+        let nb = b.len();
+        let next = b.partition_point(|&p| p <= s);
+        let common = -self.c * self.half_j * x2_rad_s * x2_rad_s;
+        let here = self.phi_at(profile, s);
+        let chunk = if next >= nb {
+            let x = (self.route_m - s).max(0.0) / self.rw;
+            self.stop_value(self.c * (self.phi_min_from(profile, s) - here), x2_rad_s, x)
+        } else {
+            let pass = self.c * (self.phi_at(profile, b[next]) - here)
+                + self.continue_from(0, next, x2_rad_s);
+            if s >= self.target_m {
+                let k = self.t0_abs / self.rw;
+                let x = (b[next] - s).max(0.0) / self.rw;
+                let stop_here = self.c * (phi_min(profile, self.mg, k, s, b[next]) - here);
+                pass.min(self.stop_value(stop_here, x2_rad_s, x))
+            } else {
+                pass
+            }
+        };
+        common + chunk
     }
 
     /// Φ(s), J.
@@ -260,6 +332,7 @@ impl Heuristic {
         profile: &Profile,
         max_speed_rad_s: f64,
         st: &BoundSettings,
+        fixed_lambda: Option<f64>,
     ) {
         let d = self.target_m;
         let step = st.chunk_m.max(1.0);
@@ -302,7 +375,10 @@ impl Heuristic {
         };
         let t = self.duration_s;
         let lambda0 = ((flat(0.99 * t) - flat(1.01 * t)) / (0.02 * t)).max(1.0);
-        self.lambdas = st.lambda_multiples.iter().map(|m| m * lambda0).collect();
+        self.lambdas = match fixed_lambda {
+            Some(l) => vec![l],
+            None => st.lambda_multiples.iter().map(|m| m * lambda0).collect(),
+        };
         let nl = self.lambdas.len();
         let ns = nv + 1;
         self.n_cells = ns;

@@ -7,8 +7,9 @@
 //! - [`model`]: the paper's Section 2 bike model (Tables 1–2) and the fleet bike in the
 //!   same form; the fine RK4 re-simulation every reported energy comes from;
 //! - [`profile`]: elevation profiles, CSV `s_m,z_m` and GPX parsing (haversine);
-//! - [`heuristic`]: Eq. (28) and the tighter Lagrangian chunk bound;
-//! - [`astar`]: the Section 4 discretisation and the A* search;
+//! - [`heuristic`]: Eq. (28) and the tighter Lagrangian chunk bound (also priced, for A*);
+//! - [`astar`]: the A* search over a distance-indexed graph with the time budget priced
+//!   by a Lagrange multiplier (piecewise-affine voltage of Section 4, Eq. 20);
 //! - [`exact`]: the best constant voltage (Eq. 16), the exact distance correction and
 //!   the direct-method exact optimum;
 //! - this file: the service-facing API ([`PlanRequest`] → [`plan`] → [`PlanReport`],
@@ -164,13 +165,15 @@ pub struct PlanReport {
     pub duration_s: f64,
     /// Average speed of the re-simulated ride, km/h.
     pub avg_speed_kmh: f64,
-    /// Nodes A* expanded.
+    /// Nodes A* expanded, summed over the priced searches of the λ bisection
+    /// ([`astar`]).
     pub nodes_expanded: usize,
-    /// Nodes A* generated.
+    /// Nodes A* generated, summed over the priced searches.
     pub nodes_generated: usize,
-    /// The cost A* found on its graph, Wh (before the distance correction).
+    /// The energy of the chosen path on A*'s graph, Wh (up to the arrival at D, before
+    /// the distance correction).
     pub graph_energy_wh: f64,
-    /// Heuristic at the start state, Wh (a lower bound of the optimum).
+    /// Lower bound of the optimum from the heuristic, Wh: `max_λ h_λ(start) − λ·T`.
     pub heuristic_start_wh: f64,
     /// The planned control.
     pub control: ControlReport,
@@ -200,17 +203,13 @@ pub fn bike_model(kind: BikeKind) -> BikeModel {
     }
 }
 
-/// Default search settings for a bike and ride: the paper's quanta and cells
-/// (Δu = 4 V, Δx2 = 0.5 rad/s, Δx1 = Δx2·Δt) with Δt = 2 s, and a budget of 3 million
-/// nodes so that a service call stays bounded ([`PlanError::Budget`]). Coarser cells
-/// (`dx1_rad`, `merge_voltage`) are much faster but lose accuracy on the validation
-/// rides (docs/VALIDATION.md). For the fleet bike Δu = 3 V (12 levels over its 36 V)
-/// and a top speed of 25 km/h + 10 %.
+/// Default search settings for a bike and ride: position layers every Δs = 10 m, the
+/// paper's voltage quantum Δu = 4 V, speed cells of 0.25 rad/s, and a budget of 2 million
+/// nodes per priced search so that a service call stays bounded ([`PlanError::Budget`]).
+/// docs/VALIDATION.md measures these against the exact optimum. For the fleet bike
+/// Δu = 3 V (12 levels over its 36 V) and a top speed of 25 km/h + 10 %.
 pub fn default_settings(model: &BikeModel) -> AstarSettings {
-    let mut s = AstarSettings {
-        max_nodes: 3_000_000,
-        ..AstarSettings::default()
-    };
+    let mut s = AstarSettings::default();
     if model.max_voltage_v < 40.0 {
         s.du_v = model.max_voltage_v / 12.0;
     }
@@ -267,8 +266,7 @@ pub fn plan_profile(
         SearchFailure::Budget => PlanError::Budget(settings.max_nodes),
         SearchFailure::NoPath => infeasible(full_m),
     })?;
-    let (control, sim) =
-        exact::meet_distance(model, profile, &found.control, target_m).ok_or(infeasible(full_m))?;
+    let (control, sim) = (found.control, found.sim);
     let distance_m = sim.end.x1_rad * model.wheel_radius_m;
     let mut report = PlanReport {
         energy_wh: sim.end.energy_j / J_PER_WH,

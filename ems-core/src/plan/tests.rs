@@ -91,6 +91,49 @@ fn heuristics_never_exceed_the_cost_to_go_of_the_exact_optimum() {
 }
 
 #[test]
+fn priced_heuristic_is_admissible_on_random_states() {
+    // Random states (a layer position, a speed), not only states on an optimum: the
+    // priced bound h_λ(s, x2) must stay below the priced cost-to-go V_λ(s, x2). The
+    // reference is a fine forward DP from that state (Δs = 2.5 m, Δu = 2 V, speed
+    // cells of 0.05 rad/s): its value is the cost of a real path, so V_λ ≤ DP, and
+    // the fine grid makes it close to V_λ. h > DP would prove h inadmissible.
+    use rand::{Rng, SeedableRng};
+    let m = BikeModel::paper();
+    let d = 80.0;
+    let route = validation_route(d + 30.0);
+    let t = d / (V_KMH / 3.6);
+    let fine = AstarSettings {
+        ds_m: 2.5,
+        start_step_m: 2.5,
+        du_v: 2.0,
+        dx2_rad_s: 0.05,
+        heuristic: HeuristicKind::Zero,
+        ..AstarSettings::default()
+    };
+    let search = Search::new(&m, &route, t, d, fine);
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(6);
+    let mut checked = 0;
+    for &lambda in &[30.0, 120.0] {
+        let h = search.priced_heuristic(lambda);
+        for _ in 0..4 {
+            let s0 = search.layer_m(rng.random_range(0..search.n_layers() / 2));
+            let v0 = rng.random_range(3.0..18.0);
+            let Ok(p) = search.run_priced_dp(lambda, s0, v0) else {
+                continue;
+            };
+            let to_go = p.energy_j + lambda * p.time_s;
+            let hv = h.priced_value_j(&route, s0 / m.wheel_radius_m, v0);
+            assert!(
+                hv <= to_go + 1e-6 * to_go.abs(),
+                "λ {lambda} W, s {s0} m, x2 {v0} rad/s: h {hv} J > cost-to-go {to_go} J"
+            );
+            checked += 1;
+        }
+    }
+    assert!(checked >= 6, "only {checked} states checked");
+}
+
+#[test]
 fn astar_is_within_tolerance_of_the_exact_optimum_on_a_short_ride() {
     let m = BikeModel::paper();
     let d = 60.0;
@@ -211,7 +254,7 @@ fn flat_ride_of_the_fleet_bike_plans() {
     let m = bike_model(BikeKind::Fleet);
     let route = Profile::new(vec![0.0, 200.0], vec![0.0, 0.0]).unwrap();
     let mut s = default_settings(&m);
-    s.dt_s = 4.0;
+    s.ds_m = 20.0;
     let r = plan_profile(&m, &route, 40.0, 15.0, &s, false).unwrap();
     assert!((r.distance_m - 40.0 * 15.0 / 3.6).abs() < 1e-3);
     assert!(r.energy_wh > 0.0);
@@ -261,7 +304,8 @@ fn validation_table() {
     }
 }
 
-/// Diagnostic: A* with cell settings from the environment (`DT`, `DX1`, `DX2`, `MU`, `ONLY`).
+/// Diagnostic: A* with settings from the environment (`DS`, `DX2`, `DU`, `MU`, `ONLY`,
+/// `W`), against the exact optima of Table 3.
 #[test]
 #[ignore]
 fn explore() {
@@ -274,30 +318,36 @@ fn explore() {
     };
     let only: f64 = env("ONLY", 0.0);
     for &(d, e) in &[
-        (120.0, 2.3144),
         (250.0, 0.6030),
         (500.0, 0.0921),
         (1000.0, 9.7077),
+        (2000.0, 18.7178),
+        (3000.0, 37.8121),
+        (10000.0, f64::NAN),
     ] {
-        if only > 0.0 && d != only {
+        if (only > 0.0 && d != only) || (only == 0.0 && d > 3000.0) {
             continue;
         }
         let (route, t) = ride(d);
+        let base = default_settings(&m);
         let s = AstarSettings {
-            dt_s: env("DT", 2.0),
-            dx1_rad: Some(env("DX1", 1.0)),
-            dx2_rad_s: env("DX2", 0.5),
+            ds_m: env("DS", base.ds_m),
+            dx2_rad_s: env("DX2", base.dx2_rad_s),
+            du_v: env("DU", base.du_v),
+            weight: env("W", 1.0),
             merge_voltage: env("MU", 0.0) > 0.0,
-            max_nodes: 5_000_000,
-            ..AstarSettings::default()
+            ..base
         };
         let t0 = std::time::Instant::now();
         match plan_profile(&m, &route, t, V_KMH, &s, false) {
             Ok(r) => std::println!(
-                "d {d} {:.4} ({:+.2} %) exp {} {:?}",
+                "d {d} {:.4} ({:+.2} %, {:+.4} Wh) exp {} gen {} h0 {:.4} {:?}",
                 r.energy_wh,
                 100.0 * (r.energy_wh - e) / e,
+                r.energy_wh - e,
                 r.nodes_expanded,
+                r.nodes_generated,
+                r.heuristic_start_wh,
                 t0.elapsed()
             ),
             Err(err) => std::println!("d {d} {err}"),
@@ -353,6 +403,151 @@ fn explore_h() {
         );
         for (l, v) in h.dual_values_at_start() {
             std::println!("   lambda {l:.1} W: {:.4} Wh", v / J_PER_WH);
+        }
+    }
+}
+
+/// Diagnostic: one priced search per λ (env `ONLY`, `DS`, `DX2`, `H0` = 1 for h = 0).
+#[test]
+#[ignore]
+fn explore_price() {
+    let m = BikeModel::paper();
+    let env = |k: &str, d: f64| {
+        std::env::var(k)
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(d)
+    };
+    let d = env("ONLY", 250.0);
+    let (route, t) = ride(d);
+    let base = default_settings(&m);
+    let s = AstarSettings {
+        ds_m: env("DS", base.ds_m),
+        dx2_rad_s: env("DX2", base.dx2_rad_s),
+        heuristic: if env("H0", 0.0) > 0.0 {
+            HeuristicKind::Zero
+        } else {
+            HeuristicKind::ChunkBound
+        },
+        ..base
+    };
+    let search = Search::new(&m, &route, t, d, s);
+    let lams = [1.0, 3.0, 10.0, 30.0, 100.0];
+    let one = [env("LAM", 0.0)];
+    for &lam in if one[0] > 0.0 { &one[..] } else { &lams[..] } {
+        let t0 = std::time::Instant::now();
+        if env("DP", 0.0) > 0.0 {
+            let p = search.run_priced_dp(lam, 0.0, 0.0).unwrap();
+            std::println!(
+                "  DP {lam}: T {:.2} E {:.4} Wh g {:.1} exp {} {:?}",
+                p.time_s,
+                p.energy_j / J_PER_WH,
+                p.energy_j + lam * p.time_s,
+                p.nodes_expanded,
+                t0.elapsed()
+            );
+        }
+        let t0 = std::time::Instant::now();
+        match search.run_priced(lam) {
+            Ok(p) => std::println!(
+                "lambda {lam}: T {:.2} (budget {t:.2}) E {:.4} Wh g {:.1} exp {} h0 {:.4} {:?}",
+                p.time_s,
+                p.energy_j / J_PER_WH,
+                p.energy_j + lam * p.time_s,
+                p.nodes_expanded,
+                p.heuristic_start_j / J_PER_WH,
+                t0.elapsed()
+            ),
+            Err(e) => std::println!("lambda {lam}: {e:?}"),
+        }
+    }
+}
+
+#[test]
+#[ignore]
+fn explore_edge() {
+    let m = BikeModel::paper();
+    let (route, t) = ride(250.0);
+    let search = Search::new(&m, &route, t, 250.0, default_settings(&m));
+    for &(x, v) in &[
+        (0.0, 0.0),
+        (30.0, 5.0),
+        (30.0, 12.0),
+        (100.0, 12.0),
+        (200.0, 15.0),
+    ] {
+        let mut line = std::format!("s {x} v {v}:");
+        for ua in [0.0, 12.0, 20.0, 40.0] {
+            for ub in [0.0, 12.0, 20.0, 40.0] {
+                let x1 = x / m.wheel_radius_m;
+                let r = search.edge(x1, v, ua, ub, (x + 10.0) / m.wheel_radius_m);
+                line += &match r {
+                    Some(s) => {
+                        // Check against a direct fine simulation of the same ramp.
+                        let mut st = SimState {
+                            t_s: 0.0,
+                            x1_rad: x1,
+                            x2_rad_s: v,
+                            energy_j: 0.0,
+                        };
+                        m.advance(&route, &mut st, ua, ub, s.t_s, 1000);
+                        std::format!(
+                            " [{ua}->{ub} tau {:.2} v {:.2} dx {:.4} dE {:.2}]",
+                            s.t_s,
+                            s.x2_rad_s,
+                            (st.x1_rad - s.x1_rad) * m.wheel_radius_m,
+                            st.energy_j - s.energy_j
+                        )
+                    }
+                    None => std::format!(" [{ua}->{ub} none]"),
+                };
+            }
+        }
+        std::println!("{line}");
+    }
+}
+
+#[test]
+#[ignore]
+fn explore_exact_path() {
+    let m = BikeModel::paper();
+    let d = 250.0;
+    let (route, t) = ride(d);
+    let (uc, _) = best_constant(&m, &route, t, d).unwrap();
+    let sol = solve_exact(
+        &m,
+        &route,
+        t,
+        d,
+        &Control::constant(uc, t),
+        &ExactSettings::default(),
+    )
+    .unwrap();
+    std::println!(
+        "E {:.4} Wh gamma {:.2}",
+        sol.sim.end.energy_j / J_PER_WH,
+        sol.gamma_j_per_rad
+    );
+    let c = &sol.control;
+    let mut st = SimState::default();
+    for k in 1..c.t_s.len() {
+        m.advance(
+            &route,
+            &mut st,
+            c.voltage_v[k - 1],
+            c.voltage_v[k],
+            c.t_s[k] - c.t_s[k - 1],
+            50,
+        );
+        if k % 8 == 0 {
+            std::println!(
+                "t {:.1} s {:.1} v {:.2} u {:.2} E {:.1}",
+                st.t_s,
+                st.x1_rad * m.wheel_radius_m,
+                st.x2_rad_s,
+                c.voltage_v[k],
+                st.energy_j
+            );
         }
     }
 }

@@ -30,9 +30,9 @@ pub struct PlanArgs {
     /// Which bike: `paper` (A* paper, Tables 1–2) or `fleet`.
     #[arg(long, default_value = "paper", value_parser = parse_bike)]
     pub bike: BikeKind,
-    /// A* time step Δt, s (default 2 s).
+    /// A* position step Δs between layers, m (default 10 m).
     #[arg(long)]
-    pub dt_s: Option<f64>,
+    pub ds_m: Option<f64>,
     /// Print the plan as one JSON object on stdout.
     #[arg(long)]
     pub json: bool,
@@ -71,18 +71,18 @@ pub fn run(args: PlanArgs) -> Result<()> {
         .with_context(|| format!("profile {}", args.profile.display()))?;
     let model = plan::bike_model(args.bike);
     let mut settings = plan::default_settings(&model);
-    if let Some(dt) = args.dt_s {
-        if !(dt.is_finite() && dt > 0.0) {
-            bail!("--dt-s must be a positive number of seconds, got {dt}");
+    if let Some(ds) = args.ds_m {
+        if !(ds.is_finite() && ds > 0.0) {
+            bail!("--ds-m must be a positive number of metres, got {ds}");
         }
-        settings.dt_s = dt;
+        settings.ds_m = ds;
     }
     eprintln!(
-        "planning {:.0} m of a {:.0} m profile in {} s (dt {} s, bike {:?})",
+        "planning {:.0} m of a {:.0} m profile in {} s (ds {} m, bike {:?})",
         args.min_avg_speed_kmh / 3.6 * args.duration_s,
         route.length_m(),
         args.duration_s,
-        settings.dt_s,
+        settings.ds_m,
         args.bike
     );
     let t0 = Instant::now();

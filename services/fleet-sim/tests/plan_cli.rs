@@ -31,8 +31,8 @@ fn prints_one_json_plan_with_the_required_fields() {
         "20",
         "--min-avg-speed-kmh",
         "15",
-        "--dt-s",
-        "4",
+        "--ds-m",
+        "10",
         "--json",
     ]);
     assert!(
