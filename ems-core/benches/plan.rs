@@ -1,5 +1,6 @@
-//! Benchmarks of the ride planner: heuristic precomputation, A*, the exact direct
-//! method and the best constant voltage, on the validation route at 15 km/h.
+//! Benchmarks of the ride planner: heuristic precomputation, the A* plan (priced
+//! searches with the λ bisection), the exact direct method and the best constant
+//! voltage, on the validation route at 15 km/h.
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use ems_core::plan::exact::{ExactSettings, best_constant, solve_exact};
@@ -32,8 +33,10 @@ fn bench(c: &mut Criterion) {
             b.iter(|| best_constant(&m, &route, d / V_MPS, d))
         });
     }
-    for &d in &[60.0, 120.0] {
-        let route = validation_route(d + 30.0);
+    // The whole plan: λ bisection of priced A* searches, distance correction and the
+    // 100 Hz re-simulation (cost against distance: 250 m, 1 km, 3 km, 10 km).
+    for &d in &[250.0, 1000.0, 3000.0, 10_000.0] {
+        let route = validation_route(d + 50.0);
         g.bench_with_input(BenchmarkId::new("astar", d), &d, |b, &d| {
             b.iter(|| {
                 plan_profile(

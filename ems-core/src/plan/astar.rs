@@ -40,6 +40,23 @@
 //! (`priced_heuristic_is_admissible_on_random_states`). A* is run with `f = g + w·h`;
 //! `w = 1` is A* proper.
 //!
+//! **Free final position.** The ride may end anywhere in `[D, L]` (Section 3.1; on a
+//! descent the optimum rides on past D and regenerates), so the layers go on beyond D
+//! to the route end, and every node generated at or beyond D also enters the open list
+//! as a *stop* (a goal with `h = 0`). A stop is popped only when no open node's
+//! `f` is lower, so with an admissible heuristic the first stop popped is optimal on the
+//! (merged) graph even though regeneration makes edge costs negative.
+//!
+//! **Defaults and what they cost** (docs/VALIDATION.md, Table 4): Δs = 10 m, growing
+//! from 1 m at the start; Δu = 4 V; speed cells of 0.25 rad/s; the voltage knot merged
+//! into the cell (11× fewer nodes, +0.2–0.3 % energy); RK4 steps ≤ 1.5 s inside an
+//! edge; the bisection stops within 0.5 s of the budget (the discrete `T(λ)` jumps by
+//! more than that between neighbouring prices, and the correction absorbs the rest).
+//! [`Search::run_priced_dp`] solves the same graph by a forward DP as a reference: A*
+//! returns the same cost (up to the merge) with fewer expansions, but the priced chunk
+//! bound is still loose (it credits potential energy on descents), so A* expands a
+//! large part of the reachable cells.
+//!
 //! Storage is a node arena, a binary heap and an open-addressing cell table (no `std`
 //! hash map, so this runs under `alloc` alone).
 
@@ -104,15 +121,15 @@ impl Default for AstarSettings {
             start_step_m: 1.0,
             du_v: 4.0,
             dx2_rad_s: 0.25,
-            max_step_s: 0.75,
+            max_step_s: 1.5,
             max_speed_rad_s: 25.0,
             weight: 1.0,
             heuristic: HeuristicKind::ChunkBound,
             bound: BoundSettings::default(),
             max_nodes: 2_000_000,
-            merge_voltage: false,
+            merge_voltage: true,
             max_price_iterations: 30,
-            time_tol_s: 0.05,
+            time_tol_s: 0.5,
         }
     }
 }

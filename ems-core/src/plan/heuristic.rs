@@ -42,7 +42,9 @@
 //!
 //! Both bounds are admissible for the continuous model (every step above is an
 //! inequality); the test `heuristics_never_exceed_the_cost_to_go_of_the_exact_optimum`
-//! checks them against the exact optimum's cost-to-go on sampled states.
+//! checks them against the exact optimum's cost-to-go along the optimum, and
+//! `priced_heuristic_is_admissible_on_random_states` checks the priced form
+//! ([`Heuristic::priced`]) on random states against a fine DP's cost-to-go.
 //!
 //! A second bound caps what a chunk can return: with `u ≥ 0` the battery takes at most
 //! `(k_v·x2)²/(4R_c)` (Eq. 5 minimised over u), so a chunk's energy is at least

@@ -335,19 +335,22 @@ fn explore() {
             dx2_rad_s: env("DX2", base.dx2_rad_s),
             du_v: env("DU", base.du_v),
             weight: env("W", 1.0),
-            merge_voltage: env("MU", 0.0) > 0.0,
+            merge_voltage: env("MU", 1.0) > 0.0,
+            time_tol_s: env("TT", base.time_tol_s),
+            max_step_s: env("MS", base.max_step_s),
             ..base
         };
         let t0 = std::time::Instant::now();
         match plan_profile(&m, &route, t, V_KMH, &s, false) {
             Ok(r) => std::println!(
-                "d {d} {:.4} ({:+.2} %, {:+.4} Wh) exp {} gen {} h0 {:.4} {:?}",
+                "d {d} {:.4} ({:+.2} %, {:+.4} Wh) exp {} gen {} h0 {:.4} graph {:.4} {:?}",
                 r.energy_wh,
                 100.0 * (r.energy_wh - e) / e,
                 r.energy_wh - e,
                 r.nodes_expanded,
                 r.nodes_generated,
                 r.heuristic_start_wh,
+                r.graph_energy_wh,
                 t0.elapsed()
             ),
             Err(err) => std::println!("d {d} {err}"),
