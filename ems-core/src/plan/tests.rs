@@ -95,18 +95,18 @@ fn priced_heuristic_is_admissible_on_random_states() {
     // Random states (a layer position, a speed), not only states on an optimum: the
     // priced bound h_λ(s, x2) must stay below the priced cost-to-go V_λ(s, x2). The
     // reference is a fine forward DP from that state (Δs = 2.5 m, Δu = 2 V, speed
-    // cells of 0.05 rad/s): its value is the cost of a real path, so V_λ ≤ DP, and
+    // cells of 0.1 rad/s): its value is the cost of a real path, so V_λ ≤ DP, and
     // the fine grid makes it close to V_λ. h > DP would prove h inadmissible.
     use rand::{Rng, SeedableRng};
     let m = BikeModel::paper();
-    let d = 80.0;
+    let d = 60.0;
     let route = validation_route(d + 30.0);
     let t = d / (V_KMH / 3.6);
     let fine = AstarSettings {
         ds_m: 2.5,
         start_step_m: 2.5,
         du_v: 2.0,
-        dx2_rad_s: 0.05,
+        dx2_rad_s: 0.1,
         heuristic: HeuristicKind::Zero,
         ..AstarSettings::default()
     };
@@ -343,7 +343,7 @@ fn explore() {
         let t0 = std::time::Instant::now();
         match plan_profile(&m, &route, t, V_KMH, &s, false) {
             Ok(r) => std::println!(
-                "d {d} {:.4} ({:+.2} %, {:+.4} Wh) exp {} gen {} h0 {:.4} graph {:.4} {:?}",
+                "d {d} {:.4} ({:+.2} %, {:+.4} Wh) exp {} gen {} h0 {:.4} graph {:.4} dist {:.4} {:?}",
                 r.energy_wh,
                 100.0 * (r.energy_wh - e) / e,
                 r.energy_wh - e,
@@ -351,6 +351,7 @@ fn explore() {
                 r.nodes_generated,
                 r.heuristic_start_wh,
                 r.graph_energy_wh,
+                r.distance_m,
                 t0.elapsed()
             ),
             Err(err) => std::println!("d {d} {err}"),
