@@ -789,10 +789,13 @@ impl<'a> Search<'a> {
             else {
                 continue;
             };
-            if best
-                .as_ref()
-                .is_none_or(|b| sim.end.energy_j < b.sim.end.energy_j)
-            {
+            // Prefer a plan that ends on the route (final position ≤ L); among equals,
+            // the cheaper.
+            let route_x1 = self.profile.length_m() / self.model.wheel_radius_m + 1e-6;
+            let on_route = |r: &SimResult| r.end.x1_rad <= route_x1;
+            if best.as_ref().is_none_or(|b| {
+                (on_route(&sim), -sim.end.energy_j) > (on_route(&b.sim), -b.sim.end.energy_j)
+            }) {
                 best = Some(AstarResult {
                     control,
                     sim,
