@@ -3,44 +3,22 @@
 
 use criterion::{Criterion, black_box, criterion_group, criterion_main};
 use ems_core::controller::{MotorController, NoAssist};
-use ems_core::params::BikeParams;
-use ems_core::plant::{Plant, PlantInput};
-use ems_core::ride::{RideConfig, simulate_ride};
-use ems_core::rider::{Cyclist, CyclistInput, RiderParams, RiderType};
-use ems_core::trip::{TripConfig, TripSampler};
+use ems_core::ride::{RideConfig, RideSim, simulate_ride};
+use ems_core::rider::RiderType;
 
 fn one_step(c: &mut Criterion) {
-    let dt = 0.01;
-    let mut trip = TripSampler::new(&TripConfig::new(RiderType::Fit, 86_400.0, 1)).unwrap();
-    let mut rider = Cyclist::new(RiderParams::for_type(RiderType::Fit)).unwrap();
-    let mut plant = Plant::new(BikeParams::default(), 0.6).unwrap();
+    let cfg = RideConfig::new(RiderType::Fit, 86_400.0, 1);
+    let mut sim = RideSim::new(&cfg).unwrap();
     let mut ctl = NoAssist;
+    let dt = sim.dt_s();
     c.bench_function("plant+rider+trip step (100 Hz)", |b| {
         b.iter(|| {
-            let s = trip.advance(dt);
-            let cmd = ctl.step(&plant.sensors(), dt);
-            let r = rider.step(
-                &CyclistInput {
-                    speed_ref_mps: s.speed_ref_mps,
-                    accel_ref_mps2: s.accel_ref_mps2,
-                    slope_rad: s.slope_rad,
-                    speed_mps: plant.speed_mps(),
-                    motor_torque_nm: plant.last().motor_torque_nm,
-                },
-                &plant.vehicle,
-                dt,
-            );
-            black_box(plant.step(
-                &PlantInput {
-                    pedal_torque_nm: r.pedal_torque_nm,
-                    brake_demand_nm: r.brake_demand_nm,
-                    motor_current_a: cmd.current_a,
-                    slope_rad: s.slope_rad,
-                    cadence_rpm: r.cadence_rpm,
-                    riding: true,
-                },
-                dt,
-            ))
+            if sim.is_finished() {
+                // A day-long trip outlasts most runs; start another if not.
+                sim = RideSim::new(&cfg).unwrap();
+            }
+            let cmd = ctl.step(&sim.sensors(), dt);
+            black_box(sim.step(cmd))
         })
     });
 }

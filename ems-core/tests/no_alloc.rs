@@ -1,11 +1,9 @@
-//! One simulation step (trip sampler + controller + cyclist + plant)
-//! allocates nothing: a counting global allocator proves it.
+//! A whole ride, step by step (trip sampler + controller + cyclist + plant +
+//! bookkeeping), allocates nothing: a counting global allocator proves it.
 
 use ems_core::controller::{MotorController, NoAssist};
-use ems_core::params::BikeParams;
-use ems_core::plant::{Plant, PlantInput};
-use ems_core::rider::{Cyclist, CyclistInput, RiderParams, RiderType};
-use ems_core::trip::{TripConfig, TripSampler};
+use ems_core::ride::{RideConfig, RideSim};
+use ems_core::rider::RiderType;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
@@ -34,44 +32,25 @@ static GLOBAL: Counting = Counting;
 
 #[test]
 fn a_simulation_step_allocates_nothing() {
-    let dt = 0.01;
-    let mut trip = TripSampler::new(&TripConfig::new(RiderType::Fit, 600.0, 1)).unwrap();
-    let mut rider = Cyclist::new(RiderParams::for_type(RiderType::Fit)).unwrap();
-    let mut plant = Plant::new(BikeParams::default(), 0.6).unwrap();
+    let mut cfg = RideConfig::new(RiderType::Fit, 600.0, 1);
+    cfg.rate_hz = 100.0;
+    let mut sim = RideSim::new(&cfg).unwrap();
     let mut ctl = NoAssist;
+    let dt = sim.dt_s();
     COUNTING.with(|c| c.set(true));
-    for _ in 0..60_000 {
-        let s = trip.advance(dt);
-        let cmd = ctl.step(&plant.sensors(), dt);
-        let r = rider.step(
-            &CyclistInput {
-                speed_ref_mps: s.speed_ref_mps,
-                accel_ref_mps2: s.accel_ref_mps2,
-                slope_rad: s.slope_rad,
-                speed_mps: plant.speed_mps(),
-                motor_torque_nm: plant.last().motor_torque_nm,
-            },
-            &plant.vehicle,
-            dt,
-        );
-        plant.step(
-            &PlantInput {
-                pedal_torque_nm: r.pedal_torque_nm,
-                brake_demand_nm: r.brake_demand_nm,
-                motor_current_a: cmd.current_a,
-                slope_rad: s.slope_rad,
-                cadence_rpm: r.cadence_rpm,
-                riding: true,
-            },
-            dt,
-        );
+    let mut steps = 0;
+    while !sim.is_finished() {
+        let cmd = ctl.step(&sim.sensors(), dt);
+        sim.step(cmd);
+        steps += 1;
     }
     COUNTING.with(|c| c.set(false));
+    assert!(steps > 60_000, "{steps}");
     // The counter itself works: a Vec allocates.
     COUNTING.with(|c| c.set(true));
     let v: Vec<u8> = Vec::with_capacity(16);
     COUNTING.with(|c| c.set(false));
     drop(v);
     let n = ALLOCATIONS.with(|a| a.get());
-    assert_eq!(n, 1, "the 60,000 steps allocated {} times", n - 1);
+    assert_eq!(n, 1, "the {steps} steps allocated {} times", n - 1);
 }
