@@ -7,8 +7,9 @@ use serde_json::{Value, json};
 use super::common::{Db, Server, lock_report};
 
 fn validator(file: &str) -> jsonschema::Validator {
+    // Vendored copies of ../shared/gbfs-json-schema/v3.0 (see tests/data/…/README.md).
     let path = format!(
-        "{}/../../../shared/gbfs-json-schema/v3.0/{file}",
+        "{}/tests/data/gbfs-json-schema/v3.0/{file}",
         env!("CARGO_MANIFEST_DIR")
     );
     let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
