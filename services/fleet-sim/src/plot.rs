@@ -44,6 +44,52 @@ fn err<E: std::fmt::Display>(e: E) -> anyhow::Error {
     anyhow!("plot: {e}")
 }
 
+/// One panel of line series over `x` on `area`, with a legend when it has several.
+fn draw_panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    x: &[f64],
+    (x0, x1): (f64, f64),
+    x_label: &str,
+    panel: &Panel,
+) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let (y0, y1) = range(panel.series.iter().flat_map(|(_, ys)| ys.iter().copied()));
+    let mut chart = ChartBuilder::on(area)
+        .margin(8)
+        .x_label_area_size(35)
+        .y_label_area_size(60)
+        .build_cartesian_2d(x0..x1, y0..y1)
+        .map_err(err)?;
+    chart
+        .configure_mesh()
+        .x_desc(x_label)
+        .y_desc(panel.y_label)
+        .draw()
+        .map_err(err)?;
+    for (k, (name, ys)) in panel.series.iter().enumerate() {
+        let color = COLORS[k % COLORS.len()];
+        chart
+            .draw_series(LineSeries::new(
+                x.iter().copied().zip(ys.iter().copied()),
+                color.stroke_width(1),
+            ))
+            .map_err(err)?
+            .label(*name)
+            .legend(move |(lx, ly)| PathElement::new(vec![(lx, ly), (lx + 20, ly)], color));
+    }
+    if panel.series.len() > 1 {
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()
+            .map_err(err)?;
+    }
+    Ok(())
+}
+
 /// Stacked panels over a common x axis (time in seconds).
 pub fn time_series(
     path: &Path,
@@ -59,38 +105,7 @@ pub fn time_series(
     let areas = root.split_evenly((panels.len(), 1));
     let (x0, x1) = range(x.iter().copied());
     for (panel, area) in panels.iter().zip(areas.iter()) {
-        let (y0, y1) = range(panel.series.iter().flat_map(|(_, ys)| ys.iter().copied()));
-        let mut chart = ChartBuilder::on(area)
-            .margin(8)
-            .x_label_area_size(35)
-            .y_label_area_size(60)
-            .build_cartesian_2d(x0..x1, y0..y1)
-            .map_err(err)?;
-        chart
-            .configure_mesh()
-            .x_desc(x_label)
-            .y_desc(panel.y_label)
-            .draw()
-            .map_err(err)?;
-        for (k, (name, ys)) in panel.series.iter().enumerate() {
-            let color = COLORS[k % COLORS.len()];
-            chart
-                .draw_series(LineSeries::new(
-                    x.iter().copied().zip(ys.iter().copied()),
-                    color.stroke_width(1),
-                ))
-                .map_err(err)?
-                .label(*name)
-                .legend(move |(lx, ly)| PathElement::new(vec![(lx, ly), (lx + 20, ly)], color));
-        }
-        if panel.series.len() > 1 {
-            chart
-                .configure_series_labels()
-                .background_style(WHITE.mix(0.8))
-                .border_style(BLACK)
-                .draw()
-                .map_err(err)?;
-        }
+        draw_panel(area, x, (x0, x1), x_label, panel)?;
     }
     root.present().map_err(err)?;
     Ok(())
@@ -184,48 +199,18 @@ pub fn mission_profile(
     let root = root.titled(title, ("sans-serif", 22)).map_err(err)?;
     let areas = root.split_evenly((3, 1));
     let (x0, x1) = range(t.iter().copied());
-    for (k, area) in areas.iter().take(2).enumerate() {
-        let series: Vec<(&str, &[f64])> = if k == 0 {
-            speeds.to_vec()
-        } else {
-            vec![("slope", slope_deg)]
-        };
-        let (y0, y1) = range(series.iter().flat_map(|(_, ys)| ys.iter().copied()));
-        let mut chart = ChartBuilder::on(area)
-            .margin(8)
-            .x_label_area_size(35)
-            .y_label_area_size(60)
-            .build_cartesian_2d(x0..x1, y0..y1)
-            .map_err(err)?;
-        chart
-            .configure_mesh()
-            .x_desc("time [s]")
-            .y_desc(if k == 0 {
-                "speed [km/h]"
-            } else {
-                "slope [deg]"
-            })
-            .draw()
-            .map_err(err)?;
-        for (j, (name, ys)) in series.iter().enumerate() {
-            let color = COLORS[j % COLORS.len()];
-            chart
-                .draw_series(LineSeries::new(
-                    t.iter().copied().zip(ys.iter().copied()),
-                    color.stroke_width(1),
-                ))
-                .map_err(err)?
-                .label(*name)
-                .legend(move |(lx, ly)| PathElement::new(vec![(lx, ly), (lx + 20, ly)], color));
-        }
-        if series.len() > 1 {
-            chart
-                .configure_series_labels()
-                .background_style(WHITE.mix(0.8))
-                .border_style(BLACK)
-                .draw()
-                .map_err(err)?;
-        }
+    let panels = [
+        Panel {
+            y_label: "speed [km/h]",
+            series: speeds.to_vec(),
+        },
+        Panel {
+            y_label: "slope [deg]",
+            series: vec![("slope", slope_deg)],
+        },
+    ];
+    for (panel, area) in panels.iter().zip(areas.iter()) {
+        draw_panel(area, t, (x0, x1), "time [s]", panel)?;
     }
     histogram_on(&areas[2], cruise_kmh, "speed while cruising [km/h]")?;
     root.present().map_err(err)?;
