@@ -34,14 +34,9 @@ impl Place {
         }
     }
 
-    /// Great-circle distance, m (haversine, mean Earth radius).
+    /// Great-circle distance, m (ems-core's haversine, the one the GPX parser uses).
     pub fn distance_m(&self, other: &Place) -> f64 {
-        let r = 6_371_000.0;
-        let (p1, p2) = (self.lat.to_radians(), other.lat.to_radians());
-        let dp = p2 - p1;
-        let dl = (other.lon - self.lon).to_radians();
-        let a = (dp / 2.0).sin().powi(2) + p1.cos() * p2.cos() * (dl / 2.0).sin().powi(2);
-        2.0 * r * a.sqrt().asin()
+        ems_core::plan::profile::haversine_m(self.lat, self.lon, other.lat, other.lon)
     }
 }
 
