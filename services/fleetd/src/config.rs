@@ -20,6 +20,7 @@
 //! | `STATS_WINDOW_S` | `604800` | window of bike-reported ride times the fleet statistics use |
 //! | `LOW_SOC` | `0.2` | "bikes at risk" threshold and `battery_low` event level |
 //! | `CHARGED_SOC` | `0.8` | `battery_charged` event level |
+//! | `SOC_CORRECTION_GAIN` | `0.25` | K of the per-bike correction of the fleet goal (0 turns it off; DESIGN.md "Settled readings") |
 //! | `NEARBY_NEED_BONUS_M` | `300` | how many metres of walking a fully needy bike is worth in the nearby ranking |
 //! | `VEHICLE_MAX_RANGE_M` | `60000` | fallback GBFS max_range_meters when ems-core's range estimate fails |
 //! | `GBFS_SYSTEM_ID` | `sustain` | GBFS `system_id` |
@@ -99,6 +100,8 @@ pub struct Config {
     pub low_soc: f64,
     /// `CHARGED_SOC`.
     pub charged_soc: f64,
+    /// `SOC_CORRECTION_GAIN`: K of the per-bike correction, dimensionless, ≥ 0.
+    pub soc_correction_gain: f64,
     /// `NEARBY_NEED_BONUS_M`.
     pub nearby_need_bonus_m: f64,
     /// `DASHBOARD_REFRESH_S`.
@@ -253,6 +256,17 @@ impl Config {
             stats_window: secs("STATS_WINDOW_S", "604800")?,
             low_soc: frac("LOW_SOC", "0.2")?,
             charged_soc: frac("CHARGED_SOC", "0.8")?,
+            soc_correction_gain: {
+                let k: f64 = num("SOC_CORRECTION_GAIN", s("SOC_CORRECTION_GAIN", "0.25"))?;
+                if !(k.is_finite() && (0.0..=10.0).contains(&k)) {
+                    return Err(ConfigError {
+                        var: "SOC_CORRECTION_GAIN",
+                        value: k.to_string(),
+                        reason: "must be a number in 0..=10",
+                    });
+                }
+                k
+            },
             nearby_need_bonus_m: num("NEARBY_NEED_BONUS_M", s("NEARBY_NEED_BONUS_M", "300"))?,
             dashboard_refresh_s: num("DASHBOARD_REFRESH_S", s("DASHBOARD_REFRESH_S", "10"))?,
             gbfs: GbfsConfig {
@@ -281,6 +295,7 @@ mod tests {
         assert_eq!(c.reservation_ttl, Duration::from_secs(900));
         assert_eq!(c.clock, ClockMode::System);
         assert!(!c.log_json);
+        assert_eq!(c.soc_correction_gain, 0.25);
     }
 
     #[test]
@@ -291,5 +306,13 @@ mod tests {
         assert_eq!(e.var, "BIND");
         let e = Config::from_lookup(|k| (k == "CLOCK").then(|| "sundial".to_owned())).unwrap_err();
         assert_eq!(e.var, "CLOCK");
+        for bad in ["-0.1", "NaN", "inf"] {
+            let e = Config::from_lookup(|k| (k == "SOC_CORRECTION_GAIN").then(|| bad.to_owned()))
+                .unwrap_err();
+            assert_eq!(e.var, "SOC_CORRECTION_GAIN");
+        }
+        let c =
+            Config::from_lookup(|k| (k == "SOC_CORRECTION_GAIN").then(|| "0".to_owned())).unwrap();
+        assert_eq!(c.soc_correction_gain, 0.0);
     }
 }

@@ -59,7 +59,7 @@ pub struct Inner {
     pub clock: Arc<dyn Clock>,
     /// The fleet bike's parameters (ems-core defaults).
     pub bike: BikeParams,
-    /// The per-bike correction of the fleet goal (ems-core defaults).
+    /// The per-bike correction of the fleet goal (ems-core defaults, K from `SOC_CORRECTION_GAIN`).
     pub correction: BikeCorrection,
     /// Request metrics.
     pub metrics: metrics::Metrics,
@@ -101,7 +101,10 @@ impl AppState {
             config,
             clock,
             bike: BikeParams::default(),
-            correction: BikeCorrection::default(),
+            correction: BikeCorrection {
+                gain: config.soc_correction_gain,
+                ..BikeCorrection::default()
+            },
             metrics: metrics::Metrics::default(),
             unlocks: tokio::sync::Notify::new(),
             shutdown: tokio::sync::watch::channel(false).0,
