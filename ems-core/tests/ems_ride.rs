@@ -181,22 +181,23 @@ fn a_step_in_p_ref_settles_in_about_4_over_wc_in_the_ride_simulation() {
         }
     }
     let ts = settled.unwrap_or(f64::INFINITY);
-    // Only u1 moved (cruise on flat): the ride's true sensitivity is ΔP/Δu1. The loop
-    // crossover on the true plant is ω_c·α_true/α_model (Eq. 16 normalises by the model α).
+    // Only u1 moved (cruise on flat): the ride's true sensitivity is ΔP/Δu1. The
+    // regulator is normalised by the model's marginal α1
+    // (`PowerModel::regulator_sensitivities`), so the loop should cross over at the
+    // design ω_c = 0.009 rad/s on the nonlinear plant too: settling 4/ω_c ≈ 444 s.
     assert_eq!(ua[1..], ub[1..]);
     let alpha_true = step_w / (ub[0] - ua[0]);
     let alpha_model = sp.gains.alpha_w[0];
-    let wc_true = 0.009 * alpha_true / alpha_model;
-    let expected = 4.0 / wc_true;
+    let expected = 4.0 / 0.009;
     eprintln!(
         "settling time {ts} s; alpha model {alpha_model:.2} W, true {alpha_true:.2} W; \
-         4/wc_true = {expected:.0} s, 4/wc_nominal = 444 s"
+         4/wc = {expected:.0} s"
     );
     assert!(
         (ts - expected).abs() <= 0.3 * expected,
         "settled after {ts} s, expected {expected:.0} s ± 30 %"
     );
-    // The model's α1 (average-efficiency form of Eq. 14) under-estimates the marginal
-    // sensitivity of this plant; the bias is bounded (see docs/VALIDATION.md, EMS).
-    assert!(alpha_true / alpha_model > 1.0 && alpha_true / alpha_model < 2.5);
+    // The model's sensitivity is the plant's within the map's interpolation error.
+    let ratio = alpha_true / alpha_model;
+    assert!(ratio > 0.8 && ratio < 1.2, "alpha true/model = {ratio}");
 }

@@ -13,6 +13,7 @@
 use crate::ems::assist::{ControlBounds, CurveParams};
 use crate::ems::profile::Profile;
 use crate::math;
+use crate::motor::Motor;
 use crate::params::BikeParams;
 use serde::{Deserialize, Serialize};
 
@@ -137,6 +138,70 @@ impl PowerModel {
             self.profile.alpha_uphill_w,
             self.alpha4(u[0], u[3]),
         ]
+    }
+
+    /// The sensitivities the daisy-chain regulators are normalised by (Eq. 16): as
+    /// [`Self::sensitivities`] but with α1 the *marginal* sensitivity ∂P̄/∂u1 of the
+    /// bike's own motor map at ū ([`Self::marginal_alpha1`]), not Eq. (14)'s
+    /// average-efficiency form.
+    ///
+    /// Why: Eq. (14) divides the cruise mechanical power by the ride-average
+    /// generalised efficiency η̄*. With the hub motor's losses (copper R·I², iron
+    /// c_fe·ω paid whenever current flows; see [`crate::motor`]) the average
+    /// efficiency of the small cruise-regeneration currents is low (≈ 0.65 at
+    /// −1.6 A, 25 km/h) because of the fixed iron loss, while extra current is
+    /// converted at ≈ 0.95. A regulator normalised by the average form sees a plant
+    /// ≈ 1.6 times stiffer than designed and crosses over that much faster than ω_c
+    /// (measured in the ride simulation: 220 s settling instead of 4/ω_c = 444 s).
+    /// The level P̄(u) of Eq. (12), which Algorithm 1 solves and ψ's measured η̄*
+    /// calibrates, and the priority order stay as the paper has them; only the loop
+    /// gain uses the derivative.
+    pub fn regulator_sensitivities(&self, motor: &Motor, u: &[f64; 4]) -> [f64; 4] {
+        let mut a = self.sensitivities(u);
+        a[0] = self.marginal_alpha1(motor, u[0], u[3]);
+        a
+    }
+
+    /// ∂f_cruise/∂u1 at (u1, u4) on `motor`'s efficiency map, W per unit (≤ 0):
+    /// ρ·∫_{u4} ∂P_b(u1·I_nom(v), v)/∂u1 · p_v(v) dv, the derivative by a central
+    /// difference of ±0.02 in u1, the integral by Simpson over ±6σ of the
+    /// cruise-speed density like [`Self::cruise_power_w`].
+    pub fn marginal_alpha1(&self, motor: &Motor, u1: f64, u4_mps: f64) -> f64 {
+        const H: f64 = 0.02;
+        let p = &self.profile;
+        let var = p.cruise_speed_var_m2ps2;
+        let rho = p.cruise_fraction;
+        let dpdu = |v: f64| -> f64 {
+            let i_nom = math::interp(&self.cruise_speed_mps, &self.cruise_current_a, v);
+            let hi = motor.battery_power_w((u1 + H) * i_nom, v);
+            let lo = motor.battery_power_w((u1 - H).max(0.0) * i_nom, v);
+            let d = (hi - lo) / (u1 + H - (u1 - H).max(0.0));
+            d.min(0.0)
+        };
+        if var <= 1e-12 {
+            let v = p.cruise_speed_mean_mps;
+            return if v >= u4_mps { rho * dpdu(v) } else { 0.0 };
+        }
+        let s = math::sqrt(var);
+        let hi = p.cruise_speed_mean_mps + 6.0 * s;
+        let lo = (p.cruise_speed_mean_mps - 6.0 * s).max(u4_mps).max(0.0);
+        if lo >= hi {
+            return 0.0;
+        }
+        let h = (hi - lo) / QUAD_INTERVALS as f64;
+        let mut sum = 0.0;
+        for k in 0..=QUAD_INTERVALS {
+            let v = lo + h * k as f64;
+            let w = if k == 0 || k == QUAD_INTERVALS {
+                1.0
+            } else if k % 2 == 1 {
+                4.0
+            } else {
+                2.0
+            };
+            sum += w * dpdu(v) * self.speed_density(v);
+        }
+        rho * sum * h / 3.0
     }
 
     /// α4(ū1, ū4) = −ρ ū1 k_e I_nom,1(ū4) ω(ū4) p_v(ū4)/η̄* (Eq. 14), W per m/s. Closed
@@ -570,6 +635,36 @@ mod tests {
             "{quad} vs {dirac}"
         );
         assert!(dirac < 0.0);
+    }
+
+    #[test]
+    fn marginal_alpha1_is_the_motor_maps_derivative() {
+        // Dirac density at 6 m/s: α1 must be ρ·∂P_b/∂u1 of the plant's own motor
+        // (a wider difference than the model's own, so the test is not a copy of it).
+        let bike = BikeParams::default();
+        let mut m = model();
+        m.profile.cruise_speed_var_m2ps2 = 0.0;
+        m.profile.cruise_speed_mean_mps = 6.0;
+        let motor = crate::motor::Motor::new(bike.motor, bike.vehicle.wheel_radius_m);
+        let i_nom = math::interp(&m.cruise_speed_mps, &m.cruise_current_a, 6.0);
+        assert!(i_nom < 0.0);
+        let u1 = 1.2;
+        let h = 0.05;
+        let fd = (motor.battery_power_w((u1 + h) * i_nom, 6.0)
+            - motor.battery_power_w((u1 - h) * i_nom, 6.0))
+            / (2.0 * h);
+        let a = m.marginal_alpha1(&motor, u1, 0.0);
+        let expected = m.profile.cruise_fraction * fd;
+        assert!(
+            (a - expected).abs() < 0.02 * expected.abs(),
+            "marginal {a} vs map {expected}"
+        );
+        // And steeper than the average-efficiency form of Eq. (14).
+        assert!(a < m.sensitivities(&[u1, 1.0, 0.4, 0.0])[0]);
+        assert_eq!(
+            m.regulator_sensitivities(&motor, &[u1, 1.0, 0.4, 0.0])[0],
+            a
+        );
     }
 
     #[test]

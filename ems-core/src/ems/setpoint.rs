@@ -23,6 +23,7 @@ use crate::ems::profile::Profile;
 use crate::ems::soc_loop::SocLoopGains;
 use crate::error::check_range;
 use crate::fleet::{BikeCorrection, CorrectedGoal, FleetStats, SocReference};
+use crate::motor::Motor;
 use crate::params::BikeParams;
 use serde::{Deserialize, Serialize};
 
@@ -220,7 +221,8 @@ impl RideSetpoint {
 ///    the model predict the route's planned energy at u₀ (the route knows this trip's
 ///    hills better than the habits do).
 /// 4. Algorithm 1 from u₀ = [`DEFAULT_U0`] for P_ref = P̄_goal,i.
-/// 5. Eq. (16) gains from the sensitivities at ū (α4 is re-evaluated live by the loop),
+/// 5. Eq. (16) gains from the sensitivities at ū (α1 in its marginal form,
+///    [`PowerModel::regulator_sensitivities`]; α4 is re-evaluated live by the loop),
 ///    regulators in Algorithm 1's priority order.
 pub fn compute_setpoint(input: &SetpointInput) -> Result<RideSetpoint, ParamError> {
     input.params.validate()?;
@@ -253,7 +255,8 @@ pub fn compute_setpoint(input: &SetpointInput) -> Result<RideSetpoint, ParamErro
             (planned_w - model.average_power_w(&bounds.clamp(DEFAULT_U0))).clamp(-500.0, 500.0);
     }
     let init = initialize(&model, goal.power_goal_w, DEFAULT_U0, &bounds);
-    let alpha = model.sensitivities(&init.u);
+    let motor = Motor::new(p.motor, p.vehicle.wheel_radius_m);
+    let alpha = model.regulator_sensitivities(&motor, &init.u);
     let gains = RegulatorGains::new(
         alpha,
         init.priority,
