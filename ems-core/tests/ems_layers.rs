@@ -532,3 +532,38 @@ fn ems_summary_reports_psi_j_and_serialises() {
     let back: EmsSummary = serde_json::from_str(&json).unwrap();
     assert_eq!(serde_json::to_string(&back).unwrap(), json);
 }
+
+/// A surplus (say after a long descent) is given back in cruise: u1 below 0 turns
+/// the cruise curve into assistance, the model prices it at mech·η̄* (continuous
+/// and monotone through 0) and Algorithm 1 solves for it.
+#[test]
+fn negative_u1_is_cruise_assistance_priced_and_solvable() {
+    let m = model();
+    let b = ControlBounds::default();
+    assert!(b.lower[0] < 0.0);
+    let at = |u1: f64| m.average_power_w(&[u1, 1.0, 0.4, DEFAULT_U0[3]]);
+    // Monotone decreasing in u1 across 0, continuous at 0.
+    let mut prev = f64::INFINITY;
+    for k in 0..=40 {
+        let u1 = b.lower[0] + (b.upper[0] - b.lower[0]) * k as f64 / 40.0;
+        assert!(at(u1) < prev, "not monotone at u1 = {u1}");
+        prev = at(u1);
+    }
+    assert!((at(-1e-9) - at(1e-9)).abs() < 1e-6);
+    // Assisting costs the battery more per unit than regenerating returns.
+    let eta = m.profile.cruise_efficiency;
+    let assist_slope = at(0.0) - at(-1.0);
+    let regen_slope = at(0.0) - at(1.0);
+    assert!(
+        (assist_slope / -regen_slope - eta * eta).abs() < 1e-6,
+        "{assist_slope} vs {regen_slope}"
+    );
+    // A reference only reachable with cruise assistance is solved exactly. Ask for
+    // the power of u1 = -0.5 with u2, u3 at their upper bounds (Algorithm 1 may
+    // reach it by any path; it must land on it).
+    let p_ref = m.average_power_w(&[-0.5, b.upper[1], b.upper[2], DEFAULT_U0[3]]);
+    let r = initialize(&m, p_ref, DEFAULT_U0, &b);
+    assert!(r.reached, "{r:?}");
+    assert!((r.model_power_w - p_ref).abs() < 1e-6, "{r:?}");
+    assert!(r.u[0] < 0.0, "{r:?}");
+}

@@ -84,9 +84,17 @@ impl Manoeuvre {
 /// Bounds of the four scaling variables u_k (CS paper IV-A: "tuned according to
 /// comfort considerations"; the paper gives no numbers, these are ours).
 ///
-/// - u1 (cruise regeneration scale) ∈ [0, 3]: at 3 the nominal cruise curve
+/// - u1 (cruise regeneration scale) ∈ [−1, 3]: at 3 the nominal cruise curve
 ///   (−1.2 A at 18 km/h) takes about 50 W from a rider who needs ~47 W to
-///   hold 18 km/h on flat, the most we would ask anyone;
+///   hold 18 km/h on flat, the most we would ask anyone. Below 0 the curve turns
+///   into gentle cruise *assistance* (at −1, +1.2 A at 18 km/h, ≈ 20 W at the
+///   wheel), under every EPAC rule of assistance. Why (the paper keeps u1 ≥ 0
+///   implicitly): braking and downhill regeneration are not scaled by any u, so
+///   a ride with a long descent harvests more than its goal, and with u1 ≥ 0 the
+///   only ways to spend the surplus are the start and climb help; measured on
+///   generated trips, the loops then saturate with the SoC 1–2 % of capacity
+///   above SoC₀ until lock. A negative u1 gives the surplus back to the rider
+///   on the flat, where it is easiest to give;
 /// - u2 (start assistance scale) ∈ [0.5, 1.5]: a shared e-bike always helps
 ///   at starts, where pedalling efficiency is lowest (CS paper IV-A.1), so the
 ///   energy balance may halve the start help but never remove it; 1.5 reaches
@@ -109,17 +117,19 @@ pub struct ControlBounds {
 impl Default for ControlBounds {
     fn default() -> Self {
         Self {
-            lower: [0.0, 0.5, 0.2, 8.0 / 3.6],
+            lower: [-1.0, 0.5, 0.2, 8.0 / 3.6],
             upper: [3.0, 1.5, 0.6, 20.0 / 3.6],
         }
     }
 }
 
 impl ControlBounds {
-    /// Check that every bound is finite and `lower ≤ upper`, u3 ≤ 1 and u4 > 0.
+    /// Check that every bound is finite and `lower ≤ upper`, u1 ≥ −3 (cruise
+    /// assistance), u2..u4 ≥ 0, u3 ≤ 1 and u4 > 0.
     pub fn validate(&self) -> Result<(), crate::ParamError> {
         for k in 0..4 {
-            crate::error::check_range("ems.bounds.lower", self.lower[k], 0.0, 20.0)?;
+            let min = if k == 0 { -3.0 } else { 0.0 };
+            crate::error::check_range("ems.bounds.lower", self.lower[k], min, 20.0)?;
             crate::error::check_range("ems.bounds.upper", self.upper[k], 0.0, 20.0)?;
             if self.lower[k] > self.upper[k] {
                 return Err(crate::ParamError::Inconsistent {
@@ -559,8 +569,15 @@ pub const CURVE_POINTS: usize = 12;
 #[serde(deny_unknown_fields)]
 pub struct CurveParams {
     /// Battery-to-wheel efficiency of the iso-efficiency curve the start follows (Fig. 7).
+    /// 0.5 (half the battery energy reaches the wheel): a launch is where the
+    /// rider's crank torque peaks at the lowest cadence, the least efficient
+    /// pedalling there is, and the hub motor is inefficient there too; a higher
+    /// contour gives almost nothing below 5 km/h. Measured with `fleet-sim effort
+    /// --curves` (docs/VALIDATION.md, EMS): 0.6/2 A → 0.5/4 A takes the median
+    /// var(T_c) change from −17 % to −21 % for +1.4 points of pedal energy.
     pub start_efficiency: f64,
-    /// Smallest start current, A (breakaway help at walking pace).
+    /// Smallest start current, A (breakaway help at walking pace: 4 A ≈ 4.8 N·m
+    /// at the wheel, a seventh of a 1 m/s² launch of the 100 kg system).
     pub start_min_current_a: f64,
     /// Share of the current of maximum net harvest k_e·ω/(2R) used for braking (Fig. 8).
     pub braking_share: f64,
@@ -571,6 +588,12 @@ pub struct CurveParams {
     /// attempt to maximize the regenerated energy", and whatever the motor does not take
     /// the rider would burn in the friction brake.
     pub downhill_share: f64,
+    /// Share of the downhill map applied while the rider pedals forwards on the
+    /// descent. A rider who pedals downhill wants more speed than gravity gives;
+    /// regenerating then takes the energy from their legs (cruise regeneration in
+    /// disguise, outside the reach of u1) and they pedal harder to keep their
+    /// speed. The gravity excess is free only when they coast or brake.
+    pub downhill_pedalling_share: f64,
     /// Cruise regeneration fades out between these two accelerations, m/s²: the paper's
     /// cruise is "pedalling at constant medium-to-high speed"; a rider sprinting on the
     /// flat is not cruising, and braking against a sprint would add to the torque peaks
@@ -585,11 +608,12 @@ pub struct CurveParams {
 impl Default for CurveParams {
     fn default() -> Self {
         Self {
-            start_efficiency: 0.6,
-            start_min_current_a: 2.0,
+            start_efficiency: 0.5,
+            start_min_current_a: 4.0,
             braking_share: 1.0,
             regen_min_speed_mps: 1.5,
             downhill_share: 1.0,
+            downhill_pedalling_share: 0.0,
             cruise_accel_fade_mps2: (0.15, 0.4),
             // Zero below 8 km/h (uncomfortable cadence, high transmission friction), then
             // rising: about +35 % of the 47 W needed to hold 18 km/h on flat at u1 = 1.
@@ -889,6 +913,9 @@ impl Assist {
             Manoeuvre::Downhill => {
                 // Back-pedalling downhill asks for braking: take the stronger of the two.
                 let mut n = self.curves.downhill_a(v, s.slope_rad);
+                if c.pedalling {
+                    n *= self.curves.params().downhill_pedalling_share;
+                }
                 if c.backpedalling {
                     n = n.min(self.curves.braking_a(v));
                 }
@@ -994,19 +1021,28 @@ mod tests {
     #[test]
     fn start_curve_is_an_iso_efficiency_curve() {
         let bike = BikeParams::default();
-        let c = NominalCurves::new(CurveParams::default(), bike);
+        let params = CurveParams::default();
+        let c = NominalCurves::new(params, bike);
         let m = bike.motor;
+        let mut on_contour = 0;
         for v in [1.0, 1.5, 2.0, 2.5] {
             let i = c.start_a(v);
             let w = v / 0.35;
             let pm = m.torque_constant_nm_per_a * i * w;
             let eta = pm / (pm + m.winding_resistance_ohm * i * i + m.iron_loss_w_s_per_rad * w);
             // Interpolated between break points: within 2 points of the contour.
+            // (or on the breakaway floor, where the contour asks for less).
+            let floor = i == params.start_min_current_a;
             assert!(
-                (eta - 0.6).abs() < 0.02 || i == 2.0,
+                (eta - params.start_efficiency).abs() < 0.02 || floor,
                 "v={v} i={i} eta={eta}"
             );
+            on_contour += usize::from(!floor);
         }
+        assert!(
+            on_contour >= 2,
+            "the contour must shape the curve somewhere"
+        );
         assert!(c.start_a(2.5) > c.start_a(1.0));
     }
 

@@ -83,7 +83,27 @@ impl PowerModel {
     /// f_cruise(u1, u4) = ρ_cruise·∫_{u4}^∞ k_e u1 I_nom,1(v) ω(v)/η̄* p_v(v) dv, W
     /// (CS paper, derivation before Eq. 12). Simpson's rule over ±6σ; with a
     /// (near) zero variance the density is a Dirac at v̄.
+    ///
+    /// For u1 < 0 (cruise assistance, see [`ControlBounds`]) the same mechanical
+    /// power flows the other way, and the battery pays mech·η̄* instead of receiving
+    /// mech/η̄*: the same loss fraction both ways, the one estimate ψ offers. The
+    /// model stays continuous and monotone in u1, with a kink at 0.
     pub fn cruise_power_w(&self, u1: f64, u4_mps: f64) -> f64 {
+        self.cruise_direction_factor(u1) * self.cruise_power_unsigned_w(u1, u4_mps)
+    }
+
+    /// 1 for regeneration (u1 ≥ 0), η̄*² for cruise assistance (u1 < 0).
+    fn cruise_direction_factor(&self, u1: f64) -> f64 {
+        if u1 < 0.0 {
+            let eta = self.profile.cruise_efficiency.max(1.0);
+            eta * eta
+        } else {
+            1.0
+        }
+    }
+
+    /// Eq. (12)'s f_cruise with the regeneration efficiency for every u1.
+    fn cruise_power_unsigned_w(&self, u1: f64, u4_mps: f64) -> f64 {
         let p = &self.profile;
         let var = p.cruise_speed_var_m2ps2;
         let rho = p.cruise_fraction;
@@ -133,7 +153,7 @@ impl PowerModel {
     /// (α4 in W per m/s). α1 < 0, α2, α3 ≥ 0, α4 ≥ 0 (DESIGN.md).
     pub fn sensitivities(&self, u: &[f64; 4]) -> [f64; 4] {
         [
-            self.cruise_power_w(1.0, u[3]),
+            self.cruise_direction_factor(u[0]) * self.cruise_power_unsigned_w(1.0, u[3]),
             self.profile.alpha_start_w,
             self.profile.alpha_uphill_w,
             self.alpha4(u[0], u[3]),
@@ -207,7 +227,8 @@ impl PowerModel {
     /// α4(ū1, ū4) = −ρ ū1 k_e I_nom,1(ū4) ω(ū4) p_v(ū4)/η̄* (Eq. 14), W per m/s. Closed
     /// form, cheap enough for every control step.
     pub fn alpha4(&self, u1: f64, u4_mps: f64) -> f64 {
-        -self.profile.cruise_fraction
+        -self.cruise_direction_factor(u1)
+            * self.profile.cruise_fraction
             * u1
             * self.cruise_power_at(u4_mps)
             * self.speed_density(u4_mps)
@@ -265,8 +286,9 @@ pub fn priority_order(alpha: &[f64; 4]) -> [u8; 4] {
 /// Algorithm 1 (CS paper IV-B.1, as settled in DESIGN.md): starting from u₀, walk
 /// the variables in priority order; if the reference is reachable by moving the
 /// current variable alone (the others at their present values), solve for it
-/// (closed form for u1–u3, each term of Eq. 12 being linear in them; bisection
-/// for u4, monotone) and stop; otherwise saturate it at the bound whose power
+/// (closed form for u2 and u3, each term of Eq. 12 being linear in them;
+/// bisection for u1, piecewise linear with cruise assistance below 0, and u4)
+/// and stop; otherwise saturate it at the bound whose power
 /// is closer to P_ref and move on. Each term being monotone, this greedy walk
 /// reaches P_ref whenever it lies in the range the bounds allow.
 pub fn initialize(
@@ -307,12 +329,13 @@ pub fn initialize(
             (p_ub, p_lb)
         };
         if p_ref >= pmin && p_ref <= pmax {
-            u[k] = if k < 3 {
+            u[k] = if k == 1 || k == 2 {
                 // Linear in u_k: exact.
                 bounds.lower[k]
                     + (p_ref - p_lb) / (p_ub - p_lb) * (bounds.upper[k] - bounds.lower[k])
             } else {
-                bisect_u4(model, &u, p_ref, bounds.lower[3], bounds.upper[3], p_lb)
+                // u4, and u1 (piecewise linear with a kink at 0): bisection.
+                bisect(model, &u, k, p_ref, bounds.lower[k], bounds.upper[k], p_lb)
             };
             u[k] = math::clamp(u[k], bounds.lower[k], bounds.upper[k]);
             solved_by = Some(k as u8);
@@ -339,10 +362,11 @@ pub fn initialize(
     }
 }
 
-/// Bisection on u4 (P̄ monotone in u4); `p_lo` is the power at `lo`.
-fn bisect_u4(
+/// Bisection on u_k (P̄ monotone in each variable); `p_lo` is the power at `lo`.
+fn bisect(
     model: &PowerModel,
     u: &[f64; 4],
+    k: usize,
     p_ref: f64,
     mut lo: f64,
     mut hi: f64,
@@ -352,7 +376,7 @@ fn bisect_u4(
     let lo_above = p_lo > p_ref;
     for _ in 0..60 {
         let mid = 0.5 * (lo + hi);
-        w[3] = mid;
+        w[k] = mid;
         let p = model.average_power_w(&w);
         if (p > p_ref) == lo_above {
             lo = mid;

@@ -141,9 +141,9 @@ impl Profile {
     /// or EMS models change.
     pub fn default_for(rider: RiderType) -> Self {
         let (v, var, rho, eta, a2, a3, bb, bd) = match rider {
-            RiderType::Sedentary => (4.03, 0.4201, 0.5798, 1.523, 2.922, 20.25, -1.566, -5.688),
-            RiderType::Fit => (5.01, 0.7082, 0.604, 1.734, 2.298, 6.335, -2.848, -7.906),
-            RiderType::Athletic => (5.939, 1.253, 0.6461, 1.82, 1.878, 9.814, -3.41, -5.322),
+            RiderType::Sedentary => (4.021, 0.4275, 0.5838, 1.493, 3.935, 20.87, -1.569, -5.39),
+            RiderType::Fit => (5.006, 0.7157, 0.6054, 1.677, 3.723, 6.344, -2.858, -7.486),
+            RiderType::Athletic => (5.935, 1.264, 0.6477, 1.816, 3.082, 9.685, -3.51, -5.739),
         };
         Self {
             version: PROFILE_VERSION,

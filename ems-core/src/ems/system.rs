@@ -13,7 +13,8 @@
 use crate::ParamError;
 use crate::controller::{MotorCommand, MotorController, Sensors};
 use crate::ems::assist::{
-    Assist, AssistOutput, CleanSensors, ConditionerParams, Manoeuvre, SensorConditioner,
+    Assist, AssistOutput, ClassifierParams, CleanSensors, ConditionerParams, CurveParams,
+    EpacParams, Manoeuvre, SensorConditioner,
 };
 use crate::ems::power_loop::{PowerLoop, PowerLoopOutput};
 use crate::ems::profile::{Profile, ProfileAccumulator, ProfileSample};
@@ -124,6 +125,18 @@ impl Ems {
             soc_feedback_enabled: true,
             power_ref_offset_w: 0.0,
         })
+    }
+
+    /// Ride with other nominal curves than the defaults (design studies, e.g.
+    /// `fleet-sim effort --curves`); the set-point's power model keeps the curves it
+    /// was computed with, so the SoC loop corrects any difference.
+    pub fn set_curve_params(&mut self, curves: CurveParams) {
+        self.assist = Assist::new(
+            self.params,
+            ClassifierParams::default(),
+            curves,
+            EpacParams::default(),
+        );
     }
 
     /// Freeze u at its initial value (open-loop manoeuvre assistance; for experiments).

@@ -9,7 +9,7 @@
 use anyhow::{Context, Result};
 use clap::Args;
 use ems_core::controller::{MotorCommand, MotorController, NoAssist, Sensors};
-use ems_core::ems::assist::Manoeuvre;
+use ems_core::ems::assist::{CurveParams, Manoeuvre};
 use ems_core::ems::profile::{PROFILE_GAMMA, Profile};
 use ems_core::ems::{Ems, EmsSummary, RideSetpoint, SetpointInput, compute_setpoint};
 use ems_core::fleet::{BikeCorrection, FleetStats};
@@ -99,6 +99,8 @@ pub struct RunOpts {
     pub no_soc_feedback: bool,
     /// Step P_ref by `.1` W at `.0` s.
     pub power_ref_step: Option<(f64, f64)>,
+    /// Ride with these nominal curves instead of the defaults (design studies).
+    pub curves: Option<CurveParams>,
 }
 
 /// The result of one EMS ride.
@@ -132,6 +134,9 @@ pub fn run_ems_ride(cfg: &RideConfig, sp: &RideSetpoint, opts: RunOpts) -> Resul
     let mut ems = Ems::from_setpoint(sp, cfg.bike).context("EMS from set-point")?;
     ems.set_power_loop_enabled(!opts.no_power_loop);
     ems.set_soc_feedback_enabled(!opts.no_soc_feedback);
+    if let Some(c) = opts.curves {
+        ems.set_curve_params(c);
+    }
     let every = opts
         .record_every_s
         .map(|s| ((s * cfg.rate_hz).round() as u64).max(1))
@@ -750,6 +755,14 @@ pub struct EffortArgs {
     /// Write plots here.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Design study: nominal curves as JSON (`ems_core::ems::assist::CurveParams`,
+    /// every field), ridden instead of the defaults.
+    #[arg(long, value_parser = parse_curves)]
+    pub curves: Option<CurveParams>,
+}
+
+fn parse_curves(s: &str) -> Result<CurveParams, String> {
+    serde_json::from_str(s).map_err(|e| format!("--curves: {e}"))
 }
 
 #[derive(Debug, Default, Clone)]
@@ -790,7 +803,14 @@ pub fn run_effort(a: &EffortArgs) -> Result<()> {
             cfg.rider = perturbed_rider(t, &mut rng);
             let musc = simulate_ride(&cfg, &mut NoAssist, |_| {}).context("muscular ride")?;
             let sp = setpoint_for(profile, cfg.soc_start, cfg.bike)?;
-            let e = run_ems_ride(&cfg, &sp, RunOpts::default())?;
+            let e = run_ems_ride(
+                &cfg,
+                &sp,
+                RunOpts {
+                    curves: a.curves,
+                    ..RunOpts::default()
+                },
+            )?;
             let g = &mut by_type[ti].1;
             let rel = |x: f64, y: f64| if y.abs() > 0.0 { (x - y) / y } else { 0.0 };
             g.dvar
