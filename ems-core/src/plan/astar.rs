@@ -14,21 +14,31 @@
 //! keeping the cheaper one (dominance), so the graph is polynomial: position layers ×
 //! speed cells × voltage levels. The arrival time `T(λ)` is non-increasing in λ (the
 //! usual monotonicity of a parametric optimum: for `λ₁ < λ₂`, optimality of each plan
-//! at its own price gives `(λ₂ − λ₁)·(T₁ − T₂) ≥ 0`); [`Search::run`] brackets the
-//! budget and bisects λ (geometrically) until the plan arrives within
-//! [`AstarSettings::time_tol_s`] of the budget. The graph is discrete, so `T(λ)`
-//! jumps; both ends of the final bracket are corrected to the exact distance and
-//! re-simulated, and the cheaper is returned.
+//! at its own price gives `(λ₂ − λ₁)·(T₁ − T₂) ≥ 0`). [`Search::run`] finds the price
+//! coarse-to-fine: a safeguarded secant on `T(λ) − T_budget` against `ln λ` (Illinois
+//! regula falsi once bracketed) first on a graph [`AstarSettings::coarse_factor`] times
+//! coarser (Δs, Δx2, Δu), then on this graph starting from the interpolated coarse
+//! price, in a speed band of ±[`AstarSettings::band_rad_s`] around the coarse plans,
+//! until the plan arrives within [`AstarSettings::time_tol_s`] of the budget. The graph
+//! is discrete, so `T(λ)` jumps (and with merged cells is only roughly monotone); both
+//! ends of the final bracket are corrected to the exact distance and re-simulated, and
+//! the cheaper is returned. The band is a restriction of the graph, not a bound: its
+//! effect on the energy is measured in docs/VALIDATION.md (Table 4).
 //!
 //! **The graph.** Layers are the positions `s_j = j·Δs` (`Δs` =
 //! [`AstarSettings::ds_m`], the last one at D exactly). A node is the state on crossing
 //! `s_j` and the voltage knot in force there (Eq. 19: `u ∈ {0, Δu, …, u_max}`). An edge
 //! chooses the next knot `u_{j+1}` and holds the piecewise-affine voltage of Eq. (20):
-//! linear *in time* from `u_j` to `u_{j+1}` over the time `τ` the bike needs to reach
-//! `s_{j+1}`. `τ` is found by a few Newton steps on the integrated position (the
-//! derivative is the end speed), so each edge is one exact segment of a
-//! piecewise-affine control, and the returned knots `(t_j, u_j)` re-simulate the path
-//! the search costed. Nodes keep their exact continuous state (the "hybrid A*" of
+//! linear *in time* from `u_j` towards `u_{j+1}` over the time `τ_r` the bike is
+//! predicted to need to reach `s_{j+1}` (from the acceleration at the mean voltage), and
+//! held at `u_{j+1}` if the crossing comes later; the crossing is found inside the last
+//! RK4 step ([`Search::edge`]), and the voltage in force there (`u_{j+1}`, or the ramp's
+//! value if the bike crossed early) is the next edge's start. So each edge is one or two
+//! exact segments of a continuous piecewise-affine control, found in one pass of RK4
+//! steps (the first version iterated Newton on a ramp that depends on its own end time:
+//! 4× the instructions), and the returned knots re-simulate the path the search costed
+//! (`an_edge_is_what_its_knots_cost_on_a_fine_simulation`). Nodes keep their exact
+//! continuous state (the "hybrid A*" of
 //! Dolgov et al. 2008); the cells (layer, speed cell Δx2, knot) only merge nodes: per
 //! cell the node of smallest `f = g + h` is kept, with `g = E + λ·t`.
 //!
@@ -112,6 +122,14 @@ pub struct AstarSettings {
     pub max_price_iterations: usize,
     /// Stop the bisection when the plan arrives within this of the budget, s.
     pub time_tol_s: f64,
+    /// Coarse-to-fine: the price λ is first searched on a graph this many times coarser
+    /// (Δs, Δx2 and Δu), which is several times cheaper, and the fine search then starts
+    /// from that price and keeps to a speed band around the coarse plan. 1 turns the
+    /// coarse pass off.
+    pub coarse_factor: f64,
+    /// Half-width of the speed band of the fine search around the coarse plan, rad/s
+    /// (infinite: no band, the fine search sees every cell).
+    pub band_rad_s: f64,
 }
 
 impl Default for AstarSettings {
@@ -130,6 +148,8 @@ impl Default for AstarSettings {
             merge_voltage: true,
             max_price_iterations: 30,
             time_tol_s: 0.5,
+            coarse_factor: 2.0,
+            band_rad_s: 3.0,
         }
     }
 }
@@ -182,6 +202,10 @@ pub struct PricedPath {
     pub nodes_generated: usize,
     /// Heuristic at the start, J (priced: `E + λ·T` units).
     pub heuristic_start_j: f64,
+    /// Position of each knot, m.
+    pub knot_s_m: Vec<f64>,
+    /// Speed at each knot, rad/s.
+    pub knot_speed_rad_s: Vec<f64>,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -190,6 +214,11 @@ struct Node {
     x2: f64,
     t: f64,
     e: f64,
+    /// Voltage in force at the node (the incoming ramp's value at the crossing), V.
+    u: f64,
+    /// Time at which the incoming ramp reached its level, when that is before `t`
+    /// (an extra knot of the control), else NaN.
+    t_ramp: f64,
     parent: u32,
     layer: u32,
     iu: u16,
@@ -277,6 +306,59 @@ impl CellTable {
         }
         self.vals[i] = val;
     }
+}
+
+/// ln 4: the largest price step before the budget is bracketed.
+const LN_4: f64 = 2.0 * core::f64::consts::LN_2;
+
+/// What a price search on one graph found ([`Search::search_price`]).
+#[derive(Debug)]
+struct PriceSearch {
+    /// Price and plan of the latest-arriving plan still late (closest to the budget).
+    late: Option<(f64, PricedPath)>,
+    /// Price and plan of the earliest-arriving plan on time (closest to the budget).
+    early: Option<(f64, PricedPath)>,
+    expanded: usize,
+    generated: usize,
+    iterations: usize,
+    /// Best weak-duality bound `h_λ(start) − λ·T`, J.
+    h_start: f64,
+    err: Option<SearchFailure>,
+}
+
+impl Default for PriceSearch {
+    fn default() -> Self {
+        Self {
+            late: None,
+            early: None,
+            expanded: 0,
+            generated: 0,
+            iterations: 0,
+            h_start: f64::NEG_INFINITY,
+            err: None,
+        }
+    }
+}
+
+impl PriceSearch {
+    fn absorb_stats(&mut self, o: &PriceSearch) {
+        self.expanded += o.expanded;
+        self.generated += o.generated;
+        self.iterations += o.iterations;
+        self.h_start = self.h_start.max(o.h_start);
+    }
+}
+
+/// The end of one edge ([`Search::edge`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EdgeEnd {
+    /// State at the crossing: `t_s` = the edge's duration, `energy_j` = its energy.
+    pub state: SimState,
+    /// Voltage in force at the crossing, V.
+    pub voltage_v: f64,
+    /// Time from the edge's start at which the ramp reached its level, s, when that
+    /// is before the crossing (the voltage is then held for the rest of the edge).
+    pub ramp_s: Option<f64>,
 }
 
 /// Longest edge, s: a segment that takes longer is a stall, not a ride.
@@ -374,10 +456,16 @@ impl<'a> Search<'a> {
         )
     }
 
-    /// Integrate one edge from `(x1, x2)` with the voltage linear in time from `u_a_v`
-    /// to `u_b_v` over the time the bike takes to reach `target_x1_rad`. Returns the
-    /// end state (`t_s` = the edge's duration, `energy_j` = its energy), or `None`
-    /// when the bike stalls or the edge takes longer than [`MAX_EDGE_S`].
+    /// Integrate one edge from `(x1, x2)` until the bike reaches `target_x1_rad`, with
+    /// the voltage ramping linearly in time from `u_a_v` to `u_b_v` over a nominal
+    /// duration `τ_r` (the crossing time predicted from the acceleration at the mean
+    /// voltage) and held at `u_b_v` after it. The crossing is found inside the last
+    /// RK4 step by cubic Hermite interpolation of the position and one re-integrated
+    /// partial step, so an edge costs one pass of RK4 steps (no Newton iteration on
+    /// a ramp that depends on its own end time). Returns the end state (`t_s` = the
+    /// edge's duration, `energy_j` = its energy) with the voltage in force at the
+    /// crossing, or `None` when the bike stalls or the edge takes longer than
+    /// [`MAX_EDGE_S`].
     pub fn edge(
         &self,
         x1_rad: f64,
@@ -385,19 +473,24 @@ impl<'a> Search<'a> {
         u_a_v: f64,
         u_b_v: f64,
         target_x1_rad: f64,
-    ) -> Option<SimState> {
+    ) -> Option<EdgeEnd> {
         let m = self.model;
         let rw = m.wheel_radius_m;
         let dist = target_x1_rad - x1_rad;
+        let start = SimState {
+            t_s: 0.0,
+            x1_rad,
+            x2_rad_s,
+            energy_j: 0.0,
+        };
         if dist <= 0.0 {
-            return Some(SimState {
-                t_s: 0.0,
-                x1_rad,
-                x2_rad_s,
-                energy_j: 0.0,
+            return Some(EdgeEnd {
+                state: start,
+                voltage_v: u_a_v,
+                ramp_s: None,
             });
         }
-        // First guess from the acceleration at the mean voltage: dist = v·τ + ½a·τ².
+        // Nominal duration from the acceleration at the mean voltage: dist = v·τ + ½a·τ².
         let um = 0.5 * (u_a_v + u_b_v);
         let a = m.accel_rad_s2(
             m.current_a(um, x2_rad_s),
@@ -405,52 +498,101 @@ impl<'a> Search<'a> {
             self.profile.slope(x1_rad * rw),
         );
         let disc = x2_rad_s * x2_rad_s + 2.0 * a * dist;
-        let mut tau = if disc > 0.0 && x2_rad_s + libm::sqrt(disc) > 1e-9 {
+        let tau_r = if disc > 0.0 && x2_rad_s + libm::sqrt(disc) > 1e-9 {
             2.0 * dist / (x2_rad_s + libm::sqrt(disc))
         } else if x2_rad_s > 1e-6 {
             dist / x2_rad_s
         } else {
             return None;
         };
-        let mut st = SimState::default();
-        for _ in 0..8 {
-            if !(tau > 0.0 && tau <= MAX_EDGE_S) {
-                return None;
-            }
-            st = SimState {
-                t_s: 0.0,
-                x1_rad,
-                x2_rad_s,
-                energy_j: 0.0,
-            };
-            let n = libm::ceil(tau / self.settings.max_step_s).max(1.0) as usize;
-            m.advance(self.profile, &mut st, u_a_v, u_b_v, tau, n);
-            let err = target_x1_rad - st.x1_rad;
-            if libm::fabs(err) * rw < EDGE_TOL_M {
-                return Some(st);
-            }
-            if st.x2_rad_s < 1e-3 {
-                // Stalled short of the boundary (or stopped exactly there).
-                if err > 0.0 {
+        if !(tau_r > 0.0 && tau_r <= MAX_EDGE_S) {
+            return None;
+        }
+        let n_r = libm::ceil(tau_r / self.settings.max_step_s).max(1.0);
+        let h = tau_r / n_r;
+        let rate = (u_b_v - u_a_v) / tau_r;
+        let volt = |t: f64| {
+            if t < tau_r { u_a_v + rate * t } else { u_b_v }
+        };
+        let mut st = start;
+        let mut t = 0.0;
+        loop {
+            let prev = st;
+            let (ua, ub) = (volt(t), volt(t + h));
+            m.rk4_step(self.profile, &mut st, ua, ub, h);
+            if st.x1_rad >= target_x1_rad {
+                // Cubic Hermite position on [t, t + h] from the end positions and speeds.
+                let (p0, p1) = (prev.x1_rad, st.x1_rad);
+                let (v0, v1) = (prev.x2_rad_s * h, st.x2_rad_s * h);
+                let pos = |s: f64| {
+                    let (s2, s3) = (s * s, s * s * s);
+                    (2.0 * s3 - 3.0 * s2 + 1.0) * p0
+                        + (s3 - 2.0 * s2 + s) * v0
+                        + (-2.0 * s3 + 3.0 * s2) * p1
+                        + (s3 - s2) * v1
+                };
+                let mut th = ((target_x1_rad - p0) / (p1 - p0).max(1e-12)).clamp(0.0, 1.0);
+                for _ in 0..4 {
+                    let d = {
+                        let s = th;
+                        (6.0 * s * s - 6.0 * s) * p0
+                            + (3.0 * s * s - 4.0 * s + 1.0) * v0
+                            + (-6.0 * s * s + 6.0 * s) * p1
+                            + (3.0 * s * s - 2.0 * s) * v1
+                    };
+                    if d <= 1e-12 {
+                        break;
+                    }
+                    th = (th - (pos(th) - target_x1_rad) / d).clamp(0.0, 1.0);
+                }
+                let mut hh = th * h;
+                let mut end = prev;
+                for _ in 0..3 {
+                    end = prev;
+                    m.rk4_step(self.profile, &mut end, ua, volt(t + hh), hh);
+                    let err = target_x1_rad - end.x1_rad;
+                    if libm::fabs(err) * rw < EDGE_TOL_M || end.x2_rad_s < 1e-6 {
+                        break;
+                    }
+                    hh += err / end.x2_rad_s;
+                }
+                if libm::fabs(target_x1_rad - end.x1_rad) * rw >= 0.05 {
                     return None;
                 }
-                tau *= 0.7;
-                continue;
+                let tau = end.t_s;
+                return Some(EdgeEnd {
+                    state: end,
+                    voltage_v: volt(tau),
+                    ramp_s: (tau_r < tau - 1e-9).then_some(tau_r),
+                });
             }
-            tau += err / st.x2_rad_s;
+            t += h;
+            if st.x2_rad_s < 1e-3 || t > MAX_EDGE_S {
+                return None; // stalled short of the boundary
+            }
         }
-        (libm::fabs(target_x1_rad - st.x1_rad) * rw < 0.05).then_some(st)
     }
 
     /// One A* search of the graph with time priced at `lambda_w` (W).
     pub fn run_priced(&self, lambda_w: f64) -> Result<PricedPath, SearchFailure> {
+        self.run_priced_banded(lambda_w, None)
+    }
+
+    /// [`Search::run_priced`] restricted to a speed band: `band[j] = (lo, hi)` rad/s
+    /// allowed at layer j (nodes outside are not generated). The heuristic stays
+    /// admissible for the restricted graph (it bounds the unrestricted one).
+    pub fn run_priced_banded(
+        &self,
+        lambda_w: f64,
+        band: Option<&[(f64, f64)]>,
+    ) -> Result<PricedPath, SearchFailure> {
         let h = match self.settings.heuristic {
             HeuristicKind::Zero => None,
             HeuristicKind::ChunkBound => {
                 Some(self.priced_heuristic(lambda_w + self.model.aux_power_w))
             }
         };
-        self.run_priced_from(lambda_w, h.as_ref(), 0.0, 0.0)
+        self.search_from(lambda_w, h.as_ref(), 0.0, 0.0, band)
     }
 
     /// A priced search from position `s0_m` (which must be a layer position) at speed
@@ -463,6 +605,17 @@ impl<'a> Search<'a> {
         s0_m: f64,
         x2_0_rad_s: f64,
     ) -> Result<PricedPath, SearchFailure> {
+        self.search_from(lambda_w, h, s0_m, x2_0_rad_s, None)
+    }
+
+    fn search_from(
+        &self,
+        lambda_w: f64,
+        h: Option<&Heuristic>,
+        s0_m: f64,
+        x2_0_rad_s: f64,
+        band: Option<&[(f64, f64)]>,
+    ) -> Result<PricedPath, SearchFailure> {
         let st = &self.settings;
         let m = self.model;
         let nl = self.n_layers();
@@ -470,6 +623,9 @@ impl<'a> Search<'a> {
         let volts = |iu: u16| (iu as f64 * st.du_v).min(m.max_voltage_v);
         let dx2 = st.dx2_rad_s.max(1e-6);
         let rw = m.wheel_radius_m;
+        let in_band = |layer: usize, x2: f64| {
+            band.is_none_or(|b| b.get(layer).is_none_or(|&(lo, hi)| x2 >= lo && x2 <= hi))
+        };
         let key = |layer: u32, x2: f64, iu: u16| -> u64 {
             let c2 = (x2 / dx2) as u64 & 0xF_FFFF;
             let iu = if st.merge_voltage { 0 } else { iu as u64 };
@@ -491,6 +647,8 @@ impl<'a> Search<'a> {
                 x2: x2_0_rad_s,
                 t: 0.0,
                 e: 0.0,
+                u: volts(iu),
+                t_ramp: f64::NAN,
                 parent: u32::MAX,
                 layer: j0 as u32,
                 iu,
@@ -521,12 +679,12 @@ impl<'a> Search<'a> {
             }
             expanded += 1;
             let target_x1 = self.layer_m(j + 1) / rw;
-            let u0 = volts(n.iu);
             for iu in 0..nu as u16 {
-                let Some(s) = self.edge(n.x1, n.x2, u0, volts(iu), target_x1) else {
+                let Some(end) = self.edge(n.x1, n.x2, n.u, volts(iu), target_x1) else {
                     continue;
                 };
-                if s.x2_rad_s > st.max_speed_rad_s {
+                let s = end.state;
+                if s.x2_rad_s > st.max_speed_rad_s || !in_band(j + 1, s.x2_rad_s) {
                     continue;
                 }
                 let t = n.t + s.t_s;
@@ -549,6 +707,8 @@ impl<'a> Search<'a> {
                     x2: s.x2_rad_s,
                     t,
                     e: en,
+                    u: end.voltage_v,
+                    t_ramp: end.ramp_s.map_or(f64::NAN, |r| n.t + r),
                     parent: e.idx,
                     layer,
                     iu,
@@ -607,6 +767,8 @@ impl<'a> Search<'a> {
                 x2: x2_0_rad_s,
                 t: 0.0,
                 e: 0.0,
+                u: volts(iu),
+                t_ramp: f64::NAN,
                 parent: u32::MAX,
                 layer: j0 as u32,
                 iu,
@@ -623,9 +785,10 @@ impl<'a> Search<'a> {
                 let n = nodes[i as usize];
                 expanded += 1;
                 for iu in 0..nu as u16 {
-                    let Some(s) = self.edge(n.x1, n.x2, volts(n.iu), volts(iu), target_x1) else {
+                    let Some(end) = self.edge(n.x1, n.x2, n.u, volts(iu), target_x1) else {
                         continue;
                     };
+                    let s = end.state;
                     if s.x2_rad_s > st.max_speed_rad_s {
                         continue;
                     }
@@ -634,6 +797,8 @@ impl<'a> Search<'a> {
                         x2: s.x2_rad_s,
                         t: n.t + s.t_s,
                         e: n.e + s.energy_j,
+                        u: end.voltage_v,
+                        t_ramp: end.ramp_s.map_or(f64::NAN, |r| n.t + r),
                         parent: i,
                         layer: (j + 1) as u32,
                         iu,
@@ -686,11 +851,21 @@ impl<'a> Search<'a> {
         let du = self.settings.du_v;
         let umax = self.model.max_voltage_v;
         let last = nodes[goal as usize];
+        let rw = self.model.wheel_radius_m;
+        let mut control = Control::default();
+        for (k, n) in path.iter().enumerate() {
+            if k > 0 && n.t_ramp.is_finite() {
+                // The incoming ramp reached its level before the crossing.
+                control.t_s.push(n.t_ramp);
+                control.voltage_v.push((n.iu as f64 * du).min(umax));
+            }
+            control.t_s.push(n.t);
+            control.voltage_v.push(n.u);
+        }
         PricedPath {
-            control: Control {
-                t_s: path.iter().map(|n| n.t).collect(),
-                voltage_v: path.iter().map(|n| (n.iu as f64 * du).min(umax)).collect(),
-            },
+            knot_s_m: path.iter().map(|n| n.x1 * rw).collect(),
+            knot_speed_rad_s: path.iter().map(|n| n.x2).collect(),
+            control,
             energy_j: last.e,
             time_s: last.t,
             nodes_expanded: expanded,
@@ -716,74 +891,199 @@ impl<'a> Search<'a> {
         }
     }
 
-    /// Plan: bisect the price λ until the priced A* arrives at D within the time
-    /// tolerance of the budget, then correct the bracketing plans to end exactly at D at
-    /// `T` ([`meet_distance`]: a constant voltage shift, re-simulated at 100 Hz) and keep
-    /// the cheaper re-simulated one.
-    pub fn run(&self) -> Result<AstarResult, SearchFailure> {
+    /// Search the price λ on this graph until the priced A* arrives at D within
+    /// `tol_s` of the budget: a safeguarded secant on `T(λ) − T_budget` against `ln λ`
+    /// (T is non-increasing in λ, see the module docs), Illinois regula falsi once the
+    /// budget is bracketed. `slope0` is a first guess of `dT/d ln λ` (s), e.g. from the
+    /// coarse pass. Keeps the closest late and the closest early plan.
+    fn search_price(
+        &self,
+        lambda0_w: f64,
+        slope0: Option<f64>,
+        band: Option<&[(f64, f64)]>,
+        tol_s: f64,
+        min_bracket: f64,
+    ) -> PriceSearch {
         let big_t = self.duration_s;
-        let mut expanded = 0usize;
-        let mut generated = 0usize;
-        let mut iterations = 0usize;
-        let mut h_start = f64::NEG_INFINITY;
-        // (λ, path) with the path late (time > T) / on time or early (time ≤ T).
-        let mut late: Option<(f64, PricedPath)> = None;
-        let mut early: Option<(f64, PricedPath)> = None;
-        let mut lambda = self.initial_price_w();
-        let mut last_err = None;
-        while iterations < self.settings.max_price_iterations.max(1) {
-            iterations += 1;
-            let p = match self.run_priced(lambda) {
+        let mut out = PriceSearch::default();
+        let mut x = libm::log(lambda0_w.max(1e-3));
+        // The last evaluated point (ln λ, T − T_budget) for the secant before a bracket.
+        let mut prev: Option<(f64, f64)> = None;
+        // Illinois bookkeeping: which end moved last, and the (possibly halved) values.
+        let mut side = 0i32;
+        let (mut f_late, mut f_early) = (0.0f64, 0.0f64);
+        let (mut late_x, mut early_x): (Option<f64>, Option<f64>) = (None, None);
+        while out.iterations < self.settings.max_price_iterations.max(1) {
+            out.iterations += 1;
+            let lambda = libm::exp(x);
+            let p = match self.run_priced_banded(lambda, band) {
                 Ok(p) => p,
                 Err(f) => {
                     // A failure at a high price (too fast to be feasible) is not the end
-                    // of the bisection; at a low price it is.
-                    last_err = Some(f);
-                    if late.is_none() && early.is_none() {
+                    // of the search; at a low price it is.
+                    out.err = Some(f);
+                    if out.late.is_none() && out.early.is_none() {
                         break;
                     }
-                    lambda = match (&late, &early) {
-                        (Some((l, _)), _) => 0.5 * (lambda + l),
-                        _ => 0.5 * lambda,
+                    x = match &out.late {
+                        Some((l, _)) => 0.5 * (x + libm::log(*l)),
+                        None => x - core::f64::consts::LN_2,
                     };
                     continue;
                 }
             };
-            expanded += p.nodes_expanded;
-            generated += p.nodes_generated;
-            h_start = h_start.max(p.heuristic_start_j - lambda * big_t);
+            out.expanded += p.nodes_expanded;
+            out.generated += p.nodes_generated;
+            out.h_start = out.h_start.max(p.heuristic_start_j - lambda * big_t);
             let dt = p.time_s - big_t;
-            let done = libm::fabs(dt) <= self.settings.time_tol_s;
+            #[cfg(test)]
+            if std::env::var("TRACE").is_ok() {
+                std::eprintln!(
+                    "  λ {lambda:.3} T {:.3} exp {} band {}",
+                    p.time_s,
+                    p.nodes_expanded,
+                    band.is_some()
+                );
+            }
+            let done = libm::fabs(dt) <= tol_s;
+            // The bracket in ln λ (on the discrete graph T(λ) is only roughly monotone:
+            // a point inside the bracket replaces the end on its side either way).
             if dt > 0.0 {
-                late = Some((lambda, p));
+                if side == 1 {
+                    f_early *= 0.5;
+                }
+                side = 1;
+                late_x = Some(x);
+                f_late = dt;
             } else {
-                early = Some((lambda, p));
+                if side == -1 {
+                    f_late *= 0.5;
+                }
+                side = -1;
+                early_x = Some(x);
+                f_early = dt;
+            }
+            // The plans kept: the closest to the budget on each side.
+            if dt > 0.0 {
+                if out.late.as_ref().is_none_or(|(_, q)| q.time_s >= p.time_s) {
+                    out.late = Some((lambda, p));
+                }
+            } else if out.early.as_ref().is_none_or(|(_, q)| q.time_s <= p.time_s) {
+                out.early = Some((lambda, p));
             }
             if done {
                 break;
             }
-            lambda = match (&late, &early) {
-                (Some((lo, _)), Some((hi, _))) => {
-                    if hi / lo < 1.0 + 1e-6 {
+            let next = match (late_x, early_x) {
+                (Some(xl), Some(xe)) => {
+                    if (xe - xl).abs() < min_bracket {
                         break;
                     }
-                    libm::sqrt(lo * hi)
+                    // Regula falsi (Illinois), kept inside the bracket.
+                    let w = xe - xl;
+                    let r = xl + w * f_late / (f_late - f_early);
+                    let (a, b) = if w > 0.0 { (xl, xe) } else { (xe, xl) };
+                    r.clamp(a + 0.05 * w.abs(), b - 0.05 * w.abs())
                 }
-                (Some((lo, _)), None) => lo * 2.0,
-                (None, Some((hi, _))) => {
-                    if *hi < 1e-3 {
+                _ => {
+                    if dt < 0.0 && lambda < 1e-3 {
                         break; // early even when time is free: a descent
                     }
-                    hi * 0.5
+                    let slope = match prev {
+                        Some((xp, dp)) if (x - xp).abs() > 1e-9 && (dt - dp) / (x - xp) < 0.0 => {
+                            Some((dt - dp) / (x - xp))
+                        }
+                        _ => slope0.filter(|s| *s < 0.0),
+                    };
+                    // Late: raise the price; early: lower it. At most ×4 per step.
+                    let step = match slope {
+                        Some(s) => (-dt / s).clamp(-LN_4, LN_4),
+                        None => core::f64::consts::LN_2 * dt.signum(),
+                    };
+                    // Never less than 1/8 of a doubling before the bracket.
+                    x + if step.abs() < 0.125 * core::f64::consts::LN_2 {
+                        0.125 * core::f64::consts::LN_2 * dt.signum()
+                    } else {
+                        step
+                    }
                 }
-                (None, None) => unreachable!("one of the two was just set"),
             };
+            prev = Some((x, dt));
+            x = next;
         }
-        if late.is_none() && early.is_none() {
-            return Err(last_err.unwrap_or(SearchFailure::NoPath));
+        out
+    }
+
+    /// Plan: find the price λ on a coarse graph ([`AstarSettings::coarse_factor`]),
+    /// then on this graph from that price, in a speed band around the coarse plans
+    /// ([`AstarSettings::band_rad_s`]); correct both ends of the final bracket to end
+    /// exactly at D at `T` ([`meet_distance`]: a constant voltage shift, re-simulated at
+    /// 100 Hz) and keep the cheaper re-simulated one.
+    pub fn run(&self) -> Result<AstarResult, SearchFailure> {
+        let st = &self.settings;
+        let big_t = self.duration_s;
+        let mut lambda0 = self.initial_price_w();
+        let mut slope0 = None;
+        let mut band: Option<Vec<(f64, f64)>> = None;
+        let mut coarse_stats = PriceSearch::default();
+        if st.coarse_factor > 1.0 {
+            let f = st.coarse_factor;
+            let nu = libm::floor(self.model.max_voltage_v / st.du_v + 1e-9);
+            let coarse = AstarSettings {
+                ds_m: st.ds_m * f,
+                dx2_rad_s: st.dx2_rad_s * f,
+                // Keep at least 5 voltage levels.
+                du_v: if nu / f >= 4.0 { st.du_v * f } else { st.du_v },
+                coarse_factor: 1.0,
+                ..*st
+            };
+            let cs = Search::new(
+                self.model,
+                self.profile,
+                self.duration_s,
+                self.target_m,
+                coarse,
+            );
+            let c = cs.search_price(lambda0, None, None, st.time_tol_s.max(0.005 * big_t), 0.03);
+            match (&c.late, &c.early) {
+                (Some((ll, pl)), Some((le, pe))) => {
+                    let (xl, xe) = (libm::log(*ll), libm::log(*le));
+                    let (dl, de) = (pl.time_s - big_t, pe.time_s - big_t);
+                    lambda0 = libm::exp(xl + (xe - xl) * dl / (dl - de));
+                    if xe > xl {
+                        slope0 = Some((de - dl) / (xe - xl));
+                    }
+                }
+                (Some((l, _)), None) | (None, Some((l, _))) => lambda0 = *l,
+                (None, None) => {}
+            }
+            if st.band_rad_s.is_finite() {
+                let paths: Vec<&PricedPath> = [&c.late, &c.early]
+                    .into_iter()
+                    .flatten()
+                    .map(|(_, p)| p)
+                    .collect();
+                if !paths.is_empty() {
+                    band = Some(self.band_around(&paths, st.band_rad_s));
+                }
+            }
+            coarse_stats = c;
+        }
+        let mut fine = self.search_price(lambda0, slope0, band.as_deref(), st.time_tol_s, 1e-3);
+        if band.is_some() && fine.late.is_none() && fine.early.is_none() {
+            // The band shut out every path: search the whole graph.
+            let again = self.search_price(lambda0, slope0, None, st.time_tol_s, 1e-3);
+            fine.absorb_stats(&again);
+            fine.late = again.late;
+            fine.early = again.early;
+            fine.err = again.err;
+        }
+        fine.absorb_stats(&coarse_stats);
+        if fine.late.is_none() && fine.early.is_none() {
+            return Err(fine.err.unwrap_or(SearchFailure::NoPath));
         }
         let mut best: Option<AstarResult> = None;
-        for (lambda, p) in [late, early].into_iter().flatten() {
+        for (lambda, p) in [fine.late, fine.early].into_iter().flatten() {
             let c = self.fit_to_budget(&p.control);
             let Some((control, sim)) = meet_distance(self.model, self.profile, &c, self.target_m)
             else {
@@ -810,11 +1110,29 @@ impl<'a> Search<'a> {
             }
         }
         let mut r = best.ok_or(SearchFailure::NoPath)?;
-        r.nodes_expanded = expanded;
-        r.nodes_generated = generated;
-        r.price_iterations = iterations;
-        r.heuristic_start_j = h_start;
+        r.nodes_expanded = fine.expanded;
+        r.nodes_generated = fine.generated;
+        r.price_iterations = fine.iterations;
+        r.heuristic_start_j = fine.h_start;
         Ok(r)
+    }
+
+    /// The speed band of the fine search: at every layer, the speeds of the coarse
+    /// `paths` there (linear between their knots) ± `half_rad_s`, their union.
+    fn band_around(&self, paths: &[&PricedPath], half_rad_s: f64) -> Vec<(f64, f64)> {
+        (0..self.layers_m.len())
+            .map(|j| {
+                let s = self.layers_m[j];
+                let mut lo = f64::INFINITY;
+                let mut hi = f64::NEG_INFINITY;
+                for p in paths {
+                    let v = crate::math::interp(&p.knot_s_m, &p.knot_speed_rad_s, s);
+                    lo = lo.min(v - half_rad_s);
+                    hi = hi.max(v + half_rad_s);
+                }
+                (lo, hi)
+            })
+            .collect()
     }
 
     /// The control over exactly `[0, T]`: cut at T (the voltage interpolated there) when

@@ -337,10 +337,26 @@ fn explore() {
             weight: env("W", 1.0),
             merge_voltage: env("MU", 1.0) > 0.0,
             time_tol_s: env("TT", base.time_tol_s),
+            coarse_factor: env("CF", base.coarse_factor),
+            band_rad_s: env("BAND", base.band_rad_s),
             max_step_s: env("MS", base.max_step_s),
             ..base
         };
         let t0 = std::time::Instant::now();
+        if env("RAW", 0.0) > 0.0 {
+            let search = Search::new(&m, &route, t, d, s);
+            let r = search.run().unwrap();
+            std::println!(
+                "d {d} {:.4} exp {} iters {} price {:.2} graph T {:.2} {:?}",
+                r.sim.end.energy_j / J_PER_WH,
+                r.nodes_expanded,
+                r.price_iterations,
+                r.price_w,
+                r.graph_time_s,
+                t0.elapsed()
+            );
+            continue;
+        }
         match plan_profile(&m, &route, t, V_KMH, &s, false) {
             Ok(r) => std::println!(
                 "d {d} {:.4} ({:+.2} %, {:+.4} Wh) exp {} gen {} h0 {:.4} graph {:.4} dist {:.4} {:?}",
@@ -468,47 +484,55 @@ fn explore_price() {
 }
 
 #[test]
-#[ignore]
-fn explore_edge() {
+fn an_edge_is_what_its_knots_cost_on_a_fine_simulation() {
+    // An edge integrates the piecewise-affine voltage it reports (a ramp to its level,
+    // possibly held before the crossing) with a few RK4 steps and a Hermite crossing:
+    // re-simulating those knots 1000× finer must land on the layer with the same
+    // energy, so the graph costs what the returned control costs.
     let m = BikeModel::paper();
     let (route, t) = ride(250.0);
     let search = Search::new(&m, &route, t, 250.0, default_settings(&m));
+    let mut checked = 0;
     for &(x, v) in &[
-        (0.0, 0.0),
+        (0.0, 0.5),
         (30.0, 5.0),
         (30.0, 12.0),
         (100.0, 12.0),
         (200.0, 15.0),
     ] {
-        let mut line = std::format!("s {x} v {v}:");
         for ua in [0.0, 12.0, 20.0, 40.0] {
             for ub in [0.0, 12.0, 20.0, 40.0] {
                 let x1 = x / m.wheel_radius_m;
-                let r = search.edge(x1, v, ua, ub, (x + 10.0) / m.wheel_radius_m);
-                line += &match r {
-                    Some(s) => {
-                        // Check against a direct fine simulation of the same ramp.
-                        let mut st = SimState {
-                            t_s: 0.0,
-                            x1_rad: x1,
-                            x2_rad_s: v,
-                            energy_j: 0.0,
-                        };
-                        m.advance(&route, &mut st, ua, ub, s.t_s, 1000);
-                        std::format!(
-                            " [{ua}->{ub} tau {:.2} v {:.2} dx {:.4} dE {:.2}]",
-                            s.t_s,
-                            s.x2_rad_s,
-                            (st.x1_rad - s.x1_rad) * m.wheel_radius_m,
-                            st.energy_j - s.energy_j
-                        )
-                    }
-                    None => std::format!(" [{ua}->{ub} none]"),
+                let target = (x + 10.0) / m.wheel_radius_m;
+                let Some(end) = search.edge(x1, v, ua, ub, target) else {
+                    continue;
                 };
+                let mut knots = vec![(0.0, ua)];
+                if let Some(r) = end.ramp_s {
+                    knots.push((r, ub));
+                }
+                knots.push((end.state.t_s, end.voltage_v));
+                let mut st = SimState {
+                    t_s: 0.0,
+                    x1_rad: x1,
+                    x2_rad_s: v,
+                    energy_j: 0.0,
+                };
+                for w in knots.windows(2) {
+                    m.advance(&route, &mut st, w[0].1, w[1].1, w[1].0 - w[0].0, 1000);
+                }
+                let dx_m = (st.x1_rad - target) * m.wheel_radius_m;
+                let de_j = st.energy_j - end.state.energy_j;
+                assert!(dx_m.abs() < 0.02, "s {x} v {v} {ua}->{ub}: off by {dx_m} m");
+                assert!(
+                    de_j.abs() < 0.5 + 5e-3 * end.state.energy_j.abs(),
+                    "s {x} v {v} {ua}->{ub}: energy off by {de_j} J"
+                );
+                checked += 1;
             }
         }
-        std::println!("{line}");
     }
+    assert!(checked > 50, "{checked}");
 }
 
 #[test]
