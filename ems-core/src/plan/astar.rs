@@ -115,11 +115,15 @@ pub struct AstarSettings {
     pub bound: BoundSettings,
     /// Node budget of one priced search: it gives up after generating this many nodes.
     pub max_nodes: usize,
-    /// Merge nodes that differ only in the voltage knot in force (the cell key then
-    /// omits `u_j`).
-    pub merge_voltage: bool,
-    /// Most priced searches of the λ bisection.
+    /// Width of the voltage part of the merge cell, V: nodes whose voltages in force
+    /// fall in the same `voltage_cell_v` interval (and the same layer and speed cell)
+    /// are merged. `∞` merges the voltage away (one node per speed cell); `du_v` keeps
+    /// one node per voltage knot.
+    pub voltage_cell_v: f64,
+    /// Most priced searches of a price search (of the coarse pass when there is one).
     pub max_price_iterations: usize,
+    /// Most priced searches of the fine pass after a coarse one.
+    pub fine_price_iterations: usize,
     /// Stop the bisection when the plan arrives within this of the budget, s.
     pub time_tol_s: f64,
     /// Coarse-to-fine: the price λ is first searched on a graph this many times coarser
@@ -145,8 +149,9 @@ impl Default for AstarSettings {
             heuristic: HeuristicKind::ChunkBound,
             bound: BoundSettings::default(),
             max_nodes: 2_000_000,
-            merge_voltage: true,
+            voltage_cell_v: 12.0,
             max_price_iterations: 30,
+            fine_price_iterations: 6,
             time_tol_s: 0.5,
             coarse_factor: 2.0,
             band_rad_s: 3.0,
@@ -307,6 +312,15 @@ impl CellTable {
         self.vals[i] = val;
     }
 }
+
+/// The heuristic of a price search is built at this fraction of the price and reused
+/// for every higher price ([`Search::search_price`]).
+const HEURISTIC_PRICE_FRACTION: f64 = 0.7;
+
+/// The fine price search stops when its bracket is narrower than this in `ln λ` (1 %):
+/// the arrival time of the discrete graph jumps between neighbouring prices (two
+/// strategies of nearly equal priced cost), and a narrower bracket only re-finds the jump.
+const FINE_BRACKET: f64 = 0.01;
 
 /// ln 4: the largest price step before the budget is bracketed.
 const LN_4: f64 = 2.0 * core::f64::consts::LN_2;
@@ -623,13 +637,19 @@ impl<'a> Search<'a> {
         let volts = |iu: u16| (iu as f64 * st.du_v).min(m.max_voltage_v);
         let dx2 = st.dx2_rad_s.max(1e-6);
         let rw = m.wheel_radius_m;
+        let voltage_cell = |u: f64| -> u64 {
+            if st.voltage_cell_v.is_finite() && st.voltage_cell_v > 0.0 {
+                ((u / st.voltage_cell_v + 1e-9) as u64).min(0x7FF)
+            } else {
+                0
+            }
+        };
         let in_band = |layer: usize, x2: f64| {
             band.is_none_or(|b| b.get(layer).is_none_or(|&(lo, hi)| x2 >= lo && x2 <= hi))
         };
-        let key = |layer: u32, x2: f64, iu: u16| -> u64 {
+        let key = |layer: u32, x2: f64, u: f64| -> u64 {
             let c2 = (x2 / dx2) as u64 & 0xF_FFFF;
-            let iu = if st.merge_voltage { 0 } else { iu as u64 };
-            ((layer as u64) << 32) | (c2 << 11) | iu
+            ((layer as u64) << 32) | (c2 << 11) | voltage_cell(u)
         };
         let hval = |x1: f64, x2: f64| h.map_or(0.0, |h| h.priced_value_j(self.profile, x1, x2));
         let w = st.weight.max(1.0);
@@ -653,7 +673,7 @@ impl<'a> Search<'a> {
                 layer: j0 as u32,
                 iu,
             });
-            cells.insert(key(j0 as u32, x2_0_rad_s, iu), idx);
+            cells.insert(key(j0 as u32, x2_0_rad_s, volts(iu)), idx);
             fvals.push(w * h0);
             open.push(Entry {
                 f: w * h0,
@@ -665,7 +685,7 @@ impl<'a> Search<'a> {
         let mut expanded = 0usize;
         while let Some(e) = open.pop() {
             let n = nodes[e.idx as usize];
-            if cells.get(key(n.layer, n.x2, n.iu)) != Some(e.idx)
+            if cells.get(key(n.layer, n.x2, n.u)) != Some(e.idx)
                 || (!e.stop && fvals[e.idx as usize] < e.f)
             {
                 continue; // replaced in its cell, or a stale entry
@@ -691,7 +711,7 @@ impl<'a> Search<'a> {
                 let en = n.e + s.energy_j;
                 let g = en + lambda_w * t;
                 let layer = (j + 1) as u32;
-                let kk = key(layer, s.x2_rad_s, iu);
+                let kk = key(layer, s.x2_rad_s, end.voltage_v);
                 let f = g + w * hval(s.x1_rad, s.x2_rad_s);
                 if let Some(old) = cells.get(kk)
                     && fvals[old as usize] <= f
@@ -752,10 +772,16 @@ impl<'a> Search<'a> {
         let volts = |iu: u16| (iu as f64 * st.du_v).min(m.max_voltage_v);
         let dx2 = st.dx2_rad_s.max(1e-6);
         let rw = m.wheel_radius_m;
-        let key = |x2: f64, iu: u16| -> u64 {
+        let voltage_cell = |u: f64| -> u64 {
+            if st.voltage_cell_v.is_finite() && st.voltage_cell_v > 0.0 {
+                ((u / st.voltage_cell_v + 1e-9) as u64).min(0x7FF)
+            } else {
+                0
+            }
+        };
+        let key = |x2: f64, u: f64| -> u64 {
             let c2 = (x2 / dx2) as u64 & 0xF_FFFF;
-            let iu = if st.merge_voltage { 0 } else { iu as u64 };
-            (c2 << 11) | iu
+            (c2 << 11) | voltage_cell(u)
         };
         let j0 = self.layer_at(s0_m);
         let mut nodes: Vec<Node> = Vec::new();
@@ -804,7 +830,7 @@ impl<'a> Search<'a> {
                         iu,
                     };
                     let g = node.e + lambda_w * node.t;
-                    let kk = key(s.x2_rad_s, iu);
+                    let kk = key(s.x2_rad_s, end.voltage_v);
                     match cells.get(kk) {
                         Some(old) => {
                             let o = &nodes[old as usize];
@@ -896,6 +922,7 @@ impl<'a> Search<'a> {
     /// (T is non-increasing in λ, see the module docs), Illinois regula falsi once the
     /// budget is bracketed. `slope0` is a first guess of `dT/d ln λ` (s), e.g. from the
     /// coarse pass. Keeps the closest late and the closest early plan.
+    #[allow(clippy::too_many_arguments)]
     fn search_price(
         &self,
         lambda0_w: f64,
@@ -903,6 +930,8 @@ impl<'a> Search<'a> {
         band: Option<&[(f64, f64)]>,
         tol_s: f64,
         min_bracket: f64,
+        cache: &mut Option<(f64, Heuristic)>,
+        max_iterations: usize,
     ) -> PriceSearch {
         let big_t = self.duration_s;
         let mut out = PriceSearch::default();
@@ -913,10 +942,23 @@ impl<'a> Search<'a> {
         let mut side = 0i32;
         let (mut f_late, mut f_early) = (0.0f64, 0.0f64);
         let (mut late_x, mut early_x): (Option<f64>, Option<f64>) = (None, None);
-        while out.iterations < self.settings.max_price_iterations.max(1) {
+        while out.iterations < max_iterations.max(1) {
             out.iterations += 1;
             let lambda = libm::exp(x);
-            let p = match self.run_priced_banded(lambda, band) {
+            let h = match self.settings.heuristic {
+                HeuristicKind::Zero => None,
+                HeuristicKind::ChunkBound => {
+                    // The priced cost-to-go grows with the price (every path takes time
+                    // ≥ 0), so a bound built at a lower price is admissible at this one:
+                    // build it at 0.7 λ and rebuild only when the price falls below.
+                    if cache.as_ref().is_none_or(|(l, _)| *l > lambda) {
+                        let lb = HEURISTIC_PRICE_FRACTION * lambda;
+                        *cache = Some((lb, self.priced_heuristic(lb + self.model.aux_power_w)));
+                    }
+                    cache.as_ref().map(|(_, h)| h)
+                }
+            };
+            let p = match self.search_from(lambda, h, 0.0, 0.0, band) {
                 Ok(p) => p,
                 Err(f) => {
                     // A failure at a high price (too fast to be feasible) is not the end
@@ -1026,6 +1068,8 @@ impl<'a> Search<'a> {
         let mut slope0 = None;
         let mut band: Option<Vec<(f64, f64)>> = None;
         let mut coarse_stats = PriceSearch::default();
+        // The heuristic depends on the price, not on the graph: shared by both passes.
+        let mut cache: Option<(f64, Heuristic)> = None;
         if st.coarse_factor > 1.0 {
             let f = st.coarse_factor;
             let nu = libm::floor(self.model.max_voltage_v / st.du_v + 1e-9);
@@ -1034,6 +1078,7 @@ impl<'a> Search<'a> {
                 dx2_rad_s: st.dx2_rad_s * f,
                 // Keep at least 5 voltage levels.
                 du_v: if nu / f >= 4.0 { st.du_v * f } else { st.du_v },
+                voltage_cell_v: f64::INFINITY,
                 coarse_factor: 1.0,
                 ..*st
             };
@@ -1044,7 +1089,15 @@ impl<'a> Search<'a> {
                 self.target_m,
                 coarse,
             );
-            let c = cs.search_price(lambda0, None, None, st.time_tol_s.max(0.005 * big_t), 0.03);
+            let c = cs.search_price(
+                lambda0,
+                None,
+                None,
+                st.time_tol_s.max(0.005 * big_t),
+                0.05,
+                &mut cache,
+                st.max_price_iterations,
+            );
             match (&c.late, &c.early) {
                 (Some((ll, pl)), Some((le, pe))) => {
                     let (xl, xe) = (libm::log(*ll), libm::log(*le));
@@ -1069,10 +1122,33 @@ impl<'a> Search<'a> {
             }
             coarse_stats = c;
         }
-        let mut fine = self.search_price(lambda0, slope0, band.as_deref(), st.time_tol_s, 1e-3);
+        // Started from the coarse price, the fine pass needs a few searches; past
+        // [`AstarSettings::fine_price_iterations`] it keeps the best bracket it has.
+        let fine_iterations = if st.coarse_factor > 1.0 {
+            st.fine_price_iterations
+        } else {
+            st.max_price_iterations
+        };
+        let mut fine = self.search_price(
+            lambda0,
+            slope0,
+            band.as_deref(),
+            st.time_tol_s,
+            FINE_BRACKET,
+            &mut cache,
+            fine_iterations,
+        );
         if band.is_some() && fine.late.is_none() && fine.early.is_none() {
             // The band shut out every path: search the whole graph.
-            let again = self.search_price(lambda0, slope0, None, st.time_tol_s, 1e-3);
+            let again = self.search_price(
+                lambda0,
+                slope0,
+                None,
+                st.time_tol_s,
+                FINE_BRACKET,
+                &mut cache,
+                fine_iterations,
+            );
             fine.absorb_stats(&again);
             fine.late = again.late;
             fine.early = again.early;

@@ -33,6 +33,10 @@ use super::profile::Profile;
 /// Tolerance on the distance after correction, m.
 pub const DISTANCE_TOL_M: f64 = 1e-4;
 
+/// Step of the simulations that search the distance correction, s (then polished at
+/// [`FINE_DT_S`]).
+const COARSE_DT_S: f64 = 0.05;
+
 /// Distance at the end of a control, m.
 fn distance_m(model: &BikeModel, profile: &Profile, c: &Control, dt_s: f64) -> f64 {
     simulate(model, profile, c, dt_s).end.x1_rad * model.wheel_radius_m
@@ -53,24 +57,35 @@ pub fn meet_distance(
         return Some((control.clone(), base));
     }
     let umax = model.max_voltage_v;
+    // The shift is searched on a 20 Hz simulation (5× cheaper; RK4 at 50 ms is within
+    // millimetres of 100 Hz on these smooth dynamics), then polished at 100 Hz.
+    let fc = |d: f64| distance_m(model, profile, &control.shifted(d, umax), COARSE_DT_S) - target_m;
     let f = |d: f64| distance_m(model, profile, &control.shifted(d, umax), FINE_DT_S) - target_m;
     let (mut lo, mut hi, mut f_lo, mut f_hi) = if d0 < target_m {
-        let f_max = f(umax);
+        let f_max = fc(umax);
         if f_max < 0.0 {
             return None;
         }
-        (0.0, umax, d0 - target_m, f_max)
+        (0.0, umax, fc(0.0), f_max)
     } else {
-        let f_min = f(-umax);
+        let f_min = fc(-umax);
         if f_min > 0.0 {
             return Some((control.clone(), base));
         }
-        (-umax, 0.0, f_min, d0 - target_m)
+        (-umax, 0.0, f_min, fc(0.0))
     };
+    if f_lo >= 0.0 || f_hi < 0.0 {
+        // The coarse simulation disagrees with the fine one about the bracket: search
+        // the whole range at 100 Hz.
+        (lo, hi, f_lo, f_hi) = (-umax, umax, f(-umax), f(umax));
+        if f_hi < 0.0 {
+            return None;
+        }
+    }
     // Regula falsi with the Illinois modification on the shift δ (distance is
-    // increasing and smooth in δ, so this converges in a handful of fine simulations
-    // where bisection needed ~35; at 10 km each costs ~40 ms). The root is kept
-    // bracketed, and `hi` always covers the distance.
+    // increasing and smooth in δ, so this converges in a handful of simulations where
+    // bisection needed ~35). The root is kept bracketed, and `hi` always covers the
+    // distance.
     let mut side = 0i32;
     for _ in 0..60 {
         if hi - lo < 1e-9 {
@@ -81,7 +96,7 @@ pub fn meet_distance(
         } else {
             0.5 * (lo + hi)
         };
-        let fm = f(mid);
+        let fm = fc(mid);
         if fm < 0.0 {
             lo = mid;
             f_lo = fm;
@@ -92,7 +107,7 @@ pub fn meet_distance(
         } else {
             hi = mid;
             f_hi = fm;
-            if fm <= DISTANCE_TOL_M {
+            if fm <= 0.5 * DISTANCE_TOL_M {
                 break;
             }
             if side == 1 {
@@ -101,6 +116,39 @@ pub fn meet_distance(
             side = 1;
         }
     }
+    // Polish at 100 Hz: secant steps from the coarse root, aiming inside [0, tol].
+    let slope = if hi > lo {
+        ((f_hi - f_lo) / (hi - lo)).max(1e-6)
+    } else {
+        1.0
+    };
+    let mut delta = hi;
+    let mut fd = f(delta);
+    for _ in 0..8 {
+        if (0.0..=DISTANCE_TOL_M).contains(&fd) {
+            break;
+        }
+        delta += (0.5 * DISTANCE_TOL_M - fd) / slope;
+        fd = f(delta);
+    }
+    if fd < 0.0 {
+        // Still short: bisect at 100 Hz between here and the full shift.
+        let (mut a, mut b) = (delta, umax);
+        for _ in 0..50 {
+            let mid = 0.5 * (a + b);
+            let fm = f(mid);
+            if fm < 0.0 {
+                a = mid;
+            } else {
+                b = mid;
+                if fm <= DISTANCE_TOL_M {
+                    break;
+                }
+            }
+        }
+        delta = b;
+    }
+    let hi = delta;
     let c = control.shifted(hi, umax);
     let r = simulate(model, profile, &c, FINE_DT_S);
     if d0 > target_m && r.end.energy_j > base.end.energy_j {

@@ -294,15 +294,29 @@ pub fn plan_profile(
             exact::best_constant(model, profile, duration_s, target_m).ok_or(infeasible(full_m))?;
         report.constant_energy_wh = Some(c_sim.end.energy_j / J_PER_WH);
         report.constant_voltage_v = Some(u_c);
-        let sol = exact::solve_exact(
+        // The direct method is a local method: start it from the best constant voltage
+        // and from the A* plan, and keep the better converged optimum (on long hilly
+        // rides the start from the constant voltage stalls above the optimum).
+        let settings = exact::ExactSettings::default();
+        let from_constant = exact::solve_exact(
             model,
             profile,
             duration_s,
             target_m,
             &Control::constant(u_c, duration_s),
-            &exact::ExactSettings::default(),
-        )
-        .ok_or(infeasible(full_m))?;
+            &settings,
+        );
+        let a_star = Control {
+            t_s: report.control.t_s.clone(),
+            voltage_v: report.control.voltage_v.clone(),
+        };
+        let from_astar =
+            exact::solve_exact(model, profile, duration_s, target_m, &a_star, &settings);
+        let sol = [from_constant, from_astar]
+            .into_iter()
+            .flatten()
+            .min_by(|a, b| a.sim.end.energy_j.total_cmp(&b.sim.end.energy_j))
+            .ok_or(infeasible(full_m))?;
         report.exact_energy_wh = Some(sol.sim.end.energy_j / J_PER_WH);
         report.exact_control = Some(ControlReport {
             t_s: sol.control.t_s,

@@ -260,46 +260,76 @@ fn flat_ride_of_the_fleet_bike_plans() {
     assert!(r.energy_wh > 0.0);
 }
 
-/// Prints the rows of docs/VALIDATION.md "Ride planner" (run with `--ignored --nocapture`).
+/// Prints the rows of docs/VALIDATION.md "Ride planner", Tables 3 and 4 (minutes in
+/// release: `cargo test --release -p ems-core --lib plan::tests::validation_table --
+/// --ignored --nocapture`; env `ONLY` = one distance).
 #[test]
 #[ignore]
 fn validation_table() {
     let m = BikeModel::paper();
-    for &d in &[60.0, 120.0, 250.0, 500.0, 1000.0, 2000.0, 3000.0] {
+    let only: f64 = std::env::var("ONLY")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0.0);
+    for &d in &[250.0, 500.0, 1000.0, 2000.0, 3000.0] {
+        if only > 0.0 && d != only {
+            continue;
+        }
         let (route, t) = ride(d);
+        let t0 = std::time::Instant::now();
+        let r = plan_profile(&m, &route, t, V_KMH, &default_settings(&m), false).unwrap();
+        let astar_s = t0.elapsed().as_secs_f64();
         let (uc, c) = best_constant(&m, &route, t, d).unwrap();
-        let sol = solve_exact(
-            &m,
-            &route,
-            t,
-            d,
-            &Control::constant(uc, t),
-            &ExactSettings::default(),
-        )
-        .unwrap();
-        let h = Heuristic::new(&m, &route, t, d, 25.0, &BoundSettings::default(), true);
-        let (e, ec) = (sol.sim.end.energy_j / J_PER_WH, c.end.energy_j / J_PER_WH);
-        let astar = if d <= 250.0 {
-            let t0 = std::time::Instant::now();
-            match plan_profile(&m, &route, t, V_KMH, &default_settings(&m), false) {
-                Ok(r) => std::format!(
-                    "{:.4} | {:+.2} % | {} | {:.1}",
-                    r.energy_wh,
-                    100.0 * (r.energy_wh - e) / e.abs(),
-                    r.nodes_expanded,
-                    t0.elapsed().as_secs_f64()
-                ),
-                Err(err) => std::format!("{err} | | | {:.1}", t0.elapsed().as_secs_f64()),
-            }
-        } else {
-            "not run | | |".into()
+        let env = |k: &str, v: usize| {
+            std::env::var(k)
+                .ok()
+                .and_then(|v| v.parse().ok())
+                .unwrap_or(v)
         };
+        let base = ExactSettings::default();
+        let settings = ExactSettings {
+            inner_iterations: env("EXACT_INNER", base.inner_iterations),
+            outer_iterations: env("EXACT_OUTER", base.outer_iterations),
+            ..base
+        };
+        let t0 = std::time::Instant::now();
+        let from_c = solve_exact(&m, &route, t, d, &Control::constant(uc, t), &settings).unwrap();
+        let exact_s = t0.elapsed().as_secs_f64();
+        let a_star = Control {
+            t_s: r.control.t_s.clone(),
+            voltage_v: r.control.voltage_v.clone(),
+        };
+        let from_a = solve_exact(&m, &route, t, d, &a_star, &settings).unwrap();
+        let best = if from_a.sim.end.energy_j < from_c.sim.end.energy_j {
+            &from_a
+        } else {
+            &from_c
+        };
+        let e = best.sim.end.energy_j / J_PER_WH;
+        let ec = c.end.energy_j / J_PER_WH;
+        let h = Heuristic::new(&m, &route, t, d, 25.0, &BoundSettings::default(), true);
         std::println!(
-            "| {d} | {t:.0} | {e:.4} | {ec:.4} ({uc:.2} V) | {:.1} % | {:.4} | {:.4} | {:.3} | {astar} |",
+            "T3 | {d} | {t:.0} | {:.4} ({:.3} V) | {:.4} ({:.3} V) | {ec:.4} ({uc:.2} V) | {:.1} % | {:.4} | {:.4} |",
+            from_c.sim.end.energy_j / J_PER_WH,
+            from_c.pontryagin_residual_v,
+            from_a.sim.end.energy_j / J_PER_WH,
+            from_a.pontryagin_residual_v,
             100.0 * (ec - e) / ec.abs(),
             h.value_j(&route, 0.0, 0.0, 0.0) / J_PER_WH,
             h.eq28_j(&route, 0.0, 0.0, 0.0) / J_PER_WH,
-            sol.pontryagin_residual_v,
+        );
+        let diff = r.energy_wh - e;
+        let tol = (0.01 * e.abs()).max(0.05);
+        std::println!(
+            "T4 | {d} | {e:.4} | {:.4} | {:+.4} Wh ({:+.2} %) {} | {} | {:.2} | {:.1} | {:.1} |",
+            r.energy_wh,
+            diff,
+            100.0 * diff / e.abs(),
+            if diff.abs() <= tol { "✓" } else { "✗" },
+            r.nodes_expanded,
+            r.distance_m,
+            astar_s * 1e3,
+            exact_s,
         );
     }
 }
@@ -335,10 +365,11 @@ fn explore() {
             dx2_rad_s: env("DX2", base.dx2_rad_s),
             du_v: env("DU", base.du_v),
             weight: env("W", 1.0),
-            merge_voltage: env("MU", 1.0) > 0.0,
+            voltage_cell_v: env("VC", base.voltage_cell_v),
             time_tol_s: env("TT", base.time_tol_s),
             coarse_factor: env("CF", base.coarse_factor),
             band_rad_s: env("BAND", base.band_rad_s),
+            fine_price_iterations: env("FI", base.fine_price_iterations as f64) as usize,
             max_step_s: env("MS", base.max_step_s),
             ..base
         };
@@ -371,114 +402,6 @@ fn explore() {
                 t0.elapsed()
             ),
             Err(err) => std::println!("d {d} {err}"),
-        }
-    }
-}
-
-/// Diagnostic: the exact solver's energy and Eq. (15) residual against its iteration counts.
-#[test]
-#[ignore]
-fn exact_convergence() {
-    let m = BikeModel::paper();
-    let d = 1000.0;
-    let (route, t) = ride(d);
-    let (uc, _) = best_constant(&m, &route, t, d).unwrap();
-    for &(inner, outer) in &[(400, 12), (1500, 20)] {
-        let s = ExactSettings {
-            inner_iterations: inner,
-            outer_iterations: outer,
-            ..ExactSettings::default()
-        };
-        let sol = solve_exact(&m, &route, t, d, &Control::constant(uc, t), &s).unwrap();
-        std::println!(
-            "inner {inner} outer {outer}: {:.4} Wh residual {:.3} V gamma {:.3}",
-            sol.sim.end.energy_j / J_PER_WH,
-            sol.pontryagin_residual_v,
-            sol.gamma_j_per_rad
-        );
-    }
-}
-
-#[test]
-#[ignore]
-/// Diagnostic: the heuristic at the start against the exact optimum, per λ.
-fn explore_h() {
-    let m = BikeModel::paper();
-    for &(d, e) in &[
-        (60.0, 2.6814),
-        (120.0, 2.3144),
-        (250.0, 0.6030),
-        (500.0, 0.0921),
-        (1000.0, 9.7077),
-        (2000.0, 18.7178),
-        (3000.0, 37.8121),
-    ] {
-        let (route, t) = ride(d);
-        let t0 = std::time::Instant::now();
-        let h = Heuristic::new(&m, &route, t, d, 25.0, &BoundSettings::default(), true);
-        std::println!(
-            "d {d} h0 {:.4} exact {e} build {:?}",
-            h.value_j(&route, 0.0, 0.0, 0.0) / J_PER_WH,
-            t0.elapsed()
-        );
-        for (l, v) in h.dual_values_at_start() {
-            std::println!("   lambda {l:.1} W: {:.4} Wh", v / J_PER_WH);
-        }
-    }
-}
-
-/// Diagnostic: one priced search per λ (env `ONLY`, `DS`, `DX2`, `H0` = 1 for h = 0).
-#[test]
-#[ignore]
-fn explore_price() {
-    let m = BikeModel::paper();
-    let env = |k: &str, d: f64| {
-        std::env::var(k)
-            .ok()
-            .and_then(|v| v.parse().ok())
-            .unwrap_or(d)
-    };
-    let d = env("ONLY", 250.0);
-    let (route, t) = ride(d);
-    let base = default_settings(&m);
-    let s = AstarSettings {
-        ds_m: env("DS", base.ds_m),
-        dx2_rad_s: env("DX2", base.dx2_rad_s),
-        heuristic: if env("H0", 0.0) > 0.0 {
-            HeuristicKind::Zero
-        } else {
-            HeuristicKind::ChunkBound
-        },
-        ..base
-    };
-    let search = Search::new(&m, &route, t, d, s);
-    let lams = [1.0, 3.0, 10.0, 30.0, 100.0];
-    let one = [env("LAM", 0.0)];
-    for &lam in if one[0] > 0.0 { &one[..] } else { &lams[..] } {
-        let t0 = std::time::Instant::now();
-        if env("DP", 0.0) > 0.0 {
-            let p = search.run_priced_dp(lam, 0.0, 0.0).unwrap();
-            std::println!(
-                "  DP {lam}: T {:.2} E {:.4} Wh g {:.1} exp {} {:?}",
-                p.time_s,
-                p.energy_j / J_PER_WH,
-                p.energy_j + lam * p.time_s,
-                p.nodes_expanded,
-                t0.elapsed()
-            );
-        }
-        let t0 = std::time::Instant::now();
-        match search.run_priced(lam) {
-            Ok(p) => std::println!(
-                "lambda {lam}: T {:.2} (budget {t:.2}) E {:.4} Wh g {:.1} exp {} h0 {:.4} {:?}",
-                p.time_s,
-                p.energy_j / J_PER_WH,
-                p.energy_j + lam * p.time_s,
-                p.nodes_expanded,
-                p.heuristic_start_j / J_PER_WH,
-                t0.elapsed()
-            ),
-            Err(e) => std::println!("lambda {lam}: {e:?}"),
         }
     }
 }
@@ -533,49 +456,4 @@ fn an_edge_is_what_its_knots_cost_on_a_fine_simulation() {
         }
     }
     assert!(checked > 50, "{checked}");
-}
-
-#[test]
-#[ignore]
-fn explore_exact_path() {
-    let m = BikeModel::paper();
-    let d = 250.0;
-    let (route, t) = ride(d);
-    let (uc, _) = best_constant(&m, &route, t, d).unwrap();
-    let sol = solve_exact(
-        &m,
-        &route,
-        t,
-        d,
-        &Control::constant(uc, t),
-        &ExactSettings::default(),
-    )
-    .unwrap();
-    std::println!(
-        "E {:.4} Wh gamma {:.2}",
-        sol.sim.end.energy_j / J_PER_WH,
-        sol.gamma_j_per_rad
-    );
-    let c = &sol.control;
-    let mut st = SimState::default();
-    for k in 1..c.t_s.len() {
-        m.advance(
-            &route,
-            &mut st,
-            c.voltage_v[k - 1],
-            c.voltage_v[k],
-            c.t_s[k] - c.t_s[k - 1],
-            50,
-        );
-        if k % 8 == 0 {
-            std::println!(
-                "t {:.1} s {:.1} v {:.2} u {:.2} E {:.1}",
-                st.t_s,
-                st.x1_rad * m.wheel_radius_m,
-                st.x2_rad_s,
-                c.voltage_v[k],
-                st.energy_j
-            );
-        }
-    }
 }
