@@ -58,14 +58,16 @@
 //! (merged) graph even though regeneration makes edge costs negative.
 //!
 //! **Defaults and what they cost** (docs/VALIDATION.md, Table 4): Δs = 10 m, growing
-//! from 1 m at the start; Δu = 4 V; speed cells of 0.25 rad/s; the voltage knot merged
-//! into the cell (11× fewer nodes, +0.2–0.3 % energy); RK4 steps ≤ 1.5 s inside an
-//! edge; the bisection stops within 0.5 s of the budget (the discrete `T(λ)` jumps by
-//! more than that between neighbouring prices, and the correction absorbs the rest).
-//! [`Search::run_priced_dp`] solves the same graph by a forward DP as a reference: A*
-//! returns the same cost (up to the merge) with fewer expansions, but the priced chunk
-//! bound is still loose (it credits potential energy on descents), so A* expands a
-//! large part of the reachable cells.
+//! from 1 m at the start; Δu = 4 V; speed cells of 0.25 rad/s; voltage cells of 16 V
+//! (nodes whose voltages in force differ by less are merged: the fully merged cell was
+//! 0.3–0.6 % dearer on hills, one cell per knot 4× the nodes); RK4 steps ≤ 1.5 s inside
+//! an edge; the coarse pass at 2× (Δs 20 m, 0.5 rad/s, Δu 8 V, voltage merged); a band
+//! of ±3 rad/s; the fine pass stops within 0.5 s of the budget, after 6 searches, or
+//! when its bracket is 1 % wide in λ (the discrete `T(λ)` jumps, and the distance
+//! correction absorbs the rest). [`Search::run_priced_dp`] solves the same graph by a
+//! forward DP as a reference. Inside the band the priced chunk bound prunes little (it
+//! credits potential energy on descents and is built at 0.7 λ to be shared between
+//! prices), so the search cost is about the band's cells × layers × price searches.
 //!
 //! Storage is a node arena, a binary heap and an open-addressing cell table (no `std`
 //! hash map, so this runs under `alloc` alone).
@@ -149,7 +151,7 @@ impl Default for AstarSettings {
             heuristic: HeuristicKind::ChunkBound,
             bound: BoundSettings::default(),
             max_nodes: 2_000_000,
-            voltage_cell_v: 12.0,
+            voltage_cell_v: 16.0,
             max_price_iterations: 30,
             fine_price_iterations: 6,
             time_tol_s: 0.5,

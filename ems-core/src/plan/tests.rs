@@ -276,8 +276,22 @@ fn validation_table() {
             continue;
         }
         let (route, t) = ride(d);
+        // A* settings: the defaults, or a finer start for the direct method (env `DU`,
+        // `VC`: voltage quantum and voltage cell, V).
+        let fenv = |k: &str, v: f64| {
+            std::env::var(k)
+                .ok()
+                .and_then(|v| v.parse().ok())
+                .unwrap_or(v)
+        };
+        let base = default_settings(&m);
+        let a_settings = AstarSettings {
+            du_v: fenv("DU", base.du_v),
+            voltage_cell_v: fenv("VC", base.voltage_cell_v),
+            ..base
+        };
         let t0 = std::time::Instant::now();
-        let r = plan_profile(&m, &route, t, V_KMH, &default_settings(&m), false).unwrap();
+        let r = plan_profile(&m, &route, t, V_KMH, &a_settings, false).unwrap();
         let astar_s = t0.elapsed().as_secs_f64();
         let (uc, c) = best_constant(&m, &route, t, d).unwrap();
         let env = |k: &str, v: usize| {
