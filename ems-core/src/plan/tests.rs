@@ -348,8 +348,8 @@ fn validation_table() {
     }
 }
 
-/// Diagnostic: A* with settings from the environment (`DS`, `DX2`, `DU`, `MU`, `ONLY`,
-/// `W`), against the exact optima of Table 3.
+/// Diagnostic: A* with settings from the environment (`DS`, `DX2`, `DU`, `VC`, `CF`,
+/// `BAND`, `FI`, `TT`, `MS`, `W`, `ONLY`, `RAW`), against the exact optima of Table 3.
 #[test]
 #[ignore]
 fn explore() {
@@ -365,11 +365,12 @@ fn explore() {
         (250.0, 0.6030),
         (500.0, 0.0921),
         (1000.0, 9.7077),
-        (2000.0, 18.7178),
-        (3000.0, 37.8121),
+        (2000.0, 17.8034),
+        (3000.0, 37.7364),
+        (5000.0, f64::NAN),
         (10000.0, f64::NAN),
     ] {
-        if (only > 0.0 && d != only) || (only == 0.0 && d > 3000.0) {
+        if only > 0.0 && d != only {
             continue;
         }
         let (route, t) = ride(d);
@@ -470,4 +471,130 @@ fn an_edge_is_what_its_knots_cost_on_a_fine_simulation() {
         }
     }
     assert!(checked > 50, "{checked}");
+}
+
+/// One series of a plot: name, colour, points.
+type Series = (&'static str, &'static str, Vec<(f64, f64)>);
+
+/// A two-panel SVG (voltage and speed against time), like the paper's Figs. 12–15.
+fn plot_svg(title: &str, t_end: f64, volts: &[Series], speeds: &[Series]) -> std::string::String {
+    use core::fmt::Write;
+    let (w, h, left, right) = (900.0, 640.0, 60.0, 20.0);
+    let mut out = std::string::String::new();
+    let _ = write!(
+        out,
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" font-family="sans-serif" font-size="12"><rect width="100%" height="100%" fill="white"/><text x="{}" y="20" text-anchor="middle" font-size="15">{title}</text>"#,
+        w / 2.0
+    );
+    let panels = [
+        (volts, 40.0, 290.0, 42.0, "voltage (V)"),
+        (speeds, 340.0, 590.0, 35.0, "speed (km/h)"),
+    ];
+    for (series, top, bottom, y_max, label) in panels {
+        let x = |t: f64| left + (w - left - right) * t / t_end;
+        let y = |v: f64| bottom - (bottom - top) * v.clamp(0.0, y_max) / y_max;
+        let _ = write!(
+            out,
+            r#"<rect x="{left}" y="{top}" width="{}" height="{}" fill="none" stroke="black"/><text x="15" y="{}" transform="rotate(-90 15 {})" text-anchor="middle">{label}</text>"#,
+            w - left - right,
+            bottom - top,
+            0.5 * (top + bottom),
+            0.5 * (top + bottom)
+        );
+        for k in 0..=5 {
+            let v = y_max * k as f64 / 5.0;
+            let t = t_end * k as f64 / 5.0;
+            let _ = write!(
+                out,
+                r#"<text x="{}" y="{}" text-anchor="end">{v:.0}</text><text x="{}" y="{}" text-anchor="middle">{t:.0} s</text>"#,
+                left - 4.0,
+                y(v) + 4.0,
+                x(t),
+                bottom + 15.0
+            );
+        }
+        for (i, (name, colour, pts)) in series.iter().enumerate() {
+            let mut d = std::string::String::new();
+            for (k, &(t, v)) in pts.iter().enumerate() {
+                let _ = write!(
+                    d,
+                    "{}{:.1},{:.1}",
+                    if k == 0 { "M" } else { " L" },
+                    x(t),
+                    y(v)
+                );
+            }
+            let _ = write!(
+                out,
+                r#"<path d="{d}" fill="none" stroke="{colour}" stroke-width="1.5"/><text x="{}" y="{}" fill="{colour}">{name}</text>"#,
+                w - right - 140.0,
+                top + 16.0 + 15.0 * i as f64
+            );
+        }
+    }
+    out.push_str("</svg>\n");
+    out
+}
+
+/// Draws docs/img/plan-{250,500,1000,2000}m.svg: voltage and speed of A* (default
+/// settings), the exact optimum and the best constant voltage (like the paper's
+/// Figs. 12–15). `cargo test --release -p ems-core --lib plan::tests::plots --
+/// --ignored` from the crate directory.
+#[test]
+#[ignore]
+fn plots() {
+    let m = BikeModel::paper();
+    for &d in &[250.0, 500.0, 1000.0, 2000.0] {
+        let (route, t) = ride(d);
+        let r = plan_profile(&m, &route, t, V_KMH, &default_settings(&m), true).unwrap();
+        let as_control = |c: &ControlReport| Control {
+            t_s: c.t_s.clone(),
+            voltage_v: c.voltage_v.clone(),
+        };
+        let uc = r.constant_voltage_v.unwrap();
+        let constant = Control {
+            t_s: (0..=200).map(|k| t * k as f64 / 200.0).collect(),
+            voltage_v: vec![uc; 201],
+        };
+        let controls = [
+            ("A*", "red", as_control(&r.control)),
+            (
+                "exact",
+                "blue",
+                as_control(r.exact_control.as_ref().unwrap()),
+            ),
+            ("constant", "black", constant),
+        ];
+        let mut volts = Vec::new();
+        let mut speeds = Vec::new();
+        for (name, colour, c) in controls {
+            let sim = model::simulate(&m, &route, &c, model::FINE_DT_S);
+            volts.push((
+                name,
+                colour,
+                c.t_s
+                    .iter()
+                    .copied()
+                    .zip(c.voltage_v.iter().copied())
+                    .collect(),
+            ));
+            speeds.push((
+                name,
+                colour,
+                c.t_s
+                    .iter()
+                    .copied()
+                    .zip(sim.knot_speed_mps.iter().map(|v| v * 3.6))
+                    .collect(),
+            ));
+        }
+        let title = std::format!(
+            "{d:.0} m in {t:.0} s: A* {:.3} Wh, exact {:.3} Wh, constant {:.3} Wh",
+            r.energy_wh,
+            r.exact_energy_wh.unwrap(),
+            r.constant_energy_wh.unwrap()
+        );
+        let svg = plot_svg(&title, t, &volts, &speeds);
+        std::fs::write(std::format!("../docs/img/plan-{d:.0}m.svg"), svg).unwrap();
+    }
 }
