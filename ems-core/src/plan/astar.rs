@@ -61,8 +61,10 @@
 //! from 1 m at the start; Δu = 4 V; speed cells of 0.25 rad/s; voltage cells of 16 V
 //! (nodes whose voltages in force differ by less are merged: the fully merged cell was
 //! 0.3–0.6 % dearer on hills, one cell per knot 4× the nodes); RK4 steps ≤ 1.5 s inside
-//! an edge; the coarse pass at 2× (Δs 20 m, 0.5 rad/s, Δu 8 V, voltage merged); a band
-//! of ±3 rad/s; the fine pass stops within 0.5 s of the budget, after 6 searches, or
+//! an edge; the coarse pass at 3× (Δs 30 m, 0.75 rad/s, Δu 4 V, voltage merged; less
+//! coarse on rides shorter than 45 coarse steps, none below 1.1×; 2× with
+//! a ±3 rad/s band expanded 0.9–3.6× the nodes for energies within 0.007 Wh or 0.15 %); a
+//! band of ±2 rad/s; the fine pass stops within 0.5 s of the budget, after 6 searches, or
 //! when its bracket is 1 % wide in λ (the discrete `T(λ)` jumps, and the distance
 //! correction absorbs the rest). [`Search::run_priced_dp`] solves the same graph by a
 //! forward DP as a reference. Inside the band the priced chunk bound prunes little (it
@@ -155,8 +157,8 @@ impl Default for AstarSettings {
             max_price_iterations: 30,
             fine_price_iterations: 6,
             time_tol_s: 0.5,
-            coarse_factor: 2.0,
-            band_rad_s: 3.0,
+            coarse_factor: 3.0,
+            band_rad_s: 2.0,
         }
     }
 }
@@ -1072,8 +1074,14 @@ impl<'a> Search<'a> {
         let mut coarse_stats = PriceSearch::default();
         // The heuristic depends on the price, not on the graph: shared by both passes.
         let mut cache: Option<(f64, Heuristic)> = None;
-        if st.coarse_factor > 1.0 {
-            let f = st.coarse_factor;
+        // A coarse graph needs enough layers to say something about the speed profile:
+        // the factor shrinks on short rides (≥ 15 coarse layers to D) and the pass is
+        // skipped below 1.1 (on a 60 m ride a 30 m grid misplaces the launch).
+        let factor = st
+            .coarse_factor
+            .min(self.target_m / (15.0 * st.ds_m.max(1e-3)));
+        if factor >= 1.1 {
+            let f = factor;
             let nu = libm::floor(self.model.max_voltage_v / st.du_v + 1e-9);
             let coarse = AstarSettings {
                 ds_m: st.ds_m * f,
@@ -1126,7 +1134,7 @@ impl<'a> Search<'a> {
         }
         // Started from the coarse price, the fine pass needs a few searches; past
         // [`AstarSettings::fine_price_iterations`] it keeps the best bracket it has.
-        let fine_iterations = if st.coarse_factor > 1.0 {
+        let fine_iterations = if factor >= 1.1 {
             st.fine_price_iterations
         } else {
             st.max_price_iterations

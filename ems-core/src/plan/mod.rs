@@ -205,8 +205,8 @@ pub fn bike_model(kind: BikeKind) -> BikeModel {
 
 /// Default search settings for a bike and ride ([`AstarSettings::default`]): position
 /// layers every Δs = 10 m, the paper's voltage quantum Δu = 4 V, speed cells of
-/// 0.25 rad/s and voltage cells of 16 V, the price found on a 2× coarser graph first and
-/// the fine search in a ±3 rad/s band around the coarse plans, and a budget of 2 million
+/// 0.25 rad/s and voltage cells of 16 V, the price found on a 3× coarser graph first and
+/// the fine search in a ±2 rad/s band around the coarse plans, and a budget of 2 million
 /// nodes per priced
 /// search so that a service call stays bounded ([`PlanError::Budget`]).
 /// docs/VALIDATION.md measures these against the exact optimum. For the fleet bike

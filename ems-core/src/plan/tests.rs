@@ -115,6 +115,9 @@ fn priced_heuristic_is_admissible_on_random_states() {
     let mut checked = 0;
     for &lambda in &[30.0, 120.0] {
         let h = search.priced_heuristic(lambda);
+        // The search builds the bound once at a lower price and reuses it at higher ones
+        // (`V_λ` grows with λ since every path takes time ≥ 0): check that form too.
+        let h_low = search.priced_heuristic(0.7 * lambda);
         for _ in 0..4 {
             let s0 = search.layer_m(rng.random_range(0..search.n_layers() / 2));
             let v0 = rng.random_range(3.0..18.0);
@@ -126,6 +129,11 @@ fn priced_heuristic_is_admissible_on_random_states() {
             assert!(
                 hv <= to_go + 1e-6 * to_go.abs(),
                 "λ {lambda} W, s {s0} m, x2 {v0} rad/s: h {hv} J > cost-to-go {to_go} J"
+            );
+            let hl = h_low.priced_value_j(&route, s0 / m.wheel_radius_m, v0);
+            assert!(
+                hl <= hv + 1e-9 && hl <= to_go + 1e-6 * to_go.abs(),
+                "λ {lambda} W, s {s0} m, x2 {v0} rad/s: h at 0.7 λ {hl} J vs {hv} J, {to_go} J"
             );
             checked += 1;
         }
@@ -365,7 +373,7 @@ fn explore() {
         (250.0, 0.6030),
         (500.0, 0.0921),
         (1000.0, 9.7077),
-        (2000.0, 17.8034),
+        (2000.0, 17.7979),
         (3000.0, 37.7364),
         (5000.0, f64::NAN),
         (10000.0, f64::NAN),
