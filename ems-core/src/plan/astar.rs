@@ -982,15 +982,6 @@ impl<'a> Search<'a> {
             out.generated += p.nodes_generated;
             out.h_start = out.h_start.max(p.heuristic_start_j - lambda * big_t);
             let dt = p.time_s - big_t;
-            #[cfg(test)]
-            if std::env::var("TRACE").is_ok() {
-                std::eprintln!(
-                    "  λ {lambda:.3} T {:.3} exp {} band {}",
-                    p.time_s,
-                    p.nodes_expanded,
-                    band.is_some()
-                );
-            }
             let done = libm::fabs(dt) <= tol_s;
             // The bracket in ln λ (on the discrete graph T(λ) is only roughly monotone:
             // a point inside the bracket replaces the end on its side either way).
