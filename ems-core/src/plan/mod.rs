@@ -205,7 +205,9 @@ pub fn bike_model(kind: BikeKind) -> BikeModel {
 
 /// Default search settings for a bike and ride ([`AstarSettings::default`]): position
 /// layers every Δs = 10 m, the paper's voltage quantum Δu = 4 V, speed cells of
-/// 0.25 rad/s with the voltage knot merged, and a budget of 2 million nodes per priced
+/// 0.25 rad/s and voltage cells of 16 V, the price found on a 3× coarser graph first and
+/// the fine search in a ±2 rad/s band around the coarse plans, and a budget of 2 million
+/// nodes per priced
 /// search so that a service call stays bounded ([`PlanError::Budget`]).
 /// docs/VALIDATION.md measures these against the exact optimum. For the fleet bike
 /// Δu = 3 V (12 levels over its 36 V) and a top speed of 25 km/h + 10 %.
@@ -294,15 +296,29 @@ pub fn plan_profile(
             exact::best_constant(model, profile, duration_s, target_m).ok_or(infeasible(full_m))?;
         report.constant_energy_wh = Some(c_sim.end.energy_j / J_PER_WH);
         report.constant_voltage_v = Some(u_c);
-        let sol = exact::solve_exact(
+        // The direct method is a local method: start it from the best constant voltage
+        // and from the A* plan, and keep the better converged optimum (on long hilly
+        // rides the start from the constant voltage stalls above the optimum).
+        let settings = exact::ExactSettings::default();
+        let from_constant = exact::solve_exact(
             model,
             profile,
             duration_s,
             target_m,
             &Control::constant(u_c, duration_s),
-            &exact::ExactSettings::default(),
-        )
-        .ok_or(infeasible(full_m))?;
+            &settings,
+        );
+        let a_star = Control {
+            t_s: report.control.t_s.clone(),
+            voltage_v: report.control.voltage_v.clone(),
+        };
+        let from_astar =
+            exact::solve_exact(model, profile, duration_s, target_m, &a_star, &settings);
+        let sol = [from_constant, from_astar]
+            .into_iter()
+            .flatten()
+            .min_by(|a, b| a.sim.end.energy_j.total_cmp(&b.sim.end.energy_j))
+            .ok_or(infeasible(full_m))?;
         report.exact_energy_wh = Some(sol.sim.end.energy_j / J_PER_WH);
         report.exact_control = Some(ControlReport {
             t_s: sol.control.t_s,

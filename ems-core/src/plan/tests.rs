@@ -115,6 +115,9 @@ fn priced_heuristic_is_admissible_on_random_states() {
     let mut checked = 0;
     for &lambda in &[30.0, 120.0] {
         let h = search.priced_heuristic(lambda);
+        // The search builds the bound once at a lower price and reuses it at higher ones
+        // (`V_λ` grows with λ since every path takes time ≥ 0): check that form too.
+        let h_low = search.priced_heuristic(0.7 * lambda);
         for _ in 0..4 {
             let s0 = search.layer_m(rng.random_range(0..search.n_layers() / 2));
             let v0 = rng.random_range(3.0..18.0);
@@ -126,6 +129,11 @@ fn priced_heuristic_is_admissible_on_random_states() {
             assert!(
                 hv <= to_go + 1e-6 * to_go.abs(),
                 "λ {lambda} W, s {s0} m, x2 {v0} rad/s: h {hv} J > cost-to-go {to_go} J"
+            );
+            let hl = h_low.priced_value_j(&route, s0 / m.wheel_radius_m, v0);
+            assert!(
+                hl <= hv + 1e-9 && hl <= to_go + 1e-6 * to_go.abs(),
+                "λ {lambda} W, s {s0} m, x2 {v0} rad/s: h at 0.7 λ {hl} J vs {hv} J, {to_go} J"
             );
             checked += 1;
         }
@@ -260,52 +268,96 @@ fn flat_ride_of_the_fleet_bike_plans() {
     assert!(r.energy_wh > 0.0);
 }
 
-/// Prints the rows of docs/VALIDATION.md "Ride planner" (run with `--ignored --nocapture`).
+/// Prints the rows of docs/VALIDATION.md "Ride planner", Tables 3 and 4 (minutes in
+/// release: `cargo test --release -p ems-core --lib plan::tests::validation_table --
+/// --ignored --nocapture`; env `ONLY` = one distance).
 #[test]
 #[ignore]
 fn validation_table() {
     let m = BikeModel::paper();
-    for &d in &[60.0, 120.0, 250.0, 500.0, 1000.0, 2000.0, 3000.0] {
+    let only: f64 = std::env::var("ONLY")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0.0);
+    for &d in &[250.0, 500.0, 1000.0, 2000.0, 3000.0] {
+        if only > 0.0 && d != only {
+            continue;
+        }
         let (route, t) = ride(d);
-        let (uc, c) = best_constant(&m, &route, t, d).unwrap();
-        let sol = solve_exact(
-            &m,
-            &route,
-            t,
-            d,
-            &Control::constant(uc, t),
-            &ExactSettings::default(),
-        )
-        .unwrap();
-        let h = Heuristic::new(&m, &route, t, d, 25.0, &BoundSettings::default(), true);
-        let (e, ec) = (sol.sim.end.energy_j / J_PER_WH, c.end.energy_j / J_PER_WH);
-        let astar = if d <= 250.0 {
-            let t0 = std::time::Instant::now();
-            match plan_profile(&m, &route, t, V_KMH, &default_settings(&m), false) {
-                Ok(r) => std::format!(
-                    "{:.4} | {:+.2} % | {} | {:.1}",
-                    r.energy_wh,
-                    100.0 * (r.energy_wh - e) / e.abs(),
-                    r.nodes_expanded,
-                    t0.elapsed().as_secs_f64()
-                ),
-                Err(err) => std::format!("{err} | | | {:.1}", t0.elapsed().as_secs_f64()),
-            }
-        } else {
-            "not run | | |".into()
+        // A* settings: the defaults, or a finer start for the direct method (env `DU`,
+        // `VC`: voltage quantum and voltage cell, V).
+        let fenv = |k: &str, v: f64| {
+            std::env::var(k)
+                .ok()
+                .and_then(|v| v.parse().ok())
+                .unwrap_or(v)
         };
+        let base = default_settings(&m);
+        let a_settings = AstarSettings {
+            du_v: fenv("DU", base.du_v),
+            voltage_cell_v: fenv("VC", base.voltage_cell_v),
+            ..base
+        };
+        let t0 = std::time::Instant::now();
+        let r = plan_profile(&m, &route, t, V_KMH, &a_settings, false).unwrap();
+        let astar_s = t0.elapsed().as_secs_f64();
+        let (uc, c) = best_constant(&m, &route, t, d).unwrap();
+        let env = |k: &str, v: usize| {
+            std::env::var(k)
+                .ok()
+                .and_then(|v| v.parse().ok())
+                .unwrap_or(v)
+        };
+        let base = ExactSettings::default();
+        let settings = ExactSettings {
+            inner_iterations: env("EXACT_INNER", base.inner_iterations),
+            outer_iterations: env("EXACT_OUTER", base.outer_iterations),
+            ..base
+        };
+        let t0 = std::time::Instant::now();
+        let from_c = solve_exact(&m, &route, t, d, &Control::constant(uc, t), &settings).unwrap();
+        let exact_s = t0.elapsed().as_secs_f64();
+        let a_star = Control {
+            t_s: r.control.t_s.clone(),
+            voltage_v: r.control.voltage_v.clone(),
+        };
+        let from_a = solve_exact(&m, &route, t, d, &a_star, &settings).unwrap();
+        let best = if from_a.sim.end.energy_j < from_c.sim.end.energy_j {
+            &from_a
+        } else {
+            &from_c
+        };
+        let e = best.sim.end.energy_j / J_PER_WH;
+        let ec = c.end.energy_j / J_PER_WH;
+        let h = Heuristic::new(&m, &route, t, d, 25.0, &BoundSettings::default(), true);
         std::println!(
-            "| {d} | {t:.0} | {e:.4} | {ec:.4} ({uc:.2} V) | {:.1} % | {:.4} | {:.4} | {:.3} | {astar} |",
+            "T3 | {d} | {t:.0} | {:.4} ({:.3} V) | {:.4} ({:.3} V) | {ec:.4} ({uc:.2} V) | {:.1} % | {:.4} | {:.4} |",
+            from_c.sim.end.energy_j / J_PER_WH,
+            from_c.pontryagin_residual_v,
+            from_a.sim.end.energy_j / J_PER_WH,
+            from_a.pontryagin_residual_v,
             100.0 * (ec - e) / ec.abs(),
             h.value_j(&route, 0.0, 0.0, 0.0) / J_PER_WH,
             h.eq28_j(&route, 0.0, 0.0, 0.0) / J_PER_WH,
-            sol.pontryagin_residual_v,
+        );
+        let diff = r.energy_wh - e;
+        let tol = (0.01 * e.abs()).max(0.05);
+        std::println!(
+            "T4 | {d} | {e:.4} | {:.4} | {:+.4} Wh ({:+.2} %) {} | {} | {:.2} | {:.1} | {:.1} |",
+            r.energy_wh,
+            diff,
+            100.0 * diff / e.abs(),
+            if diff.abs() <= tol { "✓" } else { "✗" },
+            r.nodes_expanded,
+            r.distance_m,
+            astar_s * 1e3,
+            exact_s,
         );
     }
 }
 
-/// Diagnostic: A* with settings from the environment (`DS`, `DX2`, `DU`, `MU`, `ONLY`,
-/// `W`), against the exact optima of Table 3.
+/// Diagnostic: A* with settings from the environment (`DS`, `DX2`, `DU`, `VC`, `CF`,
+/// `BAND`, `FI`, `TT`, `MS`, `W`, `ONLY`, `RAW`), against the exact optima of Table 3.
 #[test]
 #[ignore]
 fn explore() {
@@ -321,11 +373,12 @@ fn explore() {
         (250.0, 0.6030),
         (500.0, 0.0921),
         (1000.0, 9.7077),
-        (2000.0, 18.7178),
-        (3000.0, 37.8121),
+        (2000.0, 17.7979),
+        (3000.0, 37.7364),
+        (5000.0, f64::NAN),
         (10000.0, f64::NAN),
     ] {
-        if (only > 0.0 && d != only) || (only == 0.0 && d > 3000.0) {
+        if only > 0.0 && d != only {
             continue;
         }
         let (route, t) = ride(d);
@@ -335,12 +388,29 @@ fn explore() {
             dx2_rad_s: env("DX2", base.dx2_rad_s),
             du_v: env("DU", base.du_v),
             weight: env("W", 1.0),
-            merge_voltage: env("MU", 1.0) > 0.0,
+            voltage_cell_v: env("VC", base.voltage_cell_v),
             time_tol_s: env("TT", base.time_tol_s),
+            coarse_factor: env("CF", base.coarse_factor),
+            band_rad_s: env("BAND", base.band_rad_s),
+            fine_price_iterations: env("FI", base.fine_price_iterations as f64) as usize,
             max_step_s: env("MS", base.max_step_s),
             ..base
         };
         let t0 = std::time::Instant::now();
+        if env("RAW", 0.0) > 0.0 {
+            let search = Search::new(&m, &route, t, d, s);
+            let r = search.run().unwrap();
+            std::println!(
+                "d {d} {:.4} exp {} iters {} price {:.2} graph T {:.2} {:?}",
+                r.sim.end.energy_j / J_PER_WH,
+                r.nodes_expanded,
+                r.price_iterations,
+                r.price_w,
+                r.graph_time_s,
+                t0.elapsed()
+            );
+            continue;
+        }
         match plan_profile(&m, &route, t, V_KMH, &s, false) {
             Ok(r) => std::println!(
                 "d {d} {:.4} ({:+.2} %, {:+.4} Wh) exp {} gen {} h0 {:.4} graph {:.4} dist {:.4} {:?}",
@@ -359,199 +429,180 @@ fn explore() {
     }
 }
 
-/// Diagnostic: the exact solver's energy and Eq. (15) residual against its iteration counts.
 #[test]
-#[ignore]
-fn exact_convergence() {
-    let m = BikeModel::paper();
-    let d = 1000.0;
-    let (route, t) = ride(d);
-    let (uc, _) = best_constant(&m, &route, t, d).unwrap();
-    for &(inner, outer) in &[(400, 12), (1500, 20)] {
-        let s = ExactSettings {
-            inner_iterations: inner,
-            outer_iterations: outer,
-            ..ExactSettings::default()
-        };
-        let sol = solve_exact(&m, &route, t, d, &Control::constant(uc, t), &s).unwrap();
-        std::println!(
-            "inner {inner} outer {outer}: {:.4} Wh residual {:.3} V gamma {:.3}",
-            sol.sim.end.energy_j / J_PER_WH,
-            sol.pontryagin_residual_v,
-            sol.gamma_j_per_rad
-        );
-    }
-}
-
-#[test]
-#[ignore]
-/// Diagnostic: the heuristic at the start against the exact optimum, per λ.
-fn explore_h() {
-    let m = BikeModel::paper();
-    for &(d, e) in &[
-        (60.0, 2.6814),
-        (120.0, 2.3144),
-        (250.0, 0.6030),
-        (500.0, 0.0921),
-        (1000.0, 9.7077),
-        (2000.0, 18.7178),
-        (3000.0, 37.8121),
-    ] {
-        let (route, t) = ride(d);
-        let t0 = std::time::Instant::now();
-        let h = Heuristic::new(&m, &route, t, d, 25.0, &BoundSettings::default(), true);
-        std::println!(
-            "d {d} h0 {:.4} exact {e} build {:?}",
-            h.value_j(&route, 0.0, 0.0, 0.0) / J_PER_WH,
-            t0.elapsed()
-        );
-        for (l, v) in h.dual_values_at_start() {
-            std::println!("   lambda {l:.1} W: {:.4} Wh", v / J_PER_WH);
-        }
-    }
-}
-
-/// Diagnostic: one priced search per λ (env `ONLY`, `DS`, `DX2`, `H0` = 1 for h = 0).
-#[test]
-#[ignore]
-fn explore_price() {
-    let m = BikeModel::paper();
-    let env = |k: &str, d: f64| {
-        std::env::var(k)
-            .ok()
-            .and_then(|v| v.parse().ok())
-            .unwrap_or(d)
-    };
-    let d = env("ONLY", 250.0);
-    let (route, t) = ride(d);
-    let base = default_settings(&m);
-    let s = AstarSettings {
-        ds_m: env("DS", base.ds_m),
-        dx2_rad_s: env("DX2", base.dx2_rad_s),
-        heuristic: if env("H0", 0.0) > 0.0 {
-            HeuristicKind::Zero
-        } else {
-            HeuristicKind::ChunkBound
-        },
-        ..base
-    };
-    let search = Search::new(&m, &route, t, d, s);
-    let lams = [1.0, 3.0, 10.0, 30.0, 100.0];
-    let one = [env("LAM", 0.0)];
-    for &lam in if one[0] > 0.0 { &one[..] } else { &lams[..] } {
-        let t0 = std::time::Instant::now();
-        if env("DP", 0.0) > 0.0 {
-            let p = search.run_priced_dp(lam, 0.0, 0.0).unwrap();
-            std::println!(
-                "  DP {lam}: T {:.2} E {:.4} Wh g {:.1} exp {} {:?}",
-                p.time_s,
-                p.energy_j / J_PER_WH,
-                p.energy_j + lam * p.time_s,
-                p.nodes_expanded,
-                t0.elapsed()
-            );
-        }
-        let t0 = std::time::Instant::now();
-        match search.run_priced(lam) {
-            Ok(p) => std::println!(
-                "lambda {lam}: T {:.2} (budget {t:.2}) E {:.4} Wh g {:.1} exp {} h0 {:.4} {:?}",
-                p.time_s,
-                p.energy_j / J_PER_WH,
-                p.energy_j + lam * p.time_s,
-                p.nodes_expanded,
-                p.heuristic_start_j / J_PER_WH,
-                t0.elapsed()
-            ),
-            Err(e) => std::println!("lambda {lam}: {e:?}"),
-        }
-    }
-}
-
-#[test]
-#[ignore]
-fn explore_edge() {
+fn an_edge_is_what_its_knots_cost_on_a_fine_simulation() {
+    // An edge integrates the piecewise-affine voltage it reports (a ramp to its level,
+    // possibly held before the crossing) with a few RK4 steps and a Hermite crossing:
+    // re-simulating those knots 1000× finer must land on the layer with the same
+    // energy, so the graph costs what the returned control costs.
     let m = BikeModel::paper();
     let (route, t) = ride(250.0);
     let search = Search::new(&m, &route, t, 250.0, default_settings(&m));
+    let mut checked = 0;
     for &(x, v) in &[
-        (0.0, 0.0),
+        (0.0, 0.5),
         (30.0, 5.0),
         (30.0, 12.0),
         (100.0, 12.0),
         (200.0, 15.0),
     ] {
-        let mut line = std::format!("s {x} v {v}:");
         for ua in [0.0, 12.0, 20.0, 40.0] {
             for ub in [0.0, 12.0, 20.0, 40.0] {
                 let x1 = x / m.wheel_radius_m;
-                let r = search.edge(x1, v, ua, ub, (x + 10.0) / m.wheel_radius_m);
-                line += &match r {
-                    Some(s) => {
-                        // Check against a direct fine simulation of the same ramp.
-                        let mut st = SimState {
-                            t_s: 0.0,
-                            x1_rad: x1,
-                            x2_rad_s: v,
-                            energy_j: 0.0,
-                        };
-                        m.advance(&route, &mut st, ua, ub, s.t_s, 1000);
-                        std::format!(
-                            " [{ua}->{ub} tau {:.2} v {:.2} dx {:.4} dE {:.2}]",
-                            s.t_s,
-                            s.x2_rad_s,
-                            (st.x1_rad - s.x1_rad) * m.wheel_radius_m,
-                            st.energy_j - s.energy_j
-                        )
-                    }
-                    None => std::format!(" [{ua}->{ub} none]"),
+                let target = (x + 10.0) / m.wheel_radius_m;
+                let Some(end) = search.edge(x1, v, ua, ub, target) else {
+                    continue;
                 };
+                let mut knots = vec![(0.0, ua)];
+                if let Some(r) = end.ramp_s {
+                    knots.push((r, ub));
+                }
+                knots.push((end.state.t_s, end.voltage_v));
+                let mut st = SimState {
+                    t_s: 0.0,
+                    x1_rad: x1,
+                    x2_rad_s: v,
+                    energy_j: 0.0,
+                };
+                for w in knots.windows(2) {
+                    m.advance(&route, &mut st, w[0].1, w[1].1, w[1].0 - w[0].0, 1000);
+                }
+                let dx_m = (st.x1_rad - target) * m.wheel_radius_m;
+                let de_j = st.energy_j - end.state.energy_j;
+                assert!(dx_m.abs() < 0.02, "s {x} v {v} {ua}->{ub}: off by {dx_m} m");
+                assert!(
+                    de_j.abs() < 0.5 + 5e-3 * end.state.energy_j.abs(),
+                    "s {x} v {v} {ua}->{ub}: energy off by {de_j} J"
+                );
+                checked += 1;
             }
         }
-        std::println!("{line}");
     }
+    assert!(checked > 50, "{checked}");
 }
 
-#[test]
-#[ignore]
-fn explore_exact_path() {
-    let m = BikeModel::paper();
-    let d = 250.0;
-    let (route, t) = ride(d);
-    let (uc, _) = best_constant(&m, &route, t, d).unwrap();
-    let sol = solve_exact(
-        &m,
-        &route,
-        t,
-        d,
-        &Control::constant(uc, t),
-        &ExactSettings::default(),
-    )
-    .unwrap();
-    std::println!(
-        "E {:.4} Wh gamma {:.2}",
-        sol.sim.end.energy_j / J_PER_WH,
-        sol.gamma_j_per_rad
+/// One series of a plot: name, colour, points.
+type Series = (&'static str, &'static str, Vec<(f64, f64)>);
+
+/// A two-panel SVG (voltage and speed against time), like the paper's Figs. 12–15.
+fn plot_svg(title: &str, t_end: f64, volts: &[Series], speeds: &[Series]) -> std::string::String {
+    use core::fmt::Write;
+    let (w, h, left, right) = (900.0, 640.0, 60.0, 20.0);
+    let mut out = std::string::String::new();
+    let _ = write!(
+        out,
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" font-family="sans-serif" font-size="12"><rect width="100%" height="100%" fill="white"/><text x="{}" y="20" text-anchor="middle" font-size="15">{title}</text>"#,
+        w / 2.0
     );
-    let c = &sol.control;
-    let mut st = SimState::default();
-    for k in 1..c.t_s.len() {
-        m.advance(
-            &route,
-            &mut st,
-            c.voltage_v[k - 1],
-            c.voltage_v[k],
-            c.t_s[k] - c.t_s[k - 1],
-            50,
+    let panels = [
+        (volts, 40.0, 290.0, 42.0, "voltage (V)"),
+        (speeds, 340.0, 590.0, 35.0, "speed (km/h)"),
+    ];
+    for (series, top, bottom, y_max, label) in panels {
+        let x = |t: f64| left + (w - left - right) * t / t_end;
+        let y = |v: f64| bottom - (bottom - top) * v.clamp(0.0, y_max) / y_max;
+        let _ = write!(
+            out,
+            r#"<rect x="{left}" y="{top}" width="{}" height="{}" fill="none" stroke="black"/><text x="15" y="{}" transform="rotate(-90 15 {})" text-anchor="middle">{label}</text>"#,
+            w - left - right,
+            bottom - top,
+            0.5 * (top + bottom),
+            0.5 * (top + bottom)
         );
-        if k % 8 == 0 {
-            std::println!(
-                "t {:.1} s {:.1} v {:.2} u {:.2} E {:.1}",
-                st.t_s,
-                st.x1_rad * m.wheel_radius_m,
-                st.x2_rad_s,
-                c.voltage_v[k],
-                st.energy_j
+        for k in 0..=5 {
+            let v = y_max * k as f64 / 5.0;
+            let t = t_end * k as f64 / 5.0;
+            let _ = write!(
+                out,
+                r#"<text x="{}" y="{}" text-anchor="end">{v:.0}</text><text x="{}" y="{}" text-anchor="middle">{t:.0} s</text>"#,
+                left - 4.0,
+                y(v) + 4.0,
+                x(t),
+                bottom + 15.0
             );
         }
+        for (i, (name, colour, pts)) in series.iter().enumerate() {
+            let mut d = std::string::String::new();
+            for (k, &(t, v)) in pts.iter().enumerate() {
+                let _ = write!(
+                    d,
+                    "{}{:.1},{:.1}",
+                    if k == 0 { "M" } else { " L" },
+                    x(t),
+                    y(v)
+                );
+            }
+            let _ = write!(
+                out,
+                r#"<path d="{d}" fill="none" stroke="{colour}" stroke-width="1.5"/><text x="{}" y="{}" fill="{colour}">{name}</text>"#,
+                w - right - 140.0,
+                top + 16.0 + 15.0 * i as f64
+            );
+        }
+    }
+    out.push_str("</svg>\n");
+    out
+}
+
+/// Draws docs/img/plan-{250,500,1000,2000}m.svg: voltage and speed of A* (default
+/// settings), the exact optimum and the best constant voltage (like the paper's
+/// Figs. 12–15). `cargo test --release -p ems-core --lib plan::tests::plots --
+/// --ignored` from the crate directory.
+#[test]
+#[ignore]
+fn plots() {
+    let m = BikeModel::paper();
+    for &d in &[250.0, 500.0, 1000.0, 2000.0] {
+        let (route, t) = ride(d);
+        let r = plan_profile(&m, &route, t, V_KMH, &default_settings(&m), true).unwrap();
+        let as_control = |c: &ControlReport| Control {
+            t_s: c.t_s.clone(),
+            voltage_v: c.voltage_v.clone(),
+        };
+        let uc = r.constant_voltage_v.unwrap();
+        let constant = Control {
+            t_s: (0..=200).map(|k| t * k as f64 / 200.0).collect(),
+            voltage_v: vec![uc; 201],
+        };
+        let controls = [
+            ("A*", "red", as_control(&r.control)),
+            (
+                "exact",
+                "blue",
+                as_control(r.exact_control.as_ref().unwrap()),
+            ),
+            ("constant", "black", constant),
+        ];
+        let mut volts = Vec::new();
+        let mut speeds = Vec::new();
+        for (name, colour, c) in controls {
+            let sim = model::simulate(&m, &route, &c, model::FINE_DT_S);
+            volts.push((
+                name,
+                colour,
+                c.t_s
+                    .iter()
+                    .copied()
+                    .zip(c.voltage_v.iter().copied())
+                    .collect(),
+            ));
+            speeds.push((
+                name,
+                colour,
+                c.t_s
+                    .iter()
+                    .copied()
+                    .zip(sim.knot_speed_mps.iter().map(|v| v * 3.6))
+                    .collect(),
+            ));
+        }
+        let title = std::format!(
+            "{d:.0} m in {t:.0} s: A* {:.3} Wh, exact {:.3} Wh, constant {:.3} Wh",
+            r.energy_wh,
+            r.exact_energy_wh.unwrap(),
+            r.constant_energy_wh.unwrap()
+        );
+        let svg = plot_svg(&title, t, &volts, &speeds);
+        std::fs::write(std::format!("../docs/img/plan-{d:.0}m.svg"), svg).unwrap();
     }
 }
