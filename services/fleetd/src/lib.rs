@@ -96,15 +96,16 @@ impl AppState {
             .public_url
             .clone()
             .unwrap_or_else(|| format!("http://{}", config.bind));
+        let correction = BikeCorrection {
+            gain: config.soc_correction_gain,
+            ..BikeCorrection::default()
+        };
         Self(Arc::new(Inner {
             store,
             config,
             clock,
             bike: BikeParams::default(),
-            correction: BikeCorrection {
-                gain: config.soc_correction_gain,
-                ..BikeCorrection::default()
-            },
+            correction,
             metrics: metrics::Metrics::default(),
             unlocks: tokio::sync::Notify::new(),
             shutdown: tokio::sync::watch::channel(false).0,
