@@ -7,6 +7,7 @@
 #
 #   scripts/load_fleetd.sh                 # both backends, release build
 #   PROFILE=dev DURATION=5 scripts/load_fleetd.sh sqlite
+#   BIN_DIR=/tmp/fleetd-base scripts/load_fleetd.sh   # prebuilt fleetd + load (before/after runs)
 #
 # Traffic stays on 127.0.0.1; every run is bounded in time and requests.
 set -euo pipefail
@@ -21,10 +22,15 @@ PG_ADMIN="${DATABASE_URL_PG:-postgres://postgres@127.0.0.1:5432/test}"
 BACKENDS=("${@:-sqlite postgres}")
 read -r -a BACKENDS <<< "${BACKENDS[*]}"
 
-cargo build --profile "$PROFILE" -p fleetd --bin fleetd --example load >&2
-dir="$PROFILE"; [ "$PROFILE" = dev ] && dir=debug
-BIN="target/$dir/fleetd"
-LOAD="target/$dir/examples/load"
+if [ -n "${BIN_DIR:-}" ]; then
+  BIN="$BIN_DIR/fleetd"
+  LOAD="$BIN_DIR/load"
+else
+  cargo build --profile "$PROFILE" -p fleetd --bin fleetd --example load >&2
+  dir="$PROFILE"; [ "$PROFILE" = dev ] && dir=debug
+  BIN="target/$dir/fleetd"
+  LOAD="target/$dir/examples/load"
+fi
 TMP="$(mktemp -d)"
 trap 'rm -rf "$TMP"' EXIT
 

@@ -31,6 +31,7 @@
 //! | `GBFS_EMAIL` | `operator@example.org` | feed contact e-mail |
 //! | `GBFS_TTL_S` | `60` | `ttl` of the feeds |
 //! | `DASHBOARD_REFRESH_S` | `10` | how often the dashboard reloads itself |
+//! | `TOKEN_CACHE_TTL_S` | `5` | how long a process trusts a token it looked up (0: every request reads the database); a token revoked through another replica or the CLI stops working here within this time |
 
 use std::net::SocketAddr;
 use std::time::Duration;
@@ -106,6 +107,8 @@ pub struct Config {
     pub nearby_need_bonus_m: f64,
     /// `DASHBOARD_REFRESH_S`.
     pub dashboard_refresh_s: u32,
+    /// `TOKEN_CACHE_TTL_S`: the longest a looked-up token is trusted without reading the database.
+    pub token_cache_ttl: Duration,
     /// GBFS settings.
     pub gbfs: GbfsConfig,
 }
@@ -269,6 +272,7 @@ impl Config {
             },
             nearby_need_bonus_m: num("NEARBY_NEED_BONUS_M", s("NEARBY_NEED_BONUS_M", "300"))?,
             dashboard_refresh_s: num("DASHBOARD_REFRESH_S", s("DASHBOARD_REFRESH_S", "10"))?,
+            token_cache_ttl: secs("TOKEN_CACHE_TTL_S", "5")?,
             gbfs: GbfsConfig {
                 system_id: s("GBFS_SYSTEM_ID", "sustain"),
                 name: s("GBFS_NAME", "sustain e-bikes"),

@@ -96,6 +96,7 @@ impl AppState {
             .public_url
             .clone()
             .unwrap_or_else(|| format!("http://{}", config.bind));
+        store.token_cache().set_ttl(config.token_cache_ttl);
         let correction = BikeCorrection {
             gain: config.soc_correction_gain,
             ..BikeCorrection::default()

@@ -74,6 +74,60 @@ pub(crate) async fn insert_event(conn: &mut AnyConnection, e: &NewEvent<'_>) -> 
     Ok(())
 }
 
+/// Append several events in one statement (one round trip inside the
+/// caller's transaction; the lock report writes two or three). Same NULL-literal
+/// rule as [`insert_event`].
+pub(crate) async fn insert_events(
+    conn: &mut AnyConnection,
+    events: &[NewEvent<'_>],
+) -> StoreResult<()> {
+    if events.is_empty() {
+        return Ok(());
+    }
+    let mut sql = String::from(
+        "INSERT INTO events (bike_id, event_type, reason, at, rental_id, battery_level, lat, lon) VALUES ",
+    );
+    let mut n = 0;
+    let mut next = || {
+        n += 1;
+        format!("${n}")
+    };
+    for (i, e) in events.iter().enumerate() {
+        if i > 0 {
+            sql.push_str(", ");
+        }
+        let fixed = [next(), next(), next(), next(), next()].join(", ");
+        let level = if e.battery_level.is_some() {
+            next()
+        } else {
+            "NULL".into()
+        };
+        let pos = if e.pos.is_some() {
+            format!("{}, {}", next(), next())
+        } else {
+            "NULL, NULL".into()
+        };
+        sql.push_str(&format!("({fixed}, {level}, {pos})"));
+    }
+    let mut q = sqlx::query(&sql);
+    for e in events {
+        q = q
+            .bind(e.bike_id)
+            .bind(e.event_type)
+            .bind(e.reason)
+            .bind(e.at)
+            .bind(e.rental_id);
+        if let Some(l) = e.battery_level {
+            q = q.bind(l);
+        }
+        if let Some((lat, lon)) = e.pos {
+            q = q.bind(lat).bind(lon);
+        }
+    }
+    q.execute(&mut *conn).await.map_err(db)?;
+    Ok(())
+}
+
 /// Append one SoC sample (inside the caller's transaction).
 pub(crate) async fn insert_report(
     conn: &mut AnyConnection,
@@ -292,6 +346,8 @@ impl Store {
         )
         .await?;
         tx.commit().await.map_err(db)?;
+        // Its credentials were revoked: stop trusting cached copies now.
+        self.tokens.clear();
         Ok(true)
     }
 

@@ -23,8 +23,10 @@ pub use bikes::BikeStateFilter;
 pub use rentals::{LockWrite, Locked, NewRental, Reserved};
 pub use rows::*;
 pub use seed::SeedSlot;
+pub use tokens::TokenCache;
 
 use std::str::FromStr;
+use std::sync::Arc;
 use std::time::Duration;
 
 use sqlx::any::{AnyConnectOptions, AnyPoolOptions};
@@ -51,6 +53,9 @@ pub enum StoreError {
     /// The row a request names does not exist (→ 404). Holds what was missing.
     #[error("not found: {0}")]
     NotFound(&'static str),
+    /// The caller may not act on this row (→ 403). Holds why.
+    #[error("forbidden: {0}")]
+    Forbidden(&'static str),
     /// The rental expired before the request (→ 410).
     #[error("expired")]
     Gone,
@@ -140,7 +145,11 @@ pub struct Store {
     write: AnyPool,
     read: AnyPool,
     backend: Backend,
+    tokens: Arc<TokenCache>,
 }
+
+/// How long a looked-up token is trusted by default (`TOKEN_CACHE_TTL_S`).
+pub const DEFAULT_TOKEN_CACHE_TTL: Duration = Duration::from_secs(5);
 
 static MIGRATE_SQLITE: sqlx::migrate::Migrator = sqlx::migrate!("../../migrations/sqlite");
 static MIGRATE_POSTGRES: sqlx::migrate::Migrator = sqlx::migrate!("../../migrations/postgres");
@@ -159,17 +168,15 @@ impl Store {
                 format!("{url}?mode=rwc")
             };
             let opts = AnyConnectOptions::from_str(&url)?;
-            let write = AnyPoolOptions::new()
+            let write = pool_options()
                 .max_connections(1)
-                .acquire_timeout(Duration::from_secs(30))
                 .after_connect(sqlite_pragmas)
                 .connect_with(opts.clone())
                 .await?;
             // WAL is a property of the file: set once, it stays.
             write.execute("PRAGMA journal_mode = WAL").await?;
-            let read = AnyPoolOptions::new()
+            let read = pool_options()
                 .max_connections(4)
-                .acquire_timeout(Duration::from_secs(30))
                 .after_connect(sqlite_pragmas)
                 .connect_with(opts)
                 .await?;
@@ -177,17 +184,18 @@ impl Store {
                 write,
                 read,
                 backend: Backend::Sqlite,
+                tokens: Arc::new(TokenCache::new(DEFAULT_TOKEN_CACHE_TTL)),
             })
         } else if url.starts_with("postgres:") || url.starts_with("postgresql:") {
-            let pool = AnyPoolOptions::new()
+            let pool = pool_options()
                 .max_connections(16)
-                .acquire_timeout(Duration::from_secs(30))
                 .connect(url)
                 .await?;
             Ok(Self {
                 write: pool.clone(),
                 read: pool,
                 backend: Backend::Postgres,
+                tokens: Arc::new(TokenCache::new(DEFAULT_TOKEN_CACHE_TTL)),
             })
         } else {
             Err(sqlx::Error::Configuration(
@@ -273,6 +281,17 @@ impl Store {
         }
         Ok(serde_json::Value::Object(out))
     }
+}
+
+/// Pool settings shared by every pool. No ping before each acquire: it costs
+/// a round trip per request (two on the lock path) and only catches a dead
+/// connection one query earlier than the query itself does; idle connections
+/// are closed after a minute instead, before a proxy or the server drops them.
+fn pool_options() -> AnyPoolOptions {
+    AnyPoolOptions::new()
+        .acquire_timeout(Duration::from_secs(30))
+        .test_before_acquire(false)
+        .idle_timeout(Some(Duration::from_secs(60)))
 }
 
 /// Per-connection SQLite settings. busy_timeout: a reader that meets a

@@ -5,12 +5,46 @@
 
 use sqlx::AnyConnection;
 
-use super::bikes::{insert_event, insert_report};
+use std::sync::LazyLock;
+
+use sqlx::FromRow;
+
+use super::bikes::{insert_event, insert_events, insert_report};
 use super::{NewEvent, RentalRow, Store, StoreError, StoreResult, db};
 
 const RENTAL_COLS: &str = "id, bike_id, rider_id, state, reserved_at, expires_at, unlock_requested_at, started_at,
     closed_at, request_json, route_json, setpoint_json, soc_start, lock_report_json, lock_response_json,
     ride_ended_at, duration_s, distance_m, soc_end, charged_wh, assist_wh";
+
+/// The lock transaction's one read: the rental with what closing it needs.
+#[derive(Debug, FromRow)]
+struct LockRead {
+    #[sqlx(flatten)]
+    rental: RentalRow,
+    rider_type: Option<String>,
+    psi: Option<String>,
+    profile_version: Option<i64>,
+    bike_soc: f64,
+}
+
+fn lock_read_sql(lock_clause: &str) -> String {
+    let cols = RENTAL_COLS
+        .split(',')
+        .map(|c| format!("r.{}", c.trim()))
+        .collect::<Vec<_>>()
+        .join(", ");
+    format!(
+        "SELECT {cols}, d.rider_type, p.psi, p.version AS profile_version, b.soc AS bike_soc
+         FROM rentals r JOIN riders d ON d.id = r.rider_id JOIN bikes b ON b.id = r.bike_id
+         LEFT JOIN profiles p ON p.rider_id = r.rider_id
+         WHERE r.id = $1{lock_clause}"
+    )
+}
+
+/// SQLite serialises writers: no row lock needed.
+static LOCK_READ_SQLITE: LazyLock<String> = LazyLock::new(|| lock_read_sql(""));
+/// PostgreSQL: lock the rental row only (the profile is guarded by its version).
+static LOCK_READ_POSTGRES: LazyLock<String> = LazyLock::new(|| lock_read_sql(" FOR UPDATE OF r"));
 
 /// What a reservation inserts.
 #[derive(Debug, Clone)]
@@ -398,21 +432,24 @@ impl Store {
         .map_err(db)
     }
 
-    /// Apply a lock report. `update_psi(old_psi_json)` returns the new ψ JSON;
+    /// Apply a lock report sent by `bike_id` (a bike closes only its own
+    /// rental: 404 for an unknown rental, 403 for another bike's).
+    /// `update_psi(old_psi_json, rider_type)` returns the new ψ JSON;
     /// `render(row)` the answer stored with the report (a retry gets it back).
     /// `battery_event(old_soc, new_soc)` names a battery event to log, if any.
     pub async fn lock(
         &self,
         id: &str,
+        bike_id: &str,
         w: &LockWrite<'_>,
-        update_psi: impl Fn(Option<&str>) -> String,
+        update_psi: impl Fn(Option<&str>, Option<&str>) -> Result<String, crate::domain::Invalid>,
         render: impl Fn(&RentalRow) -> String,
         battery_event: impl Fn(f64, f64) -> Option<&'static str>,
     ) -> StoreResult<Locked> {
         // A lost profile-version race (two late reports of one rider) is retried.
         for _ in 0..5 {
             match self
-                .lock_tx(id, w, &update_psi, &render, &battery_event)
+                .lock_tx(id, bike_id, w, &update_psi, &render, &battery_event)
                 .await
             {
                 Err(StoreError::Conflict("profile_version")) => continue,
@@ -423,18 +460,39 @@ impl Store {
         Err(StoreError::Conflict("profile_version"))
     }
 
+    /// The lock transaction, in six statements between BEGIN and COMMIT (it
+    /// was twelve, plus three reads before it): one read of the rental joined
+    /// with its rider's type and profile and its bike's old SoC (locking only
+    /// the rental row), one profile upsert guarded by the row version, the
+    /// rental close, the bike update, the SoC sample, and every event in one
+    /// multi-row insert. The answer is rendered from the row as it will be, so
+    /// nothing is read back.
     async fn lock_tx(
         &self,
         id: &str,
+        bike_id: &str,
         w: &LockWrite<'_>,
-        update_psi: &impl Fn(Option<&str>) -> String,
+        update_psi: &impl Fn(Option<&str>, Option<&str>) -> Result<String, crate::domain::Invalid>,
         render: &impl Fn(&RentalRow) -> String,
         battery_event: &impl Fn(f64, f64) -> Option<&'static str>,
     ) -> StoreResult<Locked> {
         let mut tx = self.write.begin().await.map_err(db)?;
-        let Some(row) = self.rental_in(&mut tx, id, true).await? else {
+        let sql = match self.backend {
+            super::Backend::Sqlite => &*LOCK_READ_SQLITE,
+            super::Backend::Postgres => &*LOCK_READ_POSTGRES,
+        };
+        let Some(found) = sqlx::query_as::<_, LockRead>(sql)
+            .bind(id)
+            .fetch_optional(&mut *tx)
+            .await
+            .map_err(db)?
+        else {
             return Err(StoreError::NotFound("rental"));
         };
+        let row = found.rental;
+        if row.bike_id != bike_id {
+            return Err(StoreError::Forbidden("this rental belongs to another bike"));
+        }
         match row.state.as_str() {
             "completed" => {
                 return if row.lock_report_json.as_deref() == Some(w.report_json) {
@@ -447,44 +505,26 @@ impl Store {
             "reserved" | "unlocking" => return Err(StoreError::Conflict("rental_not_started")),
             _ => return Err(StoreError::Conflict("rental_never_started")),
         }
-        // The profile: read with its row version, write only if it is unchanged.
-        let prof: Option<(String, i64)> = sqlx::query_as(&format!(
-            "SELECT psi, version FROM profiles WHERE rider_id = $1{}",
-            self.for_update()
-        ))
+        // The profile: written only if it still has the version read above
+        // (0 = there was none, so only the insert may happen). Otherwise
+        // another report of this rider got in between: retry from the read.
+        let psi = update_psi(found.psi.as_deref(), found.rider_type.as_deref())?;
+        let r = sqlx::query(
+            "INSERT INTO profiles (rider_id, psi, ride_count, version, updated_at) VALUES ($1, $2, 1, 1, $3)
+             ON CONFLICT (rider_id) DO UPDATE SET psi = excluded.psi, ride_count = profiles.ride_count + 1,
+                 version = profiles.version + 1, updated_at = excluded.updated_at
+             WHERE profiles.version = $4",
+        )
         .bind(&row.rider_id)
-        .fetch_optional(&mut *tx)
+        .bind(psi)
+        .bind(w.now)
+        .bind(found.profile_version.unwrap_or(0))
+        .execute(&mut *tx)
         .await
         .map_err(db)?;
-        match prof {
-            None => {
-                sqlx::query("INSERT INTO profiles (rider_id, psi, ride_count, version, updated_at) VALUES ($1, $2, 1, 1, $3)")
-                    .bind(&row.rider_id)
-                    .bind(update_psi(None))
-                    .bind(w.now)
-                    .execute(&mut *tx)
-                    .await
-                    .map_err(db)?;
-            }
-            Some((psi, version)) => {
-                let r = sqlx::query(
-                    "UPDATE profiles SET psi = $1, ride_count = ride_count + 1, version = version + 1, updated_at = $2
-                     WHERE rider_id = $3 AND version = $4",
-                )
-                .bind(update_psi(Some(&psi)))
-                .bind(w.now)
-                .bind(&row.rider_id)
-                .bind(version)
-                .execute(&mut *tx)
-                .await
-                .map_err(db)?;
-                if r.rows_affected() != 1 {
-                    return Err(StoreError::Conflict("profile_version"));
-                }
-            }
+        if r.rows_affected() != 1 {
+            return Err(StoreError::Conflict("profile_version"));
         }
-        // The answer is rendered from the row as it will be, so the rental is
-        // written once, answer included (no re-read inside the transaction).
         let mut done = row.clone();
         done.state = "completed".into();
         done.closed_at = Some(w.now);
@@ -519,11 +559,6 @@ impl Store {
         if r.rows_affected() != 1 {
             return Err(StoreError::Conflict("rentals_state_transition"));
         }
-        let old_soc: Option<(f64,)> = sqlx::query_as("SELECT soc FROM bikes WHERE id = $1")
-            .bind(&row.bike_id)
-            .fetch_optional(&mut *tx)
-            .await
-            .map_err(db)?;
         sqlx::query("UPDATE bikes SET soc = $1, lat = $2, lon = $3, last_reported = $4, public_id = $5 WHERE id = $6")
             .bind(w.soc)
             .bind(w.lat)
@@ -535,38 +570,29 @@ impl Store {
             .await
             .map_err(db)?;
         insert_report(&mut tx, &row.bike_id, w.now, w.soc, w.lat, w.lon, "lock").await?;
-        let reason = (row.state != "active").then_some("late_report");
-        insert_event(
-            &mut tx,
-            &NewEvent {
-                bike_id: &row.bike_id,
-                event_type: "trip_end",
-                reason,
-                at: w.now,
-                rental_id: Some(id),
-                battery_level: Some(w.soc),
-                pos: Some((w.lat, w.lon)),
-            },
-        )
-        .await?;
+        let at = |event_type, reason, battery_level, pos| NewEvent {
+            bike_id: &row.bike_id,
+            event_type,
+            reason,
+            at: w.now,
+            rental_id: Some(id),
+            battery_level,
+            pos,
+        };
+        let here = Some((w.lat, w.lon));
+        let mut events = vec![at(
+            "trip_end",
+            (row.state != "active").then_some("late_report"),
+            Some(w.soc),
+            here,
+        )];
         if row.state == "lost_contact" {
-            event(&mut tx, &row.bike_id, "comms_restored", None, w.now, id).await?;
+            events.push(at("comms_restored", None, None, None));
         }
-        if let Some(kind) = old_soc.and_then(|(o,)| battery_event(o, w.soc)) {
-            insert_event(
-                &mut tx,
-                &NewEvent {
-                    bike_id: &row.bike_id,
-                    event_type: kind,
-                    reason: None,
-                    at: w.now,
-                    rental_id: Some(id),
-                    battery_level: Some(w.soc),
-                    pos: Some((w.lat, w.lon)),
-                },
-            )
-            .await?;
+        if let Some(kind) = battery_event(found.bike_soc, w.soc) {
+            events.push(at(kind, None, Some(w.soc), here));
         }
+        insert_events(&mut tx, &events).await?;
         tx.commit().await.map_err(db)?;
         Ok(Locked::Applied(answer))
     }

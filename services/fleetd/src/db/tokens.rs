@@ -1,6 +1,84 @@
-//! Bearer tokens: only SHA-256 hashes are stored.
+//! Bearer tokens: only SHA-256 hashes are stored, and a short-lived
+//! per-process cache of looked-up tokens ([`TokenCache`]).
+
+use std::collections::HashMap;
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
 
 use super::{Store, StoreResult, TokenRow, db};
+
+/// Tokens this process looked up recently, by hash.
+///
+/// Every authenticated request needs its token row; without the cache that is
+/// one database round trip per request, the largest single cost of a lock
+/// report after the transaction itself. Staleness is bounded:
+/// - a revocation through this process (`DELETE /v1/tokens/{id}`, retiring a
+///   bike) empties the cache before it returns, so it takes effect at once here;
+/// - a revocation through another replica or `fleetd token revoke` takes effect
+///   here when the entry ages out: at most `ttl` (`TOKEN_CACHE_TTL_S`, 5 s by
+///   default; 0 turns the cache off);
+/// - expiry is checked against the cached `expires_at` on every request, so it
+///   is exact.
+///
+/// Unknown tokens are not cached (random guesses would fill memory), and the
+/// map is emptied when it reaches [`TokenCache::MAX_ENTRIES`].
+#[derive(Debug)]
+pub struct TokenCache {
+    ttl: Mutex<Duration>,
+    entries: Mutex<HashMap<String, (Instant, TokenRow)>>,
+}
+
+impl TokenCache {
+    /// Most entries held (a few MB) before the cache starts over.
+    pub const MAX_ENTRIES: usize = 50_000;
+
+    /// An empty cache trusting entries for `ttl`.
+    pub fn new(ttl: Duration) -> Self {
+        Self {
+            ttl: Mutex::new(ttl),
+            entries: Mutex::new(HashMap::new()),
+        }
+    }
+
+    fn ttl(&self) -> Duration {
+        *self.ttl.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Change how long entries are trusted (and forget the current ones).
+    pub fn set_ttl(&self, ttl: Duration) {
+        *self.ttl.lock().unwrap_or_else(|e| e.into_inner()) = ttl;
+        self.clear();
+    }
+
+    /// The entry for `hash` if it was stored less than `ttl` before `now`.
+    pub fn get(&self, hash: &str, now: Instant) -> Option<TokenRow> {
+        let ttl = self.ttl();
+        let map = self.entries.lock().unwrap_or_else(|e| e.into_inner());
+        map.get(hash)
+            .filter(|(at, _)| now.saturating_duration_since(*at) < ttl)
+            .map(|(_, row)| row.clone())
+    }
+
+    /// Remember `row` as looked up at `now`.
+    pub fn put(&self, hash: &str, row: &TokenRow, now: Instant) {
+        if self.ttl().is_zero() {
+            return;
+        }
+        let mut map = self.entries.lock().unwrap_or_else(|e| e.into_inner());
+        if map.len() >= Self::MAX_ENTRIES {
+            map.clear();
+        }
+        map.insert(hash.to_owned(), (now, row.clone()));
+    }
+
+    /// Forget everything (after a revocation).
+    pub fn clear(&self) {
+        self.entries
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .clear();
+    }
+}
 
 impl Store {
     /// Store a new token's hash.
@@ -35,14 +113,26 @@ impl Store {
     /// The token with this hash, if any (revoked and expired ones included:
     /// the caller decides, so it can say why a token is refused).
     pub async fn find_token(&self, hash: &str) -> StoreResult<Option<TokenRow>> {
-        sqlx::query_as::<_, TokenRow>(
+        if let Some(row) = self.tokens.get(hash, Instant::now()) {
+            return Ok(Some(row));
+        }
+        let row = sqlx::query_as::<_, TokenRow>(
             "SELECT id, role, rider_id, bike_id, created_at, expires_at, revoked_at
              FROM api_tokens WHERE token_hash = $1",
         )
         .bind(hash)
         .fetch_optional(&self.read)
         .await
-        .map_err(db)
+        .map_err(db)?;
+        if let Some(r) = &row {
+            self.tokens.put(hash, r, Instant::now());
+        }
+        Ok(row)
+    }
+
+    /// The token cache of this store (shared by its clones).
+    pub fn token_cache(&self) -> &TokenCache {
+        &self.tokens
     }
 
     /// Revoke by token id or by hash; returns whether a live token was revoked.
@@ -56,6 +146,7 @@ impl Store {
         .execute(&self.write)
         .await
         .map_err(db)?;
+        self.tokens.clear();
         Ok(r.rows_affected() > 0)
     }
 
@@ -69,6 +160,46 @@ impl Store {
         .execute(&self.write)
         .await
         .map_err(db)?;
+        self.tokens.clear();
         Ok(r.rows_affected())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row() -> TokenRow {
+        TokenRow {
+            id: "tok_1".into(),
+            role: "bike".into(),
+            rider_id: None,
+            bike_id: Some("b1".into()),
+            created_at: 0,
+            expires_at: None,
+            revoked_at: None,
+        }
+    }
+
+    #[test]
+    fn entries_age_out_after_the_ttl() {
+        let c = TokenCache::new(Duration::from_secs(5));
+        let t0 = Instant::now();
+        c.put("h", &row(), t0);
+        assert!(c.get("h", t0 + Duration::from_millis(4_999)).is_some());
+        assert!(c.get("h", t0 + Duration::from_secs(5)).is_none());
+        assert!(c.get("other", t0).is_none());
+    }
+
+    #[test]
+    fn clearing_forgets_and_zero_ttl_caches_nothing() {
+        let c = TokenCache::new(Duration::from_secs(5));
+        let t0 = Instant::now();
+        c.put("h", &row(), t0);
+        c.clear();
+        assert!(c.get("h", t0).is_none());
+        c.set_ttl(Duration::ZERO);
+        c.put("h", &row(), t0);
+        assert!(c.get("h", t0).is_none());
     }
 }

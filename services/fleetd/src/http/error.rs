@@ -175,6 +175,7 @@ impl From<StoreError> for ApiError {
                 Self::Unprocessable(format!("the value breaks a rule of the data ({c})"))
             }
             StoreError::NotFound(what) => Self::NotFound(format!("no such {what}")),
+            StoreError::Forbidden(why) => Self::Forbidden(why.into()),
             StoreError::Gone => Self::Gone("the reservation expired".into()),
             StoreError::Domain(i) => i.into(),
             StoreError::Db(e) => Self::Internal(e.to_string()),

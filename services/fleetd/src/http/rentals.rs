@@ -189,15 +189,15 @@ async fn lock(
     Path(id): Path<String>,
     Json(report): Json<LockReport>,
 ) -> ApiResult<Response> {
-    let row = load(&s, &auth, &id).await?;
-    auth.bike(&row.bike_id)?;
+    // Only a bike locks. Anyone else gets the answer `load` gives them (404 for
+    // a rider's foreign rental, else 403), without touching the write path.
+    let Principal::Bike(me) = &auth.0 else {
+        let row = load(&s, &auth, &id).await?;
+        auth.bike(&row.bike_id)?;
+        return Err(ApiError::Forbidden("bikes only".into()));
+    };
+    check::ident("id", &id).map_err(|_| ApiError::NotFound("no such rental".into()))?;
     report.validate(&s.bike)?;
-    let rider = s
-        .store
-        .rider(&row.rider_id)
-        .await?
-        .ok_or_else(|| ApiError::NotFound("no such rider".into()))?;
-    let kind = setpoint::rider_type(rider.rider_type.as_deref())?;
     let report_json = report.canonical();
     let public_id = new_id("v");
     let w = LockWrite {
@@ -215,15 +215,21 @@ async fn lock(
     };
     let (low, charged) = (s.config.low_soc, s.config.charged_soc);
     let psi = report.psi;
+    // The rental is read inside the lock transaction (the bike check too): one
+    // read instead of a rental read and a rider read before it.
     let outcome = s
         .store
         .lock(
-            &row.id,
+            &id,
+            me,
             &w,
-            |old| {
+            |old, rider_type| {
+                let kind = setpoint::rider_type(rider_type)?;
                 let old: Option<Profile> = old.and_then(|p| serde_json::from_str(p).ok());
-                serde_json::to_string(&setpoint::updated_profile(old.as_ref(), kind, &psi))
-                    .expect("ψ serialises")
+                Ok(
+                    serde_json::to_string(&setpoint::updated_profile(old.as_ref(), kind, &psi))
+                        .expect("ψ serialises"),
+                )
             },
             |done| serde_json::to_string(&views::Rental::from(done)).expect("a rental serialises"),
             |o, n| fleet::battery_event(o, n, low, charged),
