@@ -51,6 +51,7 @@ tags:
 - name: rentals
 - name: fleet
 - name: gbfs
+- name: plans
 paths:
   /healthz:
     get:
@@ -499,8 +500,9 @@ paths:
           - reserved
           - in_use
           - disabled
+          - lost_contact
           - retired
-        description: Derived state
+        description: "Derived state (lost_contact: its last ride lost contact and it has not reported since; not offered to riders)"
       - name: soc_min
         in: query
         required: false
@@ -758,8 +760,9 @@ paths:
   /v1/reservations:
     post:
       summary: Reserve a bike; the answer carries the ride's set-point
-      description: '409: the bike or the rider already has an open rental, or the bike is retired or faulty. 404: unknown
-        bike or rider.
+      description: '409: the bike or the rider already has an open rental, or the bike is retired or faulty, or its last
+        ride lost contact and it has not reported since. 404: unknown bike or rider. 422: invalid values, a route the
+        planner cannot read or the fleet bike cannot ride in the expected time.
 
 
         Roles: rider (for themself), operator (with rider_id).'
@@ -996,6 +999,61 @@ paths:
       parameters: *id004
       tags:
       - rentals
+  /v1/plans:
+    post:
+      summary: Plan the minimum-energy motor control of a ride along an elevation profile
+      description: 'ems-core''s planner (A* paper; the same input and output as `fleet-sim plan --json`): the motor
+        voltage schedule that covers at least `min_avg_speed_kmh` x `duration_s` metres in `duration_s` seconds with the
+        least net battery energy, that energy re-simulated at 100 Hz, and with `exact` the exact optimum and the best
+        constant voltage. Runs on the blocking pool; planner time grows with distance (about a second per km on the
+        development machine).
+
+
+        Status table: 200 the plan. 400 malformed JSON (NaN and Infinity are not JSON), unknown fields. 413 a body
+        (GPX text or points) over MAX_BODY_BYTES. 422 with the planner''s explanation as `detail`: s_m not strictly
+        increasing, a non-finite elevation in GPX, fewer than 2 points, grade above 35 %, GPX without track points or
+        elevations, neither or both of `points` and `gpx`, a duration outside (0, 10800] s, a non-positive speed, a
+        profile shorter than the distance the time budget implies, a speed the bike cannot reach, a node budget
+        exhausted, or an implied distance over PLAN_MAX_DISTANCE_M. 503 (with Retry-After) when PLAN_CONCURRENCY
+        plans are already running in this process.
+
+
+        Roles: rider, operator (bikes: 403).'
+      responses:
+        '200':
+          description: The plan
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/PlanReport'
+        '400':
+          $ref: '#/components/responses/P400'
+        '401':
+          $ref: '#/components/responses/P401'
+        '403':
+          $ref: '#/components/responses/P403'
+        '413':
+          $ref: '#/components/responses/P413'
+        '415':
+          $ref: '#/components/responses/P415'
+        '422':
+          $ref: '#/components/responses/P422'
+        '503':
+          description: The planner is busy (PLAN_CONCURRENCY plans running); retry after the Retry-After seconds
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+      security:
+      - bearer: []
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/PlanRequest'
+      tags:
+      - plans
   /v1/fleet/summary:
     get:
       summary: Fleet summary
@@ -1511,6 +1569,7 @@ components:
           - reserved
           - in_use
           - disabled
+          - lost_contact
           - retired
         soc: *id003
         lat: &id007
@@ -1739,7 +1798,124 @@ components:
       - distance_m
       - expected_duration_s
       additionalProperties: false
-      description: Elevation points with strictly increasing s_m, or GPX text (not both).
+      description: Elevation points with strictly increasing s_m, or GPX text (not both), read by ems-core's profile
+        reader (a GPX it cannot read, or a grade above 35 %, is a 422). With elevations the route shapes the set-point
+        (its terrain energy against a flat road, see docs/FLEETD.md) and is bounded by PLAN_MAX_DISTANCE_M and 3 h (422
+        beyond).
+    PlanRequest:
+      type: object
+      description: A route (`points` or `gpx`, not both) and a time budget with a minimum average speed.
+      properties:
+        points:
+          type: array
+          minItems: 2
+          description: Elevation profile, strictly increasing s_m.
+          items:
+            type: object
+            properties:
+              s_m:
+                type: number
+              z_m:
+                type: number
+            required:
+            - s_m
+            - z_m
+            additionalProperties: false
+        gpx:
+          type: string
+          description: GPX 1.1 text with track (or route) points carrying <ele> elevations.
+        duration_s:
+          type: number
+          exclusiveMinimum: 0
+          maximum: 10800
+        min_avg_speed_kmh:
+          type: number
+          exclusiveMinimum: 0
+        bike:
+          type: string
+          enum:
+          - paper
+          - fleet
+          default: paper
+          description: The A* paper's bike (Tables 1-2) or the fleet bike.
+        exact:
+          type: boolean
+          default: false
+          description: Also compute the exact optimum and the best constant voltage (slower).
+      required:
+      - duration_s
+      - min_avg_speed_kmh
+      additionalProperties: false
+    PlanControl:
+      type: object
+      description: Voltage knots, linear in between.
+      properties:
+        t_s:
+          type: array
+          items:
+            type: number
+        voltage_v:
+          type: array
+          items:
+            type: number
+      required:
+      - t_s
+      - voltage_v
+    PlanReport:
+      type: object
+      description: ems-core's PlanReport; energies are net battery energies (regeneration negative) of the control
+        re-simulated at 100 Hz.
+      properties:
+        energy_wh:
+          type: number
+        distance_m:
+          type: number
+        duration_s:
+          type: number
+        avg_speed_kmh:
+          type: number
+        nodes_expanded:
+          type: integer
+          minimum: 0
+        nodes_generated:
+          type: integer
+          minimum: 0
+        graph_energy_wh:
+          type: number
+        heuristic_start_wh:
+          type: number
+        control:
+          $ref: '#/components/schemas/PlanControl'
+        speed_mps:
+          type: array
+          items:
+            type: number
+        bike:
+          type: string
+          enum:
+          - paper
+          - fleet
+        exact_energy_wh:
+          type: number
+        constant_energy_wh:
+          type: number
+        constant_voltage_v:
+          type: number
+        exact_control:
+          $ref: '#/components/schemas/PlanControl'
+      required:
+      - energy_wh
+      - distance_m
+      - duration_s
+      - avg_speed_kmh
+      - nodes_expanded
+      - nodes_generated
+      - graph_energy_wh
+      - heuristic_start_wh
+      - control
+      - speed_mps
+      - bike
+      additionalProperties: false
     ReservationRequest:
       type: object
       properties:

@@ -31,6 +31,8 @@
 //! | `GBFS_EMAIL` | `operator@example.org` | feed contact e-mail |
 //! | `GBFS_TTL_S` | `60` | `ttl` of the feeds |
 //! | `DASHBOARD_REFRESH_S` | `10` | how often the dashboard reloads itself |
+//! | `PLAN_MAX_DISTANCE_M` | `5000` | longest ride `POST /v1/plans` and routed reservations with elevations plan (planner time grows with distance) |
+//! | `PLAN_CONCURRENCY` | `2` | plans computed at once per process; more get 503 with `Retry-After` |
 //! | `TOKEN_CACHE_TTL_S` | `5` | how long a process trusts a token it looked up (0: every request reads the database); a token revoked through another replica or the CLI stops working here within this time |
 
 use std::net::SocketAddr;
@@ -107,6 +109,10 @@ pub struct Config {
     pub nearby_need_bonus_m: f64,
     /// `DASHBOARD_REFRESH_S`.
     pub dashboard_refresh_s: u32,
+    /// `PLAN_MAX_DISTANCE_M`: the longest distance a plan may imply, m.
+    pub plan_max_distance_m: f64,
+    /// `PLAN_CONCURRENCY`: plans at once per process (≥ 1).
+    pub plan_concurrency: usize,
     /// `TOKEN_CACHE_TTL_S`: the longest a looked-up token is trusted without reading the database.
     pub token_cache_ttl: Duration,
     /// GBFS settings.
@@ -273,6 +279,18 @@ impl Config {
             nearby_need_bonus_m: num("NEARBY_NEED_BONUS_M", s("NEARBY_NEED_BONUS_M", "300"))?,
             dashboard_refresh_s: num("DASHBOARD_REFRESH_S", s("DASHBOARD_REFRESH_S", "10"))?,
             token_cache_ttl: secs("TOKEN_CACHE_TTL_S", "5")?,
+            plan_max_distance_m: {
+                let m: f64 = num("PLAN_MAX_DISTANCE_M", s("PLAN_MAX_DISTANCE_M", "5000"))?;
+                if !(m.is_finite() && m > 0.0) {
+                    return Err(ConfigError {
+                        var: "PLAN_MAX_DISTANCE_M",
+                        value: m.to_string(),
+                        reason: "must be a positive number of metres",
+                    });
+                }
+                m
+            },
+            plan_concurrency: num::<usize>("PLAN_CONCURRENCY", s("PLAN_CONCURRENCY", "2"))?.max(1),
             gbfs: GbfsConfig {
                 system_id: s("GBFS_SYSTEM_ID", "sustain"),
                 name: s("GBFS_NAME", "sustain e-bikes"),

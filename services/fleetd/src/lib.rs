@@ -70,6 +70,8 @@ pub struct Inner {
     pub shutdown: tokio::sync::watch::Sender<bool>,
     /// Base of absolute URLs (GBFS).
     pub public_url: String,
+    /// Permits of `POST /v1/plans` (`PLAN_CONCURRENCY`).
+    pub planner: Arc<tokio::sync::Semaphore>,
     stats_cache: Mutex<Option<(Instant, FleetStats, StatsSource)>>,
 }
 
@@ -97,6 +99,7 @@ impl AppState {
             .clone()
             .unwrap_or_else(|| format!("http://{}", config.bind));
         store.token_cache().set_ttl(config.token_cache_ttl);
+        let planner = Arc::new(tokio::sync::Semaphore::new(config.plan_concurrency));
         let correction = BikeCorrection {
             gain: config.soc_correction_gain,
             ..BikeCorrection::default()
@@ -111,6 +114,7 @@ impl AppState {
             unlocks: tokio::sync::Notify::new(),
             shutdown: tokio::sync::watch::channel(false).0,
             public_url,
+            planner,
             stats_cache: Mutex::new(None),
         }))
     }

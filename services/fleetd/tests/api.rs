@@ -13,5 +13,6 @@ mod api {
     mod gbfs;
     mod lifecycle;
     mod openapi;
+    mod plans;
     mod replicas;
 }

@@ -4,10 +4,20 @@ use sqlx::AnyConnection;
 
 use super::{BikeRow, EventRow, NewEvent, ReportRow, RiderRow, Store, StoreResult, db};
 
+/// A bike whose ride went `lost_contact` and that has not reported since:
+/// where it is and what charge it has are unknown, so it is not offered to
+/// riders (nearby, GBFS, reservations) until it reports (an idle report or the
+/// late lock report). The lost rental's `closed_at` is when it was marked lost;
+/// a report at that same instant or later counts as a sign of life.
+pub(crate) const UNACCOUNTED: &str = "EXISTS (SELECT 1 FROM rentals l WHERE l.bike_id = b.id
+        AND l.state = 'lost_contact' AND l.closed_at > b.last_reported)";
+
 /// The columns of [`BikeRow`], with the bike's open rental joined in.
 pub(crate) const BIKE_SELECT: &str =
     "SELECT b.id, b.bike_type, b.soc, b.lat, b.lon, b.status, b.fault, b.public_id,
-        b.last_reported, b.created_at, r.state AS rental_state, r.id AS rental_id
+        b.last_reported, b.created_at, r.state AS rental_state, r.id AS rental_id,
+        (SELECT MAX(l.closed_at) FROM rentals l WHERE l.bike_id = b.id AND l.state = 'lost_contact')
+            AS lost_contact_at
      FROM bikes b
      LEFT JOIN rentals r ON r.bike_id = b.id AND r.state IN ('reserved', 'unlocking', 'active')";
 
@@ -27,18 +37,25 @@ pub enum BikeStateFilter {
     InUse,
     /// Reporting a fault.
     Disabled,
+    /// Its ride went `lost_contact` and it has not reported since.
+    LostContact,
     /// Retired.
     Retired,
 }
 
 impl BikeStateFilter {
-    fn sql(self) -> &'static str {
+    fn sql(self) -> String {
         match self {
-            Self::Available => "b.status = 'in_service' AND b.fault IS NULL AND r.id IS NULL",
-            Self::Reserved => "r.state IN ('reserved', 'unlocking')",
-            Self::InUse => "r.state = 'active'",
-            Self::Disabled => "b.status = 'in_service' AND b.fault IS NOT NULL",
-            Self::Retired => "b.status = 'retired'",
+            Self::Available => format!(
+                "b.status = 'in_service' AND b.fault IS NULL AND r.id IS NULL AND NOT {UNACCOUNTED}"
+            ),
+            Self::Reserved => "r.state IN ('reserved', 'unlocking')".into(),
+            Self::InUse => "r.state = 'active'".into(),
+            Self::Disabled => "b.status = 'in_service' AND b.fault IS NOT NULL".into(),
+            Self::LostContact => format!(
+                "b.status = 'in_service' AND b.fault IS NULL AND r.id IS NULL AND {UNACCOUNTED}"
+            ),
+            Self::Retired => "b.status = 'retired'".into(),
         }
     }
 }
@@ -290,7 +307,7 @@ impl Store {
     ) -> StoreResult<Vec<BikeRow>> {
         sqlx::query_as::<_, BikeRow>(&format!(
             "{BIKE_SELECT} WHERE b.status = 'in_service' AND b.fault IS NULL AND r.id IS NULL
-               AND b.lat BETWEEN $1 AND $2 AND b.lon BETWEEN $3 AND $4"
+               AND NOT {UNACCOUNTED} AND b.lat BETWEEN $1 AND $2 AND b.lon BETWEEN $3 AND $4"
         ))
         .bind(lat.0)
         .bind(lat.1)

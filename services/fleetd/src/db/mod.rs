@@ -187,10 +187,7 @@ impl Store {
                 tokens: Arc::new(TokenCache::new(DEFAULT_TOKEN_CACHE_TTL)),
             })
         } else if url.starts_with("postgres:") || url.starts_with("postgresql:") {
-            let pool = pool_options()
-                .max_connections(16)
-                .connect(url)
-                .await?;
+            let pool = pool_options().max_connections(16).connect(url).await?;
             Ok(Self {
                 write: pool.clone(),
                 read: pool,

@@ -240,15 +240,20 @@ impl Store {
         let mut tx = self.write.begin().await.map_err(db)?;
         self.expire_stale(&mut tx, r.bike_id, r.rider_id, r.now)
             .await?;
-        let bike: Option<(f64, String, Option<String>)> =
-            sqlx::query_as("SELECT soc, status, fault FROM bikes WHERE id = $1")
-                .bind(r.bike_id)
-                .fetch_optional(&mut *tx)
-                .await
-                .map_err(db)?;
-        let Some((soc, status, fault)) = bike else {
+        let bike: Option<(f64, String, Option<String>, Option<String>)> = sqlx::query_as(&format!(
+            "SELECT b.soc, b.status, b.fault, CASE WHEN {} THEN 'lost' END FROM bikes b WHERE b.id = $1",
+            super::bikes::UNACCOUNTED
+        ))
+        .bind(r.bike_id)
+        .fetch_optional(&mut *tx)
+        .await
+        .map_err(db)?;
+        let Some((soc, status, fault, lost)) = bike else {
             return Err(StoreError::NotFound("bike"));
         };
+        if lost.is_some() {
+            return Err(StoreError::Conflict("bike_unaccounted"));
+        }
         if status != "in_service" {
             return Err(StoreError::Conflict("bike_retired"));
         }

@@ -2,16 +2,12 @@
 //! fleet needs (DESIGN.md step 1: a bike low on charge is recommended to a
 //! rider, who will recharge it on the ride).
 
-/// Mean Earth radius, m (IUGG).
-pub const EARTH_RADIUS_M: f64 = 6_371_008.8;
+pub use ems_core::plan::profile::EARTH_RADIUS_M;
 
-/// Great-circle distance between two WGS84 points, m (haversine).
+/// Great-circle distance between two WGS84 points, m: ems-core's haversine, the
+/// same one the planner measures GPX tracks with.
 pub fn distance_m(lat1: f64, lon1: f64, lat2: f64, lon2: f64) -> f64 {
-    let (p1, p2) = (lat1.to_radians(), lat2.to_radians());
-    let dp = p2 - p1;
-    let dl = (lon2 - lon1).to_radians();
-    let a = (dp / 2.0).sin().powi(2) + p1.cos() * p2.cos() * (dl / 2.0).sin().powi(2);
-    2.0 * EARTH_RADIUS_M * a.sqrt().min(1.0).asin()
+    ems_core::plan::profile::haversine_m(lat1, lon1, lat2, lon2)
 }
 
 /// The latitude/longitude half-widths of a box holding a circle of `radius_m`

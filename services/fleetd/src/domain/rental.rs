@@ -158,14 +158,37 @@ impl Route {
                     format!("longer than {MAX_GPX_BYTES} bytes"),
                 ));
             }
-            if !gpx.contains("<gpx") {
-                return Err(Invalid::new(
-                    "route.gpx",
-                    "not a GPX document (no <gpx> element)",
-                ));
-            }
         }
+        // Parse what was given with ems-core's profile reader (the planner's
+        // own): a route the planner cannot read is refused now, not at unlock.
+        self.profile()?;
         Ok(())
+    }
+}
+
+impl Route {
+    /// The route's elevation profile as ems-core reads it (`None`: the route
+    /// gave only a distance and a duration).
+    pub fn profile(&self) -> Result<Option<ems_core::plan::Profile>, Invalid> {
+        use ems_core::plan::profile;
+        match (&self.elevation, &self.gpx) {
+            (Some(points), _) => {
+                let pts: Vec<profile::ElevationPoint> = points
+                    .iter()
+                    .map(|p| profile::ElevationPoint {
+                        s_m: p.s_m,
+                        z_m: p.z_m,
+                    })
+                    .collect();
+                profile::Profile::from_points(&pts)
+                    .map(Some)
+                    .map_err(|e| Invalid::new("route.elevation", e.to_string()))
+            }
+            (None, Some(gpx)) => profile::parse_gpx(gpx)
+                .map(Some)
+                .map_err(|e| Invalid::new("route.gpx", e.to_string())),
+            (None, None) => Ok(None),
+        }
     }
 }
 
@@ -392,8 +415,28 @@ mod tests {
         let mut bad = ok.clone();
         bad.distance_m = f64::INFINITY;
         assert!(bad.validate().is_err());
-        let mut bad = ok;
-        bad.gpx = Some("<gpx></gpx>".into());
-        assert!(bad.validate().is_err());
+        let mut both = ok.clone();
+        both.gpx = Some("<gpx></gpx>".into());
+        assert!(both.validate().is_err());
+        // GPX is parsed by ems-core's reader: no points, or points without elevation, are refused.
+        let mut gpx = ok;
+        gpx.elevation = None;
+        gpx.gpx = Some("<gpx><trk><trkseg></trkseg></trk></gpx>".into());
+        assert_eq!(gpx.validate().unwrap_err().field, "route.gpx");
+        gpx.gpx = Some(
+            r#"<gpx><trk><trkseg><trkpt lat="45.0" lon="7.0"></trkpt><trkpt lat="45.01" lon="7.0"></trkpt></trkseg></trk></gpx>"#
+                .into(),
+        );
+        assert_eq!(gpx.validate().unwrap_err().field, "route.gpx");
+        gpx.gpx = Some(GOOD_GPX.into());
+        gpx.validate().unwrap();
+        assert!(gpx.profile().unwrap().unwrap().length_m() > 1000.0);
     }
+
+    /// A 1.1 km track north with elevations.
+    const GOOD_GPX: &str = r#"<?xml version="1.0"?><gpx version="1.1" creator="t"><trk><trkseg>
+<trkpt lat="45.000" lon="7.0"><ele>200</ele></trkpt>
+<trkpt lat="45.005" lon="7.0"><ele>210</ele></trkpt>
+<trkpt lat="45.010" lon="7.0"><ele>215</ele></trkpt>
+</trkseg></trk></gpx>"#;
 }

@@ -6,15 +6,17 @@
 //! the default profile per rider type ([`Profile::default_for`]), the profile
 //! EMA ([`Profile::ema_update`]), the fleet goal and the fleet bike's parameters.
 //!
-//! Not yet wired: the route planner (`ems_core::plan`) for reservations: a
-//! reservation's route is stored and returned but does not
-//! shape the set-point ([`PlannedRoute`] needs the planned battery energy).
-//! Ranges come from ems-core's range estimate ([`assisted_range_m`]).
+//! A reservation's route shapes the set-point through [`route_terrain`] (ems-core's
+//! planner module simulates the fleet bike over the route) and ems-core's
+//! [`PlannedRoute`]. Ranges come from ems-core's range estimate ([`assisted_range_m`]).
 
+use ems_core::ems::assist::{ControlBounds, CurveParams, DEFAULT_U0};
+use ems_core::ems::power_loop::PowerModel;
 use ems_core::ems::profile::{PROFILE_GAMMA, Profile};
-use ems_core::ems::setpoint::{RideSetpoint, SetpointInput, compute_setpoint};
+use ems_core::ems::setpoint::{PlannedRoute, RideSetpoint, SetpointInput, compute_setpoint};
 use ems_core::fleet::{BikeCorrection, CorrectedGoal, FleetStats};
 use ems_core::params::BikeParams;
+use ems_core::plan::{BikeModel, exact};
 use ems_core::rider::RiderType;
 use serde::{Deserialize, Serialize};
 
@@ -48,14 +50,96 @@ pub fn profile_or_default(stored: Option<&Profile>, rider: RiderType) -> Profile
         .unwrap_or_else(|| Profile::default_for(rider))
 }
 
-/// Compute the set-point of a ride on a bike at `soc` (ems-core's [`compute_setpoint`]).
+/// What a reservation's route tells the set-point that the rider's habits do not.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RouteTerrain {
+    /// Expected ride time, s (the route's `expected_duration_s`).
+    pub duration_s: f64,
+    /// Battery energy the route's terrain costs beyond a flat road of the same
+    /// length ridden in the same time, J (negative: the route descends overall).
+    pub terrain_energy_j: f64,
+}
+
+/// The terrain term of a route: the energy its elevation profile adds to a flat ride.
+///
+/// Why this and not the planner's optimum as the route energy: the set-point's
+/// power model (CS paper Eq. 12) already predicts a ride's battery power at the
+/// nominal control u₀ from the rider's ψ, which was learnt on that rider's
+/// usual rides; what a route adds is how *its* hills differ from that. ems-core's
+/// [`PlannedRoute`] asks for the route's energy at u₀, and turns it into a
+/// constant offset of the model, offset = E_route/T − P_model(u₀). So we give it
+/// E_route = P_model(u₀)·T + ΔE_terrain, which makes the offset exactly ΔE/T:
+/// the average power of the hills, nothing else.
+///
+/// ΔE_terrain is measured on the fleet bike's model ([`BikeModel::from_bike_params`],
+/// A* paper Section 2) with the A* paper's best constant voltage (Eq. 16,
+/// [`exact::best_constant`]): the smallest steady motor voltage that covers the
+/// route's distance in its expected time, once on the route and once on a flat
+/// road of the same length; the difference is the climbing less what the
+/// descents regenerate. Aerodynamic, rolling and acceleration losses at that
+/// pace cancel in the difference. A steady voltage is the closer picture of an
+/// assist controller than the planner's minimum-energy schedule, and it costs a
+/// bisection of simulations instead of an A* search. The bike model is
+/// motor-only, so ΔE is an upper bound of the battery's share of the climb (the
+/// rider pedals part of it): the set-point errs toward keeping charge on hilly
+/// routes, and the SoC loop corrects it during the ride. ems-core clamps the
+/// offset to ±500 W.
+///
+/// A route without elevations (distance and duration only) has no terrain term:
+/// it sets the expected duration and nothing else.
+pub fn route_terrain(route: &Route, bike: &BikeParams) -> Result<RouteTerrain, Invalid> {
+    let duration_s = route.expected_duration_s;
+    let Some(profile) = route.profile()? else {
+        return Ok(RouteTerrain {
+            duration_s,
+            terrain_energy_j: 0.0,
+        });
+    };
+    let model = BikeModel::from_bike_params(bike);
+    let length_m = profile.length_m();
+    let target_m = route.distance_m.min(length_m);
+    let flat = ems_core::plan::Profile::new(vec![0.0, length_m], vec![0.0, 0.0])
+        .map_err(|e| Invalid::new("route", e.to_string()))?;
+    let too_fast = || {
+        Invalid::new(
+            "route.expected_duration_s",
+            format!(
+                "the fleet bike cannot cover {target_m:.0} m of this route in {duration_s} s \
+                 even at full assistance"
+            ),
+        )
+    };
+    let (_, on_route) =
+        exact::best_constant(&model, &profile, duration_s, target_m).ok_or_else(too_fast)?;
+    let (_, on_flat) =
+        exact::best_constant(&model, &flat, duration_s, target_m).ok_or_else(too_fast)?;
+    Ok(RouteTerrain {
+        duration_s,
+        terrain_energy_j: on_route.end.energy_j - on_flat.end.energy_j,
+    })
+}
+
+/// The [`PlannedRoute`] ems-core needs: the route's energy at u₀ as the
+/// rider's power model predicts it, plus the terrain term (see [`route_terrain`]).
+pub fn planned_route(profile: Profile, bike: &BikeParams, terrain: &RouteTerrain) -> PlannedRoute {
+    let u0 = ControlBounds::default().clamp(DEFAULT_U0);
+    let habits_w = PowerModel::new(profile, bike, &CurveParams::default()).average_power_w(&u0);
+    PlannedRoute {
+        duration_s: terrain.duration_s,
+        battery_energy_wh: (habits_w * terrain.duration_s + terrain.terrain_energy_j)
+            / ems_core::plan::J_PER_WH,
+    }
+}
+
+/// Compute the set-point of a ride on a bike at `soc` (ems-core's [`compute_setpoint`]),
+/// shaped by the route's terrain when the reservation gave one.
 pub fn ride_setpoint(
     profile: Profile,
     soc: f64,
     stats: FleetStats,
     correction: &BikeCorrection,
     bike: &BikeParams,
-    _route: Option<&Route>,
+    route: Option<&RouteTerrain>,
 ) -> Result<RideSetpoint, Invalid> {
     Ok(compute_setpoint(&SetpointInput {
         profile,
@@ -63,8 +147,7 @@ pub fn ride_setpoint(
         stats,
         correction: *correction,
         params: *bike,
-        // Needs the planner's route energy (ems_core::plan, pending).
-        route: None,
+        route: route.map(|t| planned_route(profile, bike, t)),
     })?)
 }
 
@@ -120,6 +203,7 @@ pub fn assisted_range_m(soc: f64, bike: &BikeParams) -> Option<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::domain::rental::ElevationPoint;
 
     #[test]
     fn setpoint_comes_from_ems_core() {
@@ -139,6 +223,108 @@ mod tests {
         assert_eq!(s.soc_reference.soc_init, 0.6);
         assert_eq!(s.profile, Profile::default_for(RiderType::Fit));
         s.validate().unwrap();
+    }
+
+    fn route(points: &[(f64, f64)]) -> Route {
+        Route {
+            distance_m: points.last().unwrap().0,
+            expected_duration_s: 300.0,
+            elevation: Some(
+                points
+                    .iter()
+                    .map(|&(s_m, z_m)| ElevationPoint { s_m, z_m })
+                    .collect(),
+            ),
+            gpx: None,
+        }
+    }
+
+    fn routed(terrain: &RouteTerrain) -> RideSetpoint {
+        let bike = BikeParams::default();
+        ride_setpoint(
+            profile_or_default(None, RiderType::Fit),
+            0.6,
+            default_stats(&bike),
+            &BikeCorrection::default(),
+            &bike,
+            Some(terrain),
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn a_climbing_route_gets_less_assistance_than_a_flat_one() {
+        let bike = BikeParams::default();
+        // 1 km in 5 min (12 km/h): flat, and a 4 % climb of 40 m.
+        let flat = route_terrain(
+            &route(&[(0.0, 100.0), (500.0, 100.0), (1000.0, 100.0)]),
+            &bike,
+        )
+        .unwrap();
+        let hilly = route_terrain(
+            &route(&[(0.0, 100.0), (500.0, 120.0), (1000.0, 140.0)]),
+            &bike,
+        )
+        .unwrap();
+        let down = route_terrain(
+            &route(&[(0.0, 140.0), (500.0, 120.0), (1000.0, 100.0)]),
+            &bike,
+        )
+        .unwrap();
+        assert_eq!(
+            flat.terrain_energy_j, 0.0,
+            "a flat route adds nothing to the habits"
+        );
+        // At least the potential energy of 40 m for the bike alone reaches the wheel.
+        let climb_j = BikeModel::from_bike_params(&bike).mass_kg * 9.81 * 40.0;
+        assert!(
+            hilly.terrain_energy_j > 0.5 * climb_j,
+            "{hilly:?} vs {climb_j} J"
+        );
+        assert!(down.terrain_energy_j < 0.0, "{down:?}");
+        let (f, h, d) = (routed(&flat), routed(&hilly), routed(&down));
+        // The documented direction: the model expects the hills to cost charge…
+        assert!(f.model_offset_w.abs() < 1e-9, "{}", f.model_offset_w);
+        assert!(
+            (h.model_offset_w - hilly.terrain_energy_j / 300.0).abs() < 1e-6,
+            "offset = ΔE/T"
+        );
+        assert!(d.model_offset_w < 0.0);
+        // …so Algorithm 1 starts the climb saving more than the flat ride to meet
+        // the same goal: no more start assistance (u2) or uphill share (u3), no
+        // less cruise regeneration (u1 scale, u4 cut-off lower = regenerates at
+        // more speeds); and the descent the other way round.
+        let saves_more = |a: &RideSetpoint, b: &RideSetpoint| {
+            let (a, b) = (a.initial_u, b.initial_u);
+            a[0] >= b[0] && a[1] <= b[1] && a[2] <= b[2] && a[3] <= b[3] && a != b
+        };
+        assert!(saves_more(&h, &f), "{:?} vs {:?}", h.initial_u, f.initial_u);
+        assert!(
+            saves_more(&f, &d) || f.initial_u == d.initial_u,
+            "{:?} vs {:?}",
+            d.initial_u,
+            f.initial_u
+        );
+
+        assert_eq!(
+            h.goal, f.goal,
+            "the goal is the fleet's; only the model moves"
+        );
+        assert_eq!(h.expected_duration_s, 300.0);
+    }
+
+    #[test]
+    fn a_route_too_fast_for_the_bike_is_refused() {
+        let bike = BikeParams::default();
+        let mut r = route(&[(0.0, 100.0), (5000.0, 100.0)]);
+        r.expected_duration_s = 60.0; // 300 km/h
+        assert_eq!(
+            route_terrain(&r, &bike).unwrap_err().field,
+            "route.expected_duration_s"
+        );
+        // Without elevations only the duration matters.
+        r.elevation = None;
+        assert_eq!(route_terrain(&r, &bike).unwrap().terrain_energy_j, 0.0);
     }
 
     #[test]

@@ -102,7 +102,9 @@ async fn vehicle_status(State(s): State<AppState>) -> ApiResult<impl IntoRespons
     let bikes = s.store.bikes_in_service().await?;
     let vehicles: Vec<Value> = bikes
         .iter()
-        .filter(|b| b.rental_state.as_deref() != Some("active"))
+        // A bike on a ride is not listed, nor one whose ride lost contact and
+        // that has not reported since: its position and charge are unknown.
+        .filter(|b| b.rental_state.as_deref() != Some("active") && !b.is_unaccounted())
         .map(|b| {
             let mut v = json!({
                 "vehicle_id": b.public_id,

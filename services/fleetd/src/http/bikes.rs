@@ -89,7 +89,7 @@ async fn create(
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ListQuery {
-    /// `available`, `reserved`, `in_use`, `disabled` or `retired`.
+    /// `available`, `reserved`, `in_use`, `disabled`, `lost_contact` or `retired`.
     #[serde(default)]
     pub state: Option<String>,
     /// Lowest SoC.
@@ -118,10 +118,12 @@ async fn list(
         Some("reserved") => Some(BikeStateFilter::Reserved),
         Some("in_use") => Some(BikeStateFilter::InUse),
         Some("disabled") => Some(BikeStateFilter::Disabled),
+        Some("lost_contact") => Some(BikeStateFilter::LostContact),
         Some("retired") => Some(BikeStateFilter::Retired),
         Some(_) => {
             return Err(ApiError::Unprocessable(
-                "state: must be available, reserved, in_use, disabled or retired".into(),
+                "state: must be available, reserved, in_use, disabled, lost_contact or retired"
+                    .into(),
             ));
         }
     };

@@ -165,6 +165,9 @@ impl From<StoreError> for ApiError {
                 }
                 "bike_retired" => Self::Conflict("the bike is retired".into()),
                 "bike_disabled" => Self::Conflict("the bike reports a fault".into()),
+                "bike_unaccounted" => Self::Conflict(
+                    "the bike lost contact on its last ride and has not reported since".into(),
+                ),
                 "rider_retired" => Self::Conflict("the rider is retired".into()),
                 "bike_has_open_rental" => Self::Conflict("the bike has an open rental".into()),
                 "bikes_pkey" => Self::Conflict("a bike with this id exists".into()),

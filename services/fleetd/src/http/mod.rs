@@ -7,6 +7,7 @@ pub mod error;
 pub mod extract;
 pub mod fleet;
 pub mod ops;
+pub mod plans;
 pub mod rentals;
 pub mod riders;
 pub mod tokens;
@@ -37,6 +38,7 @@ pub fn router(state: AppState) -> Router {
         .merge(bikes::router())
         .merge(rentals::router())
         .merge(fleet::router())
+        .merge(plans::router())
         .merge(crate::gbfs::router())
         .merge(crate::dashboard::router())
         .fallback(|| async { ApiError::NotFound("no such resource".into()) })

@@ -58,6 +58,33 @@ async fn reserve(
             return Err(ApiError::Forbidden("riders and operators only".into()));
         }
     };
+    // The route's terrain term is simulation work (ems-core's planner module):
+    // on the blocking pool, before the transaction, bounded in distance and time.
+    let terrain = match req.route.clone() {
+        None => None,
+        Some(route) => {
+            let hilly = route.elevation.is_some() || route.gpx.is_some();
+            if hilly && route.distance_m > s.config.plan_max_distance_m {
+                return Err(ApiError::Unprocessable(format!(
+                    "route.distance_m: routes with elevations are planned up to {:.0} m \
+                     (PLAN_MAX_DISTANCE_M); give distance and duration only for longer rides",
+                    s.config.plan_max_distance_m
+                )));
+            }
+            if hilly && route.expected_duration_s > ems_core::plan::MAX_DURATION_S {
+                return Err(ApiError::Unprocessable(format!(
+                    "route.expected_duration_s: routes with elevations are planned up to {} s",
+                    ems_core::plan::MAX_DURATION_S
+                )));
+            }
+            let bike = s.bike;
+            Some(
+                tokio::task::spawn_blocking(move || setpoint::route_terrain(&route, &bike))
+                    .await
+                    .map_err(|e| ApiError::Internal(format!("route task failed: {e}")))??,
+            )
+        }
+    };
     let (stats, _source) = s.fleet_stats().await?;
     let now = s.now_ms();
     let request_json =
@@ -77,7 +104,7 @@ async fn reserve(
         request_json: &request_json,
         route_json: route_json.as_deref(),
     };
-    let (correction, bike, route) = (s.correction, s.bike, req.route.clone());
+    let (correction, bike) = (s.correction, s.bike);
     let outcome = s
         .store
         .reserve(&new, move |soc, psi, rider_type| {
@@ -85,7 +112,7 @@ async fn reserve(
             let profile =
                 setpoint::profile_or_default(stored.as_ref(), setpoint::rider_type(rider_type)?);
             let sp =
-                setpoint::ride_setpoint(profile, soc, stats, &correction, &bike, route.as_ref())?;
+                setpoint::ride_setpoint(profile, soc, stats, &correction, &bike, terrain.as_ref())?;
             Ok(serde_json::to_string(&sp).expect("a set-point serialises"))
         })
         .await?;

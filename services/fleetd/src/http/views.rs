@@ -128,6 +128,8 @@ pub fn bike_state(b: &BikeRow) -> &'static str {
         "reserved"
     } else if b.fault.is_some() {
         "disabled"
+    } else if b.is_unaccounted() {
+        "lost_contact"
     } else {
         "available"
     }

@@ -51,6 +51,9 @@ async fn full_ride(db: Db) {
         "{sp}"
     );
     assert_eq!(sp["soc_reference"]["soc_init"], 0.5);
+    // The route climbs 20 m: its terrain energy shapes the power model (offset > 0).
+    assert!(sp["model_offset_w"].as_f64().unwrap() > 0.0, "{sp}");
+    assert_eq!(sp["expected_duration_s"], 1200.0);
     let default = Profile::default_for(RiderType::Fit);
     assert_eq!(
         sp["profile"],
@@ -363,6 +366,26 @@ on_both!(
     expiry_and_cancel
 );
 
+/// Ids of the bikes `GET /v1/bikes/nearby` offers the rider.
+async fn nearby_ids(s: &Server, tok: &str) -> Vec<String> {
+    let (st, v) = s
+        .get("/v1/bikes/nearby?lat=45.0705&lon=7.6805", Some(tok))
+        .await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    v["bikes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|b| b["bike_id"].as_str().unwrap().to_owned())
+        .collect()
+}
+
+/// How many vehicles GBFS lists.
+async fn gbfs_count(s: &Server) -> usize {
+    let (_, v) = s.get("/gbfs/v3/vehicle_status.json", None).await;
+    v["data"]["vehicles"].as_array().unwrap().len()
+}
+
 async fn lost_contact(db: Db) {
     let s = Server::start_with(db, |c| {
         c.lost_contact_after = std::time::Duration::from_secs(3600)
@@ -375,6 +398,22 @@ async fn lost_contact(db: Db) {
     s.advance(3601.0).await;
     let (_, v) = s.get(&format!("/v1/rentals/{id}"), Some(&rider_tok)).await;
     assert_eq!(v["state"], "lost_contact");
+    // The lost bike's whereabouts and charge are unknown: riders are not
+    // offered it (nearby, GBFS, reservation) until it reports...
+    assert_eq!(nearby_ids(&s, &rider_tok).await, ["b2"]);
+    assert_eq!(gbfs_count(&s).await, 1, "only b2 is listed");
+    let (_, v) = s.get("/v1/bikes?state=lost_contact", Some(&s.op)).await;
+    assert_eq!(v["bikes"][0]["id"], "b1", "{v}");
+    assert_eq!(v["bikes"][0]["state"], "lost_contact");
+    let (_, other_tok) = s.rider("erin").await;
+    let (st, v) = s
+        .post(
+            "/v1/reservations",
+            Some(&other_tok),
+            json!({"bike_id": bike}),
+        )
+        .await;
+    assert_eq!(st, StatusCode::CONFLICT, "{v}");
     // The rider is free to ride another bike...
     s.reserve(&rider_tok, &bike2).await;
     // ...and the late report still completes the lost rental and updates the profile.
@@ -391,6 +430,25 @@ async fn lost_contact(db: Db) {
     assert_eq!(p["ride_count"], 1);
     let (_, ev) = s.get("/v1/events?event_type=comms_lost", Some(&s.op)).await;
     assert_eq!(ev["events"].as_array().unwrap().len(), 1);
+    // ...and once it has reported (here, the late lock) it is offered again.
+    assert_eq!(nearby_ids(&s, &other_tok).await, ["b1"]);
+    // A bike lost on a ride that answers with an idle report is offered again too.
+    let (b4, b4_tok) = s.bike("b4", 0.5).await;
+    let id4 = s.ride(&other_tok, &b4, &b4_tok).await;
+    s.advance(3601.0).await;
+    let (_, v) = s.get(&format!("/v1/rentals/{id4}"), Some(&s.op)).await;
+    assert_eq!(v["state"], "lost_contact");
+    assert!(!nearby_ids(&s, &rider_tok).await.contains(&b4));
+    let (st, v) = s
+        .post(
+            &format!("/v1/bikes/{b4}/reports"),
+            Some(&b4_tok),
+            json!({"soc": 0.45, "lat": 45.0706, "lon": 7.6806}),
+        )
+        .await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    assert_eq!(v["state"], "available");
+    assert!(nearby_ids(&s, &rider_tok).await.contains(&b4));
     // Operators force-close a rental; a late lock completes it too.
     let (_, bike3_tok) = s.bike("b3", 0.6).await;
     let (_, r2_tok) = s.rider("dave").await;

@@ -221,6 +221,16 @@ async fn answers_match_the_documented_schemas() {
         ("GET", "/readyz", "/readyz".into(), None, None),
         ("GET", "/v1/clock", "/v1/clock".into(), None, None),
         (
+            "POST",
+            "/v1/plans",
+            "/v1/plans".into(),
+            Some(&rider_tok),
+            Some(
+                json!({"points": [{"s_m": 0.0, "z_m": 10.0}, {"s_m": 120.0, "z_m": 11.0}],
+                        "duration_s": 30.0, "min_avg_speed_kmh": 12.0, "exact": true}),
+            ),
+        ),
+        (
             "GET",
             "/v1/bikes/{id}/commands",
             format!("/v1/bikes/{bike}/commands?wait_s=0"),

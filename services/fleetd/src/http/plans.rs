@@ -1,0 +1,73 @@
+//! `POST /v1/plans`: the minimum-energy ride planner of ems-core over HTTP,
+//! with the same input as `fleet-sim plan` (elevation `points` or `gpx`,
+//! `duration_s`, `min_avg_speed_kmh`, optional `exact` and `bike`) and
+//! ems-core's [`PlanReport`] as the answer.
+//!
+//! A plan is CPU work of up to seconds (the A* search; more with `exact`), so
+//! it runs on tokio's blocking pool, never on the threads that serve the
+//! lock reports, and it is bounded three ways: the body limit bounds the
+//! route text (413), [`crate::config::Config::plan_max_distance_m`] bounds the
+//! distance the time budget implies (422), and at most
+//! `PLAN_CONCURRENCY` plans run at once per process (503 with `Retry-After`
+//! beyond that, rather than queueing work the client may have given up on).
+
+use axum::Router;
+use axum::extract::State;
+use axum::http::header;
+use axum::response::{IntoResponse, Json as AxumJson, Response};
+use axum::routing::post;
+use ems_core::plan::{PlanReport, PlanRequest};
+
+use super::error::{ApiError, ApiResult};
+use super::extract::{Auth, Json};
+use crate::AppState;
+use crate::auth::Principal;
+
+/// Routes.
+pub fn router() -> Router<AppState> {
+    Router::new().route("/v1/plans", post(create))
+}
+
+/// Refuse a request the planner must not start on: a distance over this
+/// server's bound. ems-core checks everything else (profile, speeds, budget)
+/// and explains it in its error.
+pub fn check_bounds(req: &PlanRequest, max_distance_m: f64) -> Result<(), ApiError> {
+    let implied_m = req.min_avg_speed_kmh / 3.6 * req.duration_s;
+    if implied_m.is_finite() && implied_m > max_distance_m {
+        return Err(ApiError::Unprocessable(format!(
+            "the plan would cover {implied_m:.0} m ({} s at {} km/h); this server plans \
+             routes of at most {max_distance_m:.0} m (PLAN_MAX_DISTANCE_M)",
+            req.duration_s, req.min_avg_speed_kmh
+        )));
+    }
+    Ok(())
+}
+
+async fn create(
+    State(s): State<AppState>,
+    auth: Auth,
+    Json(req): Json<PlanRequest>,
+) -> ApiResult<Response> {
+    // Riders plan their rides, operators plan for the fleet; a bike has no use for it.
+    if matches!(auth.0, Principal::Bike(_)) {
+        return Err(ApiError::Forbidden(
+            "riders and operators plan routes".into(),
+        ));
+    }
+    check_bounds(&req, s.config.plan_max_distance_m)?;
+    let permit = s.planner.clone().try_acquire_owned().map_err(|_| {
+        ApiError::Unavailable("the planner is busy with other routes; retry in a second".into())
+    });
+    let permit = match permit {
+        Ok(p) => p,
+        Err(e) => return Ok(([(header::RETRY_AFTER, "1")], e).into_response()),
+    };
+    let report = tokio::task::spawn_blocking(move || {
+        let _permit = permit;
+        ems_core::plan::plan(&req)
+    })
+    .await
+    .map_err(|e| ApiError::Internal(format!("the planner task failed: {e}")))?
+    .map_err(|e| ApiError::Unprocessable(e.to_string()))?;
+    Ok(AxumJson::<PlanReport>(report).into_response())
+}

@@ -1,0 +1,161 @@
+//! `POST /v1/plans` over real HTTP: ems-core's planner behind fleetd's roles,
+//! bounds and problem+json. Profiles stay short (100–150 m): the planner takes
+//! about a second per kilometre today.
+
+use reqwest::StatusCode;
+use serde_json::{Value, json};
+
+use super::common::{Db, Server};
+
+/// 150 m with a 3 m rise, as points.
+fn points() -> Value {
+    json!([{"s_m": 0.0, "z_m": 100.0}, {"s_m": 75.0, "z_m": 101.5}, {"s_m": 150.0, "z_m": 103.0}])
+}
+
+/// About 150 m north with elevations, as GPX.
+fn gpx(ele: [&str; 3]) -> String {
+    format!(
+        r#"<?xml version="1.0"?><gpx version="1.1" creator="t"><trk><trkseg>
+<trkpt lat="45.00000" lon="7.0"><ele>{}</ele></trkpt>
+<trkpt lat="45.00070" lon="7.0"><ele>{}</ele></trkpt>
+<trkpt lat="45.00140" lon="7.0"><ele>{}</ele></trkpt>
+</trkseg></trk></gpx>"#,
+        ele[0], ele[1], ele[2]
+    )
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn riders_and_operators_get_ems_core_plans_and_bad_routes_get_a_clear_422() {
+    let s = Server::start_with(Db::Sqlite, |c| {
+        c.plan_max_distance_m = 1000.0;
+        c.max_body_bytes = 16 * 1024;
+    })
+    .await;
+    let (_, rider_tok) = s.rider("pia").await;
+    let (_, bike_tok) = s.bike("b1", 0.5).await;
+
+    // A rider plans 100 m in 30 s (12 km/h) on the fleet bike, with the exact reference.
+    let body = json!({"points": points(), "duration_s": 30.0, "min_avg_speed_kmh": 12.0,
+                      "bike": "fleet", "exact": true});
+    let (st, v) = s.post("/v1/plans", Some(&rider_tok), body.clone()).await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    let direct = ems_core::plan::plan(&serde_json::from_value(body).unwrap()).unwrap();
+    assert_eq!(
+        v,
+        serde_json::to_value(&direct).unwrap(),
+        "the answer is ems-core's PlanReport"
+    );
+    assert!(v["distance_m"].as_f64().unwrap() >= 100.0 - 1e-3, "{v}");
+    assert!(
+        v["energy_wh"].as_f64().unwrap() > 0.0,
+        "a climb from rest costs charge"
+    );
+    let exact = v["exact_energy_wh"].as_f64().unwrap();
+    assert!(exact <= v["constant_energy_wh"].as_f64().unwrap() + 1e-9);
+    assert_eq!(
+        v["control"]["t_s"].as_array().unwrap().len(),
+        v["speed_mps"].as_array().unwrap().len()
+    );
+    // An operator plans the same climb from GPX text, on the paper's bike.
+    let (st, v) = s
+        .post(
+            "/v1/plans",
+            Some(&s.op),
+            json!({"gpx": gpx(["100", "101.5", "103"]), "duration_s": 30.0, "min_avg_speed_kmh": 12.0}),
+        )
+        .await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    assert_eq!(v["bike"], "paper");
+    // Bikes may not plan; nobody anonymous either.
+    let ok = json!({"points": points(), "duration_s": 30.0, "min_avg_speed_kmh": 12.0});
+    let (st, _) = s.post("/v1/plans", Some(&bike_tok), ok.clone()).await;
+    assert_eq!(st, StatusCode::FORBIDDEN);
+    let (st, _) = s.post("/v1/plans", None, ok).await;
+    assert_eq!(st, StatusCode::UNAUTHORIZED);
+
+    // Each bad route: (body, status, a word the detail must contain).
+    let bad: Vec<(Value, StatusCode, &str)> = vec![
+        (
+            json!({"points": [{"s_m": 0.0, "z_m": 1.0}, {"s_m": 50.0, "z_m": 1.0}, {"s_m": 50.0, "z_m": 1.0}],
+                   "duration_s": 10.0, "min_avg_speed_kmh": 12.0}),
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "strictly increasing",
+        ),
+        (
+            json!({"gpx": gpx(["100", "NaN", "103"]), "duration_s": 30.0, "min_avg_speed_kmh": 12.0}),
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "GPX",
+        ),
+        (
+            json!({"gpx": "<gpx><trk><trkseg></trkseg></trk></gpx>", "duration_s": 30.0, "min_avg_speed_kmh": 12.0}),
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "profile",
+        ),
+        (
+            json!({"points": points(), "duration_s": 120.0, "min_avg_speed_kmh": 12.0}),
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "needs 400.0 m",
+        ),
+        (
+            json!({"points": points(), "duration_s": 2.0, "min_avg_speed_kmh": 200.0}),
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "cannot average",
+        ),
+        (
+            json!({"points": points(), "gpx": gpx(["1", "2", "3"]), "duration_s": 30.0, "min_avg_speed_kmh": 12.0}),
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "not both",
+        ),
+        (
+            json!({"duration_s": 30.0, "min_avg_speed_kmh": 12.0}),
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "neither",
+        ),
+        (
+            json!({"points": points(), "duration_s": -5.0, "min_avg_speed_kmh": 12.0}),
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "duration_s",
+        ),
+        (
+            json!({"points": points(), "duration_s": 600.0, "min_avg_speed_kmh": 12.0}),
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "PLAN_MAX_DISTANCE_M",
+        ),
+        (
+            json!({"points": points(), "duration_s": 30.0, "min_avg_speed_kmh": 12.0, "speed": 3}),
+            StatusCode::BAD_REQUEST,
+            "schema",
+        ),
+        (
+            json!({"gpx": "<gpx>".repeat(4000), "duration_s": 30.0, "min_avg_speed_kmh": 12.0}),
+            StatusCode::PAYLOAD_TOO_LARGE,
+            "limit",
+        ),
+    ];
+    for (body, status, word) in bad {
+        let (st, ct, v) = s
+            .call_full(
+                reqwest::Method::POST,
+                "/v1/plans",
+                Some(&rider_tok),
+                Some(body.clone()),
+            )
+            .await;
+        assert_eq!(st, status, "{body}: {v}");
+        assert_eq!(ct, "application/problem+json");
+        let detail = v["detail"].as_str().unwrap();
+        assert!(detail.contains(word), "{body}: {detail:?} lacks {word:?}");
+    }
+    // NaN is not JSON: a malformed body.
+    let res = s
+        .http
+        .post(format!("{}/v1/plans", s.base))
+        .bearer_auth(&rider_tok)
+        .header("content-type", "application/json")
+        .body(r#"{"points": [{"s_m": 0, "z_m": NaN}, {"s_m": 100, "z_m": 1}], "duration_s": 30, "min_avg_speed_kmh": 12}"#)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(res.status(), StatusCode::BAD_REQUEST);
+    s.stop().await;
+}
