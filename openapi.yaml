@@ -1214,8 +1214,42 @@ paths:
       - gbfs
   /dashboard:
     get:
-      summary: Operator dashboard (HTML, refreshes itself)
-      description: 'Roles: operator (Authorization header or ?token=).'
+      summary: Operator dashboard shell (HTML sign-in form and script; no data)
+      description: 'Public: the page holds no data. Its script keeps the operator token in the tab''s sessionStorage
+        (from the form, or from a `#token=` URL fragment, which browsers never send and the script removes at once) and
+        fetches /dashboard/panel with the Authorization header every DASHBOARD_REFRESH_S seconds. A `?token=` query (the
+        old way, which leaked tokens into logs) is a 400.'
+      responses:
+        '200':
+          description: OK
+          content:
+            text/html:
+              schema:
+                type: string
+        '400':
+          $ref: '#/components/responses/P400'
+      security: []
+      tags:
+      - fleet
+  /dashboard/app.js:
+    get:
+      summary: The dashboard's script (sign-in, periodic fetch of the panel)
+      description: 'Roles: public.'
+      responses:
+        '200':
+          description: OK
+          content:
+            text/javascript:
+              schema:
+                type: string
+      security: []
+      tags:
+      - fleet
+  /dashboard/panel:
+    get:
+      summary: 'The dashboard''s data as an HTML fragment: SoC histogram, mean SoC over 24 h, bikes at risk, energy, open
+        rentals, lost contacts'
+      description: 'Roles: operator (Authorization header).'
       responses:
         '200':
           description: OK
@@ -1229,13 +1263,6 @@ paths:
           $ref: '#/components/responses/P403'
       security:
       - bearer: []
-      parameters:
-      - name: token
-        in: query
-        required: false
-        schema:
-          type: string
-        description: Operator token, for browsers that open the page by URL
       tags:
       - fleet
 components:

@@ -1,41 +1,142 @@
-//! The operator dashboard at `/dashboard`: one server-rendered HTML page with
-//! inline SVG charts, no JavaScript and no build step. It reloads itself every
-//! `DASHBOARD_REFRESH_S` seconds (`<meta http-equiv="refresh">`).
+//! The operator dashboard at `/dashboard`: server-rendered HTML with inline
+//! SVG charts, no build step.
 //!
-//! A browser opens it by URL, so besides the `Authorization` header it accepts
-//! the operator token as `?token=` (the refresh keeps it). Prefer a proxy that
-//! adds the header in production: URLs end up in logs.
+//! Three routes, so that the operator token never travels in a URL (URLs end up
+//! in proxy logs and browser history):
+//! - `GET /dashboard`: a public shell with no data: a sign-in form and the
+//!   script `/dashboard/app.js`;
+//! - `GET /dashboard/app.js`: keeps the token in the tab's `sessionStorage`
+//!   (gone when the tab closes), fetches the panel with `Authorization: Bearer`
+//!   and refreshes it every `DASHBOARD_REFRESH_S` seconds. For bookmarks and
+//!   automation it also takes `#token=…` in the fragment, which browsers never
+//!   send to a server, and removes it from the address bar and history at once;
+//! - `GET /dashboard/panel`: the data as an HTML fragment, operators only, by
+//!   the `Authorization` header like every other endpoint.
+//!
+//! No cookie is involved, so there is no ambient credential to forge requests
+//! with (CSRF); the shell's Content-Security-Policy allows only this origin's
+//! script and connections.
 
 use std::fmt::Write;
 
 use axum::Router;
 use axum::extract::State;
 use axum::http::header;
-use axum::http::request::Parts;
 use axum::response::IntoResponse;
 use axum::routing::get;
 use serde::Deserialize;
 
 use crate::AppState;
-use crate::auth::{Principal, Refused, authenticate};
 use crate::clock::{from_ms, rfc3339};
 use crate::domain::fleet::{SocSample, mean_soc_series};
-use crate::http::error::{ApiError, ApiResult};
-use crate::http::extract::{Query, bearer};
+use crate::http::error::ApiResult;
+use crate::http::extract::{Auth, Query};
 use crate::http::fleet::build_summary;
 
 /// Routes.
 pub fn router() -> Router<AppState> {
-    Router::new().route("/dashboard", get(page))
+    Router::new()
+        .route("/dashboard", get(shell))
+        .route("/dashboard/app.js", get(script))
+        .route("/dashboard/panel", get(panel))
 }
 
-/// Query of the page.
+/// Query of the shell: none. A `?token=` (the old way) is refused with 400,
+/// so a bookmark that leaks the token fails loudly instead of working.
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct PageQuery {
-    /// Operator token (for browsers).
-    #[serde(default)]
-    pub token: Option<String>,
+pub struct ShellQuery {}
+
+const CSP: &str = "default-src 'none'; script-src 'self'; connect-src 'self'; style-src 'unsafe-inline'; \
+    base-uri 'none'; form-action 'none'; frame-ancestors 'none'";
+
+const STYLE: &str = "body{font-family:system-ui,sans-serif;margin:1.5rem;color:#1b1b1b;background:#fafafa}
+h1{font-size:1.4rem;margin:0 0 .3rem} h2{font-size:1.05rem;margin:1.2rem 0 .4rem}
+.cards{display:flex;gap:1rem;flex-wrap:wrap} .card{background:#fff;border:1px solid #ddd;border-radius:6px;padding:.6rem 1rem;min-width:9rem}
+.card b{display:block;font-size:1.6rem} .grid{display:grid;grid-template-columns:repeat(auto-fit,minmax(420px,1fr));gap:1rem}
+table{border-collapse:collapse;background:#fff} td,th{border:1px solid #ddd;padding:.2rem .5rem;text-align:left}
+.low{color:#b00020;font-weight:bold} small{color:#666} #login-error{color:#b00020}";
+
+async fn shell(State(s): State<AppState>, Query(_): Query<ShellQuery>) -> impl IntoResponse {
+    let refresh = s.config.dashboard_refresh_s.max(1);
+    let html = format!(
+        r##"<!doctype html><html lang="en"><head><meta charset="utf-8">
+<meta name="referrer" content="no-referrer">
+<title>sustain fleet</title><style>{STYLE}</style></head><body>
+<h1>sustain fleet</h1>
+<form id="login" hidden><label>operator token <input name="token" type="password" autocomplete="off" required></label>
+<button>show the fleet</button> <span id="login-error"></span></form>
+<main id="panel" data-refresh-s="{refresh}"></main>
+<script src="/dashboard/app.js"></script></body></html>"##
+    );
+    (
+        [
+            (header::CONTENT_TYPE, "text/html; charset=utf-8"),
+            (header::CONTENT_SECURITY_POLICY, CSP),
+            (header::REFERRER_POLICY, "no-referrer"),
+        ],
+        html,
+    )
+}
+
+/// The dashboard's script: sign-in, token in sessionStorage, periodic fetch of the panel.
+const APP_JS: &str = r#"(() => {
+  const KEY = "fleetd-operator-token";
+  const panel = document.getElementById("panel");
+  const form = document.getElementById("login");
+  const error = document.getElementById("login-error");
+  const refreshMs = 1000 * (Number(panel.dataset.refreshS) || 10);
+  let timer = null;
+  const m = location.hash.match(/^#token=([^&]+)$/);
+  if (m) {
+    sessionStorage.setItem(KEY, decodeURIComponent(m[1]));
+    history.replaceState(null, "", location.pathname);
+  }
+  const signIn = (why) => {
+    sessionStorage.removeItem(KEY);
+    clearInterval(timer);
+    timer = null;
+    form.hidden = false;
+    error.textContent = why;
+  };
+  async function load() {
+    const token = sessionStorage.getItem(KEY);
+    if (!token) return signIn("");
+    let res;
+    try {
+      res = await fetch("/dashboard/panel", { headers: { Authorization: "Bearer " + token }, cache: "no-store" });
+    } catch (e) {
+      error.textContent = "fleetd is unreachable; retrying";
+      return;
+    }
+    if (res.status === 401 || res.status === 403) {
+      const p = await res.json().catch(() => ({}));
+      return signIn(p.detail || "not an operator token");
+    }
+    if (!res.ok) {
+      error.textContent = "fleetd answered " + res.status + "; retrying";
+      return;
+    }
+    form.hidden = true;
+    error.textContent = "";
+    panel.innerHTML = await res.text();
+    if (!timer) timer = setInterval(load, refreshMs);
+  }
+  form.addEventListener("submit", (ev) => {
+    ev.preventDefault();
+    sessionStorage.setItem(KEY, form.elements.token.value);
+    form.reset();
+    load();
+  });
+  load();
+})();
+"#;
+
+async fn script() -> impl IntoResponse {
+    (
+        [(header::CONTENT_TYPE, "text/javascript; charset=utf-8")],
+        APP_JS,
+    )
 }
 
 /// Escape text for HTML.
@@ -50,23 +151,8 @@ fn pct(x: f64) -> String {
     format!("{:.1} %", x * 100.0)
 }
 
-async fn page(
-    State(s): State<AppState>,
-    parts: Parts,
-    Query(q): Query<PageQuery>,
-) -> ApiResult<impl IntoResponse> {
-    let token = bearer(&parts).or(q.token.clone()).ok_or_else(|| {
-        ApiError::Unauthorized("send an operator token (Authorization header or ?token=)".into())
-    })?;
-    match authenticate(&s.store, &token).await? {
-        Ok(Principal::Operator) => {}
-        Ok(_) => return Err(ApiError::Forbidden("operators only".into())),
-        Err(Refused::Revoked) => {
-            return Err(ApiError::Unauthorized("the token was revoked".into()));
-        }
-        Err(Refused::Expired) => return Err(ApiError::Unauthorized("the token expired".into())),
-        Err(Refused::Unknown) => return Err(ApiError::Unauthorized("unknown token".into())),
-    }
+async fn panel(State(s): State<AppState>, auth: Auth) -> ApiResult<impl IntoResponse> {
+    auth.operator()?;
     let sum = build_summary(&s, 86_400.0, s.config.low_soc).await?;
     let now = s.now_ms();
     let from = now - 86_400_000;
@@ -94,18 +180,7 @@ async fn page(
     let refresh = s.config.dashboard_refresh_s.max(1);
     let _ = write!(
         h,
-        r##"<!doctype html><html lang="en"><head><meta charset="utf-8">
-<meta http-equiv="refresh" content="{refresh}">
-<title>sustain fleet</title>
-<style>
-body{{font-family:system-ui,sans-serif;margin:1.5rem;color:#1b1b1b;background:#fafafa}}
-h1{{font-size:1.4rem;margin:0 0 .3rem}} h2{{font-size:1.05rem;margin:1.2rem 0 .4rem}}
-.cards{{display:flex;gap:1rem;flex-wrap:wrap}} .card{{background:#fff;border:1px solid #ddd;border-radius:6px;padding:.6rem 1rem;min-width:9rem}}
-.card b{{display:block;font-size:1.6rem}} .grid{{display:grid;grid-template-columns:repeat(auto-fit,minmax(420px,1fr));gap:1rem}}
-table{{border-collapse:collapse;background:#fff}} td,th{{border:1px solid #ddd;padding:.2rem .5rem;text-align:left}}
-.low{{color:#b00020;font-weight:bold}} small{{color:#666}}
-</style></head><body>
-<h1>sustain fleet</h1><small>as of <span id="as-of">{as_of}</span>, refreshes every {refresh} s</small>
+        r##"<small>as of <span id="as-of">{as_of}</span>, refreshes every <span id="refresh-s">{refresh}</span> s</small>
 <div class="cards">
 <div class="card">bikes in service<b id="bikes-in-service">{n}</b></div>
 <div class="card">mean SoC<b id="mean-soc">{mean}</b></div>
@@ -237,6 +312,11 @@ table{{border-collapse:collapse;background:#fff}} td,th{{border:1px solid #ddd;p
         }
         h.push_str("</table>");
     }
-    h.push_str("</body></html>");
-    Ok(([(header::CONTENT_TYPE, "text/html; charset=utf-8")], h))
+    Ok((
+        [
+            (header::CONTENT_TYPE, "text/html; charset=utf-8"),
+            (header::CACHE_CONTROL, "no-store"),
+        ],
+        h,
+    ))
 }

@@ -1,5 +1,7 @@
-//! The dashboard in a real browser: headless Chromium renders the page of a
-//! seeded fleet, and the test reads what is shown.
+//! The dashboard in a real browser: headless Chromium loads the page of a
+//! seeded fleet (the operator token in the URL fragment, which never reaches a
+//! server), the page's script fetches the panel with the Authorization header,
+//! and the test reads what is shown.
 
 use std::process::Command;
 
@@ -25,6 +27,9 @@ pub fn chromium_dom(url: &str) -> String {
             "--disable-sync",
             "--no-first-run",
             "--disable-dev-shm-usage",
+            // Virtual time stands still while the page's fetch is in flight, so
+            // the DOM is dumped after the panel arrived, however slow the machine.
+            "--virtual-time-budget=5000",
         ])
         .arg(format!("--user-data-dir={}", profile.path().display()))
         .arg("--dump-dom")
@@ -100,7 +105,20 @@ async fn the_dashboard_renders_a_seeded_fleet_in_a_browser() {
         .await;
     assert_eq!(st, StatusCode::OK);
 
-    let url = format!("{}/dashboard?token={}", s.base, s.op);
+    // The token in the URL's query is refused: it would end up in logs.
+    let (st, _) = s.get(&format!("/dashboard?token={}", s.op), None).await;
+    assert_eq!(st, StatusCode::BAD_REQUEST);
+    // Without a token the shell shows the sign-in form and no data.
+    let shell = format!("{}/dashboard", s.base);
+    let dom = tokio::task::spawn_blocking(move || chromium_dom(&shell))
+        .await
+        .unwrap();
+    assert!(
+        dom.contains("<form id=\"login\">"),
+        "the form is shown: {dom}"
+    );
+    assert!(!dom.contains("id=\"mean-soc\""), "no data without a token");
+    let url = format!("{}/dashboard#token={}", s.base, s.op);
     if let Ok(png) = std::env::var("FLEETD_DASHBOARD_SCREENSHOT") {
         // For a person to look at: FLEETD_DASHBOARD_SCREENSHOT=/tmp/dash.png cargo test … dashboard
         let (u, p) = (url.clone(), png.clone());
@@ -128,8 +146,12 @@ async fn the_dashboard_renders_a_seeded_fleet_in_a_browser() {
         .unwrap();
     assert!(dom.contains("<title>sustain fleet</title>"), "{dom}");
     assert!(
-        dom.contains("http-equiv=\"refresh\""),
+        dom.contains("data-refresh-s=\"10\"") && text_of(&dom, "refresh-s") == "10",
         "the page refreshes itself"
+    );
+    assert!(
+        dom.contains("<form id=\"login\" hidden"),
+        "signed in: the form is hidden"
     );
     assert_eq!(text_of(&dom, "bikes-in-service"), "5");
     // Mean of 0.04, 0.15, 0.5, 0.72, 0.9.
