@@ -22,6 +22,9 @@ x-fleetd: &fleetd
     LOST_CONTACT_AFTER_S: "14400"
     LONG_POLL_MAX_S: "25"
     REQUEST_TIMEOUT_S: "30"
+    # With two replicas, a token revoked through one stops working on the
+    # other within this many seconds (at once on the one that revoked it).
+    TOKEN_CACHE_TTL_S: "5"
   healthcheck:
     test: ["CMD", "curl", "-fsS", "http://127.0.0.1:8080/readyz"]
     interval: 10s

@@ -159,3 +159,28 @@ async fn riders_and_operators_get_ems_core_plans_and_bad_routes_get_a_clear_422(
     assert_eq!(res.status(), StatusCode::BAD_REQUEST);
     s.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_busy_planner_answers_503_with_retry_after_instead_of_queueing() {
+    let s = Server::start_with(Db::Sqlite, |c| c.plan_concurrency = 1).await;
+    let (_, rider_tok) = s.rider("quinn").await;
+    // Hold the only permit, as a long plan in flight would.
+    let held = s.state.planner.clone().try_acquire_owned().unwrap();
+    let body = json!({"points": points(), "duration_s": 30.0, "min_avg_speed_kmh": 12.0});
+    let res = s
+        .http
+        .post(format!("{}/v1/plans", s.base))
+        .bearer_auth(&rider_tok)
+        .json(&body)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(res.status(), StatusCode::SERVICE_UNAVAILABLE);
+    assert_eq!(res.headers()["retry-after"], "1");
+    assert_eq!(res.headers()["content-type"], "application/problem+json");
+    // Released, the same request is planned.
+    drop(held);
+    let (st, v) = s.post("/v1/plans", Some(&rider_tok), body).await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    s.stop().await;
+}
