@@ -58,6 +58,33 @@ async fn reserve(
             return Err(ApiError::Forbidden("riders and operators only".into()));
         }
     };
+    // The route's terrain term is simulation work (ems-core's planner module):
+    // on the blocking pool, before the transaction, bounded in distance and time.
+    let terrain = match req.route.clone() {
+        None => None,
+        Some(route) => {
+            let hilly = route.elevation.is_some() || route.gpx.is_some();
+            if hilly && route.distance_m > s.config.plan_max_distance_m {
+                return Err(ApiError::Unprocessable(format!(
+                    "route.distance_m: routes with elevations are planned up to {:.0} m \
+                     (PLAN_MAX_DISTANCE_M); give distance and duration only for longer rides",
+                    s.config.plan_max_distance_m
+                )));
+            }
+            if hilly && route.expected_duration_s > ems_core::plan::MAX_DURATION_S {
+                return Err(ApiError::Unprocessable(format!(
+                    "route.expected_duration_s: routes with elevations are planned up to {} s",
+                    ems_core::plan::MAX_DURATION_S
+                )));
+            }
+            let bike = s.bike;
+            Some(
+                tokio::task::spawn_blocking(move || setpoint::route_terrain(&route, &bike))
+                    .await
+                    .map_err(|e| ApiError::Internal(format!("route task failed: {e}")))??,
+            )
+        }
+    };
     let (stats, _source) = s.fleet_stats().await?;
     let now = s.now_ms();
     let request_json =
@@ -77,7 +104,7 @@ async fn reserve(
         request_json: &request_json,
         route_json: route_json.as_deref(),
     };
-    let (correction, bike, route) = (s.correction, s.bike, req.route.clone());
+    let (correction, bike) = (s.correction, s.bike);
     let outcome = s
         .store
         .reserve(&new, move |soc, psi, rider_type| {
@@ -85,7 +112,7 @@ async fn reserve(
             let profile =
                 setpoint::profile_or_default(stored.as_ref(), setpoint::rider_type(rider_type)?);
             let sp =
-                setpoint::ride_setpoint(profile, soc, stats, &correction, &bike, route.as_ref())?;
+                setpoint::ride_setpoint(profile, soc, stats, &correction, &bike, terrain.as_ref())?;
             Ok(serde_json::to_string(&sp).expect("a set-point serialises"))
         })
         .await?;
@@ -189,15 +216,15 @@ async fn lock(
     Path(id): Path<String>,
     Json(report): Json<LockReport>,
 ) -> ApiResult<Response> {
-    let row = load(&s, &auth, &id).await?;
-    auth.bike(&row.bike_id)?;
+    // Only a bike locks. Anyone else gets the answer `load` gives them (404 for
+    // a rider's foreign rental, else 403), without touching the write path.
+    let Principal::Bike(me) = &auth.0 else {
+        let row = load(&s, &auth, &id).await?;
+        auth.bike(&row.bike_id)?;
+        return Err(ApiError::Forbidden("bikes only".into()));
+    };
+    check::ident("id", &id).map_err(|_| ApiError::NotFound("no such rental".into()))?;
     report.validate(&s.bike)?;
-    let rider = s
-        .store
-        .rider(&row.rider_id)
-        .await?
-        .ok_or_else(|| ApiError::NotFound("no such rider".into()))?;
-    let kind = setpoint::rider_type(rider.rider_type.as_deref())?;
     let report_json = report.canonical();
     let public_id = new_id("v");
     let w = LockWrite {
@@ -215,15 +242,21 @@ async fn lock(
     };
     let (low, charged) = (s.config.low_soc, s.config.charged_soc);
     let psi = report.psi;
+    // The rental is read inside the lock transaction (the bike check too): one
+    // read instead of a rental read and a rider read before it.
     let outcome = s
         .store
         .lock(
-            &row.id,
+            &id,
+            me,
             &w,
-            |old| {
+            |old, rider_type| {
+                let kind = setpoint::rider_type(rider_type)?;
                 let old: Option<Profile> = old.and_then(|p| serde_json::from_str(p).ok());
-                serde_json::to_string(&setpoint::updated_profile(old.as_ref(), kind, &psi))
-                    .expect("ψ serialises")
+                Ok(
+                    serde_json::to_string(&setpoint::updated_profile(old.as_ref(), kind, &psi))
+                        .expect("ψ serialises"),
+                )
             },
             |done| serde_json::to_string(&views::Rental::from(done)).expect("a rental serialises"),
             |o, n| fleet::battery_event(o, n, low, charged),
