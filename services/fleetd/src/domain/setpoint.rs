@@ -299,11 +299,13 @@ mod tests {
             a[0] >= b[0] && a[1] <= b[1] && a[2] <= b[2] && a[3] <= b[3] && a != b
         };
         assert!(saves_more(&h, &f), "{:?} vs {:?}", h.initial_u, f.initial_u);
+        // The descent spends more: no less assistance at starts and climbs, no more
+        // cruise regeneration (u1 may go below 0, cruise assistance; u4 then sets
+        // where that assistance starts, so its direction flips and is not compared).
+        let (fu, du) = (f.initial_u, d.initial_u);
         assert!(
-            saves_more(&f, &d) || f.initial_u == d.initial_u,
-            "{:?} vs {:?}",
-            d.initial_u,
-            f.initial_u
+            du[0] <= fu[0] && du[1] >= fu[1] && du[2] >= fu[2],
+            "{du:?} vs {fu:?}"
         );
 
         assert_eq!(
