@@ -124,11 +124,22 @@ pub struct FleetClient {
 impl FleetClient {
     /// A client for `bike_id` at `base_url` (e.g. `http://127.0.0.1:8080`) with its bearer token.
     pub fn new(base_url: &str, bike_id: &str, token: &str) -> Self {
-        let http = reqwest::Client::builder()
+        Self::with_http(Self::http_client(), base_url, bike_id, token)
+    }
+
+    /// The HTTP client settings a bike uses (one connection pool).
+    pub fn http_client() -> reqwest::Client {
+        reqwest::Client::builder()
             .connect_timeout(Duration::from_secs(5))
             .pool_idle_timeout(Duration::from_secs(90))
             .build()
-            .expect("a reqwest client builds with static settings");
+            .expect("a reqwest client builds with static settings")
+    }
+
+    /// A client for `bike_id` over an existing HTTP client: a simulator
+    /// driving many bikes shares one connection pool instead of opening one
+    /// per bike.
+    pub fn with_http(http: reqwest::Client, base_url: &str, bike_id: &str, token: &str) -> Self {
         Self {
             http,
             base_url: base_url.trim_end_matches('/').to_string(),

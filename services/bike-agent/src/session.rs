@@ -120,21 +120,7 @@ impl Session {
         cfg: RideConfig,
         assist: Assist,
     ) -> Result<RideOutcome, SessionError> {
-        self.bike.start_ride(cfg)?;
-        let (runtime, ems) = match assist {
-            Assist::Ems => {
-                let mut ems = Ems::from_setpoint(setpoint, *self.bike.params())?;
-                let stats = run_ride(&mut ems, &mut self.bike);
-                (stats, Some(ems.finish()))
-            }
-            Assist::Conventional => {
-                let mut c = ems_core::controller::ConventionalAssist::new(*self.bike.params());
-                let stats = run_ride(&mut c as &mut dyn MotorController, &mut self.bike);
-                (stats, None)
-            }
-        };
-        let ride = self.bike.finish_ride().expect("a ride was started above");
-        Ok(RideOutcome { ride, ems, runtime })
+        ride_bike(&mut self.bike, setpoint, cfg, assist)
     }
 
     /// The lock report of a ride that ended at `ended_at` (RFC 3339) here.
@@ -182,4 +168,30 @@ impl Session {
             body,
         )?)
     }
+}
+
+/// Ride `cfg` on `bike` with the chosen assist; the EMS is built from
+/// `setpoint`. Needs nothing but the bike, so a simulator can run many bikes'
+/// rides on worker threads while its event loop talks to the server.
+pub fn ride_bike(
+    bike: &mut SimulatedBike,
+    setpoint: &RideSetpoint,
+    cfg: RideConfig,
+    assist: Assist,
+) -> Result<RideOutcome, SessionError> {
+    bike.start_ride(cfg)?;
+    let (runtime, ems) = match assist {
+        Assist::Ems => {
+            let mut ems = Ems::from_setpoint(setpoint, *bike.params())?;
+            let stats = run_ride(&mut ems, bike);
+            (stats, Some(ems.finish()))
+        }
+        Assist::Conventional => {
+            let mut c = ems_core::controller::ConventionalAssist::new(*bike.params());
+            let stats = run_ride(&mut c as &mut dyn MotorController, bike);
+            (stats, None)
+        }
+    };
+    let ride = bike.finish_ride().expect("a ride was started above");
+    Ok(RideOutcome { ride, ems, runtime })
 }

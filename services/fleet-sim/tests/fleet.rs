@@ -69,3 +69,19 @@ fn a_conventional_fleet_runs_down_where_the_ems_fleet_does_not() {
     );
     assert!(c < e - 0.05, "conventional {c} vs EMS {e}");
 }
+
+#[test]
+fn one_and_two_physics_threads_give_the_same_json() {
+    let args = ["--bikes", "10", "--days", "2", "--seed", "9"];
+    let one = fleet(&[&args[..], &["--threads", "1"]].concat());
+    let two = fleet(&[&args[..], &["--threads", "2"]].concat());
+    assert!(one["rides"].as_u64().unwrap() > 30, "{one}");
+    let strip = |v: &Value| {
+        let mut v = v.clone();
+        for key in ["threads", "setup_s", "run_s", "wall_s", "rides_per_second"] {
+            v.as_object_mut().unwrap().remove(key);
+        }
+        v
+    };
+    assert_eq!(strip(&one), strip(&two));
+}

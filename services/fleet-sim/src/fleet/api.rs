@@ -4,7 +4,6 @@
 //! registering bikes and riders, issuing tokens, driving the manual clock,
 //! and the riders' find/reserve/unlock calls.
 
-use anyhow::{Result, anyhow};
 use serde_json::Value;
 use std::time::Duration;
 
@@ -95,6 +94,25 @@ impl Api {
         .await
     }
 
+    /// POST JSON to `path` with a bearer token and an `Idempotency-Key`
+    /// (a retry of a call whose answer was lost returns the first result).
+    pub async fn post_idempotent(
+        &self,
+        token: &str,
+        path: &str,
+        body: &Value,
+        key: &str,
+    ) -> Result<Value, HttpError> {
+        self.send(
+            self.http
+                .post(format!("{}{}", self.base, path))
+                .bearer_auth(token)
+                .header("Idempotency-Key", key)
+                .json(body),
+        )
+        .await
+    }
+
     /// PUT JSON to `path` with a bearer token.
     pub async fn put(&self, token: &str, path: &str, body: &Value) -> Result<Value, HttpError> {
         self.send(
@@ -104,14 +122,5 @@ impl Api {
                 .json(body),
         )
         .await
-    }
-
-    /// Issue a token (operator only) and return the bearer string.
-    pub async fn token(&self, operator: &str, body: Value) -> Result<String> {
-        let v = self.post(operator, "/v1/tokens", &body).await?;
-        v.get("token")
-            .and_then(Value::as_str)
-            .map(String::from)
-            .ok_or_else(|| anyhow!("token answer without `token`: {v}"))
     }
 }

@@ -12,6 +12,9 @@
 
 mod api;
 mod city;
+mod link;
+mod outage;
+mod physics;
 mod server;
 mod sim;
 
@@ -71,6 +74,29 @@ pub struct FleetArgs {
     /// Operator token of the external fleetd.
     #[arg(long, env = "FLEET_OPERATOR_TOKEN", hide_env_values = true)]
     pub operator_token: Option<String>,
+    /// Worker threads for the ride physics (default: every core). The
+    /// results do not depend on it, only the wall time does.
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// K of fleetd's per-bike correction (its `SOC_CORRECTION_GAIN`; 0
+    /// turns the correction off). In-process fleetd only.
+    #[arg(long, conflicts_with = "server")]
+    pub soc_correction_gain: Option<f64>,
+    /// Metres of walking a fully needy bike is worth in fleetd's nearby
+    /// ranking (its `NEARBY_NEED_BONUS_M`; 0 ranks by distance alone).
+    /// In-process fleetd only.
+    #[arg(long, conflicts_with = "server")]
+    pub nearby_need_bonus_m: Option<f64>,
+    /// Fault injection: fleetd becomes unreachable at this simulated hour.
+    #[arg(long, hide = true, requires = "outage_h")]
+    pub outage_at_h: Option<f64>,
+    /// Fault injection: for this many simulated hours.
+    #[arg(long, hide = true, requires = "outage_at_h")]
+    pub outage_h: Option<f64>,
+    /// Real seconds a failing call is retried before the simulation treats
+    /// fleetd as unreachable and retries later in simulated time.
+    #[arg(long, hide = true, default_value_t = 30.0)]
+    pub retry_for_s: f64,
     /// Directory for the report (JSON) and plots (SVG).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -103,7 +129,36 @@ pub fn run(args: &FleetArgs) -> Result<()> {
         riders: args.riders,
         recommended_share: args.recommended_share,
         idle_report_h: 6.0,
+        threads: args.threads.unwrap_or_else(|| {
+            std::thread::available_parallelism()
+                .map(|n| n.get())
+                .unwrap_or(1)
+        }),
+        retry_for: std::time::Duration::from_secs_f64(args.retry_for_s),
+        outage_s: match (args.outage_at_h, args.outage_h) {
+            (Some(at), Some(h)) => Some((at * 3600.0, (at + h) * 3600.0)),
+            _ => None,
+        },
     };
+    anyhow::ensure!(cfg.threads >= 1, "--threads must be at least 1");
+    anyhow::ensure!(
+        args.retry_for_s.is_finite() && args.retry_for_s >= 0.0,
+        "--retry-for-s must be a number of seconds"
+    );
+    if let Some((a, b)) = cfg.outage_s {
+        anyhow::ensure!(
+            a.is_finite() && b.is_finite() && a >= 0.0 && b > a,
+            "--outage-at-h and --outage-h must give a window forward in time"
+        );
+    }
+    for (flag, v) in [
+        ("--soc-correction-gain", args.soc_correction_gain),
+        ("--nearby-need-bonus-m", args.nearby_need_bonus_m),
+    ] {
+        if let Some(v) = v {
+            anyhow::ensure!(v.is_finite() && v >= 0.0, "{flag} must be a number >= 0");
+        }
+    }
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
@@ -147,77 +202,139 @@ pub fn run(args: &FleetArgs) -> Result<()> {
 
 async fn run_async(cfg: &FleetConfig, args: &FleetArgs) -> Result<serde_json::Value> {
     let started = Instant::now();
+    let gain = args.soc_correction_gain.map(|v| v.to_string());
+    let bonus = args.nearby_need_bonus_m.map(|v| v.to_string());
+    let mut env: Vec<(&str, &str)> = vec![];
+    if let Some(v) = &gain {
+        env.push(("SOC_CORRECTION_GAIN", v));
+    }
+    if let Some(v) = &bonus {
+        env.push(("NEARBY_NEED_BONUS_M", v));
+    }
     let server = match (&args.server, &args.operator_token) {
         (Some(url), Some(token)) => server::Server::external(url, token),
-        _ => server::Server::in_process(&[]).await?,
+        _ => server::Server::in_process(&env).await?,
     };
+    let proxy = match cfg.outage_s {
+        Some(_) => {
+            let hostport = server
+                .base_url
+                .trim_start_matches("http://")
+                .trim_end_matches('/');
+            let upstream = tokio::net::lookup_host(hostport)
+                .await
+                .with_context(|| format!("resolving {hostport}"))?
+                .next()
+                .context("fleetd's address resolves to nothing")?;
+            Some(outage::Proxy::start(upstream).await?)
+        }
+        None => None,
+    };
+    let client_url = proxy
+        .as_ref()
+        .map(|p| p.url())
+        .unwrap_or_else(|| server.base_url.clone());
     let outboxes = tempfile::tempdir().context("outbox directory")?;
-    let sim = sim::FleetSim::setup(
+    // In-process, fleetd's fleet statistics are recomputed after every
+    // applied lock report instead of on a real-time timer, so set-points
+    // (and so the run) depend on the simulated history alone.
+    let hook: Option<sim::OnLockApplied> = server.state.clone().map(|st| {
+        let hook: sim::OnLockApplied = Box::new(move || st.invalidate_stats());
+        hook
+    });
+    let mut sim = sim::FleetSim::setup(
         cfg,
-        &server.base_url,
-        &server.operator_token,
+        sim::Endpoints {
+            base_url: &client_url,
+            operator: &server.operator_token,
+            proxy,
+        },
         outboxes.path(),
+        hook,
     )
     .await?;
-    let rider_ids = sim.rider_ids();
-    let (api, operator) = sim.api();
+    let riders = sim.riders();
     let setup_s = started.elapsed().as_secs_f64();
     let ran = Instant::now();
     let outcome = sim.run().await?;
     let run_s = ran.elapsed().as_secs_f64();
-    let applied = sim::FleetSim::profile_updates(&api, &operator, &rider_ids).await?;
-    let metrics = api
-        .get(&operator, "/metrics")
-        .await
-        .map(|v| v.as_str().unwrap_or_default().to_string())
-        .unwrap_or_default();
-    let server_errors: u64 = metrics
-        .lines()
-        .filter(|l| l.starts_with("fleetd_http_requests_total") && l.contains("status=\"5"))
-        .filter_map(|l| l.rsplit(' ').next()?.parse::<u64>().ok())
-        .sum();
-    let rentals_completed: u64 = metrics
-        .lines()
-        .find(|l| l.starts_with("fleetd_rentals{state=\"completed\"}"))
-        .and_then(|l| l.rsplit(' ').next()?.parse().ok())
-        .unwrap_or(0);
+    let counts = sim.server_counts().await?;
+    drop(sim);
     server.shutdown().await?;
     let n = outcome.final_soc.len() as f64;
     let mean_end = outcome.final_soc.iter().sum::<f64>() / n;
+    let std_end = (outcome
+        .final_soc
+        .iter()
+        .map(|s| (s - mean_end).powi(2))
+        .sum::<f64>()
+        / n)
+        .sqrt();
+    let mut sorted = outcome.final_soc.clone();
+    sorted.sort_by(f64::total_cmp);
+    let pct =
+        |p: f64| sorted[((p * (sorted.len() - 1) as f64).round() as usize).min(sorted.len() - 1)];
     let soc_min = outcome.min_soc.iter().copied().fold(1.0, f64::min);
-    let report = json!({
+    let mut report = json!({
         "bikes": cfg.bikes,
         "days": cfg.days,
-        "riders": rider_ids.len(),
+        "riders": riders,
         "assist": match cfg.assist { Assist::Ems => "ems", Assist::Conventional => "conventional" },
         "seed": cfg.seed,
+        "threads": cfg.threads,
+        "soc_correction_gain": args.soc_correction_gain,
+        "nearby_need_bonus_m": args.nearby_need_bonus_m,
         "rides": outcome.rides,
-        "lock_reports_applied": applied,
-        "rentals_completed": rentals_completed,
+        "lock_reports_applied": counts.lock_reports_applied,
+        "rentals_completed": counts.rentals_completed,
         "lock_reports_pending": outcome.pending_reports,
+        "lock_reports_dropped": outcome.lock_reports_dropped,
         "rides_per_bike_per_day": outcome.rides as f64 / (n * cfg.days as f64),
         "unserved_requests": outcome.unserved,
         "reservation_conflicts": outcome.reservation_conflicts,
+        "request_retries": outcome.request_retries,
+        "requests_abandoned": outcome.requests_abandoned,
+        "flush_retries": outcome.flush_retries,
+        "idle_reports_failed": outcome.idle_reports_failed,
+        "clock_mismatches": outcome.clock_mismatches,
+        "link": outcome.link,
         "errors": outcome.errors,
-        "server_5xx": server_errors,
+        "server_5xx": counts.server_5xx,
         "bikes_below_5pct": outcome.final_soc.iter().filter(|s| **s < 0.05).count(),
         "bikes_below_20pct": outcome.final_soc.iter().filter(|s| **s < 0.20).count(),
         "bikes_ever_below_5pct": outcome.min_soc.iter().filter(|s| **s < 0.05).count(),
+        "bikes_ever_below_20pct": outcome.min_soc.iter().filter(|s| **s < 0.20).count(),
         "fleet_mean_soc_start": cfg.soc_start,
         "fleet_mean_soc_end": mean_end,
         "soc_min": soc_min,
+        "final_soc_std": std_end,
+        "final_soc_p5": pct(0.05),
+        "final_soc_p95": pct(0.95),
         "hourly_mean_soc": outcome.hourly_mean_soc,
         "final_soc": outcome.final_soc,
         "setup_s": setup_s,
+        "run_s": run_s,
         "wall_s": started.elapsed().as_secs_f64(),
         "rides_per_second": outcome.rides as f64 / run_s.max(1e-9),
     });
+    if let Some((a, b)) = cfg.outage_s {
+        report["outage"] = json!({
+            "start_h": a / 3600.0,
+            "end_h": b / 3600.0,
+            "rides_ended": outcome.outage.rides_ended,
+            "requests_failed": outcome.outage.requests_failed,
+            "max_pending_reports": outcome.outage.max_pending_reports,
+            "drained_at_h": outcome.outage.drained_at_h,
+        });
+    }
     if let Some(dir) = &args.out {
         std::fs::create_dir_all(dir)?;
-        let hours: Vec<f64> = (0..outcome.hourly_mean_soc.len())
-            .map(|h| h as f64 / 24.0)
-            .collect();
-        let pct: Vec<f64> = outcome.hourly_mean_soc.iter().map(|s| s * 100.0).collect();
+        let hourly: Vec<f64> = report["hourly_mean_soc"]
+            .as_array()
+            .map(|a| a.iter().filter_map(serde_json::Value::as_f64).collect())
+            .unwrap_or_default();
+        let hours: Vec<f64> = (0..hourly.len()).map(|h| h as f64 / 24.0).collect();
+        let pct: Vec<f64> = hourly.iter().map(|s| s * 100.0).collect();
         plot::time_series(
             &dir.join("fleet_soc.svg"),
             "Fleet mean state of charge",

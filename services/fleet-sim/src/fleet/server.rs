@@ -3,6 +3,7 @@
 //! loopback; or an external one (`--server URL --operator-token T`), which
 //! must run with `CLOCK=manual` so simulated time can be driven.
 
+use super::link::SIM_START;
 use anyhow::{Context, Result};
 use fleetd::auth::{Role, create_token};
 use fleetd::config::Config;
@@ -17,13 +18,12 @@ pub struct Server {
     pub base_url: String,
     /// An operator token.
     pub operator_token: String,
+    /// The in-process fleetd's state (none for an external one).
+    pub state: Option<fleetd::AppState>,
     stop: Option<oneshot::Sender<()>>,
     task: Option<tokio::task::JoinHandle<std::io::Result<()>>>,
     _dir: Option<tempfile::TempDir>,
 }
-
-/// Start of simulated time (a Monday).
-pub const SIM_START: &str = "2026-01-05T00:00:00Z";
 
 impl Server {
     /// Start fleetd in-process on a temporary SQLite database.
@@ -60,12 +60,13 @@ impl Server {
         config.bind = addr;
         let state = fleetd::AppState::new(store, config);
         let (tx, rx) = oneshot::channel::<()>();
-        let task = tokio::spawn(fleetd::run(listener, state, async move {
+        let task = tokio::spawn(fleetd::run(listener, state.clone(), async move {
             let _ = rx.await;
         }));
         Ok(Self {
             base_url: format!("http://{addr}"),
             operator_token: operator.token,
+            state: Some(state),
             stop: Some(tx),
             task: Some(task),
             _dir: Some(dir),
@@ -77,6 +78,7 @@ impl Server {
         Self {
             base_url: base_url.trim_end_matches('/').to_string(),
             operator_token: operator_token.to_string(),
+            state: None,
             stop: None,
             task: None,
             _dir: None,

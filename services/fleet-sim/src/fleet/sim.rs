@@ -9,28 +9,49 @@
 //! A ride is what a real one is, over real HTTP: the rider lists nearby
 //! bikes (mostly taking the one fleetd recommends, sometimes simply the
 //! nearest) and reserves it, asks to unlock; the bike's agent polls its
-//! commands, receives the set-point, acknowledges; the EMS (inside
-//! `bike_agent::session::Session`) rides the trip; at lock the report is
-//! queued in the bike's durable outbox and delivered.
+//! commands, receives the set-point, acknowledges; the EMS rides the trip;
+//! at lock the report is queued in the bike's durable outbox and delivered.
+//!
+//! The ride's physics runs on a worker pool ([`super::physics`]) from the
+//! moment the bike unlocks, while the loop goes on with other events. Its
+//! lock event is placed in the queue once the result is in; the loop waits
+//! for a ride only when the next event is later than the earliest time that
+//! ride can end (its trip's duration: a ride ends when the trip is over and
+//! the bike stands still), so events are processed in exactly the order a
+//! sequential run would process them, on any number of workers.
+//!
+//! Failures: every call goes through [`super::link::Link`] (real-time
+//! retries with backoff, fleetd's clock kept on ours). A rider whose request
+//! finds fleetd unreachable tries again minutes later in simulated time (up
+//! to [`MAX_REQUEST_ATTEMPTS`] attempts); a bike whose lock report cannot be
+//! delivered keeps it in its outbox and flushes again later.
 
 use super::api::{Api, HttpError};
-use super::city::{Place, RiderHabits, day_requests, make_riders, ride_duration_s};
-use super::server::SIM_START;
+use super::city::{Place, Request, RiderHabits, day_requests, make_riders, ride_duration_s};
+use super::link::{CallError, HARD_BUDGET, Link, LinkStats, rfc3339};
+use super::outage::Proxy;
+use super::physics::{Done, Job, Pool};
 use anyhow::{Context, Result, anyhow};
+use bike_agent::backoff::Backoff;
 use bike_agent::client::{FleetClient, IdleReport};
 use bike_agent::hal::SimulatedBike;
 use bike_agent::outbox::Outbox;
 use bike_agent::session::{Assist, RideOutcome, Session};
-use chrono::{DateTime, Utc};
 use ems_core::ems::RideSetpoint;
 use ems_core::params::BikeParams;
 use ems_core::ride::RideConfig;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
+use serde::Serialize;
 use serde_json::{Value, json};
 use std::cmp::Reverse;
 use std::collections::{BinaryHeap, HashMap};
 use std::path::Path;
+use std::time::Duration;
+use tokio::sync::oneshot;
+
+/// Attempts a rider makes to ride before giving up on a wish.
+pub const MAX_REQUEST_ATTEMPTS: u32 = 6;
 
 /// Settings of one fleet run.
 #[derive(Debug, Clone)]
@@ -55,6 +76,26 @@ pub struct FleetConfig {
     pub recommended_share: f64,
     /// Hours between a parked bike's idle reports.
     pub idle_report_h: f64,
+    /// Worker threads for the ride physics.
+    pub threads: usize,
+    /// How long (real time) a call is retried before the simulation treats
+    /// fleetd as unreachable and moves simulated time on.
+    pub retry_for: Duration,
+    /// A network outage over `[start_s, end_s)` of simulated time.
+    pub outage_s: Option<(f64, f64)>,
+}
+
+/// What a network outage did.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct OutageStats {
+    /// Rides that ended during the outage (their lock reports queued).
+    pub rides_ended: u64,
+    /// Ride requests that found fleetd unreachable.
+    pub requests_failed: u64,
+    /// Most lock reports queued in the outboxes at once during the outage.
+    pub max_pending_reports: u64,
+    /// Simulated hour at which the outboxes were empty again after the outage.
+    pub drained_at_h: Option<f64>,
 }
 
 /// What a run measured.
@@ -68,6 +109,22 @@ pub struct FleetOutcome {
     pub reservation_conflicts: u64,
     /// Requests that failed for another reason (should be 0).
     pub errors: u64,
+    /// Ride requests tried again later in simulated time (fleetd unreachable).
+    pub request_retries: u64,
+    /// Ride requests given up after [`MAX_REQUEST_ATTEMPTS`].
+    pub requests_abandoned: u64,
+    /// Outbox flushes tried again later in simulated time.
+    pub flush_retries: u64,
+    /// Lock reports fleetd refused for good (dropped from the outbox; should be 0).
+    pub lock_reports_dropped: u64,
+    /// Idle reports that could not be delivered (not retried: the next one follows).
+    pub idle_reports_failed: u64,
+    /// Answers whose time was not the simulation's (fleetd restarted unnoticed).
+    pub clock_mismatches: u64,
+    /// What the link counted.
+    pub link: LinkStats,
+    /// What the outage did (if there was one).
+    pub outage: OutageStats,
     /// SoC of every bike at the end.
     pub final_soc: Vec<f64>,
     /// Lowest SoC each bike reached.
@@ -80,7 +137,10 @@ pub struct FleetOutcome {
 
 #[derive(Debug)]
 enum Kind {
-    Request(super::city::Request),
+    Request {
+        req: Request,
+        attempt: u32,
+    },
     Lock {
         bike: usize,
         rental: String,
@@ -121,12 +181,48 @@ impl Ord for Event {
     }
 }
 
+/// A ride whose physics is running on the pool.
+struct InFlight {
+    /// Earliest simulated time the ride can end.
+    earliest_end_s: f64,
+    /// The sequence number its lock event takes (reserved at unlock, so ties
+    /// break as if the event had been queued then).
+    seq: u64,
+    t_start_s: f64,
+    bike: usize,
+    rental: String,
+    setpoint: Box<RideSetpoint>,
+    to: Place,
+    result: oneshot::Receiver<Done>,
+}
+
+impl PartialEq for InFlight {
+    fn eq(&self, o: &Self) -> bool {
+        self.seq == o.seq
+    }
+}
+impl Eq for InFlight {}
+impl PartialOrd for InFlight {
+    fn partial_cmp(&self, o: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(o))
+    }
+}
+impl Ord for InFlight {
+    fn cmp(&self, o: &Self) -> std::cmp::Ordering {
+        self.earliest_end_s
+            .total_cmp(&o.earliest_end_s)
+            .then(self.seq.cmp(&o.seq))
+    }
+}
+
 struct SimBike {
     id: String,
     session: Session,
     last_t_s: f64,
     busy: bool,
     min_soc: f64,
+    flush_attempts: u32,
+    flush_scheduled: bool,
 }
 
 impl SimBike {
@@ -146,35 +242,48 @@ struct SimRider {
     habits: RiderHabits,
 }
 
+/// Something to tell the in-process fleetd after a lock report was applied.
+pub type OnLockApplied = Box<dyn Fn() + Send + Sync>;
+
 /// The run.
 pub struct FleetSim<'a> {
     cfg: &'a FleetConfig,
     api: Api,
-    operator: String,
+    link: Link,
     bikes: Vec<SimBike>,
     bike_index: HashMap<String, usize>,
     riders: Vec<SimRider>,
     queue: BinaryHeap<Reverse<Event>>,
+    in_flight: BinaryHeap<Reverse<InFlight>>,
+    pool: Pool,
     seq: u64,
-    clock_s: f64,
+    requests_served: u64,
+    run_id: String,
+    pending_reports: u64,
     rng: Pcg64Mcg,
     out: FleetOutcome,
+    on_lock_applied: Option<OnLockApplied>,
     progress: indicatif::ProgressBar,
 }
 
-fn rfc3339(t_s: f64) -> String {
-    let start: DateTime<Utc> = SIM_START.parse().expect("a valid constant");
-    let t = start + chrono::Duration::milliseconds((t_s * 1000.0).round() as i64);
-    t.to_rfc3339_opts(chrono::SecondsFormat::Millis, true)
+/// Where the simulation talks to fleetd.
+#[derive(Debug)]
+pub struct Endpoints<'a> {
+    /// Base URL of the clients (the outage relay's, if there is one).
+    pub base_url: &'a str,
+    /// Operator token.
+    pub operator: &'a str,
+    /// The outage relay.
+    pub proxy: Option<Proxy>,
 }
 
 impl<'a> FleetSim<'a> {
     /// Register the fleet and the riders on the server.
     pub async fn setup(
         cfg: &'a FleetConfig,
-        base_url: &str,
-        operator: &str,
+        at: Endpoints<'_>,
         outbox_dir: &Path,
+        on_lock_applied: Option<OnLockApplied>,
     ) -> Result<Self> {
         anyhow::ensure!(cfg.bikes > 0, "--bikes must be at least 1");
         anyhow::ensure!(cfg.days > 0, "--days must be at least 1");
@@ -186,26 +295,32 @@ impl<'a> FleetSim<'a> {
             (0.0..=1.0).contains(&cfg.soc_start),
             "--soc-start must be a fraction in 0..1"
         );
+        let base_url = at.base_url;
+        let operator = at.operator;
         let api = Api::new(base_url);
+        let outage = match (cfg.outage_s, at.proxy) {
+            (Some((start, end)), Some(p)) => Some((start, end, p)),
+            _ => None,
+        };
+        let mut link = Link::new(api.clone(), operator, cfg.seed, outage);
+        let http = FleetClient::http_client();
         let mut rng = Pcg64Mcg::seed_from_u64(cfg.seed);
         let mut bikes = Vec::with_capacity(cfg.bikes);
         let mut bike_index = HashMap::new();
         for b in 0..cfg.bikes {
             let id = format!("sim-bike-{b:05}");
             let place = Place::random(&mut rng);
-            api.post(
-                operator,
-                "/v1/bikes",
-                &json!({"id": id, "soc": cfg.soc_start, "lat": place.lat, "lon": place.lon}),
-            )
+            let body = json!({"id": id, "soc": cfg.soc_start, "lat": place.lat, "lon": place.lon});
+            link.call(HARD_BUDGET, async || {
+                api.post(operator, "/v1/bikes", &body).await
+            })
             .await
             .with_context(|| format!("registering {id}"))?;
-            let token = api
-                .token(operator, json!({"role": "bike", "bike_id": id}))
-                .await?;
+            let body = json!({"role": "bike", "bike_id": id});
+            let token = token(&mut link, &api, operator, &body).await?;
             let outbox = Outbox::open(outbox_dir.join(format!("{id}.outbox")))?;
             let session = Session {
-                client: FleetClient::new(base_url, &id, &token),
+                client: FleetClient::with_http(http.clone(), base_url, &id, &token),
                 outbox,
                 bike: SimulatedBike::new(BikeParams::default(), cfg.soc_start)?,
                 lat: place.lat,
@@ -218,6 +333,8 @@ impl<'a> FleetSim<'a> {
                 last_t_s: 0.0,
                 busy: false,
                 min_soc: cfg.soc_start,
+                flush_attempts: 0,
+                flush_scheduled: false,
             });
         }
         let n_riders = cfg
@@ -228,16 +345,14 @@ impl<'a> FleetSim<'a> {
         let mut riders = Vec::with_capacity(n_riders);
         for (i, h) in habits.into_iter().enumerate() {
             let id = format!("sim-rider-{i:05}");
-            api.post(
-                operator,
-                "/v1/riders",
-                &json!({"id": id, "rider_type": h.kind.name()}),
-            )
+            let body = json!({"id": id, "rider_type": h.kind.name()});
+            link.call(HARD_BUDGET, async || {
+                api.post(operator, "/v1/riders", &body).await
+            })
             .await
             .with_context(|| format!("registering {id}"))?;
-            let token = api
-                .token(operator, json!({"role": "rider", "rider_id": id}))
-                .await?;
+            let body = json!({"role": "rider", "rider_id": id});
+            let token = token(&mut link, &api, operator, &body).await?;
             riders.push(SimRider {
                 id,
                 token,
@@ -251,44 +366,95 @@ impl<'a> FleetSim<'a> {
             )
             .expect("a valid template"),
         );
+        // Reservation idempotency keys must not collide with an earlier run's
+        // on the same (external) fleetd; they never reach the results.
+        let run_id = format!(
+            "sim{:x}{:x}",
+            std::process::id(),
+            std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_nanos())
+                .unwrap_or(0)
+        );
         Ok(Self {
             cfg,
             api,
-            operator: operator.to_string(),
+            link,
             bikes,
             bike_index,
             riders,
             queue: BinaryHeap::new(),
+            in_flight: BinaryHeap::new(),
+            pool: Pool::new(cfg.threads),
             seq: 0,
-            clock_s: 0.0,
+            requests_served: 0,
+            run_id,
+            pending_reports: 0,
             rng,
             out: FleetOutcome::default(),
+            on_lock_applied,
             progress,
         })
     }
 
-    fn push(&mut self, t_s: f64, kind: Kind) {
+    fn next_seq(&mut self) -> u64 {
         self.seq += 1;
-        self.queue.push(Reverse(Event {
-            t_s,
-            seq: self.seq,
-            kind,
-        }));
+        self.seq
     }
 
-    async fn set_clock(&mut self, t_s: f64) -> Result<()> {
-        if t_s > self.clock_s {
-            self.api
-                .put(&self.operator, "/v1/clock", &json!({"now": rfc3339(t_s)}))
+    fn push(&mut self, t_s: f64, kind: Kind) {
+        let seq = self.next_seq();
+        self.queue.push(Reverse(Event { t_s, seq, kind }));
+    }
+
+    /// Wait for every ride that can end before the next queued event and
+    /// queue its lock event.
+    async fn land_rides(&mut self) -> Result<()> {
+        loop {
+            let next_t = self.queue.peek().map(|Reverse(e)| e.t_s);
+            let due = match (self.in_flight.peek(), next_t) {
+                (Some(Reverse(r)), Some(t)) => r.earliest_end_s <= t,
+                (Some(_), None) => true,
+                (None, _) => false,
+            };
+            if !due {
+                return Ok(());
+            }
+            let Some(Reverse(r)) = self.in_flight.pop() else {
+                return Ok(());
+            };
+            let (bike_state, outcome) = r
+                .result
                 .await
-                .map_err(|e| anyhow!("moving fleetd's clock: {e}"))?;
-            self.clock_s = t_s;
+                .map_err(|_| anyhow!("a physics worker died"))?
+                .map_err(|e| anyhow!("ride of {}: {e}", self.bikes[r.bike].id))?;
+            let t_end = r.t_start_s + outcome.ride.duration_s;
+            anyhow::ensure!(
+                t_end >= r.earliest_end_s,
+                "a ride ended before its trip ({t_end} s < {} s)",
+                r.earliest_end_s
+            );
+            let b = &mut self.bikes[r.bike];
+            b.session.bike = bike_state;
+            b.min_soc = b
+                .min_soc
+                .min(outcome.ride.soc_start.min(outcome.ride.soc_end));
+            self.queue.push(Reverse(Event {
+                t_s: t_end,
+                seq: r.seq,
+                kind: Kind::Lock {
+                    bike: r.bike,
+                    rental: r.rental,
+                    setpoint: r.setpoint,
+                    outcome: Box::new(outcome),
+                    to: r.to,
+                },
+            }));
         }
-        Ok(())
     }
 
     /// Run every day; returns what was measured.
-    pub async fn run(mut self) -> Result<FleetOutcome> {
+    pub async fn run(&mut self) -> Result<FleetOutcome> {
         let end_s = self.cfg.days as f64 * 86_400.0;
         self.push(0.0, Kind::Day(0));
         self.push(0.0, Kind::Sample);
@@ -297,14 +463,20 @@ impl<'a> FleetSim<'a> {
             let offset = self.rng.random_range(0.0..every);
             self.push(offset, Kind::IdleReport { bike: b });
         }
-        while let Some(Reverse(ev)) = self.queue.pop() {
+        let mut outage_seen = false;
+        loop {
+            self.land_rides().await?;
+            let Some(Reverse(ev)) = self.queue.pop() else {
+                break;
+            };
             if ev.t_s > end_s {
                 // Rides under way at the end still lock (their reports count).
                 if !matches!(ev.kind, Kind::Lock { .. } | Kind::Flush { .. }) {
                     continue;
                 }
             }
-            self.set_clock(ev.t_s).await?;
+            self.link.advance(ev.t_s);
+            outage_seen |= self.link.in_outage();
             match ev.kind {
                 Kind::Day(d) => {
                     let mut rng = Pcg64Mcg::seed_from_u64(
@@ -313,7 +485,7 @@ impl<'a> FleetSim<'a> {
                     let habits: Vec<RiderHabits> =
                         self.riders.iter().map(|r| r.habits.clone()).collect();
                     for r in day_requests(&habits, d, &mut rng) {
-                        self.push(r.t_s, Kind::Request(r));
+                        self.push(r.t_s, Kind::Request { req: r, attempt: 0 });
                     }
                     if d + 1 < self.cfg.days {
                         self.push((d + 1) as f64 * 86_400.0, Kind::Day(d + 1));
@@ -324,6 +496,7 @@ impl<'a> FleetSim<'a> {
                     for b in &mut self.bikes {
                         b.idle_to(t);
                     }
+                    // A bike on a ride counts with its charge at unlock.
                     let mean = self.bikes.iter().map(|b| b.session.bike.soc()).sum::<f64>()
                         / self.bikes.len() as f64;
                     self.out.hourly_mean_soc.push(mean);
@@ -334,7 +507,7 @@ impl<'a> FleetSim<'a> {
                         self.push(t + 3600.0, Kind::Sample);
                     }
                 }
-                Kind::Request(r) => self.serve(ev.t_s, r).await?,
+                Kind::Request { req, attempt } => self.serve(ev.t_s, req, attempt).await?,
                 Kind::Lock {
                     bike,
                     rental,
@@ -346,33 +519,42 @@ impl<'a> FleetSim<'a> {
                     b.session.lat = to.lat;
                     b.session.lon = to.lon;
                     let report = b.session.lock_report(&setpoint, &outcome, &rfc3339(ev.t_s));
-                    b.session.queue_lock(&rental, &report)?;
+                    if b.session.queue_lock(&rental, &report)? {
+                        self.pending_reports += 1;
+                    }
                     b.busy = false;
                     b.last_t_s = ev.t_s;
-                    b.min_soc = b.min_soc.min(outcome.ride.soc_end);
                     self.out.rides += 1;
-                    self.flush(bike, ev.t_s).await;
+                    if !self.bikes[bike].flush_scheduled {
+                        self.flush(bike, ev.t_s).await?;
+                    }
+                    if self.link.in_outage() {
+                        self.out.outage.rides_ended += 1;
+                        self.out.outage.max_pending_reports = self
+                            .out
+                            .outage
+                            .max_pending_reports
+                            .max(self.pending_reports);
+                    }
                 }
-                Kind::Flush { bike } => self.flush(bike, ev.t_s).await,
+                Kind::Flush { bike } => {
+                    self.bikes[bike].flush_scheduled = false;
+                    self.flush(bike, ev.t_s).await?;
+                }
                 Kind::IdleReport { bike } => {
                     let t = ev.t_s;
-                    let b = &mut self.bikes[bike];
-                    if !b.busy {
-                        b.idle_to(t);
-                        let report = IdleReport {
-                            soc: b.session.bike.soc(),
-                            lat: b.session.lat,
-                            lon: b.session.lon,
-                            fault: None,
-                        };
-                        if let Err(e) = b.session.client.idle_report(&report).await {
-                            tracing::warn!(bike = %b.id, error = %e, "idle report failed");
-                        }
-                    }
+                    self.idle_report(bike, t).await?;
                     if t + every <= end_s {
                         self.push(t + every, Kind::IdleReport { bike });
                     }
                 }
+            }
+            if outage_seen
+                && !self.link.in_outage()
+                && self.pending_reports == 0
+                && self.out.outage.drained_at_h.is_none()
+            {
+                self.out.outage.drained_at_h = Some(ev.t_s / 3600.0);
             }
         }
         self.progress.finish_and_clear();
@@ -382,165 +564,395 @@ impl<'a> FleetSim<'a> {
         self.out.final_soc = self.bikes.iter().map(|b| b.session.bike.soc()).collect();
         self.out.min_soc = self.bikes.iter().map(|b| b.min_soc).collect();
         self.out.pending_reports = self.bikes.iter().map(|b| b.session.outbox.len()).sum();
-        Ok(self.out)
+        self.out.link = self.link.stats;
+        Ok(self.out.clone())
     }
 
-    /// Deliver a bike's outbox; on a transient failure try again a simulated minute later.
-    async fn flush(&mut self, bike: usize, t_s: f64) {
-        if let Err(e) = self.bikes[bike].session.flush_outbox().await {
-            tracing::warn!(bike = %self.bikes[bike].id, error = %e, "lock report not delivered; retrying");
-            self.push(t_s + 60.0, Kind::Flush { bike });
+    async fn idle_report(&mut self, bike: usize, t: f64) -> Result<()> {
+        let b = &mut self.bikes[bike];
+        if b.busy {
+            return Ok(());
         }
+        b.idle_to(t);
+        let report = IdleReport {
+            soc: b.session.bike.soc(),
+            lat: b.session.lat,
+            lon: b.session.lon,
+            fault: None,
+        };
+        let client = &self.bikes[bike].session.client;
+        match self
+            .link
+            .call(self.cfg.retry_for, async || {
+                client.idle_report(&report).await
+            })
+            .await
+        {
+            Ok(()) => {}
+            Err(CallError::Unreachable(_)) => self.out.idle_reports_failed += 1,
+            Err(CallError::Refused(e)) => {
+                tracing::warn!(bike = %self.bikes[bike].id, error = %e, "idle report refused");
+                self.out.errors += 1;
+            }
+            Err(e @ CallError::Clock(_)) => return Err(e.into()),
+        }
+        Ok(())
+    }
+
+    /// Deliver a bike's outbox; while fleetd is unreachable try again later
+    /// in simulated time, with backoff.
+    async fn flush(&mut self, bike: usize, t_s: f64) -> Result<()> {
+        let session = &mut self.bikes[bike].session;
+        let res = self
+            .link
+            .call(self.cfg.retry_for, async || session.flush_outbox().await)
+            .await;
+        match res {
+            Ok(stats) => {
+                let b = &mut self.bikes[bike];
+                b.flush_attempts = 0;
+                self.pending_reports = self
+                    .pending_reports
+                    .saturating_sub((stats.delivered + stats.dropped) as u64);
+                self.out.lock_reports_dropped += stats.dropped as u64;
+                if stats.delivered > 0
+                    && let Some(hook) = &self.on_lock_applied
+                {
+                    hook();
+                }
+                Ok(())
+            }
+            Err(CallError::Unreachable(e)) => {
+                let b = &mut self.bikes[bike];
+                tracing::debug!(bike = %b.id, error = %e, "lock report not delivered; retrying later");
+                let delay = sim_backoff(
+                    30.0,
+                    600.0,
+                    self.cfg.seed ^ (bike as u64).wrapping_mul(0x9e37_79b9),
+                    b.flush_attempts,
+                );
+                b.flush_attempts += 1;
+                b.flush_scheduled = true;
+                self.out.flush_retries += 1;
+                self.push(t_s + delay, Kind::Flush { bike });
+                Ok(())
+            }
+            Err(e) => Err(anyhow!("delivering {}'s outbox: {e}", self.bikes[bike].id)),
+        }
+    }
+
+    /// fleetd was unreachable for this request: the rider asks again later.
+    fn retry_request(&mut self, t_s: f64, req: Request, attempt: u32) {
+        if self.link.in_outage() {
+            self.out.outage.requests_failed += 1;
+        }
+        if attempt + 1 >= MAX_REQUEST_ATTEMPTS {
+            self.out.requests_abandoned += 1;
+            return;
+        }
+        let delay = sim_backoff(
+            120.0,
+            900.0,
+            self.cfg.seed ^ (req.rider as u64).wrapping_mul(0x2545_f491) ^ req.t_s.to_bits(),
+            attempt,
+        );
+        self.out.request_retries += 1;
+        self.push(
+            t_s + delay,
+            Kind::Request {
+                req,
+                attempt: attempt + 1,
+            },
+        );
     }
 
     /// One rider's wish to ride: find, reserve, unlock, ride.
-    async fn serve(&mut self, t_s: f64, r: super::city::Request) -> Result<()> {
-        let rider = &self.riders[r.rider];
-        let path = format!(
-            "/v1/bikes/nearby?lat={}&lon={}&radius_m=1500&limit=10",
-            r.from.lat, r.from.lon
-        );
-        let list = match self.api.get(&rider.token, &path).await {
-            Ok(v) => v,
-            Err(e) => {
-                tracing::warn!(error = %e, "nearby failed");
-                self.out.errors += 1;
-                return Ok(());
-            }
-        };
-        let mut candidates: Vec<(String, f64)> = list
-            .as_array()
-            .or_else(|| list.get("bikes").and_then(Value::as_array))
-            .map(|a| {
-                a.iter()
-                    .filter_map(|b| {
-                        Some((
-                            b.get("bike_id")?.as_str()?.to_string(),
-                            b.get("distance_m")?.as_f64()?,
-                        ))
-                    })
-                    .collect()
-            })
-            .unwrap_or_default();
-        if candidates.is_empty() {
-            self.out.unserved += 1;
-            return Ok(());
-        }
-        if !self.rng.random_bool(self.cfg.recommended_share) {
-            candidates.sort_by(|a, b| a.1.total_cmp(&b.1));
-        }
-        let mut rental = None;
-        for (bike_id, _) in candidates.iter().take(3) {
-            match self
-                .api
-                .post(
-                    &rider.token,
-                    "/v1/reservations",
-                    &json!({"bike_id": bike_id}),
-                )
+    async fn serve(&mut self, t_s: f64, r: Request, attempt: u32) -> Result<()> {
+        self.requests_served += 1;
+        let serial = self.requests_served;
+        let token = self.riders[r.rider].token.clone();
+        let budget = self.cfg.retry_for;
+        let mut mismatches = 0;
+        let (rental_id, b) = 'reserve: loop {
+            let path = format!(
+                "/v1/bikes/nearby?lat={}&lon={}&radius_m=1500&limit=10",
+                r.from.lat, r.from.lon
+            );
+            let api = &self.api;
+            let list = match self
+                .link
+                .call(budget, async || api.get(&token, &path).await)
                 .await
             {
-                Ok(v) => {
-                    rental = Some(v);
-                    break;
+                Ok(v) => v,
+                Err(CallError::Unreachable(_)) => {
+                    self.retry_request(t_s, r, attempt);
+                    return Ok(());
                 }
-                Err(HttpError { status: 409, .. }) => self.out.reservation_conflicts += 1,
-                Err(e) => {
-                    tracing::warn!(error = %e, "reservation failed");
+                Err(CallError::Refused(e)) => {
+                    tracing::warn!(error = %e, "nearby failed");
                     self.out.errors += 1;
                     return Ok(());
                 }
+                Err(e) => return Err(e.into()),
+            };
+            let mut candidates: Vec<(String, f64)> = list
+                .as_array()
+                .or_else(|| list.get("bikes").and_then(Value::as_array))
+                .map(|a| {
+                    a.iter()
+                        .filter_map(|b| {
+                            Some((
+                                b.get("bike_id")?.as_str()?.to_string(),
+                                b.get("distance_m")?.as_f64()?,
+                            ))
+                        })
+                        .collect()
+                })
+                .unwrap_or_default();
+            if candidates.is_empty() {
+                self.out.unserved += 1;
+                return Ok(());
             }
-        }
-        let Some(rental) = rental else {
+            if !self.rng.random_bool(self.cfg.recommended_share) {
+                candidates.sort_by(|a, b| a.1.total_cmp(&b.1));
+            }
+            for (i, (bike_id, _)) in candidates.iter().take(3).enumerate() {
+                let key = format!("{}-{serial}-{mismatches}-{i}", self.run_id);
+                let body = json!({"bike_id": bike_id});
+                let api = &self.api;
+                let rental = match self
+                    .link
+                    .call(budget, async || {
+                        api.post_idempotent(&token, "/v1/reservations", &body, &key)
+                            .await
+                    })
+                    .await
+                {
+                    Ok(v) => v,
+                    Err(CallError::Refused(HttpError { status: 409, .. })) => {
+                        self.out.reservation_conflicts += 1;
+                        continue;
+                    }
+                    Err(CallError::Unreachable(_)) => {
+                        self.retry_request(t_s, r, attempt);
+                        return Ok(());
+                    }
+                    Err(CallError::Refused(e)) => {
+                        tracing::warn!(error = %e, "reservation failed");
+                        self.out.errors += 1;
+                        return Ok(());
+                    }
+                    Err(e) => return Err(e.into()),
+                };
+                let rental_id = rental["id"]
+                    .as_str()
+                    .ok_or_else(|| anyhow!("rental without id: {rental}"))?
+                    .to_string();
+                if !same_time(&rental["reserved_at"], t_s) {
+                    // fleetd restarted after our last clock move and no call
+                    // noticed: it reserved at its start time. Undo, resync, redo.
+                    self.out.clock_mismatches += 1;
+                    mismatches += 1;
+                    anyhow::ensure!(
+                        mismatches < 5,
+                        "fleetd's clock keeps disagreeing with the simulation's"
+                    );
+                    self.link.desync();
+                    let api = &self.api;
+                    let path = format!("/v1/rentals/{rental_id}/cancel");
+                    match self
+                        .link
+                        .call(HARD_BUDGET, async || {
+                            api.post(&token, &path, &json!({})).await
+                        })
+                        .await
+                    {
+                        Ok(_) | Err(CallError::Refused(_)) => {}
+                        Err(e) => return Err(e.into()),
+                    }
+                    continue 'reserve;
+                }
+                let bike_id = rental["bike_id"].as_str().unwrap_or_default().to_string();
+                let Some(&b) = self.bike_index.get(&bike_id) else {
+                    return Err(anyhow!(
+                        "fleetd reserved a bike the simulation does not know: {bike_id}"
+                    ));
+                };
+                break 'reserve (rental_id, b);
+            }
             self.out.unserved += 1;
             return Ok(());
         };
-        let rental_id = rental["id"]
-            .as_str()
-            .ok_or_else(|| anyhow!("rental without id: {rental}"))?
-            .to_string();
-        let bike_id = rental["bike_id"].as_str().unwrap_or_default().to_string();
-        let Some(&b) = self.bike_index.get(&bike_id) else {
-            return Err(anyhow!(
-                "fleetd reserved a bike the simulation does not know: {bike_id}"
-            ));
-        };
-        if let Err(e) = self
-            .api
-            .post(
-                &rider.token,
-                &format!("/v1/rentals/{rental_id}/unlock"),
-                &json!({}),
-            )
-            .await
-        {
-            tracing::warn!(error = %e, "unlock request failed");
-            self.out.errors += 1;
-            return Ok(());
+        // From here the rider stands at the reserved bike: calls are retried
+        // until fleetd answers (or the run gives up after HARD_BUDGET).
+        let api = &self.api;
+        let path = format!("/v1/rentals/{rental_id}/unlock");
+        let unlocked = self
+            .link
+            .call(HARD_BUDGET, async || {
+                api.post(&token, &path, &json!({})).await
+            })
+            .await;
+        match unlocked {
+            Ok(v) => {
+                if !same_time(&v["unlock_requested_at"], t_s) {
+                    self.out.clock_mismatches += 1;
+                    self.link.desync();
+                }
+            }
+            Err(CallError::Refused(e)) => {
+                tracing::warn!(error = %e, "unlock request failed");
+                self.out.errors += 1;
+                return Ok(());
+            }
+            Err(e) => return Err(anyhow!("unlocking {rental_id}: {e}")),
         }
-        let kind = rider.habits.kind;
-        let bike = &mut self.bikes[b];
-        bike.idle_to(t_s);
+        let kind = self.riders[r.rider].habits.kind;
+        self.bikes[b].idle_to(t_s);
         // The bike learns of the unlock by polling its commands.
-        let cmds = bike
-            .session
-            .client
-            .commands(0.0)
+        let client = &self.bikes[b].session.client;
+        let cmds = self
+            .link
+            .call(HARD_BUDGET, async || client.commands(0.0).await)
             .await
             .map_err(|e| anyhow!("command poll: {e}"))?;
         let Some(cmd) = cmds.into_iter().find(|c| c.rental_id == rental_id) else {
             return Err(anyhow!(
-                "bike {bike_id} got no unlock command for {rental_id}"
+                "bike {} got no unlock command for {rental_id}",
+                self.bikes[b].id
             ));
         };
-        bike.session
-            .client
-            .ack_unlocked(&rental_id)
-            .await
-            .map_err(|e| anyhow!("unlock ack: {e}"))?;
+        let started = self
+            .link
+            .call(HARD_BUDGET, async || client.ack_unlocked(&rental_id).await)
+            .await;
+        if let Err(e) = started {
+            return Err(anyhow!("unlock ack: {e}"));
+        }
         let seed = self.rng.random::<u64>();
-        let mut ride = RideConfig::new(kind, ride_duration_s(kind, &r.from, &r.to), seed);
+        let trip_s = ride_duration_s(kind, &r.from, &r.to);
+        let mut ride = RideConfig::new(kind, trip_s, seed);
         ride.rate_hz = self.cfg.rate_hz;
-        let outcome = bike.session.ride(&cmd.setpoint, ride, self.cfg.assist)?;
+        let bike = &mut self.bikes[b];
         bike.busy = true;
-        bike.min_soc = bike
-            .min_soc
-            .min(outcome.ride.soc_start.min(outcome.ride.soc_end));
-        let t_end = t_s + outcome.ride.duration_s;
-        self.push(
-            t_end,
-            Kind::Lock {
-                bike: b,
-                rental: rental_id,
-                setpoint: Box::new(cmd.setpoint),
-                outcome: Box::new(outcome),
-                to: r.to,
-            },
-        );
+        // The bike rides on a worker; a parked copy at its unlock charge stays here.
+        let parked = bike.session.bike.clone();
+        let riding = std::mem::replace(&mut bike.session.bike, parked);
+        let setpoint = Box::new(cmd.setpoint);
+        let result = self.pool.submit(Job {
+            bike: riding,
+            setpoint: *setpoint,
+            ride,
+            assist: self.cfg.assist,
+        });
+        let seq = self.next_seq();
+        self.in_flight.push(Reverse(InFlight {
+            // A ride ends once its trip is over and the bike stands still; a
+            // step of slack for the trip's own rounding.
+            earliest_end_s: t_s + trip_s - 1.0,
+            seq,
+            t_start_s: t_s,
+            bike: b,
+            rental: rental_id,
+            setpoint,
+            to: r.to,
+            result,
+        }));
         Ok(())
     }
 
-    /// Profile updates fleetd applied: the sum of the riders' ride counts.
-    pub async fn profile_updates(api: &Api, operator: &str, rider_ids: &[String]) -> Result<u64> {
-        let mut n = 0;
-        for id in rider_ids {
-            let v = api
-                .get(operator, &format!("/v1/riders/{id}/profile"))
+    /// Profile updates fleetd applied (the sum of the riders' ride counts),
+    /// completed rentals and 5xx answers from its metrics.
+    pub async fn server_counts(&mut self) -> Result<ServerCounts> {
+        self.link.end_outage();
+        let mut applied = 0;
+        let api = &self.api;
+        let operator = self.link.operator().to_string();
+        for r in &self.riders {
+            let path = format!("/v1/riders/{}/profile", r.id);
+            let v = self
+                .link
+                .call(HARD_BUDGET, async || api.get(&operator, &path).await)
                 .await
                 .map_err(|e| anyhow!("{e}"))?;
-            n += v.get("ride_count").and_then(Value::as_u64).unwrap_or(0);
+            applied += v.get("ride_count").and_then(Value::as_u64).unwrap_or(0);
         }
-        Ok(n)
+        let metrics = self
+            .link
+            .call(HARD_BUDGET, async || api.get(&operator, "/metrics").await)
+            .await
+            .map(|v| v.as_str().unwrap_or_default().to_string())
+            .unwrap_or_default();
+        let server_5xx: u64 = metrics
+            .lines()
+            .filter(|l| l.starts_with("fleetd_http_requests_total") && l.contains("status=\"5"))
+            .filter_map(|l| l.rsplit(' ').next()?.parse::<u64>().ok())
+            .sum();
+        let rentals_completed: u64 = metrics
+            .lines()
+            .find(|l| l.starts_with("fleetd_rentals{state=\"completed\"}"))
+            .and_then(|l| l.rsplit(' ').next()?.parse().ok())
+            .unwrap_or(0);
+        Ok(ServerCounts {
+            lock_reports_applied: applied,
+            rentals_completed,
+            server_5xx,
+        })
     }
 
-    /// Ids of the simulated riders.
-    pub fn rider_ids(&self) -> Vec<String> {
-        self.riders.iter().map(|r| r.id.clone()).collect()
+    /// Number of simulated riders.
+    pub fn riders(&self) -> usize {
+        self.riders.len()
     }
+}
 
-    /// The API client and operator token (for the final queries).
-    pub fn api(&self) -> (Api, String) {
-        (self.api.clone(), self.operator.clone())
+/// What fleetd counted at the end.
+#[derive(Debug, Clone, Copy)]
+pub struct ServerCounts {
+    /// Profile updates applied (sum of the riders' ride counts).
+    pub lock_reports_applied: u64,
+    /// Completed rentals.
+    pub rentals_completed: u64,
+    /// 5xx answers (since fleetd's last start).
+    pub server_5xx: u64,
+}
+
+async fn token(link: &mut Link, api: &Api, operator: &str, body: &Value) -> Result<String> {
+    let v = link
+        .call(HARD_BUDGET, async || {
+            api.post(operator, "/v1/tokens", body).await
+        })
+        .await
+        .map_err(|e| anyhow!("issuing a token: {e}"))?;
+    v.get("token")
+        .and_then(Value::as_str)
+        .map(String::from)
+        .ok_or_else(|| anyhow!("token answer without `token`: {v}"))
+}
+
+/// Whether an RFC 3339 time in an answer is simulated time `t_s`.
+fn same_time(v: &Value, t_s: f64) -> bool {
+    let want = (t_s * 1000.0).round() as i64;
+    let start: chrono::DateTime<chrono::Utc> =
+        super::link::SIM_START.parse().expect("a valid constant");
+    v.as_str()
+        .and_then(|s| chrono::DateTime::parse_from_rfc3339(s).ok())
+        .is_some_and(|t| (t.to_utc() - start).num_milliseconds() == want)
+}
+
+/// The `attempt`-th delay of a full-jitter backoff in simulated seconds
+/// (seeded: the run replays exactly).
+fn sim_backoff(base_s: f64, cap_s: f64, seed: u64, attempt: u32) -> f64 {
+    let mut b = Backoff::new(
+        Duration::from_secs_f64(base_s),
+        Duration::from_secs_f64(cap_s),
+        seed,
+    );
+    let mut d = b.next_delay();
+    for _ in 0..attempt {
+        d = b.next_delay();
     }
+    // Never zero: the retry must come after the failure.
+    d.as_secs_f64().max(1.0)
 }
