@@ -13,6 +13,7 @@
 use crate::ems::assist::{ControlBounds, CurveParams};
 use crate::ems::profile::Profile;
 use crate::math;
+use crate::motor::Motor;
 use crate::params::BikeParams;
 use serde::{Deserialize, Serialize};
 
@@ -82,7 +83,27 @@ impl PowerModel {
     /// f_cruise(u1, u4) = ρ_cruise·∫_{u4}^∞ k_e u1 I_nom,1(v) ω(v)/η̄* p_v(v) dv, W
     /// (CS paper, derivation before Eq. 12). Simpson's rule over ±6σ; with a
     /// (near) zero variance the density is a Dirac at v̄.
+    ///
+    /// For u1 < 0 (cruise assistance, see [`ControlBounds`]) the same mechanical
+    /// power flows the other way, and the battery pays mech·η̄* instead of receiving
+    /// mech/η̄*: the same loss fraction both ways, the one estimate ψ offers. The
+    /// model stays continuous and monotone in u1, with a kink at 0.
     pub fn cruise_power_w(&self, u1: f64, u4_mps: f64) -> f64 {
+        self.cruise_direction_factor(u1) * self.cruise_power_unsigned_w(u1, u4_mps)
+    }
+
+    /// 1 for regeneration (u1 ≥ 0), η̄*² for cruise assistance (u1 < 0).
+    fn cruise_direction_factor(&self, u1: f64) -> f64 {
+        if u1 < 0.0 {
+            let eta = self.profile.cruise_efficiency.max(1.0);
+            eta * eta
+        } else {
+            1.0
+        }
+    }
+
+    /// Eq. (12)'s f_cruise with the regeneration efficiency for every u1.
+    fn cruise_power_unsigned_w(&self, u1: f64, u4_mps: f64) -> f64 {
         let p = &self.profile;
         let var = p.cruise_speed_var_m2ps2;
         let rho = p.cruise_fraction;
@@ -132,17 +153,82 @@ impl PowerModel {
     /// (α4 in W per m/s). α1 < 0, α2, α3 ≥ 0, α4 ≥ 0 (DESIGN.md).
     pub fn sensitivities(&self, u: &[f64; 4]) -> [f64; 4] {
         [
-            self.cruise_power_w(1.0, u[3]),
+            self.cruise_direction_factor(u[0]) * self.cruise_power_unsigned_w(1.0, u[3]),
             self.profile.alpha_start_w,
             self.profile.alpha_uphill_w,
             self.alpha4(u[0], u[3]),
         ]
     }
 
+    /// The sensitivities the daisy-chain regulators are normalised by (Eq. 16): as
+    /// [`Self::sensitivities`] but with α1 the *marginal* sensitivity ∂P̄/∂u1 of the
+    /// bike's own motor map at ū ([`Self::marginal_alpha1`]), not Eq. (14)'s
+    /// average-efficiency form.
+    ///
+    /// Why: Eq. (14) divides the cruise mechanical power by the ride-average
+    /// generalised efficiency η̄*. With the hub motor's losses (copper R·I², iron
+    /// c_fe·ω paid whenever current flows; see [`crate::motor`]) the average
+    /// efficiency of the small cruise-regeneration currents is low (≈ 0.65 at
+    /// −1.6 A, 25 km/h) because of the fixed iron loss, while extra current is
+    /// converted at ≈ 0.95. A regulator normalised by the average form sees a plant
+    /// ≈ 1.6 times stiffer than designed and crosses over that much faster than ω_c
+    /// (measured in the ride simulation: 220 s settling instead of 4/ω_c = 444 s).
+    /// The level P̄(u) of Eq. (12), which Algorithm 1 solves and ψ's measured η̄*
+    /// calibrates, and the priority order stay as the paper has them; only the loop
+    /// gain uses the derivative.
+    pub fn regulator_sensitivities(&self, motor: &Motor, u: &[f64; 4]) -> [f64; 4] {
+        let mut a = self.sensitivities(u);
+        a[0] = self.marginal_alpha1(motor, u[0], u[3]);
+        a
+    }
+
+    /// ∂f_cruise/∂u1 at (u1, u4) on `motor`'s efficiency map, W per unit (≤ 0):
+    /// ρ·∫_{u4} ∂P_b(u1·I_nom(v), v)/∂u1 · p_v(v) dv, the derivative by a central
+    /// difference of ±0.02 in u1, the integral by Simpson over ±6σ of the
+    /// cruise-speed density like [`Self::cruise_power_w`].
+    pub fn marginal_alpha1(&self, motor: &Motor, u1: f64, u4_mps: f64) -> f64 {
+        const H: f64 = 0.02;
+        let p = &self.profile;
+        let var = p.cruise_speed_var_m2ps2;
+        let rho = p.cruise_fraction;
+        let dpdu = |v: f64| -> f64 {
+            let i_nom = math::interp(&self.cruise_speed_mps, &self.cruise_current_a, v);
+            let hi = motor.battery_power_w((u1 + H) * i_nom, v);
+            let lo = motor.battery_power_w((u1 - H).max(0.0) * i_nom, v);
+            let d = (hi - lo) / (u1 + H - (u1 - H).max(0.0));
+            d.min(0.0)
+        };
+        if var <= 1e-12 {
+            let v = p.cruise_speed_mean_mps;
+            return if v >= u4_mps { rho * dpdu(v) } else { 0.0 };
+        }
+        let s = math::sqrt(var);
+        let hi = p.cruise_speed_mean_mps + 6.0 * s;
+        let lo = (p.cruise_speed_mean_mps - 6.0 * s).max(u4_mps).max(0.0);
+        if lo >= hi {
+            return 0.0;
+        }
+        let h = (hi - lo) / QUAD_INTERVALS as f64;
+        let mut sum = 0.0;
+        for k in 0..=QUAD_INTERVALS {
+            let v = lo + h * k as f64;
+            let w = if k == 0 || k == QUAD_INTERVALS {
+                1.0
+            } else if k % 2 == 1 {
+                4.0
+            } else {
+                2.0
+            };
+            sum += w * dpdu(v) * self.speed_density(v);
+        }
+        rho * sum * h / 3.0
+    }
+
     /// α4(ū1, ū4) = −ρ ū1 k_e I_nom,1(ū4) ω(ū4) p_v(ū4)/η̄* (Eq. 14), W per m/s. Closed
     /// form, cheap enough for every control step.
     pub fn alpha4(&self, u1: f64, u4_mps: f64) -> f64 {
-        -self.profile.cruise_fraction
+        -self.cruise_direction_factor(u1)
+            * self.profile.cruise_fraction
             * u1
             * self.cruise_power_at(u4_mps)
             * self.speed_density(u4_mps)
@@ -200,8 +286,9 @@ pub fn priority_order(alpha: &[f64; 4]) -> [u8; 4] {
 /// Algorithm 1 (CS paper IV-B.1, as settled in DESIGN.md): starting from u₀, walk
 /// the variables in priority order; if the reference is reachable by moving the
 /// current variable alone (the others at their present values), solve for it
-/// (closed form for u1–u3, each term of Eq. 12 being linear in them; bisection
-/// for u4, monotone) and stop; otherwise saturate it at the bound whose power
+/// (closed form for u2 and u3, each term of Eq. 12 being linear in them;
+/// bisection for u1, piecewise linear with cruise assistance below 0, and u4)
+/// and stop; otherwise saturate it at the bound whose power
 /// is closer to P_ref and move on. Each term being monotone, this greedy walk
 /// reaches P_ref whenever it lies in the range the bounds allow.
 pub fn initialize(
@@ -242,12 +329,13 @@ pub fn initialize(
             (p_ub, p_lb)
         };
         if p_ref >= pmin && p_ref <= pmax {
-            u[k] = if k < 3 {
+            u[k] = if k == 1 || k == 2 {
                 // Linear in u_k: exact.
                 bounds.lower[k]
                     + (p_ref - p_lb) / (p_ub - p_lb) * (bounds.upper[k] - bounds.lower[k])
             } else {
-                bisect_u4(model, &u, p_ref, bounds.lower[3], bounds.upper[3], p_lb)
+                // u4, and u1 (piecewise linear with a kink at 0): bisection.
+                bisect(model, &u, k, p_ref, bounds.lower[k], bounds.upper[k], p_lb)
             };
             u[k] = math::clamp(u[k], bounds.lower[k], bounds.upper[k]);
             solved_by = Some(k as u8);
@@ -274,10 +362,11 @@ pub fn initialize(
     }
 }
 
-/// Bisection on u4 (P̄ monotone in u4); `p_lo` is the power at `lo`.
-fn bisect_u4(
+/// Bisection on u_k (P̄ monotone in each variable); `p_lo` is the power at `lo`.
+fn bisect(
     model: &PowerModel,
     u: &[f64; 4],
+    k: usize,
     p_ref: f64,
     mut lo: f64,
     mut hi: f64,
@@ -287,7 +376,7 @@ fn bisect_u4(
     let lo_above = p_lo > p_ref;
     for _ in 0..60 {
         let mid = 0.5 * (lo + hi);
-        w[3] = mid;
+        w[k] = mid;
         let p = model.average_power_w(&w);
         if (p > p_ref) == lo_above {
             lo = mid;
@@ -570,6 +659,36 @@ mod tests {
             "{quad} vs {dirac}"
         );
         assert!(dirac < 0.0);
+    }
+
+    #[test]
+    fn marginal_alpha1_is_the_motor_maps_derivative() {
+        // Dirac density at 6 m/s: α1 must be ρ·∂P_b/∂u1 of the plant's own motor
+        // (a wider difference than the model's own, so the test is not a copy of it).
+        let bike = BikeParams::default();
+        let mut m = model();
+        m.profile.cruise_speed_var_m2ps2 = 0.0;
+        m.profile.cruise_speed_mean_mps = 6.0;
+        let motor = crate::motor::Motor::new(bike.motor, bike.vehicle.wheel_radius_m);
+        let i_nom = math::interp(&m.cruise_speed_mps, &m.cruise_current_a, 6.0);
+        assert!(i_nom < 0.0);
+        let u1 = 1.2;
+        let h = 0.05;
+        let fd = (motor.battery_power_w((u1 + h) * i_nom, 6.0)
+            - motor.battery_power_w((u1 - h) * i_nom, 6.0))
+            / (2.0 * h);
+        let a = m.marginal_alpha1(&motor, u1, 0.0);
+        let expected = m.profile.cruise_fraction * fd;
+        assert!(
+            (a - expected).abs() < 0.02 * expected.abs(),
+            "marginal {a} vs map {expected}"
+        );
+        // And steeper than the average-efficiency form of Eq. (14).
+        assert!(a < m.sensitivities(&[u1, 1.0, 0.4, 0.0])[0]);
+        assert_eq!(
+            m.regulator_sensitivities(&motor, &[u1, 1.0, 0.4, 0.0])[0],
+            a
+        );
     }
 
     #[test]
