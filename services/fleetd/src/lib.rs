@@ -30,7 +30,6 @@ pub mod metrics;
 use std::future::Future;
 use std::ops::Deref;
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
 
 use axum::Router;
 use ems_core::fleet::{BikeCorrection, FleetStats};
@@ -72,7 +71,8 @@ pub struct Inner {
     pub public_url: String,
     /// Permits of `POST /v1/plans` (`PLAN_CONCURRENCY`).
     pub planner: Arc<tokio::sync::Semaphore>,
-    stats_cache: Mutex<Option<(Instant, FleetStats, StatsSource)>>,
+    /// (fleetd-clock time in ms when computed, stats, source).
+    stats_cache: Mutex<Option<(i64, FleetStats, StatsSource)>>,
 }
 
 impl Deref for AppState {
@@ -126,11 +126,15 @@ impl AppState {
 
     /// Fleet statistics for set-points: measured from bike-reported ride
     /// times once there are enough rides, ems-core's defaults before. Cached
-    /// for a few seconds per process (a set-point does not need the latest ride).
+    /// for 5 s per process (a set-point does not need the latest ride), measured
+    /// on fleetd's own clock, not the wall clock: with `CLOCK=manual` a simulated
+    /// fleet running faster than real time then gets the same set-points however
+    /// fast the machine is (a wall-clock TTL made them depend on the run's speed).
     pub async fn fleet_stats(&self) -> Result<(FleetStats, StatsSource), db::StoreError> {
-        const TTL: Duration = Duration::from_secs(5);
+        const TTL_MS: i64 = 5_000;
+        let now = self.now_ms();
         if let Some((at, s, src)) = *self.stats_cache.lock().unwrap_or_else(|e| e.into_inner()) {
-            if at.elapsed() < TTL {
+            if (0..TTL_MS).contains(&(now - at)) {
                 return Ok((s, src));
             }
         }
@@ -138,8 +142,7 @@ impl AppState {
         let agg = self.store.ride_aggregate((window * 1000.0) as i64).await?;
         let (s, src) =
             domain::fleet::stats_from(&agg, self.config.stats_min_rentals, window, &self.bike);
-        *self.stats_cache.lock().unwrap_or_else(|e| e.into_inner()) =
-            Some((Instant::now(), s, src));
+        *self.stats_cache.lock().unwrap_or_else(|e| e.into_inner()) = Some((now, s, src));
         Ok((s, src))
     }
 
