@@ -104,16 +104,19 @@ impl PowerModel {
 
     /// Eq. (12)'s f_cruise with the regeneration efficiency for every u1.
     fn cruise_power_unsigned_w(&self, u1: f64, u4_mps: f64) -> f64 {
+        u1 * self.cruise_integral(u4_mps, |v| self.cruise_power_at(v))
+    }
+
+    /// ρ_cruise·∫_{u4}^∞ f(v)·p_v(v) dv: Simpson's rule over ±6σ of the cruise-speed
+    /// density (even [`QUAD_INTERVALS`]); with a (near) zero variance the density is
+    /// a Dirac at v̄.
+    fn cruise_integral(&self, u4_mps: f64, f: impl Fn(f64) -> f64) -> f64 {
         let p = &self.profile;
         let var = p.cruise_speed_var_m2ps2;
         let rho = p.cruise_fraction;
         if var <= 1e-12 {
             let v = p.cruise_speed_mean_mps;
-            return if v >= u4_mps {
-                rho * u1 * self.cruise_power_at(v)
-            } else {
-                0.0
-            };
+            return if v >= u4_mps { rho * f(v) } else { 0.0 };
         }
         let s = math::sqrt(var);
         let hi = p.cruise_speed_mean_mps + 6.0 * s;
@@ -132,9 +135,9 @@ impl PowerModel {
             } else {
                 2.0
             };
-            sum += w * self.cruise_power_at(v) * self.speed_density(v);
+            sum += w * f(v) * self.speed_density(v);
         }
-        rho * u1 * sum * h / 3.0
+        rho * sum * h / 3.0
     }
 
     /// P̄_batt(u), W: Eq. (12), f_cruise(u1,u4) + α2 u2 + α3 u3 + β_braking + β_downhill + P_load.
@@ -184,44 +187,17 @@ impl PowerModel {
 
     /// ∂f_cruise/∂u1 at (u1, u4) on `motor`'s efficiency map, W per unit (≤ 0):
     /// ρ·∫_{u4} ∂P_b(u1·I_nom(v), v)/∂u1 · p_v(v) dv, the derivative by a central
-    /// difference of ±0.02 in u1, the integral by Simpson over ±6σ of the
-    /// cruise-speed density like [`Self::cruise_power_w`].
+    /// difference of ±0.02 in u1, the integral like [`Self::cruise_power_w`]'s.
     pub fn marginal_alpha1(&self, motor: &Motor, u1: f64, u4_mps: f64) -> f64 {
         const H: f64 = 0.02;
-        let p = &self.profile;
-        let var = p.cruise_speed_var_m2ps2;
-        let rho = p.cruise_fraction;
-        let dpdu = |v: f64| -> f64 {
+        self.cruise_integral(u4_mps, |v| {
+            // Central difference; the map takes either sign of current (u1 < 0 is
+            // cruise assistance), so it holds on both sides of 0.
             let i_nom = math::interp(&self.cruise_speed_mps, &self.cruise_current_a, v);
             let hi = motor.battery_power_w((u1 + H) * i_nom, v);
-            let lo = motor.battery_power_w((u1 - H).max(0.0) * i_nom, v);
-            let d = (hi - lo) / (u1 + H - (u1 - H).max(0.0));
-            d.min(0.0)
-        };
-        if var <= 1e-12 {
-            let v = p.cruise_speed_mean_mps;
-            return if v >= u4_mps { rho * dpdu(v) } else { 0.0 };
-        }
-        let s = math::sqrt(var);
-        let hi = p.cruise_speed_mean_mps + 6.0 * s;
-        let lo = (p.cruise_speed_mean_mps - 6.0 * s).max(u4_mps).max(0.0);
-        if lo >= hi {
-            return 0.0;
-        }
-        let h = (hi - lo) / QUAD_INTERVALS as f64;
-        let mut sum = 0.0;
-        for k in 0..=QUAD_INTERVALS {
-            let v = lo + h * k as f64;
-            let w = if k == 0 || k == QUAD_INTERVALS {
-                1.0
-            } else if k % 2 == 1 {
-                4.0
-            } else {
-                2.0
-            };
-            sum += w * dpdu(v) * self.speed_density(v);
-        }
-        rho * sum * h / 3.0
+            let lo = motor.battery_power_w((u1 - H) * i_nom, v);
+            ((hi - lo) / (2.0 * H)).min(0.0)
+        })
     }
 
     /// α4(ū1, ū4) = −ρ ū1 k_e I_nom,1(ū4) ω(ū4) p_v(ū4)/η̄* (Eq. 14), W per m/s. Closed
