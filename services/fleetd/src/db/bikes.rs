@@ -60,40 +60,16 @@ impl BikeStateFilter {
     }
 }
 
-/// Append one event (inside the caller's transaction).
+/// Append one event (inside the caller's transaction): [`insert_events`] with one.
 pub(crate) async fn insert_event(conn: &mut AnyConnection, e: &NewEvent<'_>) -> StoreResult<()> {
-    // Absent numbers are written as SQL NULL literals rather than bound: sqlx 0.8's
-    // Any driver binds a NULL double as a PostgreSQL float4, which then clashes with
-    // the float8 the same cached statement was prepared with.
-    let (level, pos) = match (e.battery_level.is_some(), e.pos.is_some()) {
-        (true, true) => ("$6", "$7, $8"),
-        (true, false) => ("$6", "NULL, NULL"),
-        (false, true) => ("NULL", "$6, $7"),
-        (false, false) => ("NULL", "NULL, NULL"),
-    };
-    let sql = format!(
-        "INSERT INTO events (bike_id, event_type, reason, at, rental_id, battery_level, lat, lon)
-         VALUES ($1, $2, $3, $4, $5, {level}, {pos})"
-    );
-    let mut q = sqlx::query(&sql)
-        .bind(e.bike_id)
-        .bind(e.event_type)
-        .bind(e.reason)
-        .bind(e.at)
-        .bind(e.rental_id);
-    if let Some(l) = e.battery_level {
-        q = q.bind(l);
-    }
-    if let Some((lat, lon)) = e.pos {
-        q = q.bind(lat).bind(lon);
-    }
-    q.execute(&mut *conn).await.map_err(db)?;
-    Ok(())
+    insert_events(conn, core::slice::from_ref(e)).await
 }
 
 /// Append several events in one statement (one round trip inside the
-/// caller's transaction; the lock report writes two or three). Same NULL-literal
-/// rule as [`insert_event`].
+/// caller's transaction; the lock report writes two or three). Absent numbers are
+/// written as SQL NULL literals rather than bound: sqlx 0.8's Any driver binds a
+/// NULL double as a PostgreSQL float4, which then clashes with the float8 the same
+/// cached statement was prepared with.
 pub(crate) async fn insert_events(
     conn: &mut AnyConnection,
     events: &[NewEvent<'_>],
