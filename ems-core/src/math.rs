@@ -31,6 +31,20 @@ pub fn sign(x: f64) -> f64 {
     }
 }
 
+/// One step of a first-order filter: `y` moves by `gain` of the way to `x`.
+///
+/// Once `y` is within 1e-30 of `x` it is set to `x`. A filter decaying towards
+/// zero (the slope on a flat road, the speed at a red light) otherwise walks
+/// down into subnormal numbers, and every operation on a subnormal costs about
+/// a hundred cycles on x86: measured, that was 40 % of the trip generator's
+/// time. 1e-30 is far below any physical resolution (and below the rounding of
+/// any sum with a value above 1e-14), so the snap changes no result.
+#[inline]
+pub fn approach(y: f64, x: f64, gain: f64) -> f64 {
+    let next = y + gain * (x - y);
+    if abs(next - x) < 1e-30 { x } else { next }
+}
+
 /// `libm::sin`.
 #[inline]
 pub fn sin(x: f64) -> f64 {
@@ -130,6 +144,21 @@ mod tests {
         assert_eq!(interp(&xs, &ys, 2.0), 20.0);
         assert_eq!(interp(&xs, &ys, 9.0), 30.0);
         assert_eq!(interp(&xs, &ys, f64::NAN), 0.0);
+    }
+
+    #[test]
+    fn approach_reaches_its_target_exactly_and_never_goes_subnormal() {
+        // The trip generator's 0.8 Hz filter at 100 Hz, decaying from a 5 % slope.
+        let gain = 1.0 - exp(-0.01 * 2.0 * core::f64::consts::PI * 0.8);
+        let mut y = 0.05;
+        for _ in 0..200_000 {
+            y = approach(y, 0.0, gain);
+            assert!(y == 0.0 || y.is_normal(), "subnormal state {y:e}");
+        }
+        assert_eq!(y, 0.0);
+        // Far from the target it is the plain filter step.
+        assert_eq!(approach(1.0, 3.0, 0.25), 1.5);
+        assert!(approach(f64::NAN, 1.0, 0.5).is_nan());
     }
 
     #[test]

@@ -554,7 +554,7 @@ impl LowPass {
             self.dt_s = dt_s;
             self.gain = 1.0 - exp(-dt_s / self.tau_s);
         }
-        self.y += self.gain * (x - self.y);
+        self.y = crate::math::approach(self.y, x, self.gain);
         self.y
     }
 }

@@ -879,7 +879,7 @@ impl Assist {
         if s.dt_s > 0.0 {
             let raw = (v - self.last_speed_mps) / s.dt_s;
             let a = (s.dt_s / ACCEL_FILTER_S).min(1.0);
-            self.accel_mps2 += a * (raw - self.accel_mps2);
+            self.accel_mps2 = math::approach(self.accel_mps2, raw, a);
         }
         self.last_speed_mps = v;
         let mut limits = LimitFlags::default();

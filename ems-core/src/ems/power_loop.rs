@@ -532,7 +532,7 @@ impl PowerLoop {
                 let e = power_ref_w - p;
                 out.error_w = e;
                 let a = math::clamp(self.gains.filter_pole_rad_per_s * dt, 0.0, 1.0);
-                self.filtered_error_w += a * (e - self.filtered_error_w);
+                self.filtered_error_w = math::approach(self.filtered_error_w, e, a);
             }
             _ => out.held = true,
         }
