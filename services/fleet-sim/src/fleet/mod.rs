@@ -159,7 +159,7 @@ pub fn run(args: &FleetArgs) -> Result<()> {
             anyhow::ensure!(v.is_finite() && v >= 0.0, "{flag} must be a number >= 0");
         }
     }
-    let runtime = tokio::runtime::Builder::new_multi_thread()
+    let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
         .context("starting the async runtime")?;
