@@ -314,6 +314,7 @@ async fn run_async(cfg: &FleetConfig, args: &FleetArgs) -> Result<serde_json::Va
         "final_soc": outcome.final_soc,
         "setup_s": setup_s,
         "run_s": run_s,
+        "physics_wait_s": outcome.physics_wait_s,
         "wall_s": started.elapsed().as_secs_f64(),
         "rides_per_second": outcome.rides as f64 / run_s.max(1e-9),
     });

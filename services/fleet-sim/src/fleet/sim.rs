@@ -133,6 +133,10 @@ pub struct FleetOutcome {
     pub hourly_mean_soc: Vec<f64>,
     /// Lock reports still queued at the end.
     pub pending_reports: usize,
+    /// Real time the event loop spent waiting for ride physics, s: what the
+    /// physics workers hold the loop back (the rest of the run's wall time is
+    /// the loop's own requests).
+    pub physics_wait_s: f64,
 }
 
 #[derive(Debug)]
@@ -423,9 +427,10 @@ impl<'a> FleetSim<'a> {
             let Some(Reverse(r)) = self.in_flight.pop() else {
                 return Ok(());
             };
-            let (bike_state, outcome) = r
-                .result
-                .await
+            let waiting = std::time::Instant::now();
+            let done = r.result.await;
+            self.out.physics_wait_s += waiting.elapsed().as_secs_f64();
+            let (bike_state, outcome) = done
                 .map_err(|_| anyhow!("a physics worker died"))?
                 .map_err(|e| anyhow!("ride of {}: {e}", self.bikes[r.bike].id))?;
             let t_end = r.t_start_s + outcome.ride.duration_s;
