@@ -55,6 +55,13 @@ pub fn sin(x: f64) -> f64 {
 pub fn cos(x: f64) -> f64 {
     libm::cos(x)
 }
+/// `libm::sincos`: (sin x, cos x) with one argument reduction; the same bits as
+/// [`sin`] and [`cos`] called apart.
+#[inline]
+pub fn sincos(x: f64) -> (f64, f64) {
+    libm::sincos(x)
+}
+
 /// `libm::sqrt`.
 #[inline]
 pub fn sqrt(x: f64) -> f64 {

@@ -33,7 +33,7 @@
 //! sedentary riders.
 
 use crate::error::{ParamError, check_range};
-use crate::math::{clamp, cos, deg_to_rad, exp, kmh_to_mps, sqrt};
+use crate::math::{clamp, deg_to_rad, exp, kmh_to_mps, sincos, sqrt};
 use crate::params::VehicleParams;
 use crate::rider::RiderType;
 use crate::vehicle::Vehicle;
@@ -594,6 +594,8 @@ pub struct TripSampler {
     noise_mps: f64,
     noise_std_mps: f64,
     noise_decay: f64,
+    /// √(1 − decay²), the innovation's share of the deviation (fixed step).
+    noise_innovation: f64,
     spare_normal: Option<f64>,
     last: TripSample,
 }
@@ -604,6 +606,7 @@ impl TripSampler {
         cfg.validate()?;
         let chain = SegmentChain::new(cfg);
         let seg = *chain.current();
+        let noise_decay = exp(-GENERATOR_DT_S * 2.0 * PI * FILTER_CUTOFF_HZ);
         Ok(Self {
             chain,
             // A separate stream for the noise, so the manoeuvres do not
@@ -618,7 +621,8 @@ impl TripSampler {
             slope: LowPass::new(FILTER_CUTOFF_HZ, 0.0),
             noise_mps: 0.0,
             noise_std_mps: cfg.noise_std_mps,
-            noise_decay: exp(-GENERATOR_DT_S * 2.0 * PI * FILTER_CUTOFF_HZ),
+            noise_decay,
+            noise_innovation: sqrt(1.0 - noise_decay * noise_decay),
             spare_normal: None,
             last: TripSample::default(),
         })
@@ -718,8 +722,7 @@ impl TripSampler {
                 a
             }
         };
-        self.noise_mps =
-            decay * self.noise_mps + self.noise_std_mps * sqrt(1.0 - decay * decay) * xi;
+        self.noise_mps = decay * self.noise_mps + self.noise_std_mps * self.noise_innovation * xi;
         // Noise only while moving: a rider at a red light is still.
         let gate = clamp(y / 1.0, 0.0, 1.0);
         let v_ref = (y + gate * self.noise_mps).max(0.0);
@@ -745,8 +748,9 @@ fn standard_normal_pair<R: Rng>(rng: &mut R) -> (f64, f64) {
     let u1: f64 = rng.random_range(f64::MIN_POSITIVE..1.0);
     let u2: f64 = rng.random_range(0.0..1.0);
     let radius = sqrt(-2.0 * libm::log(u1));
-    let angle = 2.0 * PI * u2;
-    (radius * cos(angle), radius * libm::sin(angle))
+    // One argument reduction for both (libm's sincos gives sin's and cos's bits).
+    let (sin_a, cos_a) = sincos(2.0 * PI * u2);
+    (radius * cos_a, radius * sin_a)
 }
 
 /// All segments of a trip (for plots, statistics and tests).

@@ -52,6 +52,7 @@ impl Pool {
                 std::thread::Builder::new()
                     .name(format!("ride-physics-{i}"))
                     .spawn(move || {
+                        lower_priority();
                         loop {
                             let task = rx.lock().unwrap_or_else(|e| e.into_inner()).recv();
                             let Ok((mut job, reply)) = task else { return };
@@ -78,6 +79,25 @@ impl Pool {
             let _ = tx.send((job, reply));
         }
         rx
+    }
+}
+
+/// Run this thread at nice 10.
+///
+/// The event loop and the in-process fleetd's SQLite threads take turns on
+/// the run's critical path: every SQL statement hands over to a connection
+/// thread and back, a few hundred hand-overs a second. With as many physics
+/// workers as cores, each hand-over had to win a core from a CPU-bound
+/// physics thread. Physics has a deep queue of rides and is needed only when
+/// a ride can end, so it yields: at nice 10 it still gets every cycle the loop
+/// leaves idle. Lowering one's own priority needs no privilege; if the OS
+/// refuses anyway the worker runs at normal priority (only the speed changes,
+/// never the results).
+fn lower_priority() {
+    use thread_priority::{ThreadPriority, ThreadPriorityValue, set_current_thread_priority};
+    // Crossplatform 24 of 0..99 maps to nice 10 on Linux.
+    if let Ok(p) = ThreadPriorityValue::try_from(24u8) {
+        let _ = set_current_thread_priority(ThreadPriority::Crossplatform(p));
     }
 }
 
