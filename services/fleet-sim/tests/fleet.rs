@@ -78,7 +78,14 @@ fn one_and_two_physics_threads_give_the_same_json() {
     assert!(one["rides"].as_u64().unwrap() > 30, "{one}");
     let strip = |v: &Value| {
         let mut v = v.clone();
-        for key in ["threads", "setup_s", "run_s", "wall_s", "rides_per_second"] {
+        for key in [
+            "threads",
+            "setup_s",
+            "run_s",
+            "wall_s",
+            "rides_per_second",
+            "physics_wait_s",
+        ] {
             v.as_object_mut().unwrap().remove(key);
         }
         v
