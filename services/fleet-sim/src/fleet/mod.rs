@@ -74,8 +74,9 @@ pub struct FleetArgs {
     /// Operator token of the external fleetd.
     #[arg(long, env = "FLEET_OPERATOR_TOKEN", hide_env_values = true)]
     pub operator_token: Option<String>,
-    /// Worker threads for the ride physics (default: every core). The
-    /// results do not depend on it, only the wall time does.
+    /// Worker threads for the ride physics (default: every core but one,
+    /// at least one). The results do not depend on it, only the wall time
+    /// does.
     #[arg(long)]
     pub threads: Option<usize>,
     /// K of fleetd's per-bike correction (its `SOC_CORRECTION_GAIN`; 0
@@ -129,11 +130,7 @@ pub fn run(args: &FleetArgs) -> Result<()> {
         riders: args.riders,
         recommended_share: args.recommended_share,
         idle_report_h: 6.0,
-        threads: args.threads.unwrap_or_else(|| {
-            std::thread::available_parallelism()
-                .map(|n| n.get())
-                .unwrap_or(1)
-        }),
+        threads: args.threads.unwrap_or_else(default_physics_threads),
         retry_for: std::time::Duration::from_secs_f64(args.retry_for_s),
         outage_s: match (args.outage_at_h, args.outage_h) {
             (Some(at), Some(h)) => Some((at * 3600.0, (at + h) * 3600.0)),
@@ -198,6 +195,20 @@ pub fn run(args: &FleetArgs) -> Result<()> {
         )?;
     }
     Ok(())
+}
+
+/// Physics workers by default: every core but one. The event loop, the
+/// in-process fleetd and its SQLite connection threads take turns (each SQL
+/// statement is a hand-over to a connection thread and back), so together
+/// they keep about one core busy and are the run's critical path; as many
+/// physics workers as cores made CPU-bound threads outnumber the cores and
+/// slowed the hand-overs even at a lower priority (100 x 7: 135 rides/s with
+/// one worker, 116 with two, on 2 cores; docs/BENCHMARKS.md).
+fn default_physics_threads() -> usize {
+    std::thread::available_parallelism()
+        .map(|n| n.get().saturating_sub(1))
+        .unwrap_or(1)
+        .max(1)
 }
 
 async fn run_async(cfg: &FleetConfig, args: &FleetArgs) -> Result<serde_json::Value> {
