@@ -81,7 +81,7 @@ use core::cmp::Ordering;
 
 use super::exact::meet_distance;
 use super::heuristic::{BoundSettings, Heuristic};
-use super::model::{BikeModel, Control, SimResult, SimState};
+use super::model::{BikeModel, Control, Dynamics, SimResult, SimState};
 use super::profile::Profile;
 
 /// Which heuristic the search uses.
@@ -381,8 +381,9 @@ pub struct EdgeEnd {
 
 /// Longest edge, s: a segment that takes longer is a stall, not a ride.
 const MAX_EDGE_S: f64 = 120.0;
-/// Position tolerance of the edge's Newton iteration, m.
-const EDGE_TOL_M: f64 = 1e-3;
+/// Position tolerance of the edge's Newton iteration on the partial step, m; the rest
+/// is closed by a Taylor step ([`Search::edge`]).
+const EDGE_TOL_M: f64 = 1e-2;
 
 /// The search problem: a bike, a route, a time budget and a distance to reach.
 #[derive(Debug)]
@@ -392,6 +393,8 @@ pub struct Search<'a> {
     duration_s: f64,
     target_m: f64,
     settings: AstarSettings,
+    /// The model's right-hand side with its constants folded, built once.
+    dynamics: Dynamics,
     /// Layer positions, m (0 first, then D, then on to the route end).
     layers_m: Vec<f64>,
     /// Index of the layer at D.
@@ -439,6 +442,7 @@ impl<'a> Search<'a> {
             duration_s,
             target_m,
             settings,
+            dynamics: model.dynamics(),
             layers_m,
             goal_layer,
         }
@@ -478,9 +482,11 @@ impl<'a> Search<'a> {
     /// the voltage ramping linearly in time from `u_a_v` to `u_b_v` over a nominal
     /// duration `τ_r` (the crossing time predicted from the acceleration at the mean
     /// voltage) and held at `u_b_v` after it. The crossing is found inside the last
-    /// RK4 step by cubic Hermite interpolation of the position and one re-integrated
-    /// partial step, so an edge costs one pass of RK4 steps (no Newton iteration on
-    /// a ramp that depends on its own end time). Returns the end state (`t_s` = the
+    /// RK4 step by cubic Hermite interpolation of the position, a re-integrated
+    /// partial step (repeated only while it misses the layer by more than
+    /// [`EDGE_TOL_M`]) and a second-order Taylor step onto the layer, so an edge costs
+    /// one pass of RK4 steps plus about one (no Newton iteration on a ramp that
+    /// depends on its own end time). Returns the end state (`t_s` = the
     /// edge's duration, `energy_j` = its energy) with the voltage in force at the
     /// crossing, or `None` when the bike stalls or the edge takes longer than
     /// [`MAX_EDGE_S`].
@@ -492,8 +498,8 @@ impl<'a> Search<'a> {
         u_b_v: f64,
         target_x1_rad: f64,
     ) -> Option<EdgeEnd> {
-        let m = self.model;
-        let rw = m.wheel_radius_m;
+        let m = &self.dynamics;
+        let rw = self.model.wheel_radius_m;
         let dist = target_x1_rad - x1_rad;
         let start = SimState {
             t_s: 0.0,
@@ -574,8 +580,29 @@ impl<'a> Search<'a> {
                     }
                     hh += err / end.x2_rad_s;
                 }
-                if libm::fabs(target_x1_rad - end.x1_rad) * rw >= 0.05 {
+                let err = target_x1_rad - end.x1_rad;
+                if libm::fabs(err) * rw >= 0.05 {
                     return None;
+                }
+                if end.x2_rad_s > 1e-3 {
+                    // The last millimetres by a second-order Taylor step along the
+                    // dynamics (x2·dt + ½·a·dt² = err): its error, O(a'·dt³) with dt of
+                    // a few ms, is far below the partial RK4 step's, and it saves the
+                    // second and third re-integrations the Newton loop needed to get
+                    // within 1 mm (the node then lies exactly on its layer).
+                    let (_, acc, p_w) =
+                        m.rhs(self.profile, end.x1_rad, end.x2_rad_s, volt(end.t_s));
+                    let dt0 = err / end.x2_rad_s;
+                    let den = end.x2_rad_s + 0.5 * acc * dt0;
+                    let dt = if den > 0.5 * end.x2_rad_s {
+                        err / den
+                    } else {
+                        dt0
+                    };
+                    end.x1_rad = target_x1_rad;
+                    end.t_s += dt;
+                    end.x2_rad_s = (end.x2_rad_s + acc * dt).max(0.0);
+                    end.energy_j += p_w * dt;
                 }
                 let tau = end.t_s;
                 return Some(EdgeEnd {

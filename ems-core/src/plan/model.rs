@@ -208,24 +208,18 @@ impl BikeModel {
         self.speed_const_v_s_per_rad / self.current_const_nm_per_a
     }
 
+    /// The right-hand side of this model with its constants folded
+    /// ([`Dynamics`]): what every integration loop should build once and use.
+    #[inline]
+    pub fn dynamics(&self) -> Dynamics {
+        Dynamics::new(self)
+    }
+
     /// Phase current for voltage `u_v` at speed `x2_rad_s` (paper Eq. 4), limited by the
     /// driver (current, power and cut-off limits; see the module docs).
     #[inline]
     pub fn current_a(&self, u_v: f64, x2_rad_s: f64) -> f64 {
-        let i = (u_v - self.speed_const_v_s_per_rad * x2_rad_s) / self.coil_resistance_ohm;
-        let mut i_max = self.max_current_a;
-        if x2_rad_s > self.assist_cutoff_rad_s {
-            i_max = 0.0;
-        } else if self.max_motor_power_w.is_finite() && x2_rad_s > 0.0 {
-            i_max = i_max.min(self.max_motor_power_w / (self.current_const_nm_per_a * x2_rad_s));
-        }
-        if i > i_max {
-            i_max
-        } else if i < -self.max_current_a {
-            -self.max_current_a
-        } else {
-            i
-        }
+        self.dynamics().current_a(u_v, x2_rad_s)
     }
 
     /// Battery power for a phase current `i_a` at speed `x2_rad_s`, W: the paper's
@@ -233,8 +227,7 @@ impl BikeModel {
     /// current), plus the auxiliary load.
     #[inline]
     pub fn battery_power_w(&self, i_a: f64, x2_rad_s: f64) -> f64 {
-        (self.speed_const_v_s_per_rad * x2_rad_s + self.coil_resistance_ohm * i_a) * i_a
-            + self.aux_power_w
+        self.dynamics().battery_power_w(i_a, x2_rad_s)
     }
 
     /// Slope torque T_g = −m·g·dz/dx1 = −m·g·R_w·dz/ds (paper Eq. 3), N·m.
@@ -247,26 +240,144 @@ impl BikeModel {
     /// `x2_rad_s` and road slope `slope` (dz/ds), with the rest rule of the module docs.
     #[inline]
     pub fn accel_rad_s2(&self, i_a: f64, x2_rad_s: f64, slope: f64) -> f64 {
-        let drive = self.current_const_nm_per_a * i_a + self.slope_torque_nm(slope);
-        let t0 = self.friction_total_nm();
+        self.dynamics().accel_rad_s2(i_a, x2_rad_s, slope)
+    }
+
+    /// One classical RK4 step of length `dt_s` with the voltage ramping linearly from
+    /// `u0_v` to `u1_v` over the step (the piecewise-affine control of paper Eq. 20).
+    #[inline]
+    pub fn rk4_step(&self, profile: &Profile, st: &mut SimState, u0_v: f64, u1_v: f64, dt_s: f64) {
+        self.dynamics().rk4_step(profile, st, u0_v, u1_v, dt_s);
+    }
+
+    /// Integrate over `[0, dt_s]` with `n_sub` equal RK4 sub-steps, voltage ramping
+    /// from `u0_v` to `u1_v` (one edge of the A* graph, one segment of Eq. 20).
+    pub fn advance(
+        &self,
+        profile: &Profile,
+        st: &mut SimState,
+        u0_v: f64,
+        u1_v: f64,
+        dt_s: f64,
+        n_sub: usize,
+    ) {
+        let d = self.dynamics();
+        let n = n_sub.max(1);
+        let h = dt_s / n as f64;
+        for j in 0..n {
+            let ua = u0_v + (u1_v - u0_v) * (j as f64 / n as f64);
+            let ub = u0_v + (u1_v - u0_v) * ((j + 1) as f64 / n as f64);
+            d.rk4_step(profile, st, ua, ub, h);
+        }
+    }
+
+    /// Steady cruise on the flat at `x2_rad_s`: the battery power that holds the speed, W,
+    /// or `None` when the driver cannot hold it (limits or `u_max`).
+    pub fn cruise_power_w(&self, x2_rad_s: f64) -> Option<f64> {
+        let torque = -(self.friction_total_nm()
+            + self.drag_coeff_nm_s2_per_rad2 * x2_rad_s * x2_rad_s
+            - self.viscous_nm_s_per_rad * x2_rad_s);
+        let i = torque / self.current_const_nm_per_a;
+        let u = self.speed_const_v_s_per_rad * x2_rad_s + self.coil_resistance_ohm * i;
+        if u > self.max_voltage_v || (self.current_a(u, x2_rad_s) - i).abs() > 1e-9 {
+            return None;
+        }
+        Some(self.battery_power_w(i, x2_rad_s))
+    }
+}
+
+/// The model's right-hand side (paper Eqs. 3–5, 7) with its constants folded: the
+/// reciprocals of `R_c` and `J` and the slope-torque factor `m·g·R_w` computed once, so
+/// an RK4 stage multiplies instead of dividing (the planner's edges and the 100 Hz
+/// re-simulation spend most of their time here, on a chain of dependent operations
+/// where a division costs several multiplications). Built by [`BikeModel::dynamics`];
+/// [`BikeModel`]'s own methods delegate here, so there is one implementation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Dynamics {
+    kv: f64,
+    ki: f64,
+    rc: f64,
+    inv_rc: f64,
+    inv_j: f64,
+    /// m·g·R_w: T_g = −mgr·dz/ds, N·m.
+    mgr: f64,
+    /// T_0 = T_R + T_f, N·m (≤ 0).
+    t0: f64,
+    alpha: f64,
+    beta: f64,
+    max_current_a: f64,
+    max_motor_power_w: f64,
+    assist_cutoff_rad_s: f64,
+    aux_power_w: f64,
+    wheel_radius_m: f64,
+}
+
+impl Dynamics {
+    /// Fold the constants of `m`.
+    #[inline]
+    pub fn new(m: &BikeModel) -> Self {
+        Self {
+            kv: m.speed_const_v_s_per_rad,
+            ki: m.current_const_nm_per_a,
+            rc: m.coil_resistance_ohm,
+            inv_rc: 1.0 / m.coil_resistance_ohm,
+            inv_j: 1.0 / m.inertia_kg_m2,
+            mgr: m.mass_kg * math::G_MPS2 * m.wheel_radius_m,
+            t0: m.friction_total_nm(),
+            alpha: m.drag_coeff_nm_s2_per_rad2,
+            beta: m.viscous_nm_s_per_rad,
+            max_current_a: m.max_current_a,
+            max_motor_power_w: m.max_motor_power_w,
+            assist_cutoff_rad_s: m.assist_cutoff_rad_s,
+            aux_power_w: m.aux_power_w,
+            wheel_radius_m: m.wheel_radius_m,
+        }
+    }
+
+    /// Phase current (paper Eq. 4) with the driver's limits, A
+    /// ([`BikeModel::current_a`]).
+    #[inline]
+    pub fn current_a(&self, u_v: f64, x2_rad_s: f64) -> f64 {
+        let i = (u_v - self.kv * x2_rad_s) * self.inv_rc;
+        let mut i_max = self.max_current_a;
+        if x2_rad_s > self.assist_cutoff_rad_s {
+            i_max = 0.0;
+        } else if self.max_motor_power_w.is_finite() && x2_rad_s > 0.0 {
+            i_max = i_max.min(self.max_motor_power_w / (self.ki * x2_rad_s));
+        }
+        if i > i_max {
+            i_max
+        } else if i < -self.max_current_a {
+            -self.max_current_a
+        } else {
+            i
+        }
+    }
+
+    /// Battery power (paper Eq. 5 plus the auxiliary load), W
+    /// ([`BikeModel::battery_power_w`]).
+    #[inline]
+    pub fn battery_power_w(&self, i_a: f64, x2_rad_s: f64) -> f64 {
+        (self.kv * x2_rad_s + self.rc * i_a) * i_a + self.aux_power_w
+    }
+
+    /// Angular acceleration (paper Eq. 7) with the rest rule, rad/s²
+    /// ([`BikeModel::accel_rad_s2`]).
+    #[inline]
+    pub fn accel_rad_s2(&self, i_a: f64, x2_rad_s: f64, slope: f64) -> f64 {
+        let drive = self.ki * i_a - self.mgr * slope;
         if x2_rad_s > 0.0 {
-            (drive + t0 + self.drag_coeff_nm_s2_per_rad2 * x2_rad_s * x2_rad_s
-                - self.viscous_nm_s_per_rad * x2_rad_s)
-                / self.inertia_kg_m2
+            (drive + self.t0 + self.alpha * x2_rad_s * x2_rad_s - self.beta * x2_rad_s) * self.inv_j
         } else {
             // At rest friction holds the bike up to |T_0|; it never rolls backwards.
-            let net = drive + t0;
-            if net > 0.0 {
-                net / self.inertia_kg_m2
-            } else {
-                0.0
-            }
+            let net = drive + self.t0;
+            if net > 0.0 { net * self.inv_j } else { 0.0 }
         }
     }
 
     /// Right-hand side of (x1, x2, energy) for voltage `u_v`.
     #[inline]
-    fn rhs(&self, profile: &Profile, x1: f64, x2: f64, u_v: f64) -> (f64, f64, f64) {
+    pub fn rhs(&self, profile: &Profile, x1: f64, x2: f64, u_v: f64) -> (f64, f64, f64) {
         let x2 = if x2 > 0.0 { x2 } else { 0.0 };
         let slope = profile.slope(x1 * self.wheel_radius_m);
         let i = self.current_a(u_v, x2);
@@ -277,8 +388,7 @@ impl BikeModel {
         )
     }
 
-    /// One classical RK4 step of length `dt_s` with the voltage ramping linearly from
-    /// `u0_v` to `u1_v` over the step (the piecewise-affine control of paper Eq. 20).
+    /// One classical RK4 step ([`BikeModel::rk4_step`]).
     #[inline]
     pub fn rk4_step(&self, profile: &Profile, st: &mut SimState, u0_v: f64, u1_v: f64, dt_s: f64) {
         let um = 0.5 * (u0_v + u1_v);
@@ -300,40 +410,6 @@ impl BikeModel {
             st.x2_rad_s = 0.0;
         }
         st.t_s += dt_s;
-    }
-
-    /// Integrate over `[0, dt_s]` with `n_sub` equal RK4 sub-steps, voltage ramping
-    /// from `u0_v` to `u1_v` (one edge of the A* graph, one segment of Eq. 20).
-    pub fn advance(
-        &self,
-        profile: &Profile,
-        st: &mut SimState,
-        u0_v: f64,
-        u1_v: f64,
-        dt_s: f64,
-        n_sub: usize,
-    ) {
-        let n = n_sub.max(1);
-        let h = dt_s / n as f64;
-        for j in 0..n {
-            let ua = u0_v + (u1_v - u0_v) * (j as f64 / n as f64);
-            let ub = u0_v + (u1_v - u0_v) * ((j + 1) as f64 / n as f64);
-            self.rk4_step(profile, st, ua, ub, h);
-        }
-    }
-
-    /// Steady cruise on the flat at `x2_rad_s`: the battery power that holds the speed, W,
-    /// or `None` when the driver cannot hold it (limits or `u_max`).
-    pub fn cruise_power_w(&self, x2_rad_s: f64) -> Option<f64> {
-        let torque = -(self.friction_total_nm()
-            + self.drag_coeff_nm_s2_per_rad2 * x2_rad_s * x2_rad_s
-            - self.viscous_nm_s_per_rad * x2_rad_s);
-        let i = torque / self.current_const_nm_per_a;
-        let u = self.speed_const_v_s_per_rad * x2_rad_s + self.coil_resistance_ohm * i;
-        if u > self.max_voltage_v || (self.current_a(u, x2_rad_s) - i).abs() > 1e-9 {
-            return None;
-        }
-        Some(self.battery_power_w(i, x2_rad_s))
     }
 }
 

@@ -111,8 +111,15 @@ pub struct Profile {
     z_m: Vec<f64>,
     /// Slope dz/ds at each point.
     slope: Vec<f64>,
+    /// Rate of change of the slope on each segment, `(σ_{i+1} − σ_i)/(s_{i+1} − s_i)`,
+    /// 1/m: the slope lookup runs in every RK4 stage of the planner, and this turns
+    /// its interpolation into one multiply-add (no division).
+    slope_rate: Vec<f64>,
     /// Spacing when the points are equally spaced (fast lookup), m.
     uniform_step_m: Option<f64>,
+    /// `1/uniform_step_m` (0 when the spacing is not uniform), 1/m: the segment index
+    /// without a division.
+    inv_step_per_m: f64,
 }
 
 impl Profile {
@@ -183,11 +190,16 @@ impl Profile {
             .iter()
             .enumerate()
             .all(|(i, &v)| math::abs(v - i as f64 * h) <= 1e-9 * (1.0 + v));
+        let slope_rate = (0..n - 1)
+            .map(|i| (slope[i + 1] - slope[i]) / (s[i + 1] - s[i]))
+            .collect();
         Ok(Self {
             s_m: s,
             z_m: z,
             slope,
+            slope_rate,
             uniform_step_m: uniform.then_some(h),
+            inv_step_per_m: if uniform { 1.0 / h } else { 0.0 },
         })
     }
 
@@ -239,12 +251,13 @@ impl Profile {
     #[inline]
     fn segment(&self, s_m: f64) -> usize {
         let n = self.s_m.len();
-        match self.uniform_step_m {
-            Some(h) => {
-                let i = (s_m / h) as usize;
-                if i > n - 2 { n - 2 } else { i }
-            }
-            None => math::segment_index(&self.s_m, s_m).min(n - 2),
+        if self.uniform_step_m.is_some() {
+            // s·(1/h) may round to the neighbouring segment at a point; the slope and z
+            // are continuous there, so either segment gives the same value.
+            let i = (s_m * self.inv_step_per_m) as usize;
+            if i > n - 2 { n - 2 } else { i }
+        } else {
+            math::segment_index(&self.s_m, s_m).min(n - 2)
         }
     }
 
@@ -255,8 +268,7 @@ impl Profile {
             return 0.0;
         }
         let i = self.segment(s_m);
-        let t = (s_m - self.s_m[i]) / (self.s_m[i + 1] - self.s_m[i]);
-        self.slope[i] + t * (self.slope[i + 1] - self.slope[i])
+        self.slope[i] + (s_m - self.s_m[i]) * self.slope_rate[i]
     }
 
     /// Derivative of the slope d²z/ds² at `s_m` (piecewise constant), 1/m.
@@ -265,8 +277,7 @@ impl Profile {
         if s_m.is_nan() || s_m < 0.0 || s_m > self.length_m() {
             return 0.0;
         }
-        let i = self.segment(s_m);
-        (self.slope[i + 1] - self.slope[i]) / (self.s_m[i + 1] - self.s_m[i])
+        self.slope_rate[self.segment(s_m)]
     }
 
     /// Altitude z(s) consistent with [`Profile::slope`] (flat beyond the ends), m.
@@ -279,9 +290,8 @@ impl Profile {
             return self.z_m[n - 1];
         }
         let i = self.segment(s_m);
-        let h = self.s_m[i + 1] - self.s_m[i];
         let d = s_m - self.s_m[i];
-        self.z_m[i] + self.slope[i] * d + 0.5 * (self.slope[i + 1] - self.slope[i]) * d * d / h
+        self.z_m[i] + (self.slope[i] + 0.5 * self.slope_rate[i] * d) * d
     }
 
     /// Smallest and largest slope over `[a_m, b_m]` (exact: the slope is linear
