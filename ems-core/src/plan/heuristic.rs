@@ -127,13 +127,18 @@ pub struct Heuristic {
     v_table: Vec<f64>,
     /// Prefix minimum over cells 0..=a of `v_table`.
     v_prefix_min: Vec<f64>,
+    /// Per row (λ_l, boundary j): the speed-up price `2·(√(k(λ + k·a²)) + k·a)·J` of
+    /// [`Heuristic::continue_from`] per rad/s, or NaN when `a < 0` (no speed-up bound).
+    speedup_rate: Vec<f64>,
+    /// Suffix minimum over cells b..ns of `speedup_rate·b·δv + v_table[b]`: with it
+    /// [`Heuristic::continue_from`] is two look-ups instead of a loop over the cells.
+    v_speedup_suffix_min: Vec<f64>,
     /// Number of speed cells ns.
     n_cells: usize,
     /// Speed cell width, rad/s.
     cell_rad_s: f64,
     /// Largest slope torque on the chunk that ends at boundary j (j ≥ 1), N·m.
     chunk_tg_max: Vec<f64>,
-    k_cu: f64,
     inertia: f64,
     /// k_v²/(4·R_c): the most power regeneration can return per unit x2², W·s²/rad².
     regen_w_per_rad2_s2: f64,
@@ -216,10 +221,11 @@ impl Heuristic {
             lambdas: Vec::new(),
             v_table: Vec::new(),
             v_prefix_min: Vec::new(),
+            speedup_rate: Vec::new(),
+            v_speedup_suffix_min: Vec::new(),
             n_cells: 0,
             cell_rad_s: 1.0,
             chunk_tg_max: Vec::new(),
-            k_cu: 0.0,
             inertia: model.inertia_kg_m2,
             regen_w_per_rad2_s2: 0.0,
             regen_speed_rad_s: 0.0,
@@ -279,28 +285,45 @@ impl Heuristic {
     /// value from there, or, at or beyond D, the smaller of that and stopping before
     /// `b` (which is ≤ 0: stopping here costs nothing more).
     pub fn priced_value_j(&self, profile: &Profile, x1_rad: f64, x2_rad_s: f64) -> f64 {
-        let s = x1_rad * self.rw;
-        let b = &self.boundaries_m;
-        let nb = b.len();
-        let next = b.partition_point(|&p| p <= s);
         let common = -self.c * self.half_j * x2_rad_s * x2_rad_s;
-        let here = self.phi_at(profile, s);
-        let chunk = if next >= nb {
-            let x = (self.route_m - s).max(0.0) / self.rw;
-            self.stop_value(self.c * (self.phi_min_from(profile, s) - here), x2_rad_s, x)
+        common
+            + self.chunk_part(profile, x1_rad * self.rw, x2_rad_s, |next| {
+                self.continue_from(0, next, x2_rad_s)
+            })
+    }
+
+    /// The chunk bound's part from position `s_m` at speed `x2_rad_s`, J, shared by the
+    /// priced and the budgeted forms: `c·(Φ(b) − Φ(s))` to the next chunk boundary `b`
+    /// plus `cont(index of b)` (the DP value from there), or, at or beyond D, the smaller
+    /// of that and stopping before `b`; beyond the last boundary, stopping anywhere up to
+    /// the route end.
+    fn chunk_part(
+        &self,
+        profile: &Profile,
+        s_m: f64,
+        x2_rad_s: f64,
+        cont: impl Fn(usize) -> f64,
+    ) -> f64 {
+        let b = &self.boundaries_m;
+        let next = b.partition_point(|&p| p <= s_m);
+        let here = self.phi_at(profile, s_m);
+        if next >= b.len() {
+            let x = (self.route_m - s_m).max(0.0) / self.rw;
+            return self.stop_value(
+                self.c * (self.phi_min_from(profile, s_m) - here),
+                x2_rad_s,
+                x,
+            );
+        }
+        let pass = self.c * (self.phi_at(profile, b[next]) - here) + cont(next);
+        if s_m >= self.target_m {
+            let k = self.t0_abs / self.rw;
+            let x = (b[next] - s_m).max(0.0) / self.rw;
+            let stop_here = self.c * (phi_min(profile, self.mg, k, s_m, b[next]) - here);
+            pass.min(self.stop_value(stop_here, x2_rad_s, x))
         } else {
-            let pass = self.c * (self.phi_at(profile, b[next]) - here)
-                + self.continue_from(0, next, x2_rad_s);
-            if s >= self.target_m {
-                let k = self.t0_abs / self.rw;
-                let x = (b[next] - s).max(0.0) / self.rw;
-                let stop_here = self.c * (phi_min(profile, self.mg, k, s, b[next]) - here);
-                pass.min(self.stop_value(stop_here, x2_rad_s, x))
-            } else {
-                pass
-            }
-        };
-        common + chunk
+            pass
+        }
     }
 
     /// Φ(s), J.
@@ -385,7 +408,6 @@ impl Heuristic {
         let ns = nv + 1;
         self.n_cells = ns;
         self.cell_rad_s = dv;
-        self.k_cu = k_cu;
         self.v_table = vec![0.0; nl * nb * ns];
         self.chunk_tg_max = vec![0.0; nb];
         // Chunk geometry: length (rad), largest slope torque, exact Φ change, and for
@@ -480,6 +502,30 @@ impl Heuristic {
                 row[a] = row[a].min(row[a - 1]);
             }
         }
+        self.speedup_rate = (0..nl * nb)
+            .map(|r| {
+                let (l, j) = (r / nb, r % nb);
+                let a = self.t0_abs - self.chunk_tg_max[j];
+                if a < 0.0 {
+                    return f64::NAN;
+                }
+                let root = libm::sqrt(k_cu * (self.lambdas[l] + k_cu * a * a)) + k_cu * a;
+                2.0 * root * self.inertia
+            })
+            .collect();
+        self.v_speedup_suffix_min = vec![f64::INFINITY; nl * nb * ns];
+        for r in 0..nl * nb {
+            let rate = self.speedup_rate[r];
+            if rate.is_nan() {
+                continue;
+            }
+            let row = r * ns;
+            let mut best = f64::INFINITY;
+            for b in (0..ns).rev() {
+                best = best.min(rate * (b as f64 * dv) + self.v_table[row + b]);
+                self.v_speedup_suffix_min[row + b] = best;
+            }
+        }
     }
 
     /// Value of ending the ride in a piece of length `x_rad` entered at speed ≥ `v_rad_s`,
@@ -500,26 +546,26 @@ impl Heuristic {
     /// `min_τ [λ·τ + (R_c/k_i²)·max(0, q + a·τ)²/τ] = 2q·(√(k(λ + k·a²)) + k·a)` for a
     /// speed-up `q = J·(v_b − x2) > 0` and `a = |T_0| − T_g,max ≥ 0` (else 0): one cannot
     /// reach a high speed at the boundary for free.
+    ///
+    /// For the cells `b > a0` above the current one the speed-up `q` is positive, and
+    /// `2q·root + V_b = (rate·b·δv + V_b) − rate·x2` with `rate = 2·root·J`: the minimum
+    /// over those b is a suffix minimum precomputed at the build.
     fn continue_from(&self, l: usize, next: usize, x2_rad_s: f64) -> f64 {
         let nb = self.boundaries_m.len();
         let ns = self.n_cells;
-        let row = (l * nb + next) * ns;
+        let r = l * nb + next;
+        let row = r * ns;
         let a0 = ((x2_rad_s / self.cell_rad_s) as usize).min(ns - 1);
-        let mut best = self.v_prefix_min[row + a0];
-        let a = self.t0_abs - self.chunk_tg_max[next];
-        if a < 0.0 {
+        let rate = self.speedup_rate[r];
+        if rate.is_nan() {
             return self.v_prefix_min[row + ns - 1];
         }
-        let k = self.k_cu;
-        let root = libm::sqrt(k * (self.lambdas[l] + k * a * a)) + k * a;
-        for b in a0 + 1..ns {
-            let q = self.inertia * (b as f64 * self.cell_rad_s - x2_rad_s);
-            let v = 2.0 * q.max(0.0) * root + self.v_table[row + b];
-            if v < best {
-                best = v;
-            }
+        let here = self.v_prefix_min[row + a0];
+        if a0 + 1 < ns {
+            here.min(self.v_speedup_suffix_min[row + a0 + 1] - rate * x2_rad_s)
+        } else {
+            here
         }
-        best
     }
 
     /// Lower bound of one chunk's cost plus λ·τ, for every cell difference n = b − a,
@@ -655,31 +701,15 @@ impl Heuristic {
         if !self.use_chunks {
             return eq28;
         }
-        let s = x1_rad * self.rw;
-        let b = &self.boundaries_m;
-        let nb = b.len();
-        let next = b.partition_point(|&p| p <= s);
         let common = self.aux_w * tau - self.c * self.half_j * x2_rad_s * x2_rad_s;
-        let here = self.phi_at(profile, s);
-        let chunk = if next >= nb {
-            // Beyond the last boundary: stop anywhere up to the route end.
-            let x = (self.route_m - s).max(0.0) / self.rw;
-            self.stop_value(self.c * (self.phi_min_from(profile, s) - here), x2_rad_s, x)
-        } else {
+        // The dualised budget: the best of the λ_l, each paying −λ_l·τ.
+        let chunk = self.chunk_part(profile, x1_rad * self.rw, x2_rad_s, |next| {
             let mut cont = f64::NEG_INFINITY;
             for (l, &lambda) in self.lambdas.iter().enumerate() {
                 cont = cont.max(self.continue_from(l, next, x2_rad_s) - lambda * tau);
             }
-            let pass = self.c * (self.phi_at(profile, b[next]) - here) + cont;
-            if s >= self.target_m {
-                let k = self.t0_abs / self.rw;
-                let x = (b[next] - s).max(0.0) / self.rw;
-                let stop_here = self.c * (phi_min(profile, self.mg, k, s, b[next]) - here);
-                pass.min(self.stop_value(stop_here, x2_rad_s, x))
-            } else {
-                pass
-            }
-        };
+            cont
+        });
         eq28.max(common + chunk)
     }
 }
