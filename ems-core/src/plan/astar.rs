@@ -260,6 +260,67 @@ impl Ord for Entry {
     }
 }
 
+/// The voltage levels and merge cells of one graph (Eq. 19 and the merge of the module
+/// docs), shared by [`Search::search_from`] and [`Search::run_priced_dp`].
+#[derive(Debug, Clone, Copy)]
+struct Grid {
+    /// Number of voltage levels `u ∈ {0, Δu, …, u_max}`.
+    n_levels: u16,
+    du_v: f64,
+    max_voltage_v: f64,
+    dx2_rad_s: f64,
+    /// Width of the voltage part of a cell, V (∞ or ≤ 0: no voltage part).
+    voltage_cell_v: f64,
+}
+
+impl Grid {
+    fn new(st: &AstarSettings, m: &BikeModel) -> Self {
+        let nu = (libm::floor(m.max_voltage_v / st.du_v + 1e-9) as usize + 1).min(1024);
+        Self {
+            n_levels: nu as u16,
+            du_v: st.du_v,
+            max_voltage_v: m.max_voltage_v,
+            dx2_rad_s: st.dx2_rad_s.max(1e-6),
+            voltage_cell_v: st.voltage_cell_v,
+        }
+    }
+
+    /// Voltage of level `iu`, V.
+    #[inline]
+    fn volts(&self, iu: u16) -> f64 {
+        (iu as f64 * self.du_v).min(self.max_voltage_v)
+    }
+
+    /// Merge cell of a node at speed `x2` with voltage `u` in force, within its layer
+    /// (speed cell in bits 11.., voltage cell in bits 0..11).
+    #[inline]
+    fn cell(&self, x2: f64, u: f64) -> u64 {
+        let c2 = (x2 / self.dx2_rad_s) as u64 & 0xF_FFFF;
+        let cu = if self.voltage_cell_v.is_finite() && self.voltage_cell_v > 0.0 {
+            ((u / self.voltage_cell_v + 1e-9) as u64).min(0x7FF)
+        } else {
+            0
+        };
+        (c2 << 11) | cu
+    }
+
+    /// The start nodes at layer `j0`: the state `(x1, x2)` with every voltage level.
+    fn start_nodes(&self, j0: usize, x1: f64, x2: f64) -> impl Iterator<Item = Node> {
+        let g = *self;
+        (0..self.n_levels).map(move |iu| Node {
+            x1,
+            x2,
+            t: 0.0,
+            e: 0.0,
+            u: g.volts(iu),
+            t_ramp: f64::NAN,
+            parent: u32::MAX,
+            layer: j0 as u32,
+            iu,
+        })
+    }
+}
+
 /// Open-addressing map from packed cell keys to node indices.
 #[derive(Debug)]
 struct CellTable {
@@ -618,6 +679,36 @@ impl<'a> Search<'a> {
         }
     }
 
+    /// The children of node `n` (index `parent`) on the next layer: one edge per
+    /// voltage level of `grid`, those that reach the layer without exceeding the top
+    /// speed. Shared by the A* search and the DP reference, so both solve one graph.
+    fn children<'s>(
+        &'s self,
+        grid: &'s Grid,
+        n: &Node,
+        parent: u32,
+    ) -> impl Iterator<Item = Node> + 's {
+        let n = *n;
+        let layer = n.layer + 1;
+        let target_x1 = self.layer_m(layer as usize) / self.model.wheel_radius_m;
+        let max_speed = self.settings.max_speed_rad_s;
+        (0..grid.n_levels).filter_map(move |iu| {
+            let end = self.edge(n.x1, n.x2, n.u, grid.volts(iu), target_x1)?;
+            let s = end.state;
+            (s.x2_rad_s <= max_speed).then(|| Node {
+                x1: s.x1_rad,
+                x2: s.x2_rad_s,
+                t: n.t + s.t_s,
+                e: n.e + s.energy_j,
+                u: end.voltage_v,
+                t_ramp: end.ramp_s.map_or(f64::NAN, |r| n.t + r),
+                parent,
+                layer,
+                iu,
+            })
+        })
+    }
+
     /// One A* search of the graph with time priced at `lambda_w` (W).
     pub fn run_priced(&self, lambda_w: f64) -> Result<PricedPath, SearchFailure> {
         self.run_priced_banded(lambda_w, None)
@@ -662,26 +753,14 @@ impl<'a> Search<'a> {
         band: Option<&[(f64, f64)]>,
     ) -> Result<PricedPath, SearchFailure> {
         let st = &self.settings;
-        let m = self.model;
         let nl = self.n_layers();
-        let nu = (libm::floor(m.max_voltage_v / st.du_v + 1e-9) as usize + 1).min(1024);
-        let volts = |iu: u16| (iu as f64 * st.du_v).min(m.max_voltage_v);
-        let dx2 = st.dx2_rad_s.max(1e-6);
-        let rw = m.wheel_radius_m;
-        let voltage_cell = |u: f64| -> u64 {
-            if st.voltage_cell_v.is_finite() && st.voltage_cell_v > 0.0 {
-                ((u / st.voltage_cell_v + 1e-9) as u64).min(0x7FF)
-            } else {
-                0
-            }
-        };
+        let grid = Grid::new(st, self.model);
+        let rw = self.model.wheel_radius_m;
         let in_band = |layer: usize, x2: f64| {
             band.is_none_or(|b| b.get(layer).is_none_or(|&(lo, hi)| x2 >= lo && x2 <= hi))
         };
-        let key = |layer: u32, x2: f64, u: f64| -> u64 {
-            let c2 = (x2 / dx2) as u64 & 0xF_FFFF;
-            ((layer as u64) << 32) | (c2 << 11) | voltage_cell(u)
-        };
+        let key =
+            |layer: u32, x2: f64, u: f64| -> u64 { ((layer as u64) << 32) | grid.cell(x2, u) };
         let hval = |x1: f64, x2: f64| h.map_or(0.0, |h| h.priced_value_j(self.profile, x1, x2));
         let w = st.weight.max(1.0);
         let j0 = self.layer_at(s0_m);
@@ -691,20 +770,10 @@ impl<'a> Search<'a> {
         let mut open = BinaryHeap::with_capacity(1 << 14);
         let mut cells = CellTable::new();
         let h0 = hval(x1_0, x2_0_rad_s);
-        for iu in 0..nu as u16 {
+        for n in grid.start_nodes(j0, x1_0, x2_0_rad_s) {
             let idx = nodes.len() as u32;
-            nodes.push(Node {
-                x1: x1_0,
-                x2: x2_0_rad_s,
-                t: 0.0,
-                e: 0.0,
-                u: volts(iu),
-                t_ramp: f64::NAN,
-                parent: u32::MAX,
-                layer: j0 as u32,
-                iu,
-            });
-            cells.insert(key(j0 as u32, x2_0_rad_s, volts(iu)), idx);
+            nodes.push(n);
+            cells.insert(key(j0 as u32, x2_0_rad_s, n.u), idx);
             fvals.push(w * h0);
             open.push(Entry {
                 f: w * h0,
@@ -729,21 +798,14 @@ impl<'a> Search<'a> {
                 continue;
             }
             expanded += 1;
-            let target_x1 = self.layer_m(j + 1) / rw;
-            for iu in 0..nu as u16 {
-                let Some(end) = self.edge(n.x1, n.x2, n.u, volts(iu), target_x1) else {
-                    continue;
-                };
-                let s = end.state;
-                if s.x2_rad_s > st.max_speed_rad_s || !in_band(j + 1, s.x2_rad_s) {
+            for c in self.children(&grid, &n, e.idx) {
+                if !in_band(j + 1, c.x2) {
                     continue;
                 }
-                let t = n.t + s.t_s;
-                let en = n.e + s.energy_j;
-                let g = en + lambda_w * t;
-                let layer = (j + 1) as u32;
-                let kk = key(layer, s.x2_rad_s, end.voltage_v);
-                let f = g + w * hval(s.x1_rad, s.x2_rad_s);
+                let g = c.e + lambda_w * c.t;
+                let layer = c.layer;
+                let kk = key(layer, c.x2, c.u);
+                let f = g + w * hval(c.x1, c.x2);
                 if let Some(old) = cells.get(kk)
                     && fvals[old as usize] <= f
                 {
@@ -753,17 +815,7 @@ impl<'a> Search<'a> {
                     return Err(SearchFailure::Budget);
                 }
                 let idx = nodes.len() as u32;
-                nodes.push(Node {
-                    x1: s.x1_rad,
-                    x2: s.x2_rad_s,
-                    t,
-                    e: en,
-                    u: end.voltage_v,
-                    t_ramp: end.ramp_s.map_or(f64::NAN, |r| n.t + r),
-                    parent: e.idx,
-                    layer,
-                    iu,
-                });
+                nodes.push(c);
                 cells.insert(kk, idx);
                 fvals.push(f);
                 open.push(Entry {
@@ -797,75 +849,30 @@ impl<'a> Search<'a> {
         x2_0_rad_s: f64,
     ) -> Result<PricedPath, SearchFailure> {
         let st = &self.settings;
-        let m = self.model;
         let nl = self.n_layers();
-        let nu = (libm::floor(m.max_voltage_v / st.du_v + 1e-9) as usize + 1).min(1024);
-        let volts = |iu: u16| (iu as f64 * st.du_v).min(m.max_voltage_v);
-        let dx2 = st.dx2_rad_s.max(1e-6);
-        let rw = m.wheel_radius_m;
-        let voltage_cell = |u: f64| -> u64 {
-            if st.voltage_cell_v.is_finite() && st.voltage_cell_v > 0.0 {
-                ((u / st.voltage_cell_v + 1e-9) as u64).min(0x7FF)
-            } else {
-                0
-            }
-        };
-        let key = |x2: f64, u: f64| -> u64 {
-            let c2 = (x2 / dx2) as u64 & 0xF_FFFF;
-            (c2 << 11) | voltage_cell(u)
-        };
+        let grid = Grid::new(st, self.model);
         let j0 = self.layer_at(s0_m);
         let mut nodes: Vec<Node> = Vec::new();
         let mut layer: Vec<u32> = Vec::new();
-        for iu in 0..nu as u16 {
+        for n in grid.start_nodes(j0, s0_m / self.model.wheel_radius_m, x2_0_rad_s) {
             layer.push(nodes.len() as u32);
-            nodes.push(Node {
-                x1: s0_m / rw,
-                x2: x2_0_rad_s,
-                t: 0.0,
-                e: 0.0,
-                u: volts(iu),
-                t_ramp: f64::NAN,
-                parent: u32::MAX,
-                layer: j0 as u32,
-                iu,
-            });
+            nodes.push(n);
         }
         let mut expanded = 0usize;
         let g_of = |n: &Node| n.e + lambda_w * n.t;
         let mut goal: Option<(f64, u32)> = None;
         for j in j0..nl {
-            let target_x1 = self.layer_m(j + 1) / rw;
             let mut cells = CellTable::new();
             let mut next: Vec<u32> = Vec::new();
             for &i in &layer {
                 let n = nodes[i as usize];
                 expanded += 1;
-                for iu in 0..nu as u16 {
-                    let Some(end) = self.edge(n.x1, n.x2, n.u, volts(iu), target_x1) else {
-                        continue;
-                    };
-                    let s = end.state;
-                    if s.x2_rad_s > st.max_speed_rad_s {
-                        continue;
-                    }
-                    let node = Node {
-                        x1: s.x1_rad,
-                        x2: s.x2_rad_s,
-                        t: n.t + s.t_s,
-                        e: n.e + s.energy_j,
-                        u: end.voltage_v,
-                        t_ramp: end.ramp_s.map_or(f64::NAN, |r| n.t + r),
-                        parent: i,
-                        layer: (j + 1) as u32,
-                        iu,
-                    };
-                    let g = node.e + lambda_w * node.t;
-                    let kk = key(s.x2_rad_s, end.voltage_v);
+                for node in self.children(&grid, &n, i) {
+                    let g = g_of(&node);
+                    let kk = grid.cell(node.x2, node.u);
                     match cells.get(kk) {
                         Some(old) => {
-                            let o = &nodes[old as usize];
-                            if o.e + lambda_w * o.t > g {
+                            if g_of(&nodes[old as usize]) > g {
                                 nodes[old as usize] = node;
                             }
                         }
