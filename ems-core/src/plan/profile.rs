@@ -103,6 +103,17 @@ pub struct ElevationPoint {
     pub z_m: f64,
 }
 
+/// One segment of the piecewise-linear slope ([`Profile::slope`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct SlopeSegment {
+    /// Start, m.
+    s_m: f64,
+    /// Slope at the start.
+    slope: f64,
+    /// Slope change per metre, 1/m.
+    rate_per_m: f64,
+}
+
 /// A validated elevation profile, shifted so that it starts at s = 0.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Profile {
@@ -111,10 +122,10 @@ pub struct Profile {
     z_m: Vec<f64>,
     /// Slope dz/ds at each point.
     slope: Vec<f64>,
-    /// Rate of change of the slope on each segment, `(σ_{i+1} − σ_i)/(s_{i+1} − s_i)`,
-    /// 1/m: the slope lookup runs in every RK4 stage of the planner, and this turns
-    /// its interpolation into one multiply-add (no division).
-    slope_rate: Vec<f64>,
+    /// Per segment i: `(s_i, σ_i, (σ_{i+1} − σ_i)/(s_{i+1} − s_i))`. The slope lookup
+    /// runs in every RK4 stage of the planner: one record (one bounds check, one cache
+    /// line) and one multiply-add instead of three arrays and a division.
+    segments: Vec<SlopeSegment>,
     /// Spacing when the points are equally spaced (fast lookup), m.
     uniform_step_m: Option<f64>,
     /// `1/uniform_step_m` (0 when the spacing is not uniform), 1/m: the segment index
@@ -190,14 +201,18 @@ impl Profile {
             .iter()
             .enumerate()
             .all(|(i, &v)| math::abs(v - i as f64 * h) <= 1e-9 * (1.0 + v));
-        let slope_rate = (0..n - 1)
-            .map(|i| (slope[i + 1] - slope[i]) / (s[i + 1] - s[i]))
+        let segments = (0..n - 1)
+            .map(|i| SlopeSegment {
+                s_m: s[i],
+                slope: slope[i],
+                rate_per_m: (slope[i + 1] - slope[i]) / (s[i + 1] - s[i]),
+            })
             .collect();
         Ok(Self {
             s_m: s,
             z_m: z,
             slope,
-            slope_rate,
+            segments,
             uniform_step_m: uniform.then_some(h),
             inv_step_per_m: if uniform { 1.0 / h } else { 0.0 },
         })
@@ -248,27 +263,31 @@ impl Profile {
         &self.slope
     }
 
-    #[inline]
+    #[inline(always)]
     fn segment(&self, s_m: f64) -> usize {
         let n = self.s_m.len();
         if self.uniform_step_m.is_some() {
             // s·(1/h) may round to the neighbouring segment at a point; the slope and z
             // are continuous there, so either segment gives the same value.
-            let i = (s_m * self.inv_step_per_m) as usize;
+            // Through i64: the saturating f64 → usize conversion costs three times as
+            // much on x86-64, and s ≥ 0 here.
+            let i = (s_m * self.inv_step_per_m) as i64 as usize;
             if i > n - 2 { n - 2 } else { i }
         } else {
             math::segment_index(&self.s_m, s_m).min(n - 2)
         }
     }
 
-    /// Slope dz/ds at `s_m` (linear between points, 0 outside the route).
-    #[inline]
+    /// Slope dz/ds at `s_m` (linear between points, 0 outside the route). Inlined
+    /// into every RK4 stage (a call was a quarter of its cost).
+    #[inline(always)]
     pub fn slope(&self, s_m: f64) -> f64 {
         if s_m.is_nan() || s_m < 0.0 || s_m > self.length_m() {
             return 0.0;
         }
         let i = self.segment(s_m);
-        self.slope[i] + (s_m - self.s_m[i]) * self.slope_rate[i]
+        let g = &self.segments[i];
+        g.slope + (s_m - g.s_m) * g.rate_per_m
     }
 
     /// Derivative of the slope d²z/ds² at `s_m` (piecewise constant), 1/m.
@@ -277,7 +296,7 @@ impl Profile {
         if s_m.is_nan() || s_m < 0.0 || s_m > self.length_m() {
             return 0.0;
         }
-        self.slope_rate[self.segment(s_m)]
+        self.segments[self.segment(s_m)].rate_per_m
     }
 
     /// Altitude z(s) consistent with [`Profile::slope`] (flat beyond the ends), m.
@@ -291,7 +310,7 @@ impl Profile {
         }
         let i = self.segment(s_m);
         let d = s_m - self.s_m[i];
-        self.z_m[i] + (self.slope[i] + 0.5 * self.slope_rate[i] * d) * d
+        self.z_m[i] + (self.slope[i] + 0.5 * self.segments[i].rate_per_m * d) * d
     }
 
     /// Smallest and largest slope over `[a_m, b_m]` (exact: the slope is linear
