@@ -29,6 +29,7 @@ use alloc::vec::Vec;
 
 use super::model::{BikeModel, Control, FINE_DT_S, SimResult, simulate};
 use super::profile::Profile;
+use crate::math;
 
 /// Tolerance on the distance after correction, m.
 pub const DISTANCE_TOL_M: f64 = 1e-4;
@@ -61,18 +62,34 @@ pub fn meet_distance(
     // millimetres of 100 Hz on these smooth dynamics), then polished at 100 Hz.
     let fc = |d: f64| distance_m(model, profile, &control.shifted(d, umax), COARSE_DT_S) - target_m;
     let f = |d: f64| distance_m(model, profile, &control.shifted(d, umax), FINE_DT_S) - target_m;
-    let (mut lo, mut hi, mut f_lo, mut f_hi) = if d0 < target_m {
-        let f_max = fc(umax);
-        if f_max < 0.0 {
-            return None;
+    // Bracket the shift from 0 outwards: a plan from the search is seconds off the
+    // budget, so the shift is a fraction of a volt, and a bracket [0, ±u_max] costs
+    // several more simulations to shrink. The first step assumes the distance grows by
+    // at least 0.1·T m per volt (a steady ride gains k_v/(k_v·k_i + R_c·…)·R_w·T ≈
+    // 0.2·T m/V on the paper's bike), then the step grows ×4 up to ±u_max.
+    let short = d0 < target_m;
+    let sign = if short { 1.0 } else { -1.0 };
+    let f_zero = fc(0.0);
+    let mut step = math::clamp(
+        (target_m - d0).abs() / (0.1 * control.t_s.last().copied().unwrap_or(1.0).max(1.0)),
+        1e-3,
+        umax,
+    );
+    let (mut lo, mut hi, mut f_lo, mut f_hi) = loop {
+        let f_step = fc(sign * step);
+        if short && f_step >= 0.0 {
+            break (0.0, step, f_zero, f_step);
         }
-        (0.0, umax, fc(0.0), f_max)
-    } else {
-        let f_min = fc(-umax);
-        if f_min > 0.0 {
+        if !short && f_step <= 0.0 {
+            break (-step, 0.0, f_step, f_zero);
+        }
+        if step >= umax {
+            if short {
+                return None;
+            }
             return Some((control.clone(), base));
         }
-        (-umax, 0.0, f_min, fc(0.0))
+        step = (4.0 * step).min(umax);
     };
     if f_lo >= 0.0 || f_hi < 0.0 {
         // The coarse simulation disagrees with the fine one about the bracket: search
@@ -122,16 +139,22 @@ pub fn meet_distance(
     } else {
         1.0
     };
+    // The polish keeps its last 100 Hz simulation: it is the result when it lands.
+    let fine = |d: f64| simulate(model, profile, &control.shifted(d, umax), FINE_DT_S);
+    let miss = |r: &SimResult| r.end.x1_rad * model.wheel_radius_m - target_m;
     let mut delta = hi;
-    let mut fd = f(delta);
+    let mut last = fine(delta);
+    let mut fd = miss(&last);
     for _ in 0..8 {
         if (0.0..=DISTANCE_TOL_M).contains(&fd) {
             break;
         }
         delta += (0.5 * DISTANCE_TOL_M - fd) / slope;
-        fd = f(delta);
+        last = fine(delta);
+        fd = miss(&last);
     }
-    if fd < 0.0 {
+    let polished = fd >= 0.0;
+    if !polished {
         // Still short: bisect at 100 Hz between here and the full shift.
         let (mut a, mut b) = (delta, umax);
         for _ in 0..50 {
@@ -148,9 +171,12 @@ pub fn meet_distance(
         }
         delta = b;
     }
-    let hi = delta;
-    let c = control.shifted(hi, umax);
-    let r = simulate(model, profile, &c, FINE_DT_S);
+    let c = control.shifted(delta, umax);
+    let r = if polished {
+        last
+    } else {
+        simulate(model, profile, &c, FINE_DT_S)
+    };
     if d0 > target_m && r.end.energy_j > base.end.energy_j {
         return Some((control.clone(), base));
     }
