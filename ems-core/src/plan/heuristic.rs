@@ -441,6 +441,18 @@ impl Heuristic {
             |h: &Self, j: usize, a: usize| h.stop_value(stop[j], a as f64 * dv, stop_x[j]);
         let n_dv = 2 * nv + 1; // index n + nv for n = b − a in −nv..=nv
         let mut psi = vec![0.0; n_dv];
+        // Per n: the kinetic parts `J·(n ∓ 1)·δv` of the bounds A_lb and A_ub of
+        // [`Heuristic::chunk_psi`] (one speed cell of slack each way).
+        let offsets: Vec<(f64, f64)> = (0..n_dv)
+            .map(|idx| {
+                let n = idx as f64 - nv as f64;
+                (jj * (n - 1.0) * dv, jj * (n + 1.0) * dv)
+            })
+            .collect();
+        // (b + 1)² per cell b of the DP's kinetic cap.
+        let hi_sq: Vec<f64> = (0..=nv)
+            .map(|b| ((b + 1) as f64) * ((b + 1) as f64))
+            .collect();
         let mut v_next = vec![0.0; nv + 1];
         let mut v_cur = vec![0.0; nv + 1];
         let ratio = st.tau_ratio.max(1.001);
@@ -466,10 +478,8 @@ impl Heuristic {
                 self.chunk_psi(
                     &geo,
                     lambda,
-                    jj,
                     k_cu,
-                    dv,
-                    nv,
+                    &offsets,
                     max_speed_rad_s,
                     ratio,
                     &mut psi,
@@ -480,10 +490,13 @@ impl Heuristic {
                     } else {
                         f64::INFINITY
                     };
-                    for bi in 0..=nv {
-                        let (hi, lo) = ((bi + 1) as f64, a as f64);
-                        let alt = regen_floor - ck * (hi * hi - lo * lo);
-                        let v = (psi[bi + nv - a] + dphi).max(alt) + v_next[bi];
+                    let lo = a as f64;
+                    let lo_sq = lo * lo;
+                    let row = &psi[nv - a..=2 * nv - a];
+                    for ((&p, &h2), &vn) in row.iter().zip(&hi_sq).zip(&v_next) {
+                        let alt = regen_floor - ck * (h2 - lo_sq);
+                        let bound = p + dphi;
+                        let v = if bound > alt { bound } else { alt } + vn;
                         if v < best {
                             best = v;
                         }
@@ -580,10 +593,8 @@ impl Heuristic {
         &self,
         geo: &ChunkGeometry,
         lambda: f64,
-        jj: f64,
         k_cu: f64,
-        dv: f64,
-        nv: usize,
+        offsets: &[(f64, f64)],
         max_speed_rad_s: f64,
         ratio: f64,
         psi: &mut [f64],
@@ -622,11 +633,12 @@ impl Heuristic {
             // Largest A_ub offset over [lo, hi] (linear in τ).
             let ub_max = ub_coef * if ub_coef > 0.0 { hi } else { lo } + ub_const;
             let mut worst_best = f64::NEG_INFINITY;
-            for (idx, p) in psi.iter_mut().enumerate() {
-                let n = idx as f64 - nv as f64;
-                let a_lb = jj * (n - 1.0) * dv + bmin;
-                let a_ub = jj * (n + 1.0) * dv + ub_max;
-                let mag = a_lb.max(-a_ub);
+            // The hottest loop of the build: plain comparisons instead of the NaN-aware
+            // f64::max (every operand here is a number), offsets from the table.
+            for (p, &(lb_off, ub_off)) in psi.iter_mut().zip(offsets) {
+                let a_lb = lb_off + bmin;
+                let neg_a_ub = -(ub_off + ub_max);
+                let mag = if a_lb > neg_a_ub { a_lb } else { neg_a_ub };
                 let cu = if mag > 0.0 {
                     k_cu * mag * mag / hi
                 } else {
@@ -636,7 +648,9 @@ impl Heuristic {
                 if v < *p {
                     *p = v;
                 }
-                worst_best = worst_best.max(*p);
+                if *p > worst_best {
+                    worst_best = *p;
+                }
             }
             if hi >= tau_end || (lambda > 0.0 && lambda * hi >= worst_best) {
                 break;
