@@ -79,7 +79,7 @@ use alloc::vec;
 use alloc::vec::Vec;
 use core::cmp::Ordering;
 
-use super::exact::meet_distance;
+use super::exact::{DISTANCE_TOL_M, end_exactly_at, meet_distance};
 use super::heuristic::{BoundSettings, Heuristic};
 use super::model::{BikeModel, Control, Dynamics, SimResult, SimState};
 use super::profile::Profile;
@@ -128,8 +128,13 @@ pub struct AstarSettings {
     pub max_price_iterations: usize,
     /// Most priced searches of the fine pass after a coarse one.
     pub fine_price_iterations: usize,
-    /// Stop the bisection when the plan arrives within this of the budget, s.
+    /// Stop the bisection when the plan arrives within this of the budget, s...
     pub time_tol_s: f64,
+    /// ... or within this fraction of the budget, if that is more. A plan `ΔT` off is
+    /// corrected to the budget by a voltage shift whose cost is about `λ·ΔT`, a
+    /// fraction `ΔT/T` of `λ·T` (≈ 0.3 of the energy at 15 km/h), so 0.25 % of T
+    /// costs under 0.1 % of the energy, while the discrete `T(λ)` jumps by 1–2 % of T.
+    pub time_tol_frac: f64,
     /// Coarse-to-fine: the price λ is first searched on a graph this many times coarser
     /// (Δs, Δx2 and Δu), which is several times cheaper, and the fine search then starts
     /// from that price and keeps to a speed band around the coarse plan. 1 turns the
@@ -157,6 +162,7 @@ impl Default for AstarSettings {
             max_price_iterations: 30,
             fine_price_iterations: 6,
             time_tol_s: 0.5,
+            time_tol_frac: 0.0025,
             coarse_factor: 3.0,
             band_rad_s: 2.0,
         }
@@ -387,6 +393,10 @@ const HEURISTIC_PRICE_FRACTION: f64 = 0.7;
 /// strategies of nearly equal priced cost), and a narrower bracket only re-finds the jump.
 const FINE_BRACKET: f64 = 0.01;
 
+/// The coarse pass stops within this fraction of the budget (its `T(λ)` jumps by
+/// 2 % of T between neighbouring prices; it only seeds the fine pass).
+const COARSE_TIME_TOL_FRAC: f64 = 0.01;
+
 /// ln 4: the largest price step before the budget is bracketed.
 const LN_4: f64 = 2.0 * core::f64::consts::LN_2;
 
@@ -403,6 +413,10 @@ struct PriceSearch {
     /// Best weak-duality bound `h_λ(start) − λ·T`, J.
     h_start: f64,
     err: Option<SearchFailure>,
+    /// First and last evaluated points `(ln λ, T − T_budget)`: their chord is the
+    /// slope `dT/d ln λ` the next pass starts from when this one found no bracket.
+    first: Option<(f64, f64)>,
+    last: Option<(f64, f64)>,
 }
 
 impl Default for PriceSearch {
@@ -415,11 +429,21 @@ impl Default for PriceSearch {
             iterations: 0,
             h_start: f64::NEG_INFINITY,
             err: None,
+            first: None,
+            last: None,
         }
     }
 }
 
 impl PriceSearch {
+    /// The chord slope `dT/d ln λ` between the first and the last point, s, when it is
+    /// negative (T falls as the price rises).
+    fn chord_slope(&self) -> Option<f64> {
+        let ((x0, d0), (x1, d1)) = (self.first?, self.last?);
+        let s = (d1 - d0) / (x1 - x0);
+        ((x1 - x0).abs() > 1e-9 && s < 0.0).then_some(s)
+    }
+
     fn absorb_stats(&mut self, o: &PriceSearch) {
         self.expanded += o.expanded;
         self.generated += o.generated;
@@ -974,7 +998,10 @@ impl<'a> Search<'a> {
         let big_t = self.duration_s;
         let mut out = PriceSearch::default();
         let mut x = libm::log(lambda0_w.max(1e-3));
-        // The last evaluated point (ln λ, T − T_budget) for the secant before a bracket.
+        // The first evaluated point (ln λ, T − T_budget): the secant before a bracket
+        // is the chord from it, not from the previous point, because the discrete T(λ)
+        // has plateaus and jumps, and a secant over two close points on a plateau
+        // (a slope near 0) throws the price ×4 away.
         let mut prev: Option<(f64, f64)> = None;
         // Illinois bookkeeping: which end moved last, and the (possibly halved) values.
         let mut side = 0i32;
@@ -1017,6 +1044,8 @@ impl<'a> Search<'a> {
             out.h_start = out.h_start.max(p.heuristic_start_j - lambda * big_t);
             let dt = p.time_s - big_t;
             let done = libm::fabs(dt) <= tol_s;
+            out.first.get_or_insert((x, dt));
+            out.last = Some((x, dt));
             // The bracket in ln λ (on the discrete graph T(λ) is only roughly monotone:
             // a point inside the bracket replaces the end on its side either way).
             if dt > 0.0 {
@@ -1079,7 +1108,7 @@ impl<'a> Search<'a> {
                     }
                 }
             };
-            prev = Some((x, dt));
+            prev.get_or_insert((x, dt));
             x = next;
         }
         out
@@ -1114,6 +1143,10 @@ impl<'a> Search<'a> {
                 // Keep at least 5 voltage levels.
                 du_v: if nu / f >= 4.0 { st.du_v * f } else { st.du_v },
                 voltage_cell_v: f64::INFINITY,
+                // RK4 steps f× longer too: a coarse edge is f× longer, and at 1.5 s it
+                // took 5 steps where a fine one takes 2 (the coarse pass was 80 % of
+                // the edge integration of a 1 km plan); it only guides the fine pass.
+                max_step_s: st.max_step_s * f,
                 coarse_factor: 1.0,
                 ..*st
             };
@@ -1128,7 +1161,7 @@ impl<'a> Search<'a> {
                 lambda0,
                 None,
                 None,
-                st.time_tol_s.max(0.005 * big_t),
+                st.time_tol_s.max(COARSE_TIME_TOL_FRAC * big_t),
                 0.05,
                 &mut cache,
                 st.max_price_iterations,
@@ -1142,7 +1175,10 @@ impl<'a> Search<'a> {
                         slope0 = Some((de - dl) / (xe - xl));
                     }
                 }
-                (Some((l, _)), None) | (None, Some((l, _))) => lambda0 = *l,
+                (Some((l, _)), None) | (None, Some((l, _))) => {
+                    lambda0 = *l;
+                    slope0 = c.chord_slope();
+                }
                 (None, None) => {}
             }
             if st.band_rad_s.is_finite() {
@@ -1164,11 +1200,12 @@ impl<'a> Search<'a> {
         } else {
             st.max_price_iterations
         };
+        let fine_tol_s = st.time_tol_s.max(st.time_tol_frac * big_t);
         let mut fine = self.search_price(
             lambda0,
             slope0,
             band.as_deref(),
-            st.time_tol_s,
+            fine_tol_s,
             FINE_BRACKET,
             &mut cache,
             fine_iterations,
@@ -1179,7 +1216,7 @@ impl<'a> Search<'a> {
                 lambda0,
                 slope0,
                 None,
-                st.time_tol_s,
+                fine_tol_s,
                 FINE_BRACKET,
                 &mut cache,
                 fine_iterations,
@@ -1196,14 +1233,27 @@ impl<'a> Search<'a> {
         let mut best: Option<AstarResult> = None;
         for (lambda, p) in [fine.late, fine.early].into_iter().flatten() {
             let c = self.fit_to_budget(&p.control);
-            let Some((control, sim)) = meet_distance(self.model, self.profile, &c, self.target_m)
+            let Some((mut control, mut sim)) =
+                meet_distance(self.model, self.profile, &c, self.target_m)
             else {
                 continue;
             };
             // Prefer a plan that ends on the route (final position ≤ L); among equals,
             // the cheaper.
-            let route_x1 = self.profile.length_m() / self.model.wheel_radius_m + 1e-6;
+            let route_m = self.profile.length_m();
+            // (Within the correction's tolerance: it aims at L from above.)
+            let route_x1 = (route_m + DISTANCE_TOL_M) / self.model.wheel_radius_m + 1e-6;
             let on_route = |r: &SimResult| r.end.x1_rad <= route_x1;
+            if !on_route(&sim) {
+                // An early plan that stops at the route end rolls past it in the rest
+                // of the budget: shift its voltage down to end at L exactly (≥ D).
+                if let Some((c_l, s_l)) =
+                    end_exactly_at(self.model, self.profile, &control, route_m)
+                    && on_route(&s_l)
+                {
+                    (control, sim) = (c_l, s_l);
+                }
+            }
             if best.as_ref().is_none_or(|b| {
                 (on_route(&sim), -sim.end.energy_j) > (on_route(&b.sim), -b.sim.end.energy_j)
             }) {

@@ -52,6 +52,31 @@ pub fn meet_distance(
     control: &Control,
     target_m: f64,
 ) -> Option<(Control, SimResult)> {
+    shift_to_distance(model, profile, control, target_m, true)
+}
+
+/// Shift `control` by a constant voltage so that the fine simulation ends exactly at
+/// `end_m` (within [`DISTANCE_TOL_M`] above it), also when that costs more: for a plan
+/// that rolls past the route end L, whose final position must stay in [D, L]. Returns
+/// `None` when no shift reaches `end_m`.
+pub fn end_exactly_at(
+    model: &BikeModel,
+    profile: &Profile,
+    control: &Control,
+    end_m: f64,
+) -> Option<(Control, SimResult)> {
+    shift_to_distance(model, profile, control, end_m, false)
+}
+
+/// [`meet_distance`] (`keep_cheaper_overshoot`: an overshooting plan keeps its control
+/// when the shift down costs more) and [`end_exactly_at`].
+fn shift_to_distance(
+    model: &BikeModel,
+    profile: &Profile,
+    control: &Control,
+    target_m: f64,
+    keep_cheaper_overshoot: bool,
+) -> Option<(Control, SimResult)> {
     let base = simulate(model, profile, control, FINE_DT_S);
     let d0 = base.end.x1_rad * model.wheel_radius_m;
     if (d0 - target_m).abs() <= DISTANCE_TOL_M {
@@ -84,7 +109,7 @@ pub fn meet_distance(
             break (-step, 0.0, f_step, f_zero);
         }
         if step >= umax {
-            if short {
+            if short || !keep_cheaper_overshoot {
                 return None;
             }
             return Some((control.clone(), base));
@@ -177,7 +202,7 @@ pub fn meet_distance(
     } else {
         simulate(model, profile, &c, FINE_DT_S)
     };
-    if d0 > target_m && r.end.energy_j > base.end.energy_j {
+    if keep_cheaper_overshoot && d0 > target_m && r.end.energy_j > base.end.energy_j {
         return Some((control.clone(), base));
     }
     Some((c, r))
