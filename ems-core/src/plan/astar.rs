@@ -388,10 +388,11 @@ impl CellTable {
 /// for every higher price ([`Search::search_price`]).
 const HEURISTIC_PRICE_FRACTION: f64 = 0.7;
 
-/// The fine price search stops when its bracket is narrower than this in `ln λ` (1 %):
-/// the arrival time of the discrete graph jumps between neighbouring prices (two
-/// strategies of nearly equal priced cost), and a narrower bracket only re-finds the jump.
-const FINE_BRACKET: f64 = 0.01;
+/// The fine price search stops when its bracket is narrower than this in `ln λ`
+/// (2.5 %): the arrival time of the discrete graph jumps between neighbouring prices
+/// (two strategies of nearly equal priced cost), and a narrower bracket only re-finds
+/// the jump (500 m: two more searches for the same plan at 1 %).
+const FINE_BRACKET: f64 = 0.025;
 
 /// The coarse pass stops within this fraction of the budget (its `T(λ)` jumps by
 /// 2 % of T between neighbouring prices; it only seeds the fine pass).
