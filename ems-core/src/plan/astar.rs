@@ -19,10 +19,13 @@
 //! regula falsi once bracketed) first on a graph [`AstarSettings::coarse_factor`] times
 //! coarser (Δs, Δx2, Δu), then on this graph starting from the interpolated coarse
 //! price, in a speed band of ±[`AstarSettings::band_rad_s`] around the coarse plans,
-//! until the plan arrives within [`AstarSettings::time_tol_s`] of the budget. The graph
-//! is discrete, so `T(λ)` jumps (and with merged cells is only roughly monotone); both
-//! ends of the final bracket are corrected to the exact distance and re-simulated, and
-//! the cheaper is returned. The band is a restriction of the graph, not a bound: its
+//! until the plan arrives within [`AstarSettings::time_tol_s`] (or
+//! [`AstarSettings::time_tol_frac`] of T) of the budget. The graph is discrete, so
+//! `T(λ)` has plateaus and jumps (and with merged cells is only roughly monotone): the
+//! secant before a bracket is the chord from the first point of the pass, and the
+//! coarse chord seeds the fine pass. Both ends of the final bracket are corrected to
+//! the exact distance and re-simulated (a plan that rolls past the route end is shifted
+//! to end at L), and the cheaper is returned. The band is a restriction of the graph, not a bound: its
 //! effect on the energy is measured in docs/VALIDATION.md (Table 4).
 //!
 //! **The graph.** Layers are the positions `s_j = j·Δs` (`Δs` =
@@ -61,12 +64,13 @@
 //! from 1 m at the start; Δu = 4 V; speed cells of 0.25 rad/s; voltage cells of 16 V
 //! (nodes whose voltages in force differ by less are merged: the fully merged cell was
 //! 0.3–0.6 % dearer on hills, one cell per knot 4× the nodes); RK4 steps ≤ 1.5 s inside
-//! an edge; the coarse pass at 3× (Δs 30 m, 0.75 rad/s, Δu 4 V, voltage merged; less
-//! coarse on rides shorter than 45 coarse steps, none below 1.1×; 2× with
-//! a ±3 rad/s band expanded 0.9–3.6× the nodes for energies within 0.007 Wh or 0.15 %); a
-//! band of ±2 rad/s; the fine pass stops within 0.5 s of the budget, after 6 searches, or
-//! when its bracket is 1 % wide in λ (the discrete `T(λ)` jumps, and the distance
-//! correction absorbs the rest). [`Search::run_priced_dp`] solves the same graph by a
+//! an edge; the coarse pass at 3× (Δs 30 m, 0.75 rad/s, Δu 4 V, voltage merged, RK4
+//! steps ≤ 4.5 s; less coarse on rides shorter than 45 coarse steps, none below 1.1×;
+//! 2× with a ±3 rad/s band expanded 0.9–3.6× the nodes for energies within 0.007 Wh or
+//! 0.15 %), stopping within 1 % of T or at a 5 % bracket; a band of ±2 rad/s; the fine
+//! pass stops within max(0.5 s, 0.25 % of T) of the budget, after 6 searches, or when
+//! its bracket is 2.5 % wide in λ (the discrete `T(λ)` jumps, and the distance
+//! correction absorbs the rest at about λ·ΔT). [`Search::run_priced_dp`] solves the same graph by a
 //! forward DP as a reference. Inside the band the priced chunk bound prunes little (it
 //! credits potential energy on descents and is built at 0.7 λ to be shared between
 //! prices), so the search cost is about the band's cells × layers × price searches.
