@@ -19,10 +19,13 @@
 //! regula falsi once bracketed) first on a graph [`AstarSettings::coarse_factor`] times
 //! coarser (Δs, Δx2, Δu), then on this graph starting from the interpolated coarse
 //! price, in a speed band of ±[`AstarSettings::band_rad_s`] around the coarse plans,
-//! until the plan arrives within [`AstarSettings::time_tol_s`] of the budget. The graph
-//! is discrete, so `T(λ)` jumps (and with merged cells is only roughly monotone); both
-//! ends of the final bracket are corrected to the exact distance and re-simulated, and
-//! the cheaper is returned. The band is a restriction of the graph, not a bound: its
+//! until the plan arrives within [`AstarSettings::time_tol_s`] (or
+//! [`AstarSettings::time_tol_frac`] of T) of the budget. The graph is discrete, so
+//! `T(λ)` has plateaus and jumps (and with merged cells is only roughly monotone): the
+//! secant before a bracket is the chord from the first point of the pass, and the
+//! coarse chord seeds the fine pass. Both ends of the final bracket are corrected to
+//! the exact distance and re-simulated (a plan that rolls past the route end is shifted
+//! to end at L), and the cheaper is returned. The band is a restriction of the graph, not a bound: its
 //! effect on the energy is measured in docs/VALIDATION.md (Table 4).
 //!
 //! **The graph.** Layers are the positions `s_j = j·Δs` (`Δs` =
@@ -61,12 +64,13 @@
 //! from 1 m at the start; Δu = 4 V; speed cells of 0.25 rad/s; voltage cells of 16 V
 //! (nodes whose voltages in force differ by less are merged: the fully merged cell was
 //! 0.3–0.6 % dearer on hills, one cell per knot 4× the nodes); RK4 steps ≤ 1.5 s inside
-//! an edge; the coarse pass at 3× (Δs 30 m, 0.75 rad/s, Δu 4 V, voltage merged; less
-//! coarse on rides shorter than 45 coarse steps, none below 1.1×; 2× with
-//! a ±3 rad/s band expanded 0.9–3.6× the nodes for energies within 0.007 Wh or 0.15 %); a
-//! band of ±2 rad/s; the fine pass stops within 0.5 s of the budget, after 6 searches, or
-//! when its bracket is 1 % wide in λ (the discrete `T(λ)` jumps, and the distance
-//! correction absorbs the rest). [`Search::run_priced_dp`] solves the same graph by a
+//! an edge; the coarse pass at 3× (Δs 30 m, 0.75 rad/s, Δu 4 V, voltage merged, RK4
+//! steps ≤ 4.5 s; less coarse on rides shorter than 45 coarse steps, none below 1.1×;
+//! 2× with a ±3 rad/s band expanded 0.9–3.6× the nodes for energies within 0.007 Wh or
+//! 0.15 %), stopping within 1 % of T or at a 5 % bracket; a band of ±2 rad/s; the fine
+//! pass stops within max(0.5 s, 0.25 % of T) of the budget, after 6 searches, or when
+//! its bracket is 2.5 % wide in λ (the discrete `T(λ)` jumps, and the distance
+//! correction absorbs the rest at about λ·ΔT). [`Search::run_priced_dp`] solves the same graph by a
 //! forward DP as a reference. Inside the band the priced chunk bound prunes little (it
 //! credits potential energy on descents and is built at 0.7 λ to be shared between
 //! prices), so the search cost is about the band's cells × layers × price searches.
@@ -79,9 +83,9 @@ use alloc::vec;
 use alloc::vec::Vec;
 use core::cmp::Ordering;
 
-use super::exact::meet_distance;
+use super::exact::{DISTANCE_TOL_M, end_exactly_at, meet_distance};
 use super::heuristic::{BoundSettings, Heuristic};
-use super::model::{BikeModel, Control, SimResult, SimState};
+use super::model::{BikeModel, Control, Dynamics, SimResult, SimState};
 use super::profile::Profile;
 
 /// Which heuristic the search uses.
@@ -128,8 +132,13 @@ pub struct AstarSettings {
     pub max_price_iterations: usize,
     /// Most priced searches of the fine pass after a coarse one.
     pub fine_price_iterations: usize,
-    /// Stop the bisection when the plan arrives within this of the budget, s.
+    /// Stop the bisection when the plan arrives within this of the budget, s...
     pub time_tol_s: f64,
+    /// ... or within this fraction of the budget, if that is more. A plan `ΔT` off is
+    /// corrected to the budget by a voltage shift whose cost is about `λ·ΔT`, a
+    /// fraction `ΔT/T` of `λ·T` (≈ 0.3 of the energy at 15 km/h), so 0.25 % of T
+    /// costs under 0.1 % of the energy, while the discrete `T(λ)` jumps by 1–2 % of T.
+    pub time_tol_frac: f64,
     /// Coarse-to-fine: the price λ is first searched on a graph this many times coarser
     /// (Δs, Δx2 and Δu), which is several times cheaper, and the fine search then starts
     /// from that price and keeps to a speed band around the coarse plan. 1 turns the
@@ -157,6 +166,7 @@ impl Default for AstarSettings {
             max_price_iterations: 30,
             fine_price_iterations: 6,
             time_tol_s: 0.5,
+            time_tol_frac: 0.0025,
             coarse_factor: 3.0,
             band_rad_s: 2.0,
         }
@@ -260,6 +270,67 @@ impl Ord for Entry {
     }
 }
 
+/// The voltage levels and merge cells of one graph (Eq. 19 and the merge of the module
+/// docs), shared by [`Search::search_from`] and [`Search::run_priced_dp`].
+#[derive(Debug, Clone, Copy)]
+struct Grid {
+    /// Number of voltage levels `u ∈ {0, Δu, …, u_max}`.
+    n_levels: u16,
+    du_v: f64,
+    max_voltage_v: f64,
+    dx2_rad_s: f64,
+    /// Width of the voltage part of a cell, V (∞ or ≤ 0: no voltage part).
+    voltage_cell_v: f64,
+}
+
+impl Grid {
+    fn new(st: &AstarSettings, m: &BikeModel) -> Self {
+        let nu = (libm::floor(m.max_voltage_v / st.du_v + 1e-9) as usize + 1).min(1024);
+        Self {
+            n_levels: nu as u16,
+            du_v: st.du_v,
+            max_voltage_v: m.max_voltage_v,
+            dx2_rad_s: st.dx2_rad_s.max(1e-6),
+            voltage_cell_v: st.voltage_cell_v,
+        }
+    }
+
+    /// Voltage of level `iu`, V.
+    #[inline]
+    fn volts(&self, iu: u16) -> f64 {
+        (iu as f64 * self.du_v).min(self.max_voltage_v)
+    }
+
+    /// Merge cell of a node at speed `x2` with voltage `u` in force, within its layer
+    /// (speed cell in bits 11.., voltage cell in bits 0..11).
+    #[inline]
+    fn cell(&self, x2: f64, u: f64) -> u64 {
+        let c2 = (x2 / self.dx2_rad_s) as u64 & 0xF_FFFF;
+        let cu = if self.voltage_cell_v.is_finite() && self.voltage_cell_v > 0.0 {
+            ((u / self.voltage_cell_v + 1e-9) as u64).min(0x7FF)
+        } else {
+            0
+        };
+        (c2 << 11) | cu
+    }
+
+    /// The start nodes at layer `j0`: the state `(x1, x2)` with every voltage level.
+    fn start_nodes(&self, j0: usize, x1: f64, x2: f64) -> impl Iterator<Item = Node> {
+        let g = *self;
+        (0..self.n_levels).map(move |iu| Node {
+            x1,
+            x2,
+            t: 0.0,
+            e: 0.0,
+            u: g.volts(iu),
+            t_ramp: f64::NAN,
+            parent: u32::MAX,
+            layer: j0 as u32,
+            iu,
+        })
+    }
+}
+
 /// Open-addressing map from packed cell keys to node indices.
 #[derive(Debug)]
 struct CellTable {
@@ -321,10 +392,15 @@ impl CellTable {
 /// for every higher price ([`Search::search_price`]).
 const HEURISTIC_PRICE_FRACTION: f64 = 0.7;
 
-/// The fine price search stops when its bracket is narrower than this in `ln λ` (1 %):
-/// the arrival time of the discrete graph jumps between neighbouring prices (two
-/// strategies of nearly equal priced cost), and a narrower bracket only re-finds the jump.
-const FINE_BRACKET: f64 = 0.01;
+/// The fine price search stops when its bracket is narrower than this in `ln λ`
+/// (2.5 %): the arrival time of the discrete graph jumps between neighbouring prices
+/// (two strategies of nearly equal priced cost), and a narrower bracket only re-finds
+/// the jump (500 m: two more searches for the same plan at 1 %).
+const FINE_BRACKET: f64 = 0.025;
+
+/// The coarse pass stops within this fraction of the budget (its `T(λ)` jumps by
+/// 2 % of T between neighbouring prices; it only seeds the fine pass).
+const COARSE_TIME_TOL_FRAC: f64 = 0.01;
 
 /// ln 4: the largest price step before the budget is bracketed.
 const LN_4: f64 = 2.0 * core::f64::consts::LN_2;
@@ -342,6 +418,10 @@ struct PriceSearch {
     /// Best weak-duality bound `h_λ(start) − λ·T`, J.
     h_start: f64,
     err: Option<SearchFailure>,
+    /// First and last evaluated points `(ln λ, T − T_budget)`: their chord is the
+    /// slope `dT/d ln λ` the next pass starts from when this one found no bracket.
+    first: Option<(f64, f64)>,
+    last: Option<(f64, f64)>,
 }
 
 impl Default for PriceSearch {
@@ -354,11 +434,21 @@ impl Default for PriceSearch {
             iterations: 0,
             h_start: f64::NEG_INFINITY,
             err: None,
+            first: None,
+            last: None,
         }
     }
 }
 
 impl PriceSearch {
+    /// The chord slope `dT/d ln λ` between the first and the last point, s, when it is
+    /// negative (T falls as the price rises).
+    fn chord_slope(&self) -> Option<f64> {
+        let ((x0, d0), (x1, d1)) = (self.first?, self.last?);
+        let s = (d1 - d0) / (x1 - x0);
+        ((x1 - x0).abs() > 1e-9 && s < 0.0).then_some(s)
+    }
+
     fn absorb_stats(&mut self, o: &PriceSearch) {
         self.expanded += o.expanded;
         self.generated += o.generated;
@@ -381,8 +471,9 @@ pub struct EdgeEnd {
 
 /// Longest edge, s: a segment that takes longer is a stall, not a ride.
 const MAX_EDGE_S: f64 = 120.0;
-/// Position tolerance of the edge's Newton iteration, m.
-const EDGE_TOL_M: f64 = 1e-3;
+/// Position tolerance of the edge's Newton iteration on the partial step, m; the rest
+/// is closed by a Taylor step ([`Search::edge`]).
+const EDGE_TOL_M: f64 = 1e-2;
 
 /// The search problem: a bike, a route, a time budget and a distance to reach.
 #[derive(Debug)]
@@ -392,6 +483,8 @@ pub struct Search<'a> {
     duration_s: f64,
     target_m: f64,
     settings: AstarSettings,
+    /// The model's right-hand side with its constants folded, built once.
+    dynamics: Dynamics,
     /// Layer positions, m (0 first, then D, then on to the route end).
     layers_m: Vec<f64>,
     /// Index of the layer at D.
@@ -439,6 +532,7 @@ impl<'a> Search<'a> {
             duration_s,
             target_m,
             settings,
+            dynamics: model.dynamics(),
             layers_m,
             goal_layer,
         }
@@ -478,9 +572,11 @@ impl<'a> Search<'a> {
     /// the voltage ramping linearly in time from `u_a_v` to `u_b_v` over a nominal
     /// duration `τ_r` (the crossing time predicted from the acceleration at the mean
     /// voltage) and held at `u_b_v` after it. The crossing is found inside the last
-    /// RK4 step by cubic Hermite interpolation of the position and one re-integrated
-    /// partial step, so an edge costs one pass of RK4 steps (no Newton iteration on
-    /// a ramp that depends on its own end time). Returns the end state (`t_s` = the
+    /// RK4 step by cubic Hermite interpolation of the position, a re-integrated
+    /// partial step (repeated only while it misses the layer by more than
+    /// [`EDGE_TOL_M`]) and a second-order Taylor step onto the layer, so an edge costs
+    /// one pass of RK4 steps plus about one (no Newton iteration on a ramp that
+    /// depends on its own end time). Returns the end state (`t_s` = the
     /// edge's duration, `energy_j` = its energy) with the voltage in force at the
     /// crossing, or `None` when the bike stalls or the edge takes longer than
     /// [`MAX_EDGE_S`].
@@ -492,8 +588,8 @@ impl<'a> Search<'a> {
         u_b_v: f64,
         target_x1_rad: f64,
     ) -> Option<EdgeEnd> {
-        let m = self.model;
-        let rw = m.wheel_radius_m;
+        let m = &self.dynamics;
+        let rw = self.model.wheel_radius_m;
         let dist = target_x1_rad - x1_rad;
         let start = SimState {
             t_s: 0.0,
@@ -574,8 +670,29 @@ impl<'a> Search<'a> {
                     }
                     hh += err / end.x2_rad_s;
                 }
-                if libm::fabs(target_x1_rad - end.x1_rad) * rw >= 0.05 {
+                let err = target_x1_rad - end.x1_rad;
+                if libm::fabs(err) * rw >= 0.05 {
                     return None;
+                }
+                if end.x2_rad_s > 1e-3 {
+                    // The last millimetres by a second-order Taylor step along the
+                    // dynamics (x2·dt + ½·a·dt² = err): its error, O(a'·dt³) with dt of
+                    // a few ms, is far below the partial RK4 step's, and it saves the
+                    // second and third re-integrations the Newton loop needed to get
+                    // within 1 mm (the node then lies exactly on its layer).
+                    let (_, acc, p_w) =
+                        m.rhs(self.profile, end.x1_rad, end.x2_rad_s, volt(end.t_s));
+                    let dt0 = err / end.x2_rad_s;
+                    let den = end.x2_rad_s + 0.5 * acc * dt0;
+                    let dt = if den > 0.5 * end.x2_rad_s {
+                        err / den
+                    } else {
+                        dt0
+                    };
+                    end.x1_rad = target_x1_rad;
+                    end.t_s += dt;
+                    end.x2_rad_s = (end.x2_rad_s + acc * dt).max(0.0);
+                    end.energy_j += p_w * dt;
                 }
                 let tau = end.t_s;
                 return Some(EdgeEnd {
@@ -589,6 +706,36 @@ impl<'a> Search<'a> {
                 return None; // stalled short of the boundary
             }
         }
+    }
+
+    /// The children of node `n` (index `parent`) on the next layer: one edge per
+    /// voltage level of `grid`, those that reach the layer without exceeding the top
+    /// speed. Shared by the A* search and the DP reference, so both solve one graph.
+    fn children<'s>(
+        &'s self,
+        grid: &'s Grid,
+        n: &Node,
+        parent: u32,
+    ) -> impl Iterator<Item = Node> + 's {
+        let n = *n;
+        let layer = n.layer + 1;
+        let target_x1 = self.layer_m(layer as usize) / self.model.wheel_radius_m;
+        let max_speed = self.settings.max_speed_rad_s;
+        (0..grid.n_levels).filter_map(move |iu| {
+            let end = self.edge(n.x1, n.x2, n.u, grid.volts(iu), target_x1)?;
+            let s = end.state;
+            (s.x2_rad_s <= max_speed).then(|| Node {
+                x1: s.x1_rad,
+                x2: s.x2_rad_s,
+                t: n.t + s.t_s,
+                e: n.e + s.energy_j,
+                u: end.voltage_v,
+                t_ramp: end.ramp_s.map_or(f64::NAN, |r| n.t + r),
+                parent,
+                layer,
+                iu,
+            })
+        })
     }
 
     /// One A* search of the graph with time priced at `lambda_w` (W).
@@ -635,26 +782,14 @@ impl<'a> Search<'a> {
         band: Option<&[(f64, f64)]>,
     ) -> Result<PricedPath, SearchFailure> {
         let st = &self.settings;
-        let m = self.model;
         let nl = self.n_layers();
-        let nu = (libm::floor(m.max_voltage_v / st.du_v + 1e-9) as usize + 1).min(1024);
-        let volts = |iu: u16| (iu as f64 * st.du_v).min(m.max_voltage_v);
-        let dx2 = st.dx2_rad_s.max(1e-6);
-        let rw = m.wheel_radius_m;
-        let voltage_cell = |u: f64| -> u64 {
-            if st.voltage_cell_v.is_finite() && st.voltage_cell_v > 0.0 {
-                ((u / st.voltage_cell_v + 1e-9) as u64).min(0x7FF)
-            } else {
-                0
-            }
-        };
+        let grid = Grid::new(st, self.model);
+        let rw = self.model.wheel_radius_m;
         let in_band = |layer: usize, x2: f64| {
             band.is_none_or(|b| b.get(layer).is_none_or(|&(lo, hi)| x2 >= lo && x2 <= hi))
         };
-        let key = |layer: u32, x2: f64, u: f64| -> u64 {
-            let c2 = (x2 / dx2) as u64 & 0xF_FFFF;
-            ((layer as u64) << 32) | (c2 << 11) | voltage_cell(u)
-        };
+        let key =
+            |layer: u32, x2: f64, u: f64| -> u64 { ((layer as u64) << 32) | grid.cell(x2, u) };
         let hval = |x1: f64, x2: f64| h.map_or(0.0, |h| h.priced_value_j(self.profile, x1, x2));
         let w = st.weight.max(1.0);
         let j0 = self.layer_at(s0_m);
@@ -664,20 +799,10 @@ impl<'a> Search<'a> {
         let mut open = BinaryHeap::with_capacity(1 << 14);
         let mut cells = CellTable::new();
         let h0 = hval(x1_0, x2_0_rad_s);
-        for iu in 0..nu as u16 {
+        for n in grid.start_nodes(j0, x1_0, x2_0_rad_s) {
             let idx = nodes.len() as u32;
-            nodes.push(Node {
-                x1: x1_0,
-                x2: x2_0_rad_s,
-                t: 0.0,
-                e: 0.0,
-                u: volts(iu),
-                t_ramp: f64::NAN,
-                parent: u32::MAX,
-                layer: j0 as u32,
-                iu,
-            });
-            cells.insert(key(j0 as u32, x2_0_rad_s, volts(iu)), idx);
+            nodes.push(n);
+            cells.insert(key(j0 as u32, x2_0_rad_s, n.u), idx);
             fvals.push(w * h0);
             open.push(Entry {
                 f: w * h0,
@@ -702,21 +827,14 @@ impl<'a> Search<'a> {
                 continue;
             }
             expanded += 1;
-            let target_x1 = self.layer_m(j + 1) / rw;
-            for iu in 0..nu as u16 {
-                let Some(end) = self.edge(n.x1, n.x2, n.u, volts(iu), target_x1) else {
-                    continue;
-                };
-                let s = end.state;
-                if s.x2_rad_s > st.max_speed_rad_s || !in_band(j + 1, s.x2_rad_s) {
+            for c in self.children(&grid, &n, e.idx) {
+                if !in_band(j + 1, c.x2) {
                     continue;
                 }
-                let t = n.t + s.t_s;
-                let en = n.e + s.energy_j;
-                let g = en + lambda_w * t;
-                let layer = (j + 1) as u32;
-                let kk = key(layer, s.x2_rad_s, end.voltage_v);
-                let f = g + w * hval(s.x1_rad, s.x2_rad_s);
+                let g = c.e + lambda_w * c.t;
+                let layer = c.layer;
+                let kk = key(layer, c.x2, c.u);
+                let f = g + w * hval(c.x1, c.x2);
                 if let Some(old) = cells.get(kk)
                     && fvals[old as usize] <= f
                 {
@@ -726,17 +844,7 @@ impl<'a> Search<'a> {
                     return Err(SearchFailure::Budget);
                 }
                 let idx = nodes.len() as u32;
-                nodes.push(Node {
-                    x1: s.x1_rad,
-                    x2: s.x2_rad_s,
-                    t,
-                    e: en,
-                    u: end.voltage_v,
-                    t_ramp: end.ramp_s.map_or(f64::NAN, |r| n.t + r),
-                    parent: e.idx,
-                    layer,
-                    iu,
-                });
+                nodes.push(c);
                 cells.insert(kk, idx);
                 fvals.push(f);
                 open.push(Entry {
@@ -770,75 +878,30 @@ impl<'a> Search<'a> {
         x2_0_rad_s: f64,
     ) -> Result<PricedPath, SearchFailure> {
         let st = &self.settings;
-        let m = self.model;
         let nl = self.n_layers();
-        let nu = (libm::floor(m.max_voltage_v / st.du_v + 1e-9) as usize + 1).min(1024);
-        let volts = |iu: u16| (iu as f64 * st.du_v).min(m.max_voltage_v);
-        let dx2 = st.dx2_rad_s.max(1e-6);
-        let rw = m.wheel_radius_m;
-        let voltage_cell = |u: f64| -> u64 {
-            if st.voltage_cell_v.is_finite() && st.voltage_cell_v > 0.0 {
-                ((u / st.voltage_cell_v + 1e-9) as u64).min(0x7FF)
-            } else {
-                0
-            }
-        };
-        let key = |x2: f64, u: f64| -> u64 {
-            let c2 = (x2 / dx2) as u64 & 0xF_FFFF;
-            (c2 << 11) | voltage_cell(u)
-        };
+        let grid = Grid::new(st, self.model);
         let j0 = self.layer_at(s0_m);
         let mut nodes: Vec<Node> = Vec::new();
         let mut layer: Vec<u32> = Vec::new();
-        for iu in 0..nu as u16 {
+        for n in grid.start_nodes(j0, s0_m / self.model.wheel_radius_m, x2_0_rad_s) {
             layer.push(nodes.len() as u32);
-            nodes.push(Node {
-                x1: s0_m / rw,
-                x2: x2_0_rad_s,
-                t: 0.0,
-                e: 0.0,
-                u: volts(iu),
-                t_ramp: f64::NAN,
-                parent: u32::MAX,
-                layer: j0 as u32,
-                iu,
-            });
+            nodes.push(n);
         }
         let mut expanded = 0usize;
         let g_of = |n: &Node| n.e + lambda_w * n.t;
         let mut goal: Option<(f64, u32)> = None;
         for j in j0..nl {
-            let target_x1 = self.layer_m(j + 1) / rw;
             let mut cells = CellTable::new();
             let mut next: Vec<u32> = Vec::new();
             for &i in &layer {
                 let n = nodes[i as usize];
                 expanded += 1;
-                for iu in 0..nu as u16 {
-                    let Some(end) = self.edge(n.x1, n.x2, n.u, volts(iu), target_x1) else {
-                        continue;
-                    };
-                    let s = end.state;
-                    if s.x2_rad_s > st.max_speed_rad_s {
-                        continue;
-                    }
-                    let node = Node {
-                        x1: s.x1_rad,
-                        x2: s.x2_rad_s,
-                        t: n.t + s.t_s,
-                        e: n.e + s.energy_j,
-                        u: end.voltage_v,
-                        t_ramp: end.ramp_s.map_or(f64::NAN, |r| n.t + r),
-                        parent: i,
-                        layer: (j + 1) as u32,
-                        iu,
-                    };
-                    let g = node.e + lambda_w * node.t;
-                    let kk = key(s.x2_rad_s, end.voltage_v);
+                for node in self.children(&grid, &n, i) {
+                    let g = g_of(&node);
+                    let kk = grid.cell(node.x2, node.u);
                     match cells.get(kk) {
                         Some(old) => {
-                            let o = &nodes[old as usize];
-                            if o.e + lambda_w * o.t > g {
+                            if g_of(&nodes[old as usize]) > g {
                                 nodes[old as usize] = node;
                             }
                         }
@@ -940,7 +1003,10 @@ impl<'a> Search<'a> {
         let big_t = self.duration_s;
         let mut out = PriceSearch::default();
         let mut x = libm::log(lambda0_w.max(1e-3));
-        // The last evaluated point (ln λ, T − T_budget) for the secant before a bracket.
+        // The first evaluated point (ln λ, T − T_budget): the secant before a bracket
+        // is the chord from it, not from the previous point, because the discrete T(λ)
+        // has plateaus and jumps, and a secant over two close points on a plateau
+        // (a slope near 0) throws the price ×4 away.
         let mut prev: Option<(f64, f64)> = None;
         // Illinois bookkeeping: which end moved last, and the (possibly halved) values.
         let mut side = 0i32;
@@ -983,6 +1049,8 @@ impl<'a> Search<'a> {
             out.h_start = out.h_start.max(p.heuristic_start_j - lambda * big_t);
             let dt = p.time_s - big_t;
             let done = libm::fabs(dt) <= tol_s;
+            out.first.get_or_insert((x, dt));
+            out.last = Some((x, dt));
             // The bracket in ln λ (on the discrete graph T(λ) is only roughly monotone:
             // a point inside the bracket replaces the end on its side either way).
             if dt > 0.0 {
@@ -1045,7 +1113,7 @@ impl<'a> Search<'a> {
                     }
                 }
             };
-            prev = Some((x, dt));
+            prev.get_or_insert((x, dt));
             x = next;
         }
         out
@@ -1080,6 +1148,10 @@ impl<'a> Search<'a> {
                 // Keep at least 5 voltage levels.
                 du_v: if nu / f >= 4.0 { st.du_v * f } else { st.du_v },
                 voltage_cell_v: f64::INFINITY,
+                // RK4 steps f× longer too: a coarse edge is f× longer, and at 1.5 s it
+                // took 5 steps where a fine one takes 2 (the coarse pass was 80 % of
+                // the edge integration of a 1 km plan); it only guides the fine pass.
+                max_step_s: st.max_step_s * f,
                 coarse_factor: 1.0,
                 ..*st
             };
@@ -1094,7 +1166,7 @@ impl<'a> Search<'a> {
                 lambda0,
                 None,
                 None,
-                st.time_tol_s.max(0.005 * big_t),
+                st.time_tol_s.max(COARSE_TIME_TOL_FRAC * big_t),
                 0.05,
                 &mut cache,
                 st.max_price_iterations,
@@ -1108,7 +1180,10 @@ impl<'a> Search<'a> {
                         slope0 = Some((de - dl) / (xe - xl));
                     }
                 }
-                (Some((l, _)), None) | (None, Some((l, _))) => lambda0 = *l,
+                (Some((l, _)), None) | (None, Some((l, _))) => {
+                    lambda0 = *l;
+                    slope0 = c.chord_slope();
+                }
                 (None, None) => {}
             }
             if st.band_rad_s.is_finite() {
@@ -1130,11 +1205,12 @@ impl<'a> Search<'a> {
         } else {
             st.max_price_iterations
         };
+        let fine_tol_s = st.time_tol_s.max(st.time_tol_frac * big_t);
         let mut fine = self.search_price(
             lambda0,
             slope0,
             band.as_deref(),
-            st.time_tol_s,
+            fine_tol_s,
             FINE_BRACKET,
             &mut cache,
             fine_iterations,
@@ -1145,7 +1221,7 @@ impl<'a> Search<'a> {
                 lambda0,
                 slope0,
                 None,
-                st.time_tol_s,
+                fine_tol_s,
                 FINE_BRACKET,
                 &mut cache,
                 fine_iterations,
@@ -1162,14 +1238,27 @@ impl<'a> Search<'a> {
         let mut best: Option<AstarResult> = None;
         for (lambda, p) in [fine.late, fine.early].into_iter().flatten() {
             let c = self.fit_to_budget(&p.control);
-            let Some((control, sim)) = meet_distance(self.model, self.profile, &c, self.target_m)
+            let Some((mut control, mut sim)) =
+                meet_distance(self.model, self.profile, &c, self.target_m)
             else {
                 continue;
             };
             // Prefer a plan that ends on the route (final position ≤ L); among equals,
             // the cheaper.
-            let route_x1 = self.profile.length_m() / self.model.wheel_radius_m + 1e-6;
+            let route_m = self.profile.length_m();
+            // (Within the correction's tolerance: it aims at L from above.)
+            let route_x1 = (route_m + DISTANCE_TOL_M) / self.model.wheel_radius_m + 1e-6;
             let on_route = |r: &SimResult| r.end.x1_rad <= route_x1;
+            if !on_route(&sim) {
+                // An early plan that stops at the route end rolls past it in the rest
+                // of the budget: shift its voltage down to end at L exactly (≥ D).
+                if let Some((c_l, s_l)) =
+                    end_exactly_at(self.model, self.profile, &control, route_m)
+                    && on_route(&s_l)
+                {
+                    (control, sim) = (c_l, s_l);
+                }
+            }
             if best.as_ref().is_none_or(|b| {
                 (on_route(&sim), -sim.end.energy_j) > (on_route(&b.sim), -b.sim.end.energy_j)
             }) {
