@@ -113,8 +113,10 @@ paths:
       - operations
     put:
       summary: Move the manual clock (CLOCK=manual only)
-      description: 'Give `now` (not before the current time) or `advance_s`. Runs the expiry / lost-contact sweep at the new
-        time before answering. 409 when fleetd runs on the system clock.
+      description: 'Give `now` (not before the current time) or `advance_s`. The new reading is saved in the database before
+        the answer, and a restarted fleetd with CLOCK=manual resumes at the later of the saved reading and CLOCK_START, so
+        simulated time never goes back across restarts. Runs the expiry / lost-contact sweep at the new time before answering.
+        409 when fleetd runs on the system clock.
 
 
         Roles: operator.'

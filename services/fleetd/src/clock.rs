@@ -5,6 +5,8 @@
 //! [`ManualClock`] only moves forward, when told: by `PUT /v1/clock` (operator
 //! role, only with `CLOCK=manual`) or by [`ManualClock::set`] in-process. A
 //! manual clock lives in one process: run a single replica in simulated time.
+//! Its reading is saved in the database at every `PUT /v1/clock`, and
+//! [`crate::AppState::resume`] starts from it, so a restart does not go back in time.
 //!
 //! Token expiry is the exception: credentials expire in real time
 //! ([`Clock`] is not consulted), so a simulation cannot keep a stolen token alive.

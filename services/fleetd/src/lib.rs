@@ -92,6 +92,21 @@ impl AppState {
         Self::with_clock(store, config, clock)
     }
 
+    /// State over a migrated store, resuming a manual clock where the database
+    /// says it was: with `CLOCK=manual` the clock starts at the later of
+    /// `CLOCK_START` and the reading `PUT /v1/clock` last saved, so a restarted
+    /// fleetd goes on at the simulated time it had (never back in time, which
+    /// would un-expire reservations and reorder the event log). `fleetd serve`
+    /// starts this way; [`AppState::new`] ignores the saved reading.
+    pub async fn resume(store: Store, mut config: Config) -> Result<Self, db::StoreError> {
+        if let ClockMode::Manual(start) = config.clock {
+            if let Some(saved) = store.saved_clock().await? {
+                config.clock = ClockMode::Manual(start.max(clock::from_ms(saved)));
+            }
+        }
+        Ok(Self::new(store, config))
+    }
+
     /// State with an explicit clock (the simulator passes its own).
     pub fn with_clock(store: Store, config: Config, clock: Arc<dyn Clock>) -> Self {
         let public_url = config
@@ -218,7 +233,9 @@ pub async fn serve(
     let addr = listener.local_addr()?;
     config.bind = addr;
     tracing::info!(%addr, database = %redact(&config.database_url), "fleetd listening");
-    let state = AppState::new(store.clone(), config);
+    let state = AppState::resume(store.clone(), config)
+        .await
+        .context("reading the saved manual clock")?;
     run(listener, state, shutdown).await?;
     store.close().await;
     Ok(())

@@ -13,6 +13,7 @@
 //! readers (WAL lets them run beside the writer). PostgreSQL uses one pool for both.
 
 mod bikes;
+mod clock;
 mod fleet;
 mod rentals;
 mod rows;
@@ -250,6 +251,7 @@ impl Store {
             ("bike_reports", "id"),
             ("events", "id"),
             ("api_tokens", "id"),
+            ("manual_clock", "id"),
         ];
         let mut out = serde_json::Map::new();
         for (t, key) in tables {

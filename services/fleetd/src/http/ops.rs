@@ -96,7 +96,8 @@ pub struct SetClock {
     pub advance_s: Option<f64>,
 }
 
-/// Move the manual clock (operators; only with `CLOCK=manual`). Runs the
+/// Move the manual clock (operators; only with `CLOCK=manual`) and save its
+/// reading in the database (a restart resumes there). Runs the
 /// expiry sweep at the new time before answering, so expiries are visible at once.
 async fn set_clock(
     State(s): State<AppState>,
@@ -127,6 +128,8 @@ async fn set_clock(
             ));
         }
     };
+    // Saved before the answer, so a restart resumes at least here (AppState::resume).
+    s.store.save_clock(crate::clock::to_ms(now)).await?;
     s.sweep().await?;
     s.unlocks.notify_waiters();
     Ok(AxumJson(json!({"now": rfc3339(now), "mode": "manual"})))

@@ -584,3 +584,43 @@ on_both!(
     a_retried_reservation_with_the_same_key_is_applied_once,
     idempotent_reservation
 );
+
+/// A restarted fleetd on a manual clock resumes at the simulated time it had
+/// (the reading `PUT /v1/clock` saved), not at `CLOCK_START`; a `CLOCK_START`
+/// later than the saved reading wins (the clock never goes back).
+async fn manual_clock_survives_restart(db: Db) {
+    use fleetd::config::ClockMode;
+    let s = Server::start(db).await;
+    let t0 = super::common::t0();
+    let restart = |start| {
+        let mut config = s.state.config.clone();
+        config.clock = ClockMode::Manual(start);
+        fleetd::AppState::resume(s.state.store.clone(), config)
+    };
+    // Never moved: a restart starts at CLOCK_START.
+    assert_eq!(restart(t0).await.unwrap().clock.now(), t0);
+    s.advance(3_600.0).await;
+    s.advance(60.0).await;
+    let moved = t0 + chrono::Duration::seconds(3_660);
+    let (st, v) = s.get("/v1/clock", None).await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    assert_eq!(v["now"], fleetd::clock::rfc3339(moved));
+    // Restart = a new AppState on the same database, configured with the old start.
+    let again = restart(t0).await.unwrap();
+    assert_eq!(again.clock.now(), moved);
+    assert!(again.clock.as_manual().is_some());
+    let later = moved + chrono::Duration::days(1);
+    assert_eq!(restart(later).await.unwrap().clock.now(), later);
+    // The system clock ignores the saved reading.
+    let mut config = s.state.config.clone();
+    config.clock = ClockMode::System;
+    let system = fleetd::AppState::resume(s.state.store.clone(), config)
+        .await
+        .unwrap();
+    assert!(system.clock.as_manual().is_none());
+    s.stop().await;
+}
+on_both!(
+    a_restarted_fleetd_resumes_its_manual_clock,
+    manual_clock_survives_restart
+);
