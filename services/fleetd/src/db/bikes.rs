@@ -66,10 +66,7 @@ pub(crate) async fn insert_event(conn: &mut AnyConnection, e: &NewEvent<'_>) -> 
 }
 
 /// Append several events in one statement (one round trip inside the
-/// caller's transaction; the lock report writes two or three). Absent numbers are
-/// written as SQL NULL literals rather than bound: sqlx 0.8's Any driver binds a
-/// NULL double as a PostgreSQL float4, which then clashes with the float8 the same
-/// cached statement was prepared with.
+/// caller's transaction).
 pub(crate) async fn insert_events(
     conn: &mut AnyConnection,
     events: &[NewEvent<'_>],
@@ -77,10 +74,25 @@ pub(crate) async fn insert_events(
     if events.is_empty() {
         return Ok(());
     }
+    let sql = events_insert_sql(events, 0);
+    bind_events(sqlx::query(&sql), events)
+        .execute(&mut *conn)
+        .await
+        .map_err(db)?;
+    Ok(())
+}
+
+/// `INSERT INTO events … VALUES …` for `events` (at least one), numbering
+/// its parameters from `$after + 1`, so it can follow other statements'
+/// parameters (the lock report's). Absent numbers are written as SQL NULL
+/// literals rather than bound: sqlx 0.8's Any driver binds a NULL double as a
+/// PostgreSQL float4, which then clashes with the float8 the same cached
+/// statement was prepared with.
+pub(crate) fn events_insert_sql(events: &[NewEvent<'_>], after: usize) -> String {
     let mut sql = String::from(
         "INSERT INTO events (bike_id, event_type, reason, at, rental_id, battery_level, lat, lon) VALUES ",
     );
-    let mut n = 0;
+    let mut n = after;
     let mut next = || {
         n += 1;
         format!("${n}")
@@ -102,7 +114,14 @@ pub(crate) async fn insert_events(
         };
         sql.push_str(&format!("({fixed}, {level}, {pos})"));
     }
-    let mut q = sqlx::query(&sql);
+    sql
+}
+
+/// Bind `events` in the order [`events_insert_sql`] numbered them.
+pub(crate) fn bind_events<'q>(
+    mut q: sqlx::query::Query<'q, sqlx::Any, sqlx::any::AnyArguments<'q>>,
+    events: &'q [NewEvent<'q>],
+) -> sqlx::query::Query<'q, sqlx::Any, sqlx::any::AnyArguments<'q>> {
     for e in events {
         q = q
             .bind(e.bike_id)
@@ -117,8 +136,7 @@ pub(crate) async fn insert_events(
             q = q.bind(lat).bind(lon);
         }
     }
-    q.execute(&mut *conn).await.map_err(db)?;
-    Ok(())
+    q
 }
 
 /// Append one SoC sample (inside the caller's transaction).

@@ -10,7 +10,9 @@
 //! SQLite allows one writer at a time: the store keeps a single-connection
 //! write pool (transactions queue in the pool instead of failing with
 //! `SQLITE_BUSY` when a deferred transaction upgrades to a write) and a pool of
-//! readers (WAL lets them run beside the writer). PostgreSQL uses one pool for both.
+//! readers (WAL lets them run beside the writer). Lock reports, the hot write
+//! path, go to one writer task that commits every report waiting in one
+//! transaction ([`Store::lock`]). PostgreSQL uses one pool for both.
 
 mod bikes;
 mod clock;
@@ -21,7 +23,7 @@ mod seed;
 mod tokens;
 
 pub use bikes::BikeStateFilter;
-pub use rentals::{LockWrite, Locked, NewRental, Reserved};
+pub use rentals::{LockRequest, LockRules, LockWrite, Locked, NewRental, Reserved};
 pub use rows::*;
 pub use seed::SeedSlot;
 pub use tokens::TokenCache;
@@ -86,7 +88,13 @@ const UNIQUE_CONSTRAINTS: &[(&str, &str)] = &[
 ];
 
 /// State-machine and append-only guards (raised by triggers).
-const GUARDS: &[&str] = &["rentals_state_transition", "events_append_only"];
+/// `lock_raced`: the lock report's writes found the rental or the profile no
+/// longer as read (PostgreSQL raises it through `fleetd_refuse`).
+const GUARDS: &[&str] = &[
+    "rentals_state_transition",
+    "events_append_only",
+    "lock_raced",
+];
 
 /// Value constraints.
 const CHECKS: &[&str] = &[
@@ -147,6 +155,9 @@ pub struct Store {
     read: AnyPool,
     backend: Backend,
     tokens: Arc<TokenCache>,
+    /// SQLite: the queue of the lock-report writer task (group commit, see
+    /// [`Store::lock`]); `None` on PostgreSQL and in the writer's own handle.
+    locks: Option<tokio::sync::mpsc::UnboundedSender<rentals::QueuedLock>>,
 }
 
 /// How long a looked-up token is trusted by default (`TOKEN_CACHE_TTL_S`).
@@ -181,11 +192,18 @@ impl Store {
                 .after_connect(sqlite_pragmas)
                 .connect_with(opts)
                 .await?;
-            Ok(Self {
+            let writer = Self {
                 write,
                 read,
                 backend: Backend::Sqlite,
                 tokens: Arc::new(TokenCache::new(DEFAULT_TOKEN_CACHE_TTL)),
+                locks: None,
+            };
+            let (queue, reports) = tokio::sync::mpsc::unbounded_channel();
+            tokio::spawn(rentals::lock_writer(writer.clone(), reports));
+            Ok(Self {
+                locks: Some(queue),
+                ..writer
             })
         } else if url.starts_with("postgres:") || url.starts_with("postgresql:") {
             let pool = pool_options().max_connections(16).connect(url).await?;
@@ -194,6 +212,7 @@ impl Store {
                 read: pool,
                 backend: Backend::Postgres,
                 tokens: Arc::new(TokenCache::new(DEFAULT_TOKEN_CACHE_TTL)),
+                locks: None,
             })
         } else {
             Err(sqlx::Error::Configuration(

@@ -9,7 +9,7 @@ use std::sync::LazyLock;
 
 use sqlx::FromRow;
 
-use super::bikes::{insert_event, insert_events, insert_report};
+use super::bikes::{bind_events, events_insert_sql, insert_event};
 use super::{NewEvent, RentalRow, Store, StoreError, StoreResult, db};
 
 const RENTAL_COLS: &str = "id, bike_id, rider_id, state, reserved_at, expires_at, unlock_requested_at, started_at,
@@ -27,7 +27,11 @@ struct LockRead {
     bike_soc: f64,
 }
 
-fn lock_read_sql(lock_clause: &str) -> String {
+/// The lock report's one read: the rental joined with its rider's type and
+/// profile and its bike's old SoC. No row lock on either backend: SQLite
+/// serialises writers, and on PostgreSQL the writes are guarded by what was
+/// read (the rental's state, the profile's version), see [`Store::lock_apply`].
+static LOCK_READ: LazyLock<String> = LazyLock::new(|| {
     let cols = RENTAL_COLS
         .split(',')
         .map(|c| format!("r.{}", c.trim()))
@@ -37,14 +41,9 @@ fn lock_read_sql(lock_clause: &str) -> String {
         "SELECT {cols}, d.rider_type, p.psi, p.version AS profile_version, b.soc AS bike_soc
          FROM rentals r JOIN riders d ON d.id = r.rider_id JOIN bikes b ON b.id = r.bike_id
          LEFT JOIN profiles p ON p.rider_id = r.rider_id
-         WHERE r.id = $1{lock_clause}"
+         WHERE r.id = $1"
     )
-}
-
-/// SQLite serialises writers: no row lock needed.
-static LOCK_READ_SQLITE: LazyLock<String> = LazyLock::new(|| lock_read_sql(""));
-/// PostgreSQL: lock the rental row only (the profile is guarded by its version).
-static LOCK_READ_POSTGRES: LazyLock<String> = LazyLock::new(|| lock_read_sql(" FOR UPDATE OF r"));
+});
 
 /// What a reservation inserts.
 #[derive(Debug, Clone)]
@@ -84,33 +83,6 @@ pub enum Locked {
     Applied(String),
     /// The same report was applied before; the first answer, JSON.
     Replayed(String),
-}
-
-/// What the lock transaction writes, prepared by the caller.
-#[derive(Debug, Clone)]
-pub struct LockWrite<'a> {
-    /// The report, canonical JSON.
-    pub report_json: &'a str,
-    /// Bike-reported end, ms.
-    pub ended_at: i64,
-    /// Duration, s.
-    pub duration_s: f64,
-    /// Distance, m.
-    pub distance_m: f64,
-    /// SoC at lock.
-    pub soc: f64,
-    /// Position.
-    pub lat: f64,
-    /// Position.
-    pub lon: f64,
-    /// Net energy into the battery, Wh.
-    pub charged_wh: f64,
-    /// Assistance, Wh.
-    pub assist_wh: f64,
-    /// The bike's next public id (GBFS ids rotate after every trip).
-    pub new_public_id: &'a str,
-    /// Now (server clock), ms.
-    pub now: i64,
 }
 
 async fn event(
@@ -437,171 +409,6 @@ impl Store {
         .map_err(db)
     }
 
-    /// Apply a lock report sent by `bike_id` (a bike closes only its own
-    /// rental: 404 for an unknown rental, 403 for another bike's).
-    /// `update_psi(old_psi_json, rider_type)` returns the new ψ JSON;
-    /// `render(row)` the answer stored with the report (a retry gets it back).
-    /// `battery_event(old_soc, new_soc)` names a battery event to log, if any.
-    pub async fn lock(
-        &self,
-        id: &str,
-        bike_id: &str,
-        w: &LockWrite<'_>,
-        update_psi: impl Fn(Option<&str>, Option<&str>) -> Result<String, crate::domain::Invalid>,
-        render: impl Fn(&RentalRow) -> String,
-        battery_event: impl Fn(f64, f64) -> Option<&'static str>,
-    ) -> StoreResult<Locked> {
-        // A lost profile-version race (two late reports of one rider) is retried.
-        for _ in 0..5 {
-            match self
-                .lock_tx(id, bike_id, w, &update_psi, &render, &battery_event)
-                .await
-            {
-                Err(StoreError::Conflict("profile_version")) => continue,
-                Err(StoreError::Conflict("profiles_pkey")) => continue,
-                other => return other,
-            }
-        }
-        Err(StoreError::Conflict("profile_version"))
-    }
-
-    /// The lock transaction, in six statements between BEGIN and COMMIT (it
-    /// was twelve, plus three reads before it): one read of the rental joined
-    /// with its rider's type and profile and its bike's old SoC (locking only
-    /// the rental row), one profile upsert guarded by the row version, the
-    /// rental close, the bike update, the SoC sample, and every event in one
-    /// multi-row insert. The answer is rendered from the row as it will be, so
-    /// nothing is read back.
-    async fn lock_tx(
-        &self,
-        id: &str,
-        bike_id: &str,
-        w: &LockWrite<'_>,
-        update_psi: &impl Fn(Option<&str>, Option<&str>) -> Result<String, crate::domain::Invalid>,
-        render: &impl Fn(&RentalRow) -> String,
-        battery_event: &impl Fn(f64, f64) -> Option<&'static str>,
-    ) -> StoreResult<Locked> {
-        let mut tx = self.write.begin().await.map_err(db)?;
-        let sql = match self.backend {
-            super::Backend::Sqlite => &*LOCK_READ_SQLITE,
-            super::Backend::Postgres => &*LOCK_READ_POSTGRES,
-        };
-        let Some(found) = sqlx::query_as::<_, LockRead>(sql)
-            .bind(id)
-            .fetch_optional(&mut *tx)
-            .await
-            .map_err(db)?
-        else {
-            return Err(StoreError::NotFound("rental"));
-        };
-        let row = found.rental;
-        if row.bike_id != bike_id {
-            return Err(StoreError::Forbidden("this rental belongs to another bike"));
-        }
-        match row.state.as_str() {
-            "completed" => {
-                return if row.lock_report_json.as_deref() == Some(w.report_json) {
-                    Ok(Locked::Replayed(row.lock_response_json.unwrap_or_default()))
-                } else {
-                    Err(StoreError::Conflict("lock_report_differs"))
-                };
-            }
-            "active" | "lost_contact" | "force_closed" => {}
-            "reserved" | "unlocking" => return Err(StoreError::Conflict("rental_not_started")),
-            _ => return Err(StoreError::Conflict("rental_never_started")),
-        }
-        // The profile: written only if it still has the version read above
-        // (0 = there was none, so only the insert may happen). Otherwise
-        // another report of this rider got in between: retry from the read.
-        let psi = update_psi(found.psi.as_deref(), found.rider_type.as_deref())?;
-        let r = sqlx::query(
-            "INSERT INTO profiles (rider_id, psi, ride_count, version, updated_at) VALUES ($1, $2, 1, 1, $3)
-             ON CONFLICT (rider_id) DO UPDATE SET psi = excluded.psi, ride_count = profiles.ride_count + 1,
-                 version = profiles.version + 1, updated_at = excluded.updated_at
-             WHERE profiles.version = $4",
-        )
-        .bind(&row.rider_id)
-        .bind(psi)
-        .bind(w.now)
-        .bind(found.profile_version.unwrap_or(0))
-        .execute(&mut *tx)
-        .await
-        .map_err(db)?;
-        if r.rows_affected() != 1 {
-            return Err(StoreError::Conflict("profile_version"));
-        }
-        let mut done = row.clone();
-        done.state = "completed".into();
-        done.closed_at = Some(w.now);
-        done.lock_report_json = Some(w.report_json.to_owned());
-        done.ride_ended_at = Some(w.ended_at);
-        done.duration_s = Some(w.duration_s);
-        done.distance_m = Some(w.distance_m);
-        done.soc_end = Some(w.soc);
-        done.charged_wh = Some(w.charged_wh);
-        done.assist_wh = Some(w.assist_wh);
-        let answer = render(&done);
-        let r = sqlx::query(
-            "UPDATE rentals SET state = 'completed', closed_at = $1, lock_report_json = $2, ride_ended_at = $3,
-                 duration_s = $4, distance_m = $5, soc_end = $6, charged_wh = $7, assist_wh = $8,
-                 lock_response_json = $11
-             WHERE id = $9 AND state = $10",
-        )
-        .bind(w.now)
-        .bind(w.report_json)
-        .bind(w.ended_at)
-        .bind(w.duration_s)
-        .bind(w.distance_m)
-        .bind(w.soc)
-        .bind(w.charged_wh)
-        .bind(w.assist_wh)
-        .bind(id)
-        .bind(&row.state)
-        .bind(&answer)
-        .execute(&mut *tx)
-        .await
-        .map_err(db)?;
-        if r.rows_affected() != 1 {
-            return Err(StoreError::Conflict("rentals_state_transition"));
-        }
-        sqlx::query("UPDATE bikes SET soc = $1, lat = $2, lon = $3, last_reported = $4, public_id = $5 WHERE id = $6")
-            .bind(w.soc)
-            .bind(w.lat)
-            .bind(w.lon)
-            .bind(w.now)
-            .bind(w.new_public_id)
-            .bind(&row.bike_id)
-            .execute(&mut *tx)
-            .await
-            .map_err(db)?;
-        insert_report(&mut tx, &row.bike_id, w.now, w.soc, w.lat, w.lon, "lock").await?;
-        let at = |event_type, reason, battery_level, pos| NewEvent {
-            bike_id: &row.bike_id,
-            event_type,
-            reason,
-            at: w.now,
-            rental_id: Some(id),
-            battery_level,
-            pos,
-        };
-        let here = Some((w.lat, w.lon));
-        let mut events = vec![at(
-            "trip_end",
-            (row.state != "active").then_some("late_report"),
-            Some(w.soc),
-            here,
-        )];
-        if row.state == "lost_contact" {
-            events.push(at("comms_restored", None, None, None));
-        }
-        if let Some(kind) = battery_event(found.bike_soc, w.soc) {
-            events.push(at(kind, None, Some(w.soc), here));
-        }
-        insert_events(&mut tx, &events).await?;
-        tx.commit().await.map_err(db)?;
-        Ok(Locked::Applied(answer))
-    }
-
     /// Expire overdue reservations and mark rides without a lock report since
     /// `lost_before` as `lost_contact`. Returns (expired, lost).
     pub async fn sweep(&self, now: i64, lost_before: i64) -> StoreResult<(usize, usize)> {
@@ -691,5 +498,387 @@ fn replay(found: RentalRow, request_json: &str) -> StoreResult<Reserved> {
         Ok(Reserved::Replayed(found))
     } else {
         Err(StoreError::Conflict("idempotency_key_reused"))
+    }
+}
+
+/// What the lock transaction writes, prepared by the caller.
+#[derive(Debug, Clone)]
+pub struct LockWrite {
+    /// The report, canonical JSON.
+    pub report_json: String,
+    /// Bike-reported end, ms.
+    pub ended_at: i64,
+    /// Duration, s.
+    pub duration_s: f64,
+    /// Distance, m.
+    pub distance_m: f64,
+    /// SoC at lock.
+    pub soc: f64,
+    /// Position.
+    pub lat: f64,
+    /// Position.
+    pub lon: f64,
+    /// Net energy into the battery, Wh.
+    pub charged_wh: f64,
+    /// Assistance, Wh.
+    pub assist_wh: f64,
+    /// The bike's next public id (GBFS ids rotate after every trip).
+    pub new_public_id: String,
+    /// Now (server clock), ms.
+    pub now: i64,
+}
+
+/// The caller's part of the lock transaction: what it computes from the rows
+/// read inside it. A trait object, so a report can wait in the SQLite writer's
+/// queue ([`Store::lock`]) beside others.
+pub trait LockRules: Send + Sync + std::fmt::Debug + 'static {
+    /// The rider's new ψ JSON from the stored one (if any) and the rider type.
+    fn updated_psi(
+        &self,
+        old_psi: Option<&str>,
+        rider_type: Option<&str>,
+    ) -> Result<String, crate::domain::Invalid>;
+    /// The answer stored with the report (a retry gets it back), from the closed rental.
+    fn render(&self, done: &RentalRow) -> String;
+    /// The battery event to log for this SoC change, if any.
+    fn battery_event(&self, old_soc: f64, new_soc: f64) -> Option<&'static str>;
+}
+
+/// One lock report: rental `id`, sent by `bike_id`, what to write and how.
+#[derive(Debug)]
+pub struct LockRequest {
+    /// Rental id.
+    pub id: String,
+    /// The bike that sent it (a bike closes only its own rental).
+    pub bike_id: String,
+    /// What the report writes.
+    pub write: LockWrite,
+    /// What the caller computes inside the transaction.
+    pub rules: Box<dyn LockRules>,
+}
+
+/// Parameters of the lock report's writes, shared by the statements below
+/// (numbered, so each statement picks its own): $1 rider, $2 new ψ, $3 now,
+/// $4 profile version read, $5 report, $6 ride end, $7 duration, $8 distance,
+/// $9 SoC, $10 charged Wh, $11 assist Wh, $12 answer, $13 rental, $14 its
+/// state read, $15 lat, $16 lon, $17 new public id, $18 bike; events follow.
+const LOCK_PARAMS: usize = 18;
+
+/// The profile EMA, written only if the row still has the version read.
+const PROFILE_UPSERT: &str = "INSERT INTO profiles (rider_id, psi, ride_count, version, updated_at) VALUES ($1, $2, 1, 1, $3)
+     ON CONFLICT (rider_id) DO UPDATE SET psi = excluded.psi, ride_count = profiles.ride_count + 1,
+         version = profiles.version + 1, updated_at = excluded.updated_at
+     WHERE profiles.version = $4";
+
+/// The rental close, only from the state read.
+const RENTAL_CLOSE: &str =
+    "UPDATE rentals SET state = 'completed', closed_at = $3, lock_report_json = $5,
+         ride_ended_at = $6, duration_s = $7, distance_m = $8, soc_end = $9, charged_wh = $10,
+         assist_wh = $11, lock_response_json = $12
+     WHERE id = $13 AND state = $14";
+
+/// The bike where and as it was locked, with its next public id.
+const BIKE_AT_LOCK: &str = "UPDATE bikes SET soc = $9, lat = $15, lon = $16, last_reported = $3, public_id = $17 WHERE id = $18";
+
+/// The SoC sample of the lock.
+const SAMPLE_AT_LOCK: &str = "INSERT INTO bike_reports (bike_id, at, soc, lat, lon, source) VALUES ($18, $3, $9, $15, $16, 'lock')";
+
+/// A lock report waiting for the SQLite writer, with where its answer goes.
+pub(super) type QueuedLock = (
+    LockRequest,
+    tokio::sync::oneshot::Sender<StoreResult<Locked>>,
+);
+
+/// Most lock reports the SQLite writer commits in one transaction. Bounded so
+/// a burst does not keep the single write connection from reservations for long.
+const LOCK_BATCH_MAX: usize = 64;
+
+/// The read half of a lock report: either its answer is already known (a
+/// replay) or the rows it closes, with the rider's new ψ.
+enum Checked {
+    Done(Locked),
+    Apply(Box<LockRead>, String),
+}
+
+/// The SQLite writer: takes queued lock reports and commits all that are
+/// waiting in one transaction (group commit), each answered on its own.
+/// `store` has no queue of its own, so the task ends when the last handle of
+/// the user-facing store is dropped.
+pub(super) async fn lock_writer(
+    store: Store,
+    mut queue: tokio::sync::mpsc::UnboundedReceiver<QueuedLock>,
+) {
+    let mut batch = Vec::with_capacity(LOCK_BATCH_MAX);
+    while let Some(first) = queue.recv().await {
+        batch.push(first);
+        while batch.len() < LOCK_BATCH_MAX {
+            match queue.try_recv() {
+                Ok(next) => batch.push(next),
+                Err(_) => break,
+            }
+        }
+        store.lock_batch(&mut batch).await;
+    }
+}
+
+impl Store {
+    /// Apply a lock report sent by `req.bike_id` (a bike closes only its own
+    /// rental: 404 for an unknown rental, 403 for another bike's). The same
+    /// report again gets the first answer back; a different one for a closed
+    /// rental is a conflict.
+    ///
+    /// On SQLite the report goes to the single writer task, which commits every
+    /// report waiting at that moment in one transaction (one BEGIN/COMMIT and
+    /// one WAL append for the batch instead of one per report, and no queue of
+    /// 32 requests on the one write connection). Each report keeps its own
+    /// checks and answer; if any write of the batch fails, the whole batch is
+    /// rolled back and every report is run again in its own transaction, so a
+    /// rejected report never takes others down with it nor leaves a trace.
+    pub async fn lock(&self, req: LockRequest) -> StoreResult<Locked> {
+        let Some(queue) = &self.locks else {
+            return self.lock_alone(&req).await;
+        };
+        let (tx, rx) = tokio::sync::oneshot::channel();
+        match queue.send((req, tx)) {
+            Ok(()) => rx
+                .await
+                .unwrap_or(Err(StoreError::Db(sqlx::Error::WorkerCrashed))),
+            // The writer's runtime is gone (a store used from another runtime).
+            Err(back) => self.lock_alone(&back.0.0).await,
+        }
+    }
+
+    /// One lock report on its own. A write refused because another report
+    /// got in between since the read (the same report sent twice at once, or
+    /// two late reports of one rider racing for the profile version) is run
+    /// again from the read, which then sees the winner.
+    async fn lock_alone(&self, req: &LockRequest) -> StoreResult<Locked> {
+        for _ in 0..5 {
+            match self.lock_once(req).await {
+                Err(StoreError::Conflict("profile_version" | "lock_raced")) => continue,
+                other => return other,
+            }
+        }
+        Err(StoreError::Conflict("profile_version"))
+    }
+
+    /// The read and the writes of one report. SQLite: in one transaction on
+    /// the single writer connection. PostgreSQL: the read, then the writes
+    /// as one statement (its own transaction) that aborts as a whole unless
+    /// the rental and the profile were still as read: two round trips and
+    /// no row lock held between them, instead of BEGIN, a locking read, the
+    /// writes and COMMIT.
+    async fn lock_once(&self, req: &LockRequest) -> StoreResult<Locked> {
+        match self.backend {
+            super::Backend::Postgres => {
+                let mut conn = self.write.acquire().await.map_err(db)?;
+                match self.lock_check(&mut conn, req).await? {
+                    Checked::Done(answer) => Ok(answer),
+                    Checked::Apply(found, psi) => {
+                        self.lock_apply(&mut conn, req, &found, psi).await
+                    }
+                }
+            }
+            super::Backend::Sqlite => {
+                let mut tx = self.write.begin().await.map_err(db)?;
+                let out = match self.lock_check(&mut tx, req).await? {
+                    Checked::Done(answer) => return Ok(answer),
+                    Checked::Apply(found, psi) => {
+                        self.lock_apply(&mut tx, req, &found, psi).await?
+                    }
+                };
+                tx.commit().await.map_err(db)?;
+                Ok(out)
+            }
+        }
+    }
+
+    /// Answer every report of `batch` (emptied) from one transaction, or, if
+    /// a write fails or the commit does, each from its own.
+    async fn lock_batch(&self, batch: &mut Vec<QueuedLock>) {
+        let answers = if batch.len() > 1 {
+            self.lock_batch_tx(batch).await.ok()
+        } else {
+            None
+        };
+        match answers {
+            Some(answers) => {
+                for ((_, reply), answer) in batch.drain(..).zip(answers) {
+                    let _ = reply.send(answer);
+                }
+            }
+            None => {
+                for (req, reply) in batch.drain(..) {
+                    let _ = reply.send(self.lock_alone(&req).await);
+                }
+            }
+        }
+    }
+
+    /// The group commit: checks and writes of every report in one
+    /// transaction. A report refused by its checks wrote nothing and gets its
+    /// error; any other failure abandons the transaction (`Err`).
+    async fn lock_batch_tx(&self, batch: &[QueuedLock]) -> StoreResult<Vec<StoreResult<Locked>>> {
+        let mut tx = self.write.begin().await.map_err(db)?;
+        let mut answers = Vec::with_capacity(batch.len());
+        for (req, _) in batch {
+            answers.push(match self.lock_check(&mut tx, req).await {
+                Ok(Checked::Done(answer)) => Ok(answer),
+                Ok(Checked::Apply(found, psi)) => {
+                    Ok(self.lock_apply(&mut tx, req, &found, psi).await?)
+                }
+                Err(e @ StoreError::Db(_)) => return Err(e),
+                Err(refused) => Err(refused),
+            });
+        }
+        tx.commit().await.map_err(db)?;
+        Ok(answers)
+    }
+
+    /// The lock report's one read, and every decision that needs no write:
+    /// unknown rental, another bike's, a replay or a conflicting report, a
+    /// rental not started, the rider's new ψ. Writes nothing.
+    async fn lock_check(
+        &self,
+        conn: &mut AnyConnection,
+        req: &LockRequest,
+    ) -> StoreResult<Checked> {
+        let Some(found) = sqlx::query_as::<_, LockRead>(&LOCK_READ)
+            .bind(&req.id)
+            .fetch_optional(&mut *conn)
+            .await
+            .map_err(db)?
+        else {
+            return Err(StoreError::NotFound("rental"));
+        };
+        let row = &found.rental;
+        if row.bike_id != req.bike_id {
+            return Err(StoreError::Forbidden("this rental belongs to another bike"));
+        }
+        match row.state.as_str() {
+            "completed" => {
+                return if row.lock_report_json.as_deref() == Some(req.write.report_json.as_str()) {
+                    Ok(Checked::Done(Locked::Replayed(
+                        row.lock_response_json.clone().unwrap_or_default(),
+                    )))
+                } else {
+                    Err(StoreError::Conflict("lock_report_differs"))
+                };
+            }
+            "active" | "lost_contact" | "force_closed" => {}
+            "reserved" | "unlocking" => return Err(StoreError::Conflict("rental_not_started")),
+            _ => return Err(StoreError::Conflict("rental_never_started")),
+        }
+        let psi = req
+            .rules
+            .updated_psi(found.psi.as_deref(), found.rider_type.as_deref())?;
+        Ok(Checked::Apply(Box::new(found), psi))
+    }
+
+    /// The lock report's writes, after [`Store::lock_check`] on the same
+    /// connection: the profile upsert guarded by the row version read there
+    /// (0 = there was none, so only the insert may happen; otherwise another
+    /// report of this rider got in between: `profile_version`, retry from the
+    /// read), the rental close carrying its stored answer, the bike update, the
+    /// SoC sample and every event. The answer is rendered from the row as it
+    /// will be, so nothing is read back. SQLite runs them as five statements
+    /// in one call; PostgreSQL as one statement of data-modifying CTEs.
+    async fn lock_apply(
+        &self,
+        conn: &mut AnyConnection,
+        req: &LockRequest,
+        found: &LockRead,
+        psi: String,
+    ) -> StoreResult<Locked> {
+        let (w, row) = (&req.write, &found.rental);
+        let mut done = row.clone();
+        done.state = "completed".into();
+        done.closed_at = Some(w.now);
+        done.lock_report_json = Some(w.report_json.clone());
+        done.ride_ended_at = Some(w.ended_at);
+        done.duration_s = Some(w.duration_s);
+        done.distance_m = Some(w.distance_m);
+        done.soc_end = Some(w.soc);
+        done.charged_wh = Some(w.charged_wh);
+        done.assist_wh = Some(w.assist_wh);
+        let answer = req.rules.render(&done);
+        let at = |event_type, reason, battery_level, pos| NewEvent {
+            bike_id: &row.bike_id,
+            event_type,
+            reason,
+            at: w.now,
+            rental_id: Some(&req.id),
+            battery_level,
+            pos,
+        };
+        let here = Some((w.lat, w.lon));
+        let mut events = vec![at(
+            "trip_end",
+            (row.state != "active").then_some("late_report"),
+            Some(w.soc),
+            here,
+        )];
+        if row.state == "lost_contact" {
+            events.push(at("comms_restored", None, None, None));
+        }
+        if let Some(kind) = req.rules.battery_event(found.bike_soc, w.soc) {
+            events.push(at(kind, None, Some(w.soc), here));
+        }
+        let version = found.profile_version.unwrap_or(0);
+        let bind = |sql| {
+            let q = sqlx::query(sql)
+                .bind(&row.rider_id)
+                .bind(&psi)
+                .bind(w.now)
+                .bind(version)
+                .bind(&w.report_json)
+                .bind(w.ended_at)
+                .bind(w.duration_s)
+                .bind(w.distance_m)
+                .bind(w.soc)
+                .bind(w.charged_wh)
+                .bind(w.assist_wh)
+                .bind(&answer)
+                .bind(&req.id)
+                .bind(&row.state)
+                .bind(w.lat)
+                .bind(w.lon)
+                .bind(&w.new_public_id)
+                .bind(&row.bike_id);
+            bind_events(q, &events)
+        };
+        let events_sql = events_insert_sql(&events, LOCK_PARAMS);
+        match self.backend {
+            super::Backend::Postgres => {
+                // Every part runs; the final SELECT raises (and so undoes the
+                // whole statement) unless both guarded writes hit their row.
+                let sql = format!(
+                    "WITH p AS ({PROFILE_UPSERT} RETURNING 1), r AS ({RENTAL_CLOSE} RETURNING 1),
+                          b AS ({BIKE_AT_LOCK}), s AS ({SAMPLE_AT_LOCK}), e AS ({events_sql})
+                     SELECT CASE WHEN (SELECT COUNT(*) FROM p) = 1 AND (SELECT COUNT(*) FROM r) = 1
+                                 THEN 1 ELSE fleetd_refuse('lock_raced') END"
+                );
+                bind(&sql).execute(&mut *conn).await.map_err(db)?;
+            }
+            super::Backend::Sqlite => {
+                // One call for the five statements; SQLite sums their changes.
+                // The bike update and the sample change one row each and the
+                // events one row each, so anything short of that total is the
+                // profile guard or the rental close refusing (inside the
+                // caller's transaction, which then goes no further).
+                let sql = format!(
+                    "{PROFILE_UPSERT}; {RENTAL_CLOSE}; {BIKE_AT_LOCK}; {SAMPLE_AT_LOCK}; {events_sql}"
+                );
+                let changed = bind(&sql)
+                    .execute(&mut *conn)
+                    .await
+                    .map_err(db)?
+                    .rows_affected();
+                if changed != 4 + events.len() as u64 {
+                    return Err(StoreError::Conflict("lock_raced"));
+                }
+            }
+        }
+        Ok(Locked::Applied(answer))
     }
 }

@@ -13,7 +13,7 @@ use super::extract::{Auth, IdempotencyKey, Json, Path};
 use super::views;
 use crate::AppState;
 use crate::auth::{Principal, new_id};
-use crate::db::{LockWrite, Locked, NewRental, RentalRow, Reserved};
+use crate::db::{LockRequest, LockRules, LockWrite, Locked, NewRental, RentalRow, Reserved};
 use crate::domain::rental::{LockReport, ReservationRequest};
 use crate::domain::{check, fleet, setpoint};
 
@@ -225,10 +225,8 @@ async fn lock(
     };
     check::ident("id", &id).map_err(|_| ApiError::NotFound("no such rental".into()))?;
     report.validate(&s.bike)?;
-    let report_json = report.canonical();
-    let public_id = new_id("v");
-    let w = LockWrite {
-        report_json: &report_json,
+    let write = LockWrite {
+        report_json: report.canonical(),
         ended_at: report.ended_at.timestamp_millis(),
         duration_s: report.duration_s,
         distance_m: report.distance_m,
@@ -237,33 +235,58 @@ async fn lock(
         lon: report.lon,
         charged_wh: report.energy.charged_wh,
         assist_wh: report.energy.assist_wh,
-        new_public_id: &public_id,
+        new_public_id: new_id("v"),
         now: s.now_ms(),
     };
-    let (low, charged) = (s.config.low_soc, s.config.charged_soc);
-    let psi = report.psi;
     // The rental is read inside the lock transaction (the bike check too): one
     // read instead of a rental read and a rider read before it.
     let outcome = s
         .store
-        .lock(
-            &id,
-            me,
-            &w,
-            |old, rider_type| {
-                let kind = setpoint::rider_type(rider_type)?;
-                let old: Option<Profile> = old.and_then(|p| serde_json::from_str(p).ok());
-                Ok(
-                    serde_json::to_string(&setpoint::updated_profile(old.as_ref(), kind, &psi))
-                        .expect("ψ serialises"),
-                )
-            },
-            |done| serde_json::to_string(&views::Rental::from(done)).expect("a rental serialises"),
-            |o, n| fleet::battery_event(o, n, low, charged),
-        )
+        .lock(LockRequest {
+            id,
+            bike_id: me.clone(),
+            write,
+            rules: Box::new(ReportRules {
+                psi: report.psi,
+                low_soc: s.config.low_soc,
+                charged_soc: s.config.charged_soc,
+            }),
+        })
         .await?;
     let body = match outcome {
         Locked::Applied(b) | Locked::Replayed(b) => b,
     };
     Ok(([(header::CONTENT_TYPE, "application/json")], body).into_response())
+}
+
+/// How a lock report changes what the transaction read: the profile EMA with
+/// the ride's ψ_j, the answer, the battery event.
+#[derive(Debug)]
+struct ReportRules {
+    psi: Profile,
+    low_soc: f64,
+    charged_soc: f64,
+}
+
+impl LockRules for ReportRules {
+    fn updated_psi(
+        &self,
+        old: Option<&str>,
+        rider_type: Option<&str>,
+    ) -> Result<String, crate::domain::Invalid> {
+        let kind = setpoint::rider_type(rider_type)?;
+        let old: Option<Profile> = old.and_then(|p| serde_json::from_str(p).ok());
+        Ok(
+            serde_json::to_string(&setpoint::updated_profile(old.as_ref(), kind, &self.psi))
+                .expect("ψ serialises"),
+        )
+    }
+
+    fn render(&self, done: &RentalRow) -> String {
+        serde_json::to_string(&views::Rental::from(done)).expect("a rental serialises")
+    }
+
+    fn battery_event(&self, old_soc: f64, new_soc: f64) -> Option<&'static str> {
+        fleet::battery_event(old_soc, new_soc, self.low_soc, self.charged_soc)
+    }
 }
