@@ -8,6 +8,8 @@
 #   scripts/load_fleetd.sh                 # both backends, release build
 #   PROFILE=dev DURATION=5 scripts/load_fleetd.sh sqlite
 #   BIN_DIR=/tmp/fleetd-base scripts/load_fleetd.sh   # prebuilt fleetd + load (before/after runs)
+#   MODES=fleet BIKES=1000 COMPLETED=20000 scripts/load_fleetd.sh
+#       # fleet scale: stats aggregate and nearby query times, nearby req/s
 #
 # Traffic stays on 127.0.0.1; every run is bounded in time and requests.
 set -euo pipefail
@@ -18,6 +20,9 @@ DURATION="${DURATION:-20}"
 CONCURRENCY="${CONCURRENCY:-32}"
 SLOTS="${SLOTS:-60000}"
 PORT="${PORT:-18080}"
+MODES="${MODES:-lock reserve}"
+BIKES="${BIKES:-1000}"
+COMPLETED="${COMPLETED:-20000}"
 PG_ADMIN="${DATABASE_URL_PG:-postgres://postgres@127.0.0.1:5432/test}"
 BACKENDS=("${@:-sqlite postgres}")
 read -r -a BACKENDS <<< "${BACKENDS[*]}"
@@ -43,10 +48,11 @@ run() {
     curl -fsS "http://127.0.0.1:$PORT/readyz" >/dev/null 2>&1 && break
     sleep 0.1
   done
-  for mode in lock reserve; do
+  for mode in $MODES; do
     echo "== $backend $mode: concurrency $CONCURRENCY, ${DURATION} s" >&2
     "$LOAD" --url "http://127.0.0.1:$PORT" --database-url "$url" --mode "$mode" \
       --concurrency "$CONCURRENCY" --duration-s "$DURATION" --slots "$SLOTS" \
+      --bikes "$BIKES" --completed "$COMPLETED" \
       | sed "s/^{/{\"backend\":\"$backend\",/"
   done
   kill -TERM "$pid"

@@ -6,7 +6,13 @@
 //! slot so each does the real transaction:
 //!
 //! - `lock`: `POST /v1/rentals/{id}/lock` (closes the rental, EMA on the profile);
-//! - `reserve`: `POST /v1/reservations` (expiry sweep, set-point via ems-core, insert).
+//! - `reserve`: `POST /v1/reservations` (expiry sweep, set-point via ems-core, insert);
+//! - `fleet`: fleet-scale costs. Seeds `--bikes` bikes over a city box and
+//!   `--completed` completed rentals over the last 7 days, times the two
+//!   queries whose cost grows with the fleet, straight on the store (the
+//!   fleet-statistics aggregate that a reservation runs whenever the stats
+//!   cache was invalidated, as fleet-sim does after every lock, and the
+//!   nearby-bikes box query), then drives `GET /v1/bikes/nearby` over HTTP.
 //!
 //! Prints one JSON object on stdout: requests, errors, req/s, p50 and p99 (ms).
 //!
@@ -35,7 +41,7 @@ struct Args {
     /// The server's database (seeded directly).
     #[arg(long)]
     database_url: String,
-    /// `lock` or `reserve`.
+    /// `lock`, `reserve` or `fleet`.
     #[arg(long)]
     mode: String,
     /// Simultaneous requests.
@@ -47,6 +53,12 @@ struct Args {
     /// Slots to seed (the run stops early if they run out).
     #[arg(long, default_value_t = 60_000)]
     slots: usize,
+    /// `fleet`: bikes in the city box.
+    #[arg(long, default_value_t = 1_000)]
+    bikes: usize,
+    /// `fleet`: completed rentals in the 7-day stats window.
+    #[arg(long, default_value_t = 20_000)]
+    completed: usize,
 }
 
 #[tokio::main]
@@ -55,7 +67,8 @@ async fn main() -> anyhow::Result<()> {
     let lock = match a.mode.as_str() {
         "lock" => true,
         "reserve" => false,
-        m => anyhow::bail!("--mode must be lock or reserve, got {m}"),
+        "fleet" => return fleet(&a).await,
+        m => anyhow::bail!("--mode must be lock, reserve or fleet, got {m}"),
     };
     let prefix = format!("{}{}", a.mode, std::process::id());
     let store = Store::connect(&a.database_url).await?;
@@ -170,5 +183,124 @@ async fn main() -> anyhow::Result<()> {
         "p99_ms": pct(0.99),
     });
     println!("{out}");
+    Ok(())
+}
+
+/// `--mode fleet`: what grows with the fleet (see the module doc).
+async fn fleet(a: &Args) -> anyhow::Result<()> {
+    const WEEK_MS: i64 = 7 * 86_400_000;
+    const RUNS: u32 = 200;
+    let prefix = format!("fleet{}", std::process::id());
+    let store = Store::connect(&a.database_url).await?;
+    let now = chrono::Utc::now().timestamp_millis();
+    let seed_started = Instant::now();
+    store
+        .seed_fleet(&prefix, a.bikes, a.completed, now, WEEK_MS)
+        .await?;
+    let token = format!("sus_{prefix}rider");
+    store
+        .insert_token(
+            &format!("tok_{prefix}"),
+            &hash_token(&token),
+            "rider",
+            Some(&format!("{prefix}rider")),
+            None,
+            now,
+            None,
+        )
+        .await?;
+    eprintln!(
+        "seeded {} bikes and {} completed rentals in {:.1} s",
+        a.bikes,
+        a.completed,
+        seed_started.elapsed().as_secs_f64()
+    );
+    // The rider stands in the middle of the city and looks 1 km around.
+    let ((lat0, lat1), (lon0, lon1)) = fleetd::db::SEED_CITY;
+    let (lat, lon) = ((lat0 + lat1) / 2.0, (lon0 + lon1) / 2.0);
+    let (dlat, dlon) = fleetd::domain::nearby::bounding_box(lat, 1000.0);
+    let mean_us = |t: Instant| t.elapsed().as_secs_f64() * 1e6 / f64::from(RUNS);
+    let t = Instant::now();
+    let mut rides = 0;
+    for _ in 0..RUNS {
+        rides = store.ride_aggregate(WEEK_MS).await?.rides;
+    }
+    let aggregate_us = mean_us(t);
+    let t = Instant::now();
+    let mut in_box = 0;
+    for _ in 0..RUNS {
+        in_box = store
+            .free_bikes_in_box((lat - dlat, lat + dlat), (lon - dlon, lon + dlon))
+            .await?
+            .len();
+    }
+    let box_us = mean_us(t);
+    store.close().await;
+
+    let http = reqwest::Client::builder()
+        .pool_max_idle_per_host(a.concurrency)
+        .build()?;
+    let deadline = Instant::now() + Duration::from_secs_f64(a.duration_s);
+    let started = Instant::now();
+    let mut workers = Vec::new();
+    for _ in 0..a.concurrency {
+        let (http, token) = (http.clone(), token.clone());
+        let url = format!("{}/v1/bikes/nearby?lat={lat}&lon={lon}", a.url);
+        workers.push(tokio::spawn(async move {
+            let (mut lat, mut errors) = (Vec::new(), 0u64);
+            while Instant::now() < deadline {
+                let t = Instant::now();
+                match http.get(&url).bearer_auth(&token).send().await {
+                    Ok(r) if r.status().is_success() => {
+                        let _ = r.bytes().await;
+                        lat.push(t.elapsed());
+                    }
+                    Ok(r) => {
+                        errors += 1;
+                        if errors <= 3 {
+                            eprintln!("{}: {}", r.status(), r.text().await.unwrap_or_default());
+                        }
+                    }
+                    Err(e) => {
+                        errors += 1;
+                        if errors <= 3 {
+                            eprintln!("{e}");
+                        }
+                    }
+                }
+            }
+            (lat, errors)
+        }));
+    }
+    let (mut lat, mut errors) = (Vec::new(), 0);
+    for w in workers {
+        let (l, e) = w.await?;
+        lat.extend(l);
+        errors += e;
+    }
+    let elapsed = started.elapsed().as_secs_f64();
+    lat.sort();
+    let pct = |p: f64| {
+        lat.get(((lat.len() as f64 * p) as usize).min(lat.len().saturating_sub(1)))
+            .map(|d| d.as_secs_f64() * 1000.0)
+            .unwrap_or(0.0)
+    };
+    println!(
+        "{}",
+        json!({
+            "mode": "fleet",
+            "bikes": a.bikes,
+            "completed": a.completed,
+            "rides_in_window": rides,
+            "stats_aggregate_us": aggregate_us,
+            "bikes_in_box": in_box,
+            "nearby_query_us": box_us,
+            "nearby_requests": lat.len(),
+            "nearby_errors": errors,
+            "nearby_req_per_s": lat.len() as f64 / elapsed,
+            "nearby_p50_ms": pct(0.50),
+            "nearby_p99_ms": pct(0.99),
+        })
+    );
     Ok(())
 }

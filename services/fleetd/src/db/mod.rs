@@ -25,7 +25,7 @@ mod tokens;
 pub use bikes::BikeStateFilter;
 pub use rentals::{LockRequest, LockRules, LockWrite, Locked, NewRental, Reserved};
 pub use rows::*;
-pub use seed::SeedSlot;
+pub use seed::{SEED_CITY, SeedSlot};
 pub use tokens::TokenCache;
 
 use std::str::FromStr;
