@@ -102,40 +102,58 @@ async fn main() -> anyhow::Result<()> {
     );
     store.close().await;
 
+    let (url, n) = (a.url.clone(), a.slots);
+    let driven = drive(&a, move |http, i| {
+        if i >= n {
+            return None;
+        }
+        Some(if lock {
+            let body = json!({
+                "psi": ems_core::ems::profile::Profile::default_for(RiderType::Fit),
+                "soc": 0.61, "duration_s": 1200.0, "distance_m": 5000.0,
+                "lat": 45.071, "lon": 7.681, "ended_at": chrono::Utc::now().to_rfc3339(),
+                "energy": {"charged_wh": 2.3, "assist_wh": 10.0}
+            });
+            http.post(format!("{url}/v1/rentals/{prefix}x{i}/lock"))
+                .bearer_auth(format!("sus_{prefix}b{i}"))
+                .json(&body)
+        } else {
+            http.post(format!("{url}/v1/reservations"))
+                .bearer_auth(format!("sus_{prefix}r{i}"))
+                .json(&json!({"bike_id": format!("{prefix}b{i}")}))
+        })
+    })
+    .await?;
+    let mut out = json!({"mode": a.mode, "concurrency": a.concurrency});
+    out.as_object_mut().unwrap().extend(driven);
+    println!("{out}");
+    Ok(())
+}
+
+/// Send the requests `make(client, i)` builds (i = 0, 1, …; `None` ends the
+/// run) from `--concurrency` workers until `--duration-s` is up. Returns
+/// requests, errors, elapsed_s, req_per_s, p50_ms and p99_ms.
+async fn drive(
+    a: &Args,
+    make: impl Fn(&reqwest::Client, usize) -> Option<reqwest::RequestBuilder> + Send + Sync + 'static,
+) -> anyhow::Result<serde_json::Map<String, serde_json::Value>> {
     let http = reqwest::Client::builder()
         .pool_max_idle_per_host(a.concurrency)
         .build()?;
-    let next = Arc::new(AtomicUsize::new(0));
+    let (next, make) = (Arc::new(AtomicUsize::new(0)), Arc::new(make));
     let deadline = Instant::now() + Duration::from_secs_f64(a.duration_s);
     let started = Instant::now();
     let mut workers = Vec::new();
     for _ in 0..a.concurrency {
-        let (http, next, url, prefix) = (http.clone(), next.clone(), a.url.clone(), prefix.clone());
-        let n = a.slots;
+        let (http, next, make) = (http.clone(), next.clone(), make.clone());
         workers.push(tokio::spawn(async move {
             let mut lat = Vec::new();
             let mut errors = 0u64;
-            loop {
-                let i = next.fetch_add(1, Ordering::Relaxed);
-                if i >= n || Instant::now() >= deadline {
+            while Instant::now() < deadline {
+                let Some(req) = make(&http, next.fetch_add(1, Ordering::Relaxed)) else {
                     break;
-                }
-                let t = Instant::now();
-                let req = if lock {
-                    let body = json!({
-                        "psi": ems_core::ems::profile::Profile::default_for(RiderType::Fit),
-                        "soc": 0.61, "duration_s": 1200.0, "distance_m": 5000.0,
-                        "lat": 45.071, "lon": 7.681, "ended_at": chrono::Utc::now().to_rfc3339(),
-                        "energy": {"charged_wh": 2.3, "assist_wh": 10.0}
-                    });
-                    http.post(format!("{url}/v1/rentals/{prefix}x{i}/lock"))
-                        .bearer_auth(format!("sus_{prefix}b{i}"))
-                        .json(&body)
-                } else {
-                    http.post(format!("{url}/v1/reservations"))
-                        .bearer_auth(format!("sus_{prefix}r{i}"))
-                        .json(&json!({"bike_id": format!("{prefix}b{i}")}))
                 };
+                let t = Instant::now();
                 match req.send().await {
                     Ok(r) if r.status().is_success() => {
                         let _ = r.bytes().await;
@@ -173,8 +191,6 @@ async fn main() -> anyhow::Result<()> {
             .unwrap_or(0.0)
     };
     let out = json!({
-        "mode": a.mode,
-        "concurrency": a.concurrency,
         "requests": lat.len(),
         "errors": errors,
         "elapsed_s": elapsed,
@@ -182,8 +198,7 @@ async fn main() -> anyhow::Result<()> {
         "p50_ms": pct(0.50),
         "p99_ms": pct(0.99),
     });
-    println!("{out}");
-    Ok(())
+    Ok(out.as_object().cloned().unwrap_or_default())
 }
 
 /// `--mode fleet`: what grows with the fleet (see the module doc).
@@ -237,70 +252,22 @@ async fn fleet(a: &Args) -> anyhow::Result<()> {
     let box_us = mean_us(t);
     store.close().await;
 
-    let http = reqwest::Client::builder()
-        .pool_max_idle_per_host(a.concurrency)
-        .build()?;
-    let deadline = Instant::now() + Duration::from_secs_f64(a.duration_s);
-    let started = Instant::now();
-    let mut workers = Vec::new();
-    for _ in 0..a.concurrency {
-        let (http, token) = (http.clone(), token.clone());
-        let url = format!("{}/v1/bikes/nearby?lat={lat}&lon={lon}", a.url);
-        workers.push(tokio::spawn(async move {
-            let (mut lat, mut errors) = (Vec::new(), 0u64);
-            while Instant::now() < deadline {
-                let t = Instant::now();
-                match http.get(&url).bearer_auth(&token).send().await {
-                    Ok(r) if r.status().is_success() => {
-                        let _ = r.bytes().await;
-                        lat.push(t.elapsed());
-                    }
-                    Ok(r) => {
-                        errors += 1;
-                        if errors <= 3 {
-                            eprintln!("{}: {}", r.status(), r.text().await.unwrap_or_default());
-                        }
-                    }
-                    Err(e) => {
-                        errors += 1;
-                        if errors <= 3 {
-                            eprintln!("{e}");
-                        }
-                    }
-                }
-            }
-            (lat, errors)
-        }));
+    let url = format!("{}/v1/bikes/nearby?lat={lat}&lon={lon}", a.url);
+    let driven = drive(a, move |http, _| Some(http.get(&url).bearer_auth(&token))).await?;
+    let mut out = json!({
+        "mode": "fleet",
+        "bikes": a.bikes,
+        "completed": a.completed,
+        "rides_in_window": rides,
+        "stats_aggregate_us": aggregate_us,
+        "bikes_in_box": in_box,
+        "nearby_query_us": box_us,
+    });
+    // The HTTP figures, as `nearby_…`.
+    let nearby = out.as_object_mut().unwrap();
+    for (k, v) in driven {
+        nearby.insert(format!("nearby_{k}"), v);
     }
-    let (mut lat, mut errors) = (Vec::new(), 0);
-    for w in workers {
-        let (l, e) = w.await?;
-        lat.extend(l);
-        errors += e;
-    }
-    let elapsed = started.elapsed().as_secs_f64();
-    lat.sort();
-    let pct = |p: f64| {
-        lat.get(((lat.len() as f64 * p) as usize).min(lat.len().saturating_sub(1)))
-            .map(|d| d.as_secs_f64() * 1000.0)
-            .unwrap_or(0.0)
-    };
-    println!(
-        "{}",
-        json!({
-            "mode": "fleet",
-            "bikes": a.bikes,
-            "completed": a.completed,
-            "rides_in_window": rides,
-            "stats_aggregate_us": aggregate_us,
-            "bikes_in_box": in_box,
-            "nearby_query_us": box_us,
-            "nearby_requests": lat.len(),
-            "nearby_errors": errors,
-            "nearby_req_per_s": lat.len() as f64 / elapsed,
-            "nearby_p50_ms": pct(0.50),
-            "nearby_p99_ms": pct(0.99),
-        })
-    );
+    println!("{out}");
     Ok(())
 }

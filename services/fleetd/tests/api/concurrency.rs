@@ -59,31 +59,36 @@ on_both!(
     fifty_reservations
 );
 
+/// Send a lock report in a task of its own; its status and body.
+fn send_lock(
+    s: &Server,
+    id: &str,
+    token: &str,
+    body: &serde_json::Value,
+) -> tokio::task::JoinHandle<(StatusCode, String)> {
+    let (http, url) = (s.http.clone(), format!("{}/v1/rentals/{id}/lock", s.base));
+    let (token, body) = (token.to_owned(), body.clone());
+    tokio::spawn(async move {
+        let res = http
+            .post(url)
+            .bearer_auth(token)
+            .json(&body)
+            .send()
+            .await
+            .unwrap();
+        (res.status(), res.text().await.unwrap())
+    })
+}
+
 async fn five_locks(db: Db) {
     let s = Server::start(db).await;
     let (bike, bike_tok) = s.bike("b1", 0.6).await;
     let (_, rider_tok) = s.rider("frank").await;
     let id = s.ride(&rider_tok, &bike, &bike_tok).await;
     let report = lock_report(0.62, "2026-06-01T08:20:00Z");
-    let mut tasks = Vec::new();
-    for _ in 0..5 {
-        let (http, url, tok, body) = (
-            s.http.clone(),
-            format!("{}/v1/rentals/{id}/lock", s.base),
-            bike_tok.clone(),
-            report.clone(),
-        );
-        tasks.push(tokio::spawn(async move {
-            let res = http
-                .post(url)
-                .bearer_auth(tok)
-                .json(&body)
-                .send()
-                .await
-                .unwrap();
-            (res.status(), res.text().await.unwrap())
-        }));
-    }
+    let tasks: Vec<_> = (0..5)
+        .map(|_| send_lock(&s, &id, &bike_tok, &report))
+        .collect();
     let mut bodies = Vec::new();
     for t in tasks {
         let (st, body) = t.await.unwrap();
@@ -146,23 +151,11 @@ async fn a_burst_of_lock_reports(db: Db) {
     }
     let tasks: Vec<_> = sends
         .into_iter()
-        .map(|(i, id, tok, body)| {
-            let (http, url) = (s.http.clone(), format!("{}/v1/rentals/{id}/lock", s.base));
-            tokio::spawn(async move {
-                let res = http
-                    .post(url)
-                    .bearer_auth(tok)
-                    .json(&body)
-                    .send()
-                    .await
-                    .unwrap();
-                (i, res.status(), res.text().await.unwrap())
-            })
-        })
+        .map(|(i, id, tok, body)| (i, send_lock(&s, &id, &tok, &body)))
         .collect();
     let mut answers: Vec<Vec<String>> = vec![Vec::new(); rides.len()];
-    for t in tasks {
-        let (i, st, body) = t.await.unwrap();
+    for (i, t) in tasks {
+        let (st, body) = t.await.unwrap();
         let want = if i >= 12 {
             StatusCode::CONFLICT
         } else {
