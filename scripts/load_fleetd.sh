@@ -37,7 +37,8 @@ else
   LOAD="target/$dir/examples/load"
 fi
 TMP="$(mktemp -d)"
-trap 'rm -rf "$TMP"' EXIT
+# Stop a fleetd left running if the script is cut short (a closed pipe, Ctrl-C).
+trap 'jobs -p | xargs -r kill 2>/dev/null; rm -rf "$TMP"' EXIT
 
 run() {
   local backend="$1" url="$2"
@@ -48,6 +49,8 @@ run() {
     curl -fsS "http://127.0.0.1:$PORT/readyz" >/dev/null 2>&1 && break
     sleep 0.1
   done
+  # Another server on the port would answer /readyz in its place.
+  kill -0 "$pid" 2>/dev/null || { echo "fleetd did not start (port $PORT taken?):" >&2; cat "$TMP/fleetd.log" >&2; exit 1; }
   for mode in $MODES; do
     echo "== $backend $mode: concurrency $CONCURRENCY, ${DURATION} s" >&2
     "$LOAD" --url "http://127.0.0.1:$PORT" --database-url "$url" --mode "$mode" \
