@@ -6,7 +6,13 @@
 //! slot so each does the real transaction:
 //!
 //! - `lock`: `POST /v1/rentals/{id}/lock` (closes the rental, EMA on the profile);
-//! - `reserve`: `POST /v1/reservations` (expiry sweep, set-point via ems-core, insert).
+//! - `reserve`: `POST /v1/reservations` (expiry sweep, set-point via ems-core, insert);
+//! - `fleet`: fleet-scale costs. Seeds `--bikes` bikes over a city box and
+//!   `--completed` completed rentals over the last 7 days, times the two
+//!   queries whose cost grows with the fleet, straight on the store (the
+//!   fleet-statistics aggregate that a reservation runs whenever the stats
+//!   cache was invalidated, as fleet-sim does after every lock, and the
+//!   nearby-bikes box query), then drives `GET /v1/bikes/nearby` over HTTP.
 //!
 //! Prints one JSON object on stdout: requests, errors, req/s, p50 and p99 (ms).
 //!
@@ -35,7 +41,7 @@ struct Args {
     /// The server's database (seeded directly).
     #[arg(long)]
     database_url: String,
-    /// `lock` or `reserve`.
+    /// `lock`, `reserve` or `fleet`.
     #[arg(long)]
     mode: String,
     /// Simultaneous requests.
@@ -47,6 +53,12 @@ struct Args {
     /// Slots to seed (the run stops early if they run out).
     #[arg(long, default_value_t = 60_000)]
     slots: usize,
+    /// `fleet`: bikes in the city box.
+    #[arg(long, default_value_t = 1_000)]
+    bikes: usize,
+    /// `fleet`: completed rentals in the 7-day stats window.
+    #[arg(long, default_value_t = 20_000)]
+    completed: usize,
 }
 
 #[tokio::main]
@@ -55,7 +67,8 @@ async fn main() -> anyhow::Result<()> {
     let lock = match a.mode.as_str() {
         "lock" => true,
         "reserve" => false,
-        m => anyhow::bail!("--mode must be lock or reserve, got {m}"),
+        "fleet" => return fleet(&a).await,
+        m => anyhow::bail!("--mode must be lock, reserve or fleet, got {m}"),
     };
     let prefix = format!("{}{}", a.mode, std::process::id());
     let store = Store::connect(&a.database_url).await?;
@@ -89,40 +102,58 @@ async fn main() -> anyhow::Result<()> {
     );
     store.close().await;
 
+    let (url, n) = (a.url.clone(), a.slots);
+    let driven = drive(&a, move |http, i| {
+        if i >= n {
+            return None;
+        }
+        Some(if lock {
+            let body = json!({
+                "psi": ems_core::ems::profile::Profile::default_for(RiderType::Fit),
+                "soc": 0.61, "duration_s": 1200.0, "distance_m": 5000.0,
+                "lat": 45.071, "lon": 7.681, "ended_at": chrono::Utc::now().to_rfc3339(),
+                "energy": {"charged_wh": 2.3, "assist_wh": 10.0}
+            });
+            http.post(format!("{url}/v1/rentals/{prefix}x{i}/lock"))
+                .bearer_auth(format!("sus_{prefix}b{i}"))
+                .json(&body)
+        } else {
+            http.post(format!("{url}/v1/reservations"))
+                .bearer_auth(format!("sus_{prefix}r{i}"))
+                .json(&json!({"bike_id": format!("{prefix}b{i}")}))
+        })
+    })
+    .await?;
+    let mut out = json!({"mode": a.mode, "concurrency": a.concurrency});
+    out.as_object_mut().unwrap().extend(driven);
+    println!("{out}");
+    Ok(())
+}
+
+/// Send the requests `make(client, i)` builds (i = 0, 1, …; `None` ends the
+/// run) from `--concurrency` workers until `--duration-s` is up. Returns
+/// requests, errors, elapsed_s, req_per_s, p50_ms and p99_ms.
+async fn drive(
+    a: &Args,
+    make: impl Fn(&reqwest::Client, usize) -> Option<reqwest::RequestBuilder> + Send + Sync + 'static,
+) -> anyhow::Result<serde_json::Map<String, serde_json::Value>> {
     let http = reqwest::Client::builder()
         .pool_max_idle_per_host(a.concurrency)
         .build()?;
-    let next = Arc::new(AtomicUsize::new(0));
+    let (next, make) = (Arc::new(AtomicUsize::new(0)), Arc::new(make));
     let deadline = Instant::now() + Duration::from_secs_f64(a.duration_s);
     let started = Instant::now();
     let mut workers = Vec::new();
     for _ in 0..a.concurrency {
-        let (http, next, url, prefix) = (http.clone(), next.clone(), a.url.clone(), prefix.clone());
-        let n = a.slots;
+        let (http, next, make) = (http.clone(), next.clone(), make.clone());
         workers.push(tokio::spawn(async move {
             let mut lat = Vec::new();
             let mut errors = 0u64;
-            loop {
-                let i = next.fetch_add(1, Ordering::Relaxed);
-                if i >= n || Instant::now() >= deadline {
+            while Instant::now() < deadline {
+                let Some(req) = make(&http, next.fetch_add(1, Ordering::Relaxed)) else {
                     break;
-                }
-                let t = Instant::now();
-                let req = if lock {
-                    let body = json!({
-                        "psi": ems_core::ems::profile::Profile::default_for(RiderType::Fit),
-                        "soc": 0.61, "duration_s": 1200.0, "distance_m": 5000.0,
-                        "lat": 45.071, "lon": 7.681, "ended_at": chrono::Utc::now().to_rfc3339(),
-                        "energy": {"charged_wh": 2.3, "assist_wh": 10.0}
-                    });
-                    http.post(format!("{url}/v1/rentals/{prefix}x{i}/lock"))
-                        .bearer_auth(format!("sus_{prefix}b{i}"))
-                        .json(&body)
-                } else {
-                    http.post(format!("{url}/v1/reservations"))
-                        .bearer_auth(format!("sus_{prefix}r{i}"))
-                        .json(&json!({"bike_id": format!("{prefix}b{i}")}))
                 };
+                let t = Instant::now();
                 match req.send().await {
                     Ok(r) if r.status().is_success() => {
                         let _ = r.bytes().await;
@@ -160,8 +191,6 @@ async fn main() -> anyhow::Result<()> {
             .unwrap_or(0.0)
     };
     let out = json!({
-        "mode": a.mode,
-        "concurrency": a.concurrency,
         "requests": lat.len(),
         "errors": errors,
         "elapsed_s": elapsed,
@@ -169,6 +198,76 @@ async fn main() -> anyhow::Result<()> {
         "p50_ms": pct(0.50),
         "p99_ms": pct(0.99),
     });
+    Ok(out.as_object().cloned().unwrap_or_default())
+}
+
+/// `--mode fleet`: what grows with the fleet (see the module doc).
+async fn fleet(a: &Args) -> anyhow::Result<()> {
+    const WEEK_MS: i64 = 7 * 86_400_000;
+    const RUNS: u32 = 200;
+    let prefix = format!("fleet{}", std::process::id());
+    let store = Store::connect(&a.database_url).await?;
+    let now = chrono::Utc::now().timestamp_millis();
+    let seed_started = Instant::now();
+    store
+        .seed_fleet(&prefix, a.bikes, a.completed, now, WEEK_MS)
+        .await?;
+    let token = format!("sus_{prefix}rider");
+    store
+        .insert_token(
+            &format!("tok_{prefix}"),
+            &hash_token(&token),
+            "rider",
+            Some(&format!("{prefix}rider")),
+            None,
+            now,
+            None,
+        )
+        .await?;
+    eprintln!(
+        "seeded {} bikes and {} completed rentals in {:.1} s",
+        a.bikes,
+        a.completed,
+        seed_started.elapsed().as_secs_f64()
+    );
+    // The rider stands in the middle of the city and looks 1 km around.
+    let ((lat0, lat1), (lon0, lon1)) = fleetd::db::SEED_CITY;
+    let (lat, lon) = ((lat0 + lat1) / 2.0, (lon0 + lon1) / 2.0);
+    let (dlat, dlon) = fleetd::domain::nearby::bounding_box(lat, 1000.0);
+    let mean_us = |t: Instant| t.elapsed().as_secs_f64() * 1e6 / f64::from(RUNS);
+    let t = Instant::now();
+    let mut rides = 0;
+    for _ in 0..RUNS {
+        rides = store.ride_aggregate(WEEK_MS).await?.rides;
+    }
+    let aggregate_us = mean_us(t);
+    let t = Instant::now();
+    let mut in_box = 0;
+    for _ in 0..RUNS {
+        in_box = store
+            .free_bikes_in_box((lat - dlat, lat + dlat), (lon - dlon, lon + dlon))
+            .await?
+            .len();
+    }
+    let box_us = mean_us(t);
+    store.close().await;
+
+    let url = format!("{}/v1/bikes/nearby?lat={lat}&lon={lon}", a.url);
+    let driven = drive(a, move |http, _| Some(http.get(&url).bearer_auth(&token))).await?;
+    let mut out = json!({
+        "mode": "fleet",
+        "bikes": a.bikes,
+        "completed": a.completed,
+        "rides_in_window": rides,
+        "stats_aggregate_us": aggregate_us,
+        "bikes_in_box": in_box,
+        "nearby_query_us": box_us,
+    });
+    // The HTTP figures, as `nearby_…`.
+    let nearby = out.as_object_mut().unwrap();
+    for (k, v) in driven {
+        nearby.insert(format!("nearby_{k}"), v);
+    }
     println!("{out}");
     Ok(())
 }
