@@ -29,7 +29,12 @@ impl Server {
     /// Start fleetd in-process on a temporary SQLite database.
     pub async fn in_process(extra_env: &[(&str, &str)]) -> Result<Self> {
         let dir = tempfile::tempdir().context("temporary directory for the fleet database")?;
-        let db_url = format!("sqlite://{}", dir.path().join("fleet.db").display());
+        // A throw-away database: durable across a crash of fleetd, not a power
+        // loss (fleetd's `synchronous=normal`), which saves a log sync per commit.
+        let db_url = format!(
+            "sqlite://{}?synchronous=normal",
+            dir.path().join("fleet.db").display()
+        );
         let mut env: HashMap<String, String> = [
             ("DATABASE_URL", db_url.as_str()),
             ("BIND", "127.0.0.1:0"),

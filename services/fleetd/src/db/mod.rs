@@ -172,6 +172,7 @@ impl Store {
     pub async fn connect(url: &str) -> Result<Self, sqlx::Error> {
         sqlx::any::install_default_drivers();
         if url.starts_with("sqlite:") {
+            let (url, sync) = take_synchronous(url)?;
             let url = if url.contains("mode=") {
                 url.to_owned()
             } else if url.contains('?') {
@@ -182,14 +183,14 @@ impl Store {
             let opts = AnyConnectOptions::from_str(&url)?;
             let write = pool_options()
                 .max_connections(1)
-                .after_connect(sqlite_pragmas)
+                .after_connect(move |c, _| sqlite_pragmas(c, sync))
                 .connect_with(opts.clone())
                 .await?;
             // WAL is a property of the file: set once, it stays.
             write.execute("PRAGMA journal_mode = WAL").await?;
             let read = pool_options()
                 .max_connections(4)
-                .after_connect(sqlite_pragmas)
+                .after_connect(move |c, _| sqlite_pragmas(c, sync))
                 .connect_with(opts)
                 .await?;
             let writer = Self {
@@ -312,19 +313,72 @@ fn pool_options() -> AnyPoolOptions {
         .idle_timeout(Some(Duration::from_secs(60)))
 }
 
+/// SQLite's `synchronous` setting, from the `synchronous=full|normal` query
+/// parameter of a `sqlite://` URL (fleetd's own; taken off before sqlx sees it).
+///
+/// FULL by default: WAL mode then syncs the log at every commit, so a lock report
+/// fleetd has answered survives a power loss. That matters because the bike
+/// deletes a report from its outbox once answered: with NORMAL the last
+/// transactions before a power loss are gone, and nobody resends them. The lock
+/// path's group commit shares one sync among every report waiting. NORMAL
+/// (durable across a fleetd crash, not a power loss) is for throw-away
+/// databases such as fleet-sim's in-process fleetd.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Synchronous {
+    Full,
+    Normal,
+}
+
+/// Split fleetd's `synchronous` parameter off a SQLite URL.
+fn take_synchronous(url: &str) -> Result<(String, Synchronous), sqlx::Error> {
+    let Some((base, query)) = url.split_once('?') else {
+        return Ok((url.to_owned(), Synchronous::Full));
+    };
+    let mut sync = Synchronous::Full;
+    let mut rest = Vec::new();
+    for kv in query.split('&').filter(|kv| !kv.is_empty()) {
+        match kv.split_once('=') {
+            Some(("synchronous", v)) => {
+                sync = match v.to_ascii_lowercase().as_str() {
+                    "full" => Synchronous::Full,
+                    "normal" => Synchronous::Normal,
+                    _ => {
+                        return Err(sqlx::Error::Configuration(
+                            format!(
+                                "synchronous must be full or normal in DATABASE_URL, got {v:?}"
+                            )
+                            .into(),
+                        ));
+                    }
+                }
+            }
+            _ => rest.push(kv),
+        }
+    }
+    let url = if rest.is_empty() {
+        base.to_owned()
+    } else {
+        format!("{base}?{}", rest.join("&"))
+    };
+    Ok((url, sync))
+}
+
 /// Per-connection SQLite settings. busy_timeout: a reader that meets a
-/// checkpoint waits instead of failing; synchronous=NORMAL is durable in WAL
-/// mode except for the last transactions on power loss, which the bikes'
-/// outbox retries anyway.
+/// checkpoint waits instead of failing; synchronous: see [`Synchronous`].
 fn sqlite_pragmas(
     conn: &mut sqlx::AnyConnection,
-    _meta: sqlx::pool::PoolConnectionMetadata,
+    sync: Synchronous,
 ) -> futures_core_box::BoxFuture<'_, Result<(), sqlx::Error>> {
+    let sql = match sync {
+        Synchronous::Full => {
+            "PRAGMA busy_timeout = 5000; PRAGMA foreign_keys = ON; PRAGMA synchronous = FULL;"
+        }
+        Synchronous::Normal => {
+            "PRAGMA busy_timeout = 5000; PRAGMA foreign_keys = ON; PRAGMA synchronous = NORMAL;"
+        }
+    };
     Box::pin(async move {
-        conn.execute(
-            "PRAGMA busy_timeout = 5000; PRAGMA foreign_keys = ON; PRAGMA synchronous = NORMAL;",
-        )
-        .await?;
+        conn.execute(sql).await?;
         Ok(())
     })
 }
@@ -333,4 +387,40 @@ fn sqlite_pragmas(
 mod futures_core_box {
     /// Same shape as `futures::future::BoxFuture`.
     pub type BoxFuture<'a, T> = std::pin::Pin<Box<dyn std::future::Future<Output = T> + Send + 'a>>;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn synchronous_is_taken_off_the_url_and_defaults_to_full() {
+        let (url, s) = take_synchronous("sqlite://a.db").unwrap();
+        assert_eq!((url.as_str(), s), ("sqlite://a.db", Synchronous::Full));
+        let (url, s) = take_synchronous("sqlite://a.db?synchronous=normal&mode=rwc").unwrap();
+        assert_eq!(
+            (url.as_str(), s),
+            ("sqlite://a.db?mode=rwc", Synchronous::Normal)
+        );
+        let (url, s) = take_synchronous("sqlite://a.db?synchronous=FULL").unwrap();
+        assert_eq!((url.as_str(), s), ("sqlite://a.db", Synchronous::Full));
+        assert!(take_synchronous("sqlite://a.db?synchronous=off").is_err());
+    }
+
+    /// The setting reaches both pools' connections (2 = FULL, 1 = NORMAL).
+    #[tokio::test]
+    async fn sqlite_connections_run_with_the_synchronous_asked_for() {
+        let dir = tempfile::tempdir().unwrap();
+        for (query, want) in [("", 2i64), ("?synchronous=normal", 1)] {
+            let url = format!("sqlite://{}{query}", dir.path().join("s.db").display());
+            let store = Store::connect(&url).await.unwrap();
+            for pool in [&store.write, &store.read] {
+                let (got,): (i64,) = sqlx::query_as("PRAGMA synchronous")
+                    .fetch_one(pool)
+                    .await
+                    .unwrap();
+                assert_eq!(got, want, "{url}");
+            }
+        }
+    }
 }
