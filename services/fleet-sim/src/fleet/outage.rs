@@ -16,6 +16,7 @@ use std::net::SocketAddr;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::net::tcp::{OwnedReadHalf, OwnedWriteHalf};
 use tokio::net::{TcpListener, TcpStream};
 
 /// The relay.
@@ -78,38 +79,27 @@ impl Drop for Proxy {
 async fn relay(client: TcpStream, server: TcpStream, down: Arc<AtomicBool>) {
     let _ = client.set_nodelay(true);
     let _ = server.set_nodelay(true);
-    let (mut cr, mut cw) = client.into_split();
-    let (mut sr, mut sw) = server.into_split();
-    let up = {
-        let down = down.clone();
-        async move {
-            let mut buf = vec![0u8; 16 * 1024];
-            loop {
-                let n = match cr.read(&mut buf).await {
-                    Ok(0) | Err(_) => return,
-                    Ok(n) => n,
-                };
-                if down.load(Ordering::SeqCst) || sw.write_all(&buf[..n]).await.is_err() {
-                    return;
-                }
-            }
-        }
-    };
-    let back = async move {
-        let mut buf = vec![0u8; 16 * 1024];
-        loop {
-            let n = match sr.read(&mut buf).await {
-                Ok(0) | Err(_) => return,
-                Ok(n) => n,
-            };
-            if down.load(Ordering::SeqCst) || cw.write_all(&buf[..n]).await.is_err() {
-                return;
-            }
-        }
-    };
+    let (cr, cw) = client.into_split();
+    let (sr, sw) = server.into_split();
+    let up = pump(cr, sw, down.clone());
+    let back = pump(sr, cw, down);
     // Either direction ending ends the connection: both halves are dropped.
     tokio::select! {
         _ = up => {}
         _ = back => {}
+    }
+}
+
+/// Copy one direction until its reader closes, a write fails or the link goes down.
+async fn pump(mut from: OwnedReadHalf, mut to: OwnedWriteHalf, down: Arc<AtomicBool>) {
+    let mut buf = vec![0u8; 16 * 1024];
+    loop {
+        let n = match from.read(&mut buf).await {
+            Ok(0) | Err(_) => return,
+            Ok(n) => n,
+        };
+        if down.load(Ordering::SeqCst) || to.write_all(&buf[..n]).await.is_err() {
+            return;
+        }
     }
 }
