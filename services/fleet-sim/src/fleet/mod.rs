@@ -12,6 +12,7 @@
 
 mod api;
 mod city;
+mod cores;
 mod link;
 mod outage;
 mod physics;
@@ -74,9 +75,9 @@ pub struct FleetArgs {
     /// Operator token of the external fleetd.
     #[arg(long, env = "FLEET_OPERATOR_TOKEN", hide_env_values = true)]
     pub operator_token: Option<String>,
-    /// Worker threads for the ride physics (default: every core but one,
-    /// at least one). The results do not depend on it, only the wall time
-    /// does.
+    /// Worker threads for the ride physics (default: one per core, the one
+    /// on the event loop's core under SCHED_IDLE; see `fleet::cores`). The
+    /// results do not depend on it, only the wall time does.
     #[arg(long)]
     pub threads: Option<usize>,
     /// K of fleetd's per-bike correction (its `SOC_CORRECTION_GAIN`; 0
@@ -116,6 +117,8 @@ pub fn run(args: &FleetArgs) -> Result<()> {
         args.rate_hz.is_finite() && (1.0..=1000.0).contains(&args.rate_hz),
         "--rate-hz must be in 1..1000"
     );
+    // Before fleetd starts, so its SQLite threads share the loop's core.
+    let cores = cores::Cores::pin_event_loop();
     let cfg = FleetConfig {
         bikes: args.bikes,
         days: args.days,
@@ -130,7 +133,8 @@ pub fn run(args: &FleetArgs) -> Result<()> {
         riders: args.riders,
         recommended_share: args.recommended_share,
         idle_report_h: 6.0,
-        threads: args.threads.unwrap_or_else(default_physics_threads),
+        threads: args.threads.unwrap_or_else(|| cores.default_workers()),
+        cores,
         retry_for: std::time::Duration::from_secs_f64(args.retry_for_s),
         outage_s: match (args.outage_at_h, args.outage_h) {
             (Some(at), Some(h)) => Some((at * 3600.0, (at + h) * 3600.0)),
@@ -195,20 +199,6 @@ pub fn run(args: &FleetArgs) -> Result<()> {
         )?;
     }
     Ok(())
-}
-
-/// Physics workers by default: every core but one. The event loop, the
-/// in-process fleetd and its SQLite connection threads take turns (each SQL
-/// statement is a hand-over to a connection thread and back), so together
-/// they keep about one core busy and are the run's critical path; as many
-/// physics workers as cores made CPU-bound threads outnumber the cores and
-/// slowed the hand-overs even at a lower priority (100 x 7: 135 rides/s with
-/// one worker, 116 with two, on 2 cores; docs/BENCHMARKS.md).
-fn default_physics_threads() -> usize {
-    std::thread::available_parallelism()
-        .map(|n| n.get().saturating_sub(1))
-        .unwrap_or(1)
-        .max(1)
 }
 
 async fn run_async(cfg: &FleetConfig, args: &FleetArgs) -> Result<serde_json::Value> {

@@ -8,6 +8,7 @@
 //! same result on any thread, so the run does not depend on the number of
 //! workers, only its wall time does.
 
+use super::cores::Cores;
 use bike_agent::hal::SimulatedBike;
 use bike_agent::session::{Assist, RideOutcome, ride_bike};
 use ems_core::ems::RideSetpoint;
@@ -42,17 +43,18 @@ pub struct Pool {
 }
 
 impl Pool {
-    /// `threads` workers (at least one).
-    pub fn new(threads: usize) -> Self {
+    /// `threads` workers (at least one), placed on `cores`.
+    pub fn new(threads: usize, cores: &Cores) -> Self {
         let (tx, rx) = mpsc::channel::<Task>();
         let rx = Arc::new(Mutex::new(rx));
         let workers = (0..threads.max(1))
             .map(|i| {
                 let rx = rx.clone();
+                let cores = cores.clone();
                 std::thread::Builder::new()
                     .name(format!("ride-physics-{i}"))
                     .spawn(move || {
-                        lower_priority();
+                        cores.place_current_worker(i);
                         loop {
                             let task = rx.lock().unwrap_or_else(|e| e.into_inner()).recv();
                             let Ok((mut job, reply)) = task else { return };
@@ -79,25 +81,6 @@ impl Pool {
             let _ = tx.send((job, reply));
         }
         rx
-    }
-}
-
-/// Run this thread at nice 10.
-///
-/// The event loop and the in-process fleetd's SQLite threads take turns on
-/// the run's critical path: every SQL statement hands over to a connection
-/// thread and back, a few hundred hand-overs a second. With as many physics
-/// workers as cores, each hand-over had to win a core from a CPU-bound
-/// physics thread. Physics has a deep queue of rides and is needed only when
-/// a ride can end, so it yields: at nice 10 it still gets every cycle the loop
-/// leaves idle. Lowering one's own priority needs no privilege; if the OS
-/// refuses anyway the worker runs at normal priority (only the speed changes,
-/// never the results).
-fn lower_priority() {
-    use thread_priority::{ThreadPriority, ThreadPriorityValue, set_current_thread_priority};
-    // Crossplatform 24 of 0..99 maps to nice 10 on Linux.
-    if let Ok(p) = ThreadPriorityValue::try_from(24u8) {
-        let _ = set_current_thread_priority(ThreadPriority::Crossplatform(p));
     }
 }
 

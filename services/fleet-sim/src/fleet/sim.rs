@@ -28,6 +28,7 @@
 
 use super::api::{Api, HttpError};
 use super::city::{Place, Request, RiderHabits, day_requests, make_riders, ride_duration_s};
+use super::cores::Cores;
 use super::link::{CallError, HARD_BUDGET, Link, LinkStats, rfc3339};
 use super::outage::Proxy;
 use super::physics::{Done, Job, Pool};
@@ -78,6 +79,8 @@ pub struct FleetConfig {
     pub idle_report_h: f64,
     /// Worker threads for the ride physics.
     pub threads: usize,
+    /// Where the event loop and the physics workers run.
+    pub cores: Cores,
     /// How long (real time) a call is retried before the simulation treats
     /// fleetd as unreachable and moves simulated time on.
     pub retry_for: Duration,
@@ -389,7 +392,7 @@ impl<'a> FleetSim<'a> {
             riders,
             queue: BinaryHeap::new(),
             in_flight: BinaryHeap::new(),
-            pool: Pool::new(cfg.threads),
+            pool: Pool::new(cfg.threads, &cfg.cores),
             seq: 0,
             requests_served: 0,
             run_id,
