@@ -597,6 +597,8 @@ pub struct TripSampler {
     /// √(1 − decay²), the innovation's share of the deviation (fixed step).
     noise_innovation: f64,
     spare_normal: Option<f64>,
+    /// The raw profile of the last tick (for the acceleration feed-forward).
+    raw_mps: f64,
     last: TripSample,
 }
 
@@ -624,6 +626,7 @@ impl TripSampler {
             noise_decay,
             noise_innovation: sqrt(1.0 - noise_decay * noise_decay),
             spare_normal: None,
+            raw_mps: 0.0,
             last: TripSample::default(),
         })
     }
@@ -649,6 +652,10 @@ impl TripSampler {
             self.tick();
             noise_sum += self.noise_mps;
             n += 1;
+        }
+        if n > 0 {
+            // Only the last tick's sample is seen: built once per call.
+            self.last = self.sample();
         }
         if n > 1 && !self.last.finished {
             let gate = clamp(self.last.profile_mps, 0.0, 1.0);
@@ -709,9 +716,9 @@ impl TripSampler {
         } else {
             self.raw_profile(t)
         };
-        let y = self.profile.step(x, GENERATOR_DT_S);
-        let accel = (x - y) / self.profile.tau_s;
-        let slope = self.slope.step(slope_raw, GENERATOR_DT_S);
+        self.raw_mps = x;
+        self.profile.step(x, GENERATOR_DT_S);
+        self.slope.step(slope_raw, GENERATOR_DT_S);
         // Ornstein–Uhlenbeck noise, exact: n ← e^{−dt/τ} n + σ√(1−e^{−2dt/τ}) ξ.
         let decay = self.noise_decay;
         let xi = match self.spare_normal.take() {
@@ -723,23 +730,29 @@ impl TripSampler {
             }
         };
         self.noise_mps = decay * self.noise_mps + self.noise_std_mps * self.noise_innovation * xi;
+    }
+
+    /// The sample at the current tick.
+    fn sample(&self) -> TripSample {
+        let (x, y) = (self.raw_mps, self.profile.y);
+        let accel = (x - y) / self.profile.tau_s;
         // Noise only while moving: a rider at a red light is still.
         let gate = clamp(y / 1.0, 0.0, 1.0);
         let v_ref = (y + gate * self.noise_mps).max(0.0);
         let finished = self.chain_done && y < 0.01;
-        self.last = TripSample {
-            t_s: t,
+        TripSample {
+            t_s: self.ticks as f64 * GENERATOR_DT_S,
             speed_ref_mps: if finished { 0.0 } else { v_ref },
             accel_ref_mps2: accel,
             profile_mps: if finished { 0.0 } else { y },
-            slope_rad: slope,
+            slope_rad: self.slope.y,
             primitive: if self.chain_done {
                 None
             } else {
                 Some(self.seg.primitive)
             },
             finished,
-        };
+        }
     }
 }
 
