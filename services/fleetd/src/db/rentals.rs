@@ -411,7 +411,27 @@ impl Store {
 
     /// Expire overdue reservations and mark rides without a lock report since
     /// `lost_before` as `lost_contact`. Returns (expired, lost).
+    ///
+    /// Most sweeps find nothing due, so one read asks first and only then is
+    /// the write transaction opened: the background sweeper and every
+    /// `PUT /v1/clock` then cost one statement instead of four, and SQLite's
+    /// write lock is not taken for nothing. Nothing can become due for this
+    /// `now` between the read and the write: a new reservation expires after
+    /// `now`, a new ride started after `lost_before`.
     pub async fn sweep(&self, now: i64, lost_before: i64) -> StoreResult<(usize, usize)> {
+        let (due,): (i64,) = sqlx::query_as(
+            "SELECT (SELECT COUNT(*) FROM rentals
+                     WHERE state IN ('reserved', 'unlocking') AND expires_at <= $1)
+                  + (SELECT COUNT(*) FROM rentals WHERE state = 'active' AND started_at <= $2)",
+        )
+        .bind(now)
+        .bind(lost_before)
+        .fetch_one(&self.read)
+        .await
+        .map_err(db)?;
+        if due == 0 {
+            return Ok((0, 0));
+        }
         let mut tx = self.write.begin().await.map_err(db)?;
         let expired: Vec<(String, String)> = sqlx::query_as(
             "UPDATE rentals SET state = 'expired', closed_at = $1
