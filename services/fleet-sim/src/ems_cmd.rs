@@ -112,6 +112,8 @@ pub struct EmsRun {
     pub ems: EmsSummary,
     /// |SoC at lock − SoC₀ at lock|, fraction.
     pub soc_error_abs: f64,
+    /// SoC at lock − SoC₀ at lock, fraction (positive: charged more than asked).
+    pub soc_error: f64,
     /// The time series, if recorded.
     pub series: Vec<SeriesPoint>,
 }
@@ -168,6 +170,7 @@ pub fn run_ems_ride(cfg: &RideConfig, sp: &RideSetpoint, opts: RunOpts) -> Resul
     let soc_ref = sp.soc_reference.at(ride.duration_s);
     Ok(EmsRun {
         soc_error_abs: (ride.soc_end - soc_ref).abs(),
+        soc_error: ride.soc_end - soc_ref,
         ride,
         ems: ems_sum,
         series: rec.points,
@@ -363,6 +366,24 @@ fn mean(v: &[f64]) -> f64 {
     }
 }
 
+/// A flag's value must be a finite number in `lo..=hi`.
+fn ensure_in(flag: &str, v: f64, lo: f64, hi: f64) -> Result<()> {
+    anyhow::ensure!(
+        v.is_finite() && (lo..=hi).contains(&v),
+        "{flag} must be a number in {lo}..={hi}, got {v}"
+    );
+    Ok(())
+}
+
+/// Sample standard deviation (n − 1); 0 for fewer than two values.
+fn std_dev(v: &[f64]) -> f64 {
+    if v.len() < 2 {
+        return 0.0;
+    }
+    let m = mean(v);
+    (v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / (v.len() - 1) as f64).sqrt()
+}
+
 fn print_or_summarise(json_out: bool, v: &Value, human: &str) -> Result<()> {
     if json_out {
         println!("{}", serde_json::to_string(v)?);
@@ -437,10 +458,10 @@ pub fn run_profiles(a: &ProfilesArgs) -> Result<()> {
 #[derive(Args, Debug, Clone)]
 pub struct RentalsArgs {
     /// Rentals per rider.
-    #[arg(long, default_value_t = 14)]
+    #[arg(long, default_value_t = 14, value_parser = clap::value_parser!(u32).range(1..=1000))]
     pub rentals: u32,
     /// Riders per rider type.
-    #[arg(long, default_value_t = 30)]
+    #[arg(long, default_value_t = 30, value_parser = clap::value_parser!(u32).range(1..=10_000))]
     pub riders_per_type: u32,
     /// Seed.
     #[arg(long, default_value_t = 1)]
@@ -460,6 +481,7 @@ pub struct RentalsArgs {
 #[derive(Debug, Clone, Default)]
 struct RentalAgg {
     soc_err: Vec<f64>,
+    soc_err_signed: Vec<f64>,
     u1_var: Vec<f64>,
 }
 
@@ -489,8 +511,10 @@ pub fn run_rentals(a: &RentalsArgs) -> Result<()> {
                 let sp = setpoint_for(p, cfg.soc_start, cfg.bike)?;
                 let run = run_ems_ride(&cfg, &sp, RunOpts::default())?;
                 all[k].soc_err.push(run.soc_error_abs);
+                all[k].soc_err_signed.push(run.soc_error);
                 all[k].u1_var.push(run.ems.u1_variance);
                 by_type[ti].1[k].soc_err.push(run.soc_error_abs);
+                by_type[ti].1[k].soc_err_signed.push(run.soc_error);
                 by_type[ti].1[k].u1_var.push(run.ems.u1_variance);
                 if !a.no_profiling {
                     if let Some(psi) = run.ems.psi_j {
@@ -508,6 +532,8 @@ pub fn run_rentals(a: &RentalsArgs) -> Result<()> {
                 json!({
                     "rental": k + 1,
                     "soc_error_abs": mean(&g.soc_err),
+                    "soc_error_mean": mean(&g.soc_err_signed),
+                    "soc_error_std": std_dev(&g.soc_err_signed),
                     "u1_variance": mean(&g.u1_var),
                 })
             })
@@ -521,6 +547,12 @@ pub fn run_rentals(a: &RentalsArgs) -> Result<()> {
     let e = |k: usize| mean(&all[k].soc_err);
     let late: Vec<f64> = (8..11.min(n)).map(e).collect();
     let late_mean = mean(&late);
+    // Bias and spread of the signed error over rentals 9–11 (every rider):
+    // a profile can remove a bias, not the spread the ride itself leaves.
+    let late_signed: Vec<f64> = all[8.min(n)..11.min(n)]
+        .iter()
+        .flat_map(|g| g.soc_err_signed.iter().copied())
+        .collect();
     let first = e(0);
     let xs: Vec<f64> = (1..=n).map(|k| k as f64).collect();
     let ys: Vec<f64> = (0..n).map(|k| mean(&all[k].u1_var)).collect();
@@ -535,6 +567,8 @@ pub fn run_rentals(a: &RentalsArgs) -> Result<()> {
         "soc_error_abs_rental_1": first,
         "soc_error_abs_rentals_9_11": late_mean,
         "soc_error_target": (0.2 * first).max(0.001),
+        "soc_error_mean_rentals_9_11": mean(&late_signed),
+        "soc_error_std_rentals_9_11": std_dev(&late_signed),
         "u1_variance_slope_per_rental": slope,
     });
     if let Some(dir) = &a.out {
@@ -741,7 +775,7 @@ pub fn run_steep(a: &SteepArgs) -> Result<()> {
 #[derive(Args, Debug, Clone)]
 pub struct EffortArgs {
     /// Trips per rider type.
-    #[arg(long, default_value_t = 200)]
+    #[arg(long, default_value_t = 200, value_parser = clap::value_parser!(u32).range(1..=100_000))]
     pub trips: u32,
     /// Seed.
     #[arg(long, default_value_t = 1)]
@@ -791,6 +825,7 @@ fn perturbed_rider(t: RiderType, rng: &mut Pcg64) -> RiderParams {
 /// Run `effort`. The EMS bike uses the rider type's default profile (profiling on,
 /// converged), SoC 0.6 at unlock.
 pub fn run_effort(a: &EffortArgs) -> Result<()> {
+    ensure_in("--duration-s", a.duration_s, 60.0, 4.0 * 3600.0)?;
     let mut by_type: Vec<(RiderType, EffortAgg)> = RiderType::ALL
         .iter()
         .map(|&t| (t, EffortAgg::default()))
@@ -926,7 +961,7 @@ fn plot_effort(dir: &Path, by_type: &[(RiderType, EffortAgg)]) -> Result<()> {
 #[derive(Args, Debug, Clone)]
 pub struct DaysArgs {
     /// Days.
-    #[arg(long, default_value_t = 30)]
+    #[arg(long, default_value_t = 30, value_parser = clap::value_parser!(u32).range(1..=3650))]
     pub days: u32,
     /// Rides per day (the mean with --poisson).
     #[arg(long, default_value_t = 3.0)]
@@ -970,6 +1005,9 @@ fn poisson(rng: &mut Pcg64, lambda: f64) -> u32 {
 /// rides; ride start times are uniform in 07:00–22:00; the bike idles at
 /// P_idle in between; every set-point carries the per-bike correction of DESIGN.md.
 pub fn run_days(a: &DaysArgs) -> Result<()> {
+    ensure_in("--duration-s", a.duration_s, 60.0, 4.0 * 3600.0)?;
+    ensure_in("--soc-start", a.soc_start, 0.0, 1.0)?;
+    ensure_in("--rides-per-day", a.rides_per_day, 0.0, 50.0)?;
     let bike = BikeParams::default();
     let cap_j = bike.battery.capacity_j();
     let mut rng = Pcg64::seed_from_u64(rider_seed(a.seed, &[5]));

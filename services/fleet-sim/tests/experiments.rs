@@ -1,0 +1,196 @@
+//! The EMS experiments' command-line contracts (issue "The charge-sustaining
+//! EMS", Deliver 5): each prints exactly one JSON object with `--json`, with
+//! the fields docs/VALIDATION.md quotes, on small runs of the real binary.
+
+use serde_json::Value;
+use std::process::Command;
+
+fn fleet_sim_json(args: &[&str]) -> Value {
+    let out = Command::new(env!("CARGO_BIN_EXE_fleet-sim"))
+        .args(args)
+        .output()
+        .expect("running fleet-sim");
+    assert!(
+        out.status.success(),
+        "fleet-sim {args:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8(out.stdout).expect("UTF-8 stdout");
+    let mut lines = text.lines().filter(|l| !l.trim().is_empty());
+    let v: Value = serde_json::from_str(lines.next().expect("one line")).expect("JSON");
+    assert!(lines.next().is_none(), "exactly one JSON object");
+    v
+}
+
+fn num(v: &Value, key: &str) -> f64 {
+    v[key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("{key} is not a number in {v}"))
+}
+
+const TYPES: [&str; 3] = ["sedentary", "fit", "athletic"];
+
+#[test]
+fn rentals_reports_every_rental_overall_and_per_rider_type() {
+    let v = fleet_sim_json(&[
+        "rentals",
+        "--rentals",
+        "3",
+        "--riders-per-type",
+        "2",
+        "--seed",
+        "4",
+        "--json",
+    ]);
+    let check_rows = |rows: &Value| {
+        let rows = rows.as_array().expect("per_rental is a list");
+        assert_eq!(rows.len(), 3);
+        for (k, row) in rows.iter().enumerate() {
+            assert_eq!(row["rental"].as_u64(), Some(k as u64 + 1), "1-based");
+            let abs = num(row, "soc_error_abs");
+            let mean = num(row, "soc_error_mean");
+            let std = num(row, "soc_error_std");
+            assert!((0.0..0.2).contains(&abs), "{row}");
+            // The mean of |e| bounds the |mean of e|.
+            assert!(mean.abs() <= abs + 1e-12, "{row}");
+            assert!(std >= 0.0 && num(row, "u1_variance") >= 0.0, "{row}");
+        }
+    };
+    check_rows(&v["per_rental"]);
+    for t in TYPES {
+        check_rows(&v["by_rider_type"][t]["per_rental"]);
+    }
+    assert_eq!(v["profiling"], Value::Bool(true));
+    let first = num(&v, "soc_error_abs_rental_1");
+    assert_eq!(num(&v, "soc_error_target"), (0.2 * first).max(0.001));
+    assert!(num(&v, "u1_variance_slope_per_rental").is_finite());
+    // Fewer than 9 rentals: the late window is empty and says so.
+    assert!(v["soc_error_abs_rentals_9_11"].is_null());
+}
+
+#[test]
+fn rentals_without_profiling_keeps_the_first_rental_and_changes_the_rest() {
+    let args = |extra: &[&'static str]| {
+        let mut a = vec![
+            "rentals",
+            "--rentals",
+            "2",
+            "--riders-per-type",
+            "1",
+            "--seed",
+            "4",
+            "--json",
+        ];
+        a.extend_from_slice(extra);
+        fleet_sim_json(&a)
+    };
+    let with = args(&[]);
+    let without = args(&["--no-profiling"]);
+    assert_eq!(without["profiling"], Value::Bool(false));
+    // Rental 1 starts from the same neutral profile either way.
+    assert_eq!(with["per_rental"][0], without["per_rental"][0]);
+    assert_ne!(with["per_rental"][1], without["per_rental"][1]);
+}
+
+#[test]
+fn effort_compares_the_same_trips_on_both_bikes_with_a_ledger() {
+    let v = fleet_sim_json(&["effort", "--trips", "2", "--seed", "3", "--json"]);
+    assert_eq!(v["trips"].as_u64(), Some(6), "2 per rider type");
+    let check = |v: &Value| {
+        for key in [
+            "median_torque_variance_change",
+            "median_sof_index_change",
+            "median_sof_index_consistent_change",
+            "median_pedal_energy_change",
+            "mean_soc_gain_per_trip",
+        ] {
+            let x = num(v, key);
+            assert!(x.is_finite() && x.abs() < 10.0, "{key} = {x}");
+        }
+        let ledger = v["energy_ledger"].as_object().expect("a ledger");
+        for m in ["start", "cruise", "braking", "downhill", "uphill"] {
+            let row = &ledger[m];
+            let (assisted, harvested) = (
+                num(row, "assisted_wh_per_trip"),
+                num(row, "harvested_wh_per_trip"),
+            );
+            assert!(assisted >= 0.0 && harvested >= 0.0, "{m}: {row}");
+            // Net battery energy of the manoeuvre = assisted − harvested side.
+            assert!(num(row, "battery_wh_per_trip").is_finite(), "{m}");
+        }
+    };
+    check(&v);
+    for t in TYPES {
+        check(&v["by_rider_type"][t]);
+    }
+    // The EMS bike harvests at stops what the muscular bike's friction brake burns.
+    assert!(
+        num(&v, "friction_brake_wh_per_trip_ems") < num(&v, "friction_brake_wh_per_trip_muscular")
+    );
+}
+
+#[test]
+fn days_reports_start_final_and_minimum_charge_with_and_without_poisson() {
+    for extra in [None, Some("--poisson")] {
+        let mut args = vec!["days", "--days", "3", "--seed", "2", "--json"];
+        args.extend(extra);
+        let v = fleet_sim_json(&args);
+        assert_eq!(v["poisson"], Value::Bool(extra.is_some()));
+        assert_eq!(num(&v, "soc_start"), 0.6);
+        let (fin, min) = (num(&v, "soc_final"), num(&v, "soc_min"));
+        assert!(min <= fin && min <= 0.6 && min > 0.0, "{v}");
+        assert!(
+            (num(&v, "soc_change_points") - 100.0 * (fin - 0.6)).abs() < 1e-9,
+            "{v}"
+        );
+        if extra.is_none() {
+            assert_eq!(v["rides"].as_u64(), Some(9), "3 rides a day");
+        }
+    }
+}
+
+#[test]
+fn steep_rides_the_same_trip_with_and_without_a_learnt_profile() {
+    let v = fleet_sim_json(&["steep", "--rentals-before", "2", "--json"]);
+    assert!(num(&v, "max_slope_deg") > 3.0, "a steep trip: {v}");
+    let (with, without) = (&v["with_profiling"], &v["without_profiling"]);
+    for r in [with, without] {
+        assert!(num(r, "soc_error_abs") >= 0.0 && num(r, "soc_tracking_rms") >= 0.0);
+        assert_eq!(r["initial_u"].as_array().map(Vec::len), Some(4));
+    }
+    assert_ne!(
+        with["profile"], without["profile"],
+        "the profile was learnt"
+    );
+}
+
+#[test]
+fn experiments_refuse_bad_sizes_with_a_clear_message() {
+    for args in [
+        &["rentals", "--rentals", "0", "--riders-per-type", "1"][..],
+        &["effort", "--trips", "0"][..],
+        &["days", "--days", "0"][..],
+        &["days", "--soc-start", "1.5"][..],
+        &["days", "--rides-per-day", "NaN"][..],
+        &["effort", "--duration-s=-5"][..],
+    ] {
+        let out = Command::new(env!("CARGO_BIN_EXE_fleet-sim"))
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "{args:?} was accepted");
+        let err = String::from_utf8_lossy(&out.stderr);
+        let flag = args
+            .iter()
+            .find(|a| a.starts_with("--"))
+            .unwrap()
+            .split('=')
+            .next()
+            .unwrap();
+        assert!(
+            err.contains(flag),
+            "{args:?}: the message does not name {flag}: {err}"
+        );
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+    }
+}
