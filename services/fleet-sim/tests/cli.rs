@@ -1,14 +1,9 @@
 //! The `fleet-sim ride` contract, driven through the real binary.
 
-use serde_json::Value;
-use std::process::{Command, Output};
+mod common;
 
-fn fleet_sim(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_fleet-sim"))
-        .args(args)
-        .output()
-        .expect("fleet-sim runs")
-}
+use common::{fleet_sim, fleet_sim_json};
+use serde_json::Value;
 
 fn ride_json(extra: &[&str]) -> Value {
     let mut args = vec!["ride", "--rider", "fit", "--duration-s", "300", "--json"];
@@ -19,19 +14,7 @@ fn ride_json(extra: &[&str]) -> Value {
     if !extra.contains(&"--seed") {
         args.extend_from_slice(&["--seed", "7"]);
     }
-    let out = fleet_sim(&args);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let stdout = String::from_utf8(out.stdout).unwrap();
-    assert_eq!(
-        stdout.trim().lines().count(),
-        1,
-        "exactly one JSON object: {stdout}"
-    );
-    serde_json::from_str(&stdout).unwrap()
+    fleet_sim_json(&args)
 }
 
 #[test]

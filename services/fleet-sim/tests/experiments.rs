@@ -2,25 +2,10 @@
 //! EMS", Deliver 5): each prints exactly one JSON object with `--json`, with
 //! the fields docs/VALIDATION.md quotes, on small runs of the real binary.
 
-use serde_json::Value;
-use std::process::Command;
+mod common;
 
-fn fleet_sim_json(args: &[&str]) -> Value {
-    let out = Command::new(env!("CARGO_BIN_EXE_fleet-sim"))
-        .args(args)
-        .output()
-        .expect("running fleet-sim");
-    assert!(
-        out.status.success(),
-        "fleet-sim {args:?} failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let text = String::from_utf8(out.stdout).expect("UTF-8 stdout");
-    let mut lines = text.lines().filter(|l| !l.trim().is_empty());
-    let v: Value = serde_json::from_str(lines.next().expect("one line")).expect("JSON");
-    assert!(lines.next().is_none(), "exactly one JSON object");
-    v
-}
+use common::{fleet_sim, fleet_sim_json};
+use serde_json::Value;
 
 fn num(v: &Value, key: &str) -> f64 {
     v[key]
@@ -174,10 +159,7 @@ fn experiments_refuse_bad_sizes_with_a_clear_message() {
         &["days", "--rides-per-day", "NaN"][..],
         &["effort", "--duration-s=-5"][..],
     ] {
-        let out = Command::new(env!("CARGO_BIN_EXE_fleet-sim"))
-            .args(args)
-            .output()
-            .unwrap();
+        let out = fleet_sim(args);
         assert!(!out.status.success(), "{args:?} was accepted");
         let err = String::from_utf8_lossy(&out.stderr);
         let flag = args

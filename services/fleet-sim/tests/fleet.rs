@@ -1,21 +1,11 @@
 //! The whole rental loop over HTTP: a simulated fleet through a real fleetd.
 
+mod common;
+
 use serde_json::Value;
-use std::process::Command;
 
 fn fleet(args: &[&str]) -> Value {
-    let out = Command::new(env!("CARGO_BIN_EXE_fleet-sim"))
-        .arg("fleet")
-        .args(args)
-        .arg("--json")
-        .output()
-        .expect("fleet-sim runs");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).expect("one JSON object")
+    common::fleet_sim_json(&[&["fleet"], args, &["--json"]].concat())
 }
 
 #[test]
