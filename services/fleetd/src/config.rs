@@ -18,6 +18,7 @@
 //! | `CLOCK_START` | now | RFC 3339 start of the manual clock |
 //! | `STATS_MIN_RENTALS` | `20` | completed rentals needed before measured fleet statistics replace the defaults |
 //! | `STATS_WINDOW_S` | `604800` | window of bike-reported ride times the fleet statistics use |
+//! | `STATS_CACHE_S` | `300` | how long (on fleetd's clock) computed fleet statistics are reused |
 //! | `LOW_SOC` | `0.2` | "bikes at risk" threshold and `battery_low` event level |
 //! | `CHARGED_SOC` | `0.8` | `battery_charged` event level |
 //! | `SOC_CORRECTION_GAIN` | `0.25` | K of the per-bike correction of the fleet goal (0 turns it off; DESIGN.md "Settled readings") |
@@ -99,6 +100,8 @@ pub struct Config {
     pub stats_min_rentals: u32,
     /// `STATS_WINDOW_S`.
     pub stats_window: Duration,
+    /// `STATS_CACHE_S`.
+    pub stats_cache: Duration,
     /// `LOW_SOC`.
     pub low_soc: f64,
     /// `CHARGED_SOC`.
@@ -263,6 +266,7 @@ impl Config {
             clock,
             stats_min_rentals: num("STATS_MIN_RENTALS", s("STATS_MIN_RENTALS", "20"))?,
             stats_window: secs("STATS_WINDOW_S", "604800")?,
+            stats_cache: secs("STATS_CACHE_S", "300")?,
             low_soc: frac("LOW_SOC", "0.2")?,
             charged_soc: frac("CHARGED_SOC", "0.8")?,
             soc_correction_gain: {

@@ -141,15 +141,23 @@ impl AppState {
 
     /// Fleet statistics for set-points: measured from bike-reported ride
     /// times once there are enough rides, ems-core's defaults before. Cached
-    /// for 5 s per process (a set-point does not need the latest ride), measured
-    /// on fleetd's own clock, not the wall clock: with `CLOCK=manual` a simulated
+    /// per process for `STATS_CACHE_S` (default 5 minutes), measured on
+    /// fleetd's own clock, not the wall clock: with `CLOCK=manual` a simulated
     /// fleet running faster than real time then gets the same set-points however
     /// fast the machine is (a wall-clock TTL made them depend on the run's speed).
+    ///
+    /// Why minutes: P̄_goal is a daily-level quantity (CS paper IV-C: the idle
+    /// loss of all bikes spread over all rides of a day) taken over a 7-day
+    /// window, so five minutes of rides move it by a few parts in ten
+    /// thousand, while the aggregate reads every ride in the window: with a
+    /// 5 s cache it ran at nearly every reservation and nearby query of a
+    /// 1 000-bike fleet and was what made its cost per ride grow with the days
+    /// (docs/BENCHMARKS.md).
     pub async fn fleet_stats(&self) -> Result<(FleetStats, StatsSource), db::StoreError> {
-        const TTL_MS: i64 = 5_000;
+        let ttl_ms = self.config.stats_cache.as_millis() as i64;
         let now = self.now_ms();
         if let Some((at, s, src)) = *self.stats_cache.lock().unwrap_or_else(|e| e.into_inner()) {
-            if (0..TTL_MS).contains(&(now - at)) {
+            if (0..ttl_ms).contains(&(now - at)) {
                 return Ok((s, src));
             }
         }
@@ -159,11 +167,6 @@ impl AppState {
             domain::fleet::stats_from(&agg, self.config.stats_min_rentals, window, &self.bike);
         *self.stats_cache.lock().unwrap_or_else(|e| e.into_inner()) = Some((now, s, src));
         Ok((s, src))
-    }
-
-    /// Forget cached statistics (tests, clock jumps).
-    pub fn invalidate_stats(&self) {
-        *self.stats_cache.lock().unwrap_or_else(|e| e.into_inner()) = None;
     }
 
     /// Run the expiry / lost-contact sweep once, at the clock's now.

@@ -236,13 +236,6 @@ async fn run_async(cfg: &FleetConfig, args: &FleetArgs) -> Result<serde_json::Va
         .map(|p| p.url())
         .unwrap_or_else(|| server.base_url.clone());
     let outboxes = tempfile::tempdir().context("outbox directory")?;
-    // In-process, fleetd's fleet statistics are recomputed after every
-    // applied lock report instead of on a real-time timer, so set-points
-    // (and so the run) depend on the simulated history alone.
-    let hook: Option<sim::OnLockApplied> = server.state.clone().map(|st| {
-        let hook: sim::OnLockApplied = Box::new(move || st.invalidate_stats());
-        hook
-    });
     let mut sim = sim::FleetSim::setup(
         cfg,
         sim::Endpoints {
@@ -251,7 +244,6 @@ async fn run_async(cfg: &FleetConfig, args: &FleetArgs) -> Result<serde_json::Va
             proxy,
         },
         outboxes.path(),
-        hook,
     )
     .await?;
     let riders = sim.riders();

@@ -18,8 +18,6 @@ pub struct Server {
     pub base_url: String,
     /// An operator token.
     pub operator_token: String,
-    /// The in-process fleetd's state (none for an external one).
-    pub state: Option<fleetd::AppState>,
     stop: Option<oneshot::Sender<()>>,
     task: Option<tokio::task::JoinHandle<std::io::Result<()>>>,
     _dir: Option<tempfile::TempDir>,
@@ -65,13 +63,12 @@ impl Server {
         config.bind = addr;
         let state = fleetd::AppState::new(store, config);
         let (tx, rx) = oneshot::channel::<()>();
-        let task = tokio::spawn(fleetd::run(listener, state.clone(), async move {
+        let task = tokio::spawn(fleetd::run(listener, state, async move {
             let _ = rx.await;
         }));
         Ok(Self {
             base_url: format!("http://{addr}"),
             operator_token: operator.token,
-            state: Some(state),
             stop: Some(tx),
             task: Some(task),
             _dir: Some(dir),
@@ -83,7 +80,6 @@ impl Server {
         Self {
             base_url: base_url.trim_end_matches('/').to_string(),
             operator_token: operator_token.to_string(),
-            state: None,
             stop: None,
             task: None,
             _dir: None,

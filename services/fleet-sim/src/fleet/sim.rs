@@ -249,9 +249,6 @@ struct SimRider {
     habits: RiderHabits,
 }
 
-/// Something to tell the in-process fleetd after a lock report was applied.
-pub type OnLockApplied = Box<dyn Fn() + Send + Sync>;
-
 /// The run.
 pub struct FleetSim<'a> {
     cfg: &'a FleetConfig,
@@ -269,7 +266,6 @@ pub struct FleetSim<'a> {
     pending_reports: u64,
     rng: Pcg64Mcg,
     out: FleetOutcome,
-    on_lock_applied: Option<OnLockApplied>,
     progress: indicatif::ProgressBar,
 }
 
@@ -286,12 +282,7 @@ pub struct Endpoints<'a> {
 
 impl<'a> FleetSim<'a> {
     /// Register the fleet and the riders on the server.
-    pub async fn setup(
-        cfg: &'a FleetConfig,
-        at: Endpoints<'_>,
-        outbox_dir: &Path,
-        on_lock_applied: Option<OnLockApplied>,
-    ) -> Result<Self> {
+    pub async fn setup(cfg: &'a FleetConfig, at: Endpoints<'_>, outbox_dir: &Path) -> Result<Self> {
         anyhow::ensure!(cfg.bikes > 0, "--bikes must be at least 1");
         anyhow::ensure!(cfg.days > 0, "--days must be at least 1");
         anyhow::ensure!(
@@ -399,7 +390,6 @@ impl<'a> FleetSim<'a> {
             pending_reports: 0,
             rng,
             out: FleetOutcome::default(),
-            on_lock_applied,
             progress,
         })
     }
@@ -623,11 +613,6 @@ impl<'a> FleetSim<'a> {
                     .pending_reports
                     .saturating_sub((stats.delivered + stats.dropped) as u64);
                 self.out.lock_reports_dropped += stats.dropped as u64;
-                if stats.delivered > 0
-                    && let Some(hook) = &self.on_lock_applied
-                {
-                    hook();
-                }
                 Ok(())
             }
             Err(CallError::Unreachable(e)) => {
