@@ -3,7 +3,9 @@
 # nu = 3 from SoC 0.6 (release build, in-process fleetd), with everything on,
 # with fleetd's per-bike correction off (SOC_CORRECTION_GAIN=0), with the
 # nearby ranking's need bonus off (NEARBY_NEED_BONUS_M=0), with both off, and
-# with the conventional assist. Runs two at a time (2 cores). Prints one JSON
+# with the conventional assist. Runs one at a time (PAR=1): each run pins its
+# event loop to the first core (fleet-sim's fleet/cores.rs), so two side by
+# side would share that core; PAR=2 still works, only slower. Prints one JSON
 # line per run with the table's figures; reports and plots land in $OUT.
 #
 #   scripts/fleet_validation.sh                 # all five runs
@@ -17,7 +19,7 @@ SEED="${SEED:-1}"
 OUT="${OUT:-target/fleet-validation}"
 RUNS=("${@:-ems no-correction no-need-bonus neither conventional}")
 read -r -a RUNS <<< "${RUNS[*]}"
-PAR="${PAR:-2}"
+PAR="${PAR:-1}"
 mkdir -p "$OUT"
 
 cargo build --release -p fleet-sim >&2
