@@ -597,6 +597,8 @@ pub struct TripSampler {
     /// √(1 − decay²), the innovation's share of the deviation (fixed step).
     noise_innovation: f64,
     spare_normal: Option<f64>,
+    /// Coefficients of the exact block draw for the last block length.
+    block: NoiseBlock,
     /// The raw profile of the last tick (for the acceleration feed-forward).
     raw_mps: f64,
     last: TripSample,
@@ -626,6 +628,7 @@ impl TripSampler {
             noise_decay,
             noise_innovation: sqrt(1.0 - noise_decay * noise_decay),
             spare_normal: None,
+            block: NoiseBlock::default(),
             raw_mps: 0.0,
             last: TripSample::default(),
         })
@@ -644,25 +647,71 @@ impl TripSampler {
             0.0
         };
         let target = (self.t_s / GENERATOR_DT_S + 1e-6) as u64;
-        // The noise seen by a caller stepping slower than the generator is
-        // its mean over the caller's step (an anti-aliasing hold), so a 10 Hz
-        // simulation feels the same noise power as a 100 Hz one.
-        let (mut noise_sum, mut n) = (0.0, 0u32);
-        while self.ticks < target {
+        let n = target.saturating_sub(self.ticks);
+        if n == 0 {
+            return self.last;
+        }
+        for _ in 0..n {
             self.tick();
-            noise_sum += self.noise_mps;
-            n += 1;
         }
-        if n > 0 {
-            // Only the last tick's sample is seen: built once per call.
+        // Only the last tick's sample is seen: built once per call.
+        if n == 1 {
+            self.noise_tick();
             self.last = self.sample();
-        }
-        if n > 1 && !self.last.finished {
-            let gate = clamp(self.last.profile_mps, 0.0, 1.0);
-            self.last.speed_ref_mps =
-                (self.last.profile_mps + gate * noise_sum / n as f64).max(0.0);
+        } else {
+            // The noise seen by a caller stepping slower than the generator is
+            // its mean over the caller's step (an anti-aliasing hold), so a
+            // 10 Hz simulation feels the same noise power as a 100 Hz one.
+            // The mean and the end value are drawn jointly and exactly.
+            let mean = self.noise_block(n);
+            self.last = self.sample();
+            if !self.last.finished {
+                let gate = clamp(self.last.profile_mps, 0.0, 1.0);
+                self.last.speed_ref_mps = (self.last.profile_mps + gate * mean).max(0.0);
+            }
         }
         self.last
+    }
+
+    /// One 100 Hz step of the Ornstein–Uhlenbeck noise, exact:
+    /// n ← e^{−dt/τ} n + σ√(1−e^{−2dt/τ}) ξ.
+    fn noise_tick(&mut self) {
+        let xi = match self.spare_normal.take() {
+            Some(x) => x,
+            None => {
+                let (a, b) = standard_normal_pair(&mut self.noise_rng);
+                self.spare_normal = Some(b);
+                a
+            }
+        };
+        self.noise_mps =
+            self.noise_decay * self.noise_mps + self.noise_std_mps * self.noise_innovation * xi;
+    }
+
+    /// Advance the noise by `n` ≥ 2 ticks in one draw; returns its mean over
+    /// the `n` ticks and leaves the end value in `noise_mps`.
+    ///
+    /// Why: drawing the `n` innovations one by one cost a logarithm and a
+    /// sine per tick, a third of a 10 Hz ride's instructions. The end value
+    /// and the mean of an AR(1) process over a block are linear in the same
+    /// Gaussian innovations, so they are jointly Gaussian given the start;
+    /// [`NoiseBlock`] holds their conditional means and the Cholesky factor of
+    /// their covariance, and one Box–Muller pair draws both. The distribution
+    /// of everything the caller sees is unchanged (tested against the tick by
+    /// tick draw); only the random stream differs.
+    fn noise_block(&mut self, n: u64) -> f64 {
+        if self.block.n != n {
+            self.block = NoiseBlock::new(
+                n,
+                self.noise_decay,
+                self.noise_std_mps * self.noise_innovation,
+            );
+        }
+        let b = &self.block;
+        let (z1, z2) = standard_normal_pair(&mut self.noise_rng);
+        let n0 = self.noise_mps;
+        self.noise_mps = b.end_gain * n0 + b.l11 * z1;
+        b.mean_gain * n0 + b.l21 * z1 + b.l22 * z2
     }
 
     /// The piecewise profile (before filter and noise) at trip time `t`.
@@ -719,17 +768,6 @@ impl TripSampler {
         self.raw_mps = x;
         self.profile.step(x, GENERATOR_DT_S);
         self.slope.step(slope_raw, GENERATOR_DT_S);
-        // Ornstein–Uhlenbeck noise, exact: n ← e^{−dt/τ} n + σ√(1−e^{−2dt/τ}) ξ.
-        let decay = self.noise_decay;
-        let xi = match self.spare_normal.take() {
-            Some(x) => x,
-            None => {
-                let (a, b) = standard_normal_pair(&mut self.noise_rng);
-                self.spare_normal = Some(b);
-                a
-            }
-        };
-        self.noise_mps = decay * self.noise_mps + self.noise_std_mps * self.noise_innovation * xi;
     }
 
     /// The sample at the current tick.
@@ -752,6 +790,55 @@ impl TripSampler {
                 Some(self.seg.primitive)
             },
             finished,
+        }
+    }
+}
+
+/// The exact joint law of an AR(1) block: for x_k = a·x_{k−1} + c·ξ_k,
+/// k = 1..n, the end value x_n and the mean m = (1/n)·Σ x_k given x_0 are
+///
+/// x_n = aⁿ·x_0 + c·Σ_j a^{n−j} ξ_j,  m = g·x_0 + (c/n)·Σ_j S_{n−j} ξ_j,
+///
+/// with S_i = Σ_{l=0..i} a^l and g = (1/n)·Σ_{k=1..n} a^k; the covariance is
+/// factored as [[l11, 0], [l21, l22]].
+#[derive(Debug, Clone, Copy, Default)]
+struct NoiseBlock {
+    /// Block length the coefficients are for (0: none yet).
+    n: u64,
+    end_gain: f64,
+    mean_gain: f64,
+    l11: f64,
+    l21: f64,
+    l22: f64,
+}
+
+impl NoiseBlock {
+    fn new(n: u64, a: f64, c: f64) -> Self {
+        let nf = n as f64;
+        let (mut var_end, mut var_mean, mut cov) = (0.0, 0.0, 0.0);
+        let (mut w, mut s) = (1.0, 1.0); // a^{n−j} and S_{n−j} at j = n
+        let mut mean_gain = 0.0;
+        let mut ak = 1.0;
+        for _ in 0..n {
+            let v = s / nf;
+            var_end += w * w;
+            var_mean += v * v;
+            cov += w * v;
+            w *= a;
+            s = 1.0 + a * s;
+            ak *= a;
+            mean_gain += ak;
+        }
+        let (var_end, var_mean, cov) = (c * c * var_end, c * c * var_mean, c * c * cov);
+        let l11 = sqrt(var_end);
+        let l21 = if l11 > 0.0 { cov / l11 } else { 0.0 };
+        Self {
+            n,
+            end_gain: ak,
+            mean_gain: mean_gain / nf,
+            l11,
+            l21,
+            l22: sqrt((var_mean - l21 * l21).max(0.0)),
         }
     }
 }
@@ -780,6 +867,105 @@ pub fn generate_segments(cfg: &TripConfig) -> alloc::vec::Vec<Segment> {
 #[cfg(all(test, feature = "std"))]
 mod tests {
     use super::*;
+
+    /// Empirical (var end, var mean, cov) of `n`-tick blocks of the tick by
+    /// tick AR(1) recursion, started from its stationary law.
+    fn ar1_block_moments(n: usize, a: f64, c: f64, blocks: usize) -> (f64, f64, f64) {
+        let mut rng = Pcg64Mcg::seed_from_u64(7);
+        let sd = c / sqrt(1.0 - a * a);
+        let (mut se, mut sm, mut sc) = (0.0, 0.0, 0.0);
+        for _ in 0..blocks {
+            // Remove the start's share so the moments are the conditional ones.
+            let x0 = sd * standard_normal_pair(&mut rng).0;
+            let mut x = x0;
+            let mut sum = 0.0;
+            for _ in 0..n {
+                x = a * x + c * standard_normal_pair(&mut rng).0;
+                sum += x;
+            }
+            let b = NoiseBlock::new(n as u64, a, c);
+            let e = x - b.end_gain * x0;
+            let m = sum / n as f64 - b.mean_gain * x0;
+            se += e * e;
+            sm += m * m;
+            sc += e * m;
+        }
+        let k = blocks as f64;
+        (se / k, sm / k, sc / k)
+    }
+
+    #[test]
+    fn block_noise_has_the_law_of_the_tick_by_tick_noise() {
+        for (n, a) in [(10usize, 0.95), (10, 0.5), (3, 0.99), (25, 0.8)] {
+            let c = 0.3;
+            let b = NoiseBlock::new(n as u64, a, c);
+            let (ve, vm, cv) = ar1_block_moments(n, a, c, 100_000);
+            let close = |x: f64, y: f64| (x - y).abs() <= 0.03 * y.abs().max(1e-12);
+            assert!(
+                close(b.l11 * b.l11, ve),
+                "n {n} a {a}: var end {} vs {ve}",
+                b.l11 * b.l11
+            );
+            let vm_b = b.l21 * b.l21 + b.l22 * b.l22;
+            assert!(close(vm_b, vm), "n {n} a {a}: var mean {vm_b} vs {vm}");
+            assert!(
+                close(b.l11 * b.l21, cv),
+                "n {n} a {a}: cov {} vs {cv}",
+                b.l11 * b.l21
+            );
+            assert!((b.end_gain - libm::pow(a, n as f64)).abs() < 1e-12);
+        }
+        // White noise (a = 0) in closed form: var end c², var mean c²/n, cov c²/n.
+        let b = NoiseBlock::new(4, 0.0, 2.0);
+        assert!((b.l11 - 2.0).abs() < 1e-12 && (b.l11 * b.l21 - 1.0).abs() < 1e-12);
+        assert!((b.l21 * b.l21 + b.l22 * b.l22 - 1.0).abs() < 1e-12);
+        assert_eq!((b.end_gain, b.mean_gain), (0.0, 0.0));
+    }
+
+    #[test]
+    fn a_slow_caller_sees_the_noise_a_fast_caller_averages() {
+        // The deviation of the speed reference from the profile is the noise.
+        // A 100 Hz caller's mean of it over ten ticks must have the law of
+        // what a 10 Hz caller sees (the block draw), and both callers' noise
+        // keeps its stationary deviation.
+        let cfg = TripConfig::new(RiderType::Fit, 4.0 * 3600.0, 11);
+        let mut fast = TripSampler::new(&cfg).unwrap();
+        let mut slow = TripSampler::new(&cfg).unwrap();
+        let (mut var_block_fast, mut var_slow, mut k) = (0.0, 0.0, 0.0);
+        let (mut end_fast, mut end_slow) = (0.0, 0.0);
+        let mut block = (0.0, true);
+        for step in 0..1_000_000 {
+            let f = fast.advance(GENERATOR_DT_S);
+            block.0 += f.speed_ref_mps - f.profile_mps;
+            block.1 &= !f.finished && f.profile_mps > 1.0;
+            if step % 10 == 9 {
+                let s = slow.advance(10.0 * GENERATOR_DT_S);
+                if block.1 && !s.finished && s.profile_mps > 1.0 {
+                    let d = s.speed_ref_mps - s.profile_mps;
+                    var_block_fast += (block.0 / 10.0) * (block.0 / 10.0);
+                    var_slow += d * d;
+                    end_fast += fast.noise_mps * fast.noise_mps;
+                    end_slow += slow.noise_mps * slow.noise_mps;
+                    k += 1.0;
+                }
+                block = (0.0, true);
+            }
+        }
+        assert!(k > 50_000.0, "{k} moving blocks");
+        let var = cfg.noise_std_mps * cfg.noise_std_mps;
+        let (vf, vs) = (var_block_fast / k, var_slow / k);
+        assert!(
+            (vs / vf - 1.0).abs() < 0.05,
+            "10 Hz sees {vs}, 100 Hz mean {vf}"
+        );
+        assert!(vs < 0.9 * var, "the block mean is smoother than the noise");
+        for (name, e) in [("100 Hz", end_fast / k), ("10 Hz", end_slow / k)] {
+            assert!(
+                (e / var - 1.0).abs() < 0.05,
+                "{name} noise variance {e} vs {var}"
+            );
+        }
+    }
 
     #[test]
     fn ten_thousand_manoeuvres_contain_no_infeasible_transition() {
@@ -870,12 +1056,15 @@ mod tests {
             if k % 10 == 9 {
                 let s = slow.advance(0.1);
                 // Same manoeuvres, profile and slope; the noise the slow
-                // caller sees is the mean over its step.
+                // caller sees is the mean over its step, drawn in one block
+                // (same law, its own draw: see the block-noise tests).
                 assert_eq!(
                     (f.t_s, f.profile_mps, f.slope_rad, f.primitive),
                     (s.t_s, s.profile_mps, s.slope_rad, s.primitive)
                 );
-                assert!((f.speed_ref_mps - s.speed_ref_mps).abs() < 0.2);
+                let bound = 6.0 * cfg.noise_std_mps;
+                assert!((f.speed_ref_mps - f.profile_mps).abs() < bound, "{f:?}");
+                assert!((s.speed_ref_mps - s.profile_mps).abs() < bound, "{s:?}");
             }
         }
     }
