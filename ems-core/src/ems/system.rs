@@ -217,15 +217,15 @@ impl Ems {
             *acc += uk * dt;
         }
         self.u1_sq_integral += u[0] * u[0] * dt;
-        let degraded = self.status.degraded_steps + u64::from(clean.flags.any());
-        self.status = EmsStatus {
-            sensors: clean,
-            soc,
-            power,
-            assist,
-            command,
-            degraded_steps: degraded,
-        };
+        // Field by field: building a whole new status and moving it in cost a
+        // memcpy of a few hundred bytes at every step.
+        let st = &mut self.status;
+        st.degraded_steps += u64::from(clean.flags.any());
+        st.sensors = clean;
+        st.soc = soc;
+        st.power = power;
+        st.assist = assist;
+        st.command = command;
         &self.status
     }
 

@@ -10,7 +10,7 @@ use ems_core::battery::Battery;
 use ems_core::controller::{MotorCommand, Sensors};
 use ems_core::error::ParamError;
 use ems_core::params::BikeParams;
-use ems_core::ride::{RideConfig, RideSim, RideStep, RideSummary};
+use ems_core::ride::{RideConfig, RideSim, RideSummary};
 
 /// Reads the bike's sensors.
 pub trait SensorBus {
@@ -41,7 +41,6 @@ pub struct SimulatedBike {
     battery: Battery,
     ride: Option<RideSim>,
     command: MotorCommand,
-    last_step: Option<RideStep>,
 }
 
 impl SimulatedBike {
@@ -54,7 +53,6 @@ impl SimulatedBike {
             battery: Battery::new(params.battery, soc),
             ride: None,
             command: MotorCommand::default(),
-            last_step: None,
         })
     }
 
@@ -77,18 +75,12 @@ impl SimulatedBike {
         cfg.soc_start = self.battery.soc();
         self.ride = Some(RideSim::new(&cfg)?);
         self.command = MotorCommand::default();
-        self.last_step = None;
         Ok(())
     }
 
     /// Whether a ride is under way.
     pub fn riding(&self) -> bool {
         self.ride.is_some()
-    }
-
-    /// The last simulated step of the ride (for telemetry and profiling).
-    pub fn last_step(&self) -> Option<&RideStep> {
-        self.last_step.as_ref()
     }
 
     /// End the ride (the rider locked the bike) and return its totals.
@@ -130,7 +122,10 @@ impl ControlClock for SimulatedBike {
         let Some(ride) = self.ride.as_mut() else {
             return false;
         };
-        self.last_step = ride.step(self.command);
+        // The step's record is not kept: copying it at every tick cost more
+        // than the rest of the bike's bookkeeping, and nothing reads it (the
+        // ride's totals are in the summary, the controller's in its status).
+        let _ = ride.step(self.command);
         !ride.is_finished()
     }
 
