@@ -2,10 +2,13 @@
 //! lock report above all) wait here until the server acknowledges them.
 //!
 //! Storage is an append-only log of JSON lines in one file: `put` records
-//! queue a message, `ack` records retire it. Every append is fsynced before
-//! [`Outbox::push`] or [`Outbox::ack`] returns, so a message the caller was
-//! told is queued survives a crash of the agent, a power cut or a server
-//! outage. On open the log is replayed; a torn last line (a crash in the
+//! queue a message, `ack` records retire it. A `put` is fsynced before
+//! [`Outbox::push`] returns, so a message the caller was told is queued
+//! survives a crash of the agent, a power cut or a server outage. An `ack` is
+//! written but not fsynced: it survives a crash of the agent (the kernel has
+//! it), and if a power cut loses it the message is simply sent again, which
+//! the server's idempotency key makes harmless. Half the fsyncs, the same
+//! guarantee. On open the log is replayed; a torn last line (a crash in the
 //! middle of an append, whose call therefore never returned) is ignored.
 //! When the log holds many retired records it is compacted: the pending
 //! messages are written to a temporary file, fsynced, renamed over the log
@@ -41,6 +44,15 @@ pub enum OutboxError {
     /// A message could not be serialised.
     #[error("outbox: {0}")]
     Encode(#[from] serde_json::Error),
+}
+
+/// Whether an append must reach the disk before it returns.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Sync {
+    /// fsync (the data and the file's new length).
+    Data,
+    /// Written to the kernel only (survives a crash of the process).
+    None,
 }
 
 /// One queued message.
@@ -148,7 +160,7 @@ impl Outbox {
             body,
             seq: self.next_seq,
         };
-        self.append(&Record::Put(entry.clone()))?;
+        self.append(&Record::Put(entry.clone()), Sync::Data)?;
         self.next_seq += 1;
         self.pending.insert(entry.seq, entry);
         Ok(true)
@@ -159,9 +171,13 @@ impl Outbox {
         if !self.pending.values().any(|e| e.key == key) {
             return Ok(());
         }
-        self.append(&Record::Ack {
-            key: key.to_string(),
-        })?;
+        // Not fsynced: a lost ack only resends an idempotent message.
+        self.append(
+            &Record::Ack {
+                key: key.to_string(),
+            },
+            Sync::None,
+        )?;
         self.pending.retain(|_, e| e.key != key);
         if self.records - self.pending.len() > COMPACT_AFTER_RETIRED {
             self.compact()?;
@@ -189,11 +205,13 @@ impl Outbox {
         &self.path
     }
 
-    fn append(&mut self, record: &Record) -> Result<(), OutboxError> {
+    fn append(&mut self, record: &Record, sync: Sync) -> Result<(), OutboxError> {
         let mut line = serde_json::to_vec(record)?;
         line.push(b'\n');
         self.file.write_all(&line).map_err(io(&self.path))?;
-        self.file.sync_data().map_err(io(&self.path))?;
+        if sync == Sync::Data {
+            self.file.sync_data().map_err(io(&self.path))?;
+        }
         self.records += 1;
         Ok(())
     }
@@ -263,6 +281,40 @@ mod tests {
         let o = Outbox::open(&path).unwrap();
         assert_eq!(o.pending().len(), 1);
         assert_eq!(o.pending()[0].body, json!({"soc": 0.7}));
+    }
+
+    #[test]
+    fn an_ack_lost_in_a_power_cut_only_resends_the_message() {
+        // Acks are not fsynced: model the power cut by cutting the log back to
+        // its fsynced part (the put), then reopen as the agent would.
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("o.log");
+        let synced_len = {
+            let mut o = Outbox::open(&path).unwrap();
+            o.push(
+                "lock:7",
+                "lock_report",
+                "/v1/rentals/7/lock",
+                json!({"soc": 0.5}),
+            )
+            .unwrap();
+            let len = std::fs::metadata(&path).unwrap().len();
+            o.ack("lock:7").unwrap();
+            assert!(
+                std::fs::metadata(&path).unwrap().len() > len,
+                "the ack is written"
+            );
+            len
+        };
+        let f = OpenOptions::new().write(true).open(&path).unwrap();
+        f.set_len(synced_len).unwrap();
+        drop(f);
+        let mut o = Outbox::open(&path).unwrap();
+        let pending = o.pending();
+        assert_eq!(pending.len(), 1, "the message is pending again");
+        assert_eq!(pending[0].key, "lock:7", "with its idempotency key");
+        o.ack("lock:7").unwrap();
+        assert!(o.is_empty());
     }
 
     #[test]
