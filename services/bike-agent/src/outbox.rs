@@ -8,7 +8,8 @@
 //! written but not fsynced: it survives a crash of the agent (the kernel has
 //! it), and if a power cut loses it the message is simply sent again, which
 //! the server's idempotency key makes harmless. Half the fsyncs, the same
-//! guarantee. On open the log is replayed; a torn last line (a crash in the
+//! guarantee. A simulated bike may ask for less ([`Durability::ProcessCrash`]:
+//! nothing fsynced), since its power cut is the simulator's own crash. On open the log is replayed; a torn last line (a crash in the
 //! middle of an append, whose call therefore never returned) is ignored.
 //! When the log holds many retired records it is compacted: the pending
 //! messages are written to a temporary file, fsynced, renamed over the log
@@ -44,6 +45,21 @@ pub enum OutboxError {
     /// A message could not be serialised.
     #[error("outbox: {0}")]
     Encode(#[from] serde_json::Error),
+}
+
+/// What a queued message must survive: how far an append reaches before
+/// [`Outbox::push`] returns.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Durability {
+    /// A power cut: `put` records and compactions are fsynced. What a real
+    /// bike needs, and the default.
+    #[default]
+    PowerCut,
+    /// A crash of the process, not of the OS: records are written to the
+    /// kernel and never fsynced. For simulated bikes, whose "power" is the
+    /// simulator's own process (fleet-sim; like its fleetd's
+    /// `synchronous=normal`), where an fsync per ride only costs time.
+    ProcessCrash,
 }
 
 /// Whether an append must reach the disk before it returns.
@@ -85,6 +101,7 @@ pub struct Outbox {
     pending: BTreeMap<u64, OutboxEntry>,
     next_seq: u64,
     records: usize,
+    durability: Durability,
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> OutboxError + '_ {
@@ -95,8 +112,14 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> OutboxError + '_ {
 }
 
 impl Outbox {
-    /// Open (or create) the outbox at `path` and replay its log.
+    /// Open (or create) the outbox at `path` and replay its log; messages
+    /// survive a power cut ([`Durability::PowerCut`]).
     pub fn open(path: impl AsRef<Path>) -> Result<Self, OutboxError> {
+        Self::open_with(path, Durability::PowerCut)
+    }
+
+    /// [`Outbox::open`] with the given durability.
+    pub fn open_with(path: impl AsRef<Path>, durability: Durability) -> Result<Self, OutboxError> {
         let path = path.as_ref().to_path_buf();
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir).map_err(io(&path))?;
@@ -136,6 +159,7 @@ impl Outbox {
             pending,
             next_seq,
             records,
+            durability,
         };
         // A torn tail would glue onto the next append; compacting rewrites it clean.
         outbox.compact()?;
@@ -209,7 +233,7 @@ impl Outbox {
         let mut line = serde_json::to_vec(record)?;
         line.push(b'\n');
         self.file.write_all(&line).map_err(io(&self.path))?;
-        if sync == Sync::Data {
+        if sync == Sync::Data && self.durability == Durability::PowerCut {
             self.file.sync_data().map_err(io(&self.path))?;
         }
         self.records += 1;
@@ -226,10 +250,13 @@ impl Outbox {
                 line.push(b'\n');
                 f.write_all(&line).map_err(io(&tmp))?;
             }
-            f.sync_all().map_err(io(&tmp))?;
+            if self.durability == Durability::PowerCut {
+                f.sync_all().map_err(io(&tmp))?;
+            }
         }
         std::fs::rename(&tmp, &self.path).map_err(io(&self.path))?;
-        if let Some(dir) = self.path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        let dir = self.path.parent().filter(|d| !d.as_os_str().is_empty());
+        if let Some(dir) = dir.filter(|_| self.durability == Durability::PowerCut) {
             File::open(dir)
                 .and_then(|d| d.sync_all())
                 .map_err(io(&self.path))?;
@@ -315,6 +342,29 @@ mod tests {
         assert_eq!(pending[0].key, "lock:7", "with its idempotency key");
         o.ack("lock:7").unwrap();
         assert!(o.is_empty());
+    }
+
+    #[test]
+    fn a_process_crash_outbox_keeps_its_messages_across_a_reopen() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("o.log");
+        {
+            let mut o = Outbox::open_with(&path, Durability::ProcessCrash).unwrap();
+            for k in 0..300 {
+                o.push(&format!("lock:{k}"), "lock_report", "/p", json!(k))
+                    .unwrap();
+                if k % 2 == 0 {
+                    o.ack(&format!("lock:{k}")).unwrap(); // and compactions
+                }
+            }
+        } // the process "crashed": dropped without acks for the odd keys
+        let o = Outbox::open_with(&path, Durability::ProcessCrash).unwrap();
+        assert_eq!(o.len(), 150);
+        assert!(
+            o.pending()
+                .iter()
+                .all(|e| e.body.as_u64().unwrap() % 2 == 1)
+        );
     }
 
     #[test]

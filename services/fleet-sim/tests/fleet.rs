@@ -26,9 +26,18 @@ fn every_lock_report_of_twenty_bikes_over_three_days_is_applied_exactly_once() {
 }
 
 #[test]
-fn the_same_seed_gives_the_same_fleet() {
+fn the_same_seed_gives_the_same_fleet_whether_the_outboxes_fsync_or_not() {
     let a = fleet(&["--bikes", "8", "--days", "1", "--seed", "3"]);
-    let b = fleet(&["--bikes", "8", "--days", "1", "--seed", "3"]);
+    let b = fleet(&[
+        "--bikes",
+        "8",
+        "--days",
+        "1",
+        "--seed",
+        "3",
+        "--outbox-fsync",
+    ]);
+    assert_eq!(a["lock_reports_applied"], b["lock_reports_applied"]);
     for key in [
         "rides",
         "unserved_requests",

@@ -21,6 +21,7 @@ mod sim;
 
 use crate::plot;
 use anyhow::{Context, Result};
+use bike_agent::outbox::Durability;
 use bike_agent::session::Assist;
 use clap::{Args, ValueEnum};
 use serde_json::json;
@@ -99,6 +100,12 @@ pub struct FleetArgs {
     /// fleetd as unreachable and retries later in simulated time.
     #[arg(long, hide = true, default_value_t = 30.0)]
     pub retry_for_s: f64,
+    /// fsync the simulated bikes' outboxes as a real bike does. Off by
+    /// default: the outboxes live in a temporary directory of this process,
+    /// whose crash is the only "power cut" they can meet, and an fsync per
+    /// ride costs about a tenth of the run's wall time (docs/BENCHMARKS.md).
+    #[arg(long)]
+    pub outbox_fsync: bool,
     /// Directory for the report (JSON) and plots (SVG).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -133,6 +140,11 @@ pub fn run(args: &FleetArgs) -> Result<()> {
         riders: args.riders,
         recommended_share: args.recommended_share,
         idle_report_h: 6.0,
+        outbox: if args.outbox_fsync {
+            Durability::PowerCut
+        } else {
+            Durability::ProcessCrash
+        },
         threads: args.threads.unwrap_or_else(|| cores.default_workers()),
         cores,
         retry_for: std::time::Duration::from_secs_f64(args.retry_for_s),

@@ -36,7 +36,7 @@ use anyhow::{Context, Result, anyhow};
 use bike_agent::backoff::Backoff;
 use bike_agent::client::{FleetClient, IdleReport};
 use bike_agent::hal::SimulatedBike;
-use bike_agent::outbox::Outbox;
+use bike_agent::outbox::{Durability, Outbox};
 use bike_agent::session::{Assist, RideOutcome, Session};
 use ems_core::ems::RideSetpoint;
 use ems_core::params::BikeParams;
@@ -77,6 +77,8 @@ pub struct FleetConfig {
     pub recommended_share: f64,
     /// Hours between a parked bike's idle reports.
     pub idle_report_h: f64,
+    /// What the bikes' outboxes survive (see `--outbox-fsync`).
+    pub outbox: Durability,
     /// Worker threads for the ride physics.
     pub threads: usize,
     /// Where the event loop and the physics workers run.
@@ -316,7 +318,7 @@ impl<'a> FleetSim<'a> {
             .with_context(|| format!("registering {id}"))?;
             let body = json!({"role": "bike", "bike_id": id});
             let token = token(&mut link, &api, operator, &body).await?;
-            let outbox = Outbox::open(outbox_dir.join(format!("{id}.outbox")))?;
+            let outbox = Outbox::open_with(outbox_dir.join(format!("{id}.outbox")), cfg.outbox)?;
             let session = Session {
                 client: FleetClient::with_http(http.clone(), base_url, &id, &token),
                 outbox,

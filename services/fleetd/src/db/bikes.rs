@@ -2,7 +2,9 @@
 
 use sqlx::AnyConnection;
 
-use super::{BikeRow, EventRow, NewEvent, ReportRow, RiderRow, Store, StoreResult, db};
+use super::{
+    BikeRow, EventRow, FreeBikeRow, NewEvent, ReportRow, RiderRow, Store, StoreResult, db,
+};
 
 /// A bike whose ride went `lost_contact` and that has not reported since:
 /// where it is and what charge it has are unknown, so it is not offered to
@@ -293,15 +295,20 @@ impl Store {
         .map_err(db)
     }
 
-    /// Free bikes (in service, no fault, no open rental) inside a lat/lon box.
+    /// Free bikes (in service, no fault, no open rental, not unaccounted for)
+    /// inside a lat/lon box.
     pub async fn free_bikes_in_box(
         &self,
         lat: (f64, f64),
         lon: (f64, f64),
-    ) -> StoreResult<Vec<BikeRow>> {
-        sqlx::query_as::<_, BikeRow>(&format!(
-            "{BIKE_SELECT} WHERE b.status = 'in_service' AND b.fault IS NULL AND r.id IS NULL
-               AND NOT {UNACCOUNTED} AND b.lat BETWEEN $1 AND $2 AND b.lon BETWEEN $3 AND $4"
+    ) -> StoreResult<Vec<FreeBikeRow>> {
+        sqlx::query_as::<_, FreeBikeRow>(&format!(
+            "SELECT b.id, b.bike_type, b.soc, b.lat, b.lon FROM bikes b
+             WHERE b.lat BETWEEN $1 AND $2 AND b.lon BETWEEN $3 AND $4
+               AND b.status = 'in_service' AND b.fault IS NULL
+               AND NOT EXISTS (SELECT 1 FROM rentals r WHERE r.bike_id = b.id
+                               AND r.state IN ('reserved', 'unlocking', 'active'))
+               AND NOT {UNACCOUNTED}"
         ))
         .bind(lat.0)
         .bind(lat.1)

@@ -83,6 +83,23 @@ impl BikeRow {
     }
 }
 
+/// A free bike as the nearby ranking needs it: only what it ranks on and
+/// returns (the nearby query runs on every ride request and reads every free
+/// bike in a box; [`BikeRow`]'s joins and subqueries per row cost more).
+#[derive(Debug, Clone, FromRow)]
+pub struct FreeBikeRow {
+    /// Bike id.
+    pub id: String,
+    /// `parallel` or `series`.
+    pub bike_type: String,
+    /// Last known SoC.
+    pub soc: f64,
+    /// Last known position.
+    pub lat: f64,
+    /// Last known position.
+    pub lon: f64,
+}
+
 /// `rentals`.
 #[derive(Debug, Clone, FromRow)]
 pub struct RentalRow {

@@ -18,7 +18,7 @@ use super::views;
 use crate::AppState;
 use crate::auth::{Principal, Role, create_token, new_id};
 use crate::clock::{from_ms, rfc3339};
-use crate::db::BikeStateFilter;
+use crate::db::{BikeStateFilter, FreeBikeRow};
 use crate::domain::rental::IdleReport;
 use crate::domain::{check, fleet, nearby, setpoint};
 
@@ -216,37 +216,39 @@ async fn nearby_bikes(
         .await?;
     let (stats, _) = s.fleet_stats().await?;
     let target = s.correction.target_soc;
-    let mut found: Vec<(f64, NearbyBike)> = Vec::new();
-    for b in rows {
-        let d = nearby::distance_m(lat, lon, b.lat, b.lon);
-        if d > radius {
-            continue;
-        }
+    // Rank on what is cheap (distance and need), then dress only the bikes
+    // returned: the goal and the range estimate cost more than the ranking,
+    // and a dense fleet has many more bikes in the radius than `limit`.
+    let mut found: Vec<(f64, f64, FreeBikeRow)> = rows
+        .into_iter()
+        .filter_map(|b| {
+            let d = nearby::distance_m(lat, lon, b.lat, b.lon);
+            (d <= radius).then(|| {
+                let score = nearby::score_m(d, b.soc, target, s.config.nearby_need_bonus_m);
+                (score, d, b)
+            })
+        })
+        .collect();
+    found.sort_by(|a, b| a.0.total_cmp(&b.0).then_with(|| a.2.id.cmp(&b.2.id)));
+    found.truncate(limit);
+    let mut bikes = Vec::with_capacity(found.len());
+    for (_, d, b) in found {
         let goal = setpoint::bike_goal(b.soc, stats, &s.correction, &s.bike)?;
-        let score = nearby::score_m(d, b.soc, target, s.config.nearby_need_bonus_m);
-        found.push((
-            score,
-            NearbyBike {
-                fleet_need: nearby::need(b.soc, target),
-                range_m: setpoint::assisted_range_m(b.soc, &s.bike),
-                assistance: Assistance {
-                    assists: setpoint::assists(b.soc, &s.bike),
-                    power_goal_w: goal.power_goal_w,
-                },
-                bike_id: b.id,
-                bike_type: b.bike_type,
-                lat: b.lat,
-                lon: b.lon,
-                soc: b.soc,
-                distance_m: d,
+        bikes.push(NearbyBike {
+            fleet_need: nearby::need(b.soc, target),
+            range_m: setpoint::assisted_range_m(b.soc, &s.bike),
+            assistance: Assistance {
+                assists: setpoint::assists(b.soc, &s.bike),
+                power_goal_w: goal.power_goal_w,
             },
-        ));
+            bike_id: b.id,
+            bike_type: b.bike_type,
+            lat: b.lat,
+            lon: b.lon,
+            soc: b.soc,
+            distance_m: d,
+        });
     }
-    found.sort_by(|a, b| {
-        a.0.total_cmp(&b.0)
-            .then_with(|| a.1.bike_id.cmp(&b.1.bike_id))
-    });
-    let bikes: Vec<NearbyBike> = found.into_iter().take(limit).map(|x| x.1).collect();
     Ok(AxumJson(json!({"bikes": bikes})))
 }
 
