@@ -557,6 +557,29 @@ impl LowPass {
         self.y = crate::math::approach(self.y, x, self.gain);
         self.y
     }
+
+    /// `n` steps of `dt_s` with the same input `x`, in one: the exact
+    /// y ← x + (y − x)·(1 − gain)ⁿ instead of `n` roundings (equal to the
+    /// iterated [`LowPass::step`] to a few ulps).
+    pub fn step_n(&mut self, x: f64, dt_s: f64, n: u32) -> f64 {
+        if n == 1 {
+            return self.step(x, dt_s);
+        }
+        self.step(x, dt_s); // sets the gain; one of the n steps
+        let keep = 1.0 - self.gain;
+        let mut k = 1.0;
+        for _ in 1..n {
+            k *= keep;
+        }
+        // The same snap as `approach`: never decay into subnormal numbers.
+        let next = x + k * (self.y - x);
+        self.y = if crate::math::abs(next - x) < 1e-30 {
+            x
+        } else {
+            next
+        };
+        self.y
+    }
 }
 
 /// One sample of the trip: what the rider aims at.
@@ -651,8 +674,16 @@ impl TripSampler {
         if n == 0 {
             return self.last;
         }
-        for _ in 0..n {
-            self.tick();
+        let mut left = n;
+        while left > 0 {
+            let run = self.constant_run(left);
+            if run >= 2 {
+                self.tick_constant(run);
+                left -= run;
+            } else {
+                self.tick();
+                left -= 1;
+            }
         }
         // Only the last tick's sample is seen: built once per call.
         if n == 1 {
@@ -739,6 +770,48 @@ impl TripSampler {
                 (clamp(v, lo, hi), 0.0)
             }
         }
+    }
+
+    /// How many of the next `left` ticks (at most) see the same raw input:
+    /// the trip is over, or they all fall inside the current constant-speed
+    /// or stop segment. 0 or 1: tick one by one.
+    ///
+    /// Why: a 10 Hz caller made ten 100 Hz ticks per step, each with a segment
+    /// check, a profile evaluation and two filter steps, a third of a fleet
+    /// ride's instructions; most of a trip is cruising or standing, where the
+    /// ten ticks are one exact filter update ([`LowPass::step_n`]).
+    fn constant_run(&self, left: u64) -> u64 {
+        if self.chain_done {
+            return left;
+        }
+        if !matches!(
+            self.seg.primitive,
+            Primitive::ConstantSpeed | Primitive::Stop
+        ) {
+            return 0;
+        }
+        // The ticks `tick` would keep in this segment: t ≤ end + 1e-9.
+        let end = self.seg.start_s + self.seg.duration_s + 1e-9;
+        let inside = |k: u64| (self.ticks + k) as f64 * GENERATOR_DT_S <= end;
+        let mut run = left;
+        while run > 0 && !inside(run) {
+            run -= 1;
+        }
+        run
+    }
+
+    /// `run` ticks of constant raw input at once (see [`Self::constant_run`]).
+    fn tick_constant(&mut self, run: u64) {
+        self.ticks += run;
+        let (x, slope_raw) = if self.chain_done {
+            (0.0, 0.0)
+        } else {
+            self.raw_profile(self.ticks as f64 * GENERATOR_DT_S)
+        };
+        self.raw_mps = x;
+        let n = run.min(u32::MAX as u64) as u32;
+        self.profile.step_n(x, GENERATOR_DT_S, n);
+        self.slope.step_n(slope_raw, GENERATOR_DT_S, n);
     }
 
     fn tick(&mut self) {
@@ -1047,6 +1120,35 @@ mod tests {
     }
 
     #[test]
+    fn n_filter_steps_in_one_equal_n_steps() {
+        for (y0, x, n) in [
+            (3.0, 5.5, 10u32),
+            (0.2, 0.0, 7),
+            (-1.0, 2.0, 1),
+            (4.0, 4.0, 30),
+        ] {
+            let (mut one, mut many) = (
+                LowPass::new(FILTER_CUTOFF_HZ, y0),
+                LowPass::new(FILTER_CUTOFF_HZ, y0),
+            );
+            for _ in 0..n {
+                many.step(x, GENERATOR_DT_S);
+            }
+            one.step_n(x, GENERATOR_DT_S, n);
+            assert!(
+                (one.y - many.y).abs() < 1e-13,
+                "{y0} {x} {n}: {} vs {}",
+                one.y,
+                many.y
+            );
+        }
+        // Decaying to zero snaps instead of walking into subnormals.
+        let mut f = LowPass::new(FILTER_CUTOFF_HZ, 2e-30);
+        f.step_n(0.0, GENERATOR_DT_S, 20);
+        assert_eq!(f.y, 0.0);
+    }
+
+    #[test]
     fn same_seed_same_trip_whatever_the_sampling_rate() {
         let cfg = TripConfig::new(RiderType::Athletic, 300.0, 7);
         let mut fast = TripSampler::new(&cfg).unwrap();
@@ -1058,10 +1160,11 @@ mod tests {
                 // Same manoeuvres, profile and slope; the noise the slow
                 // caller sees is the mean over its step, drawn in one block
                 // (same law, its own draw: see the block-noise tests).
-                assert_eq!(
-                    (f.t_s, f.profile_mps, f.slope_rad, f.primitive),
-                    (s.t_s, s.profile_mps, s.slope_rad, s.primitive)
-                );
+                // Equal up to rounding: the slow caller's constant stretches
+                // are one exact filter update, not ten.
+                assert_eq!((f.t_s, f.primitive), (s.t_s, s.primitive));
+                assert!((f.profile_mps - s.profile_mps).abs() < 1e-9, "{f:?} {s:?}");
+                assert!((f.slope_rad - s.slope_rad).abs() < 1e-12, "{f:?} {s:?}");
                 let bound = 6.0 * cfg.noise_std_mps;
                 assert!((f.speed_ref_mps - f.profile_mps).abs() < bound, "{f:?}");
                 assert!((s.speed_ref_mps - s.profile_mps).abs() < bound, "{s:?}");
