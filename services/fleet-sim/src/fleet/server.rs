@@ -29,8 +29,11 @@ impl Server {
         let dir = tempfile::tempdir().context("temporary directory for the fleet database")?;
         // A throw-away database: durable across a crash of fleetd, not a power
         // loss (fleetd's `synchronous=normal`), which saves a log sync per commit.
+        // Reads on the writer's connection (`readers=0`): fleetd shares the event
+        // loop's core, so separate readers would only re-read the pages every
+        // write invalidates in their caches (fleetd's `db::SqliteParams`).
         let db_url = format!(
-            "sqlite://{}?synchronous=normal",
+            "sqlite://{}?synchronous=normal&readers=0",
             dir.path().join("fleet.db").display()
         );
         let mut env: HashMap<String, String> = [

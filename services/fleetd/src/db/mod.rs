@@ -172,7 +172,7 @@ impl Store {
     pub async fn connect(url: &str) -> Result<Self, sqlx::Error> {
         sqlx::any::install_default_drivers();
         if url.starts_with("sqlite:") {
-            let (url, sync) = take_synchronous(url)?;
+            let (url, SqliteParams { sync, readers }) = take_sqlite_params(url)?;
             let url = if url.contains("mode=") {
                 url.to_owned()
             } else if url.contains('?') {
@@ -188,11 +188,15 @@ impl Store {
                 .await?;
             // WAL is a property of the file: set once, it stays.
             write.execute("PRAGMA journal_mode = WAL").await?;
-            let read = pool_options()
-                .max_connections(4)
-                .after_connect(move |c, _| sqlite_pragmas(c, sync))
-                .connect_with(opts)
-                .await?;
+            let read = if readers == 0 {
+                write.clone()
+            } else {
+                pool_options()
+                    .max_connections(readers)
+                    .after_connect(move |c, _| sqlite_pragmas(c, sync))
+                    .connect_with(opts)
+                    .await?
+            };
             let writer = Self {
                 write,
                 read,
@@ -329,25 +333,56 @@ enum Synchronous {
     Normal,
 }
 
-/// Split fleetd's `synchronous` parameter off a SQLite URL.
-fn take_synchronous(url: &str) -> Result<(String, Synchronous), sqlx::Error> {
-    let Some((base, query)) = url.split_once('?') else {
-        return Ok((url.to_owned(), Synchronous::Full));
+/// Reader connections by default (`readers=N` in a `sqlite://` URL).
+pub const DEFAULT_SQLITE_READERS: u32 = 4;
+
+/// fleetd's own parameters of a `sqlite://` URL.
+///
+/// `readers`: connections for reads beside the single writer (default
+/// [`DEFAULT_SQLITE_READERS`]); they let reads run while a write commits, on
+/// another core. `readers=0` sends reads through the writer's connection:
+/// SQLite drops a connection's whole page cache when it sees that another
+/// connection has written, so a reader re-reads every page after every write,
+/// while the writer's cache stays warm. Where fleetd has one core to itself
+/// anyway (fleet-sim's in-process fleetd), the readers buy no parallelism and
+/// cost those re-reads: 1 000 bikes × 3 days ran at 247–258 rides/s with
+/// `readers=0` against 219–226 with four (docs/BENCHMARKS.md).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct SqliteParams {
+    sync: Synchronous,
+    readers: u32,
+}
+
+/// Split fleetd's `synchronous` and `readers` parameters off a SQLite URL.
+fn take_sqlite_params(url: &str) -> Result<(String, SqliteParams), sqlx::Error> {
+    let mut params = SqliteParams {
+        sync: Synchronous::Full,
+        readers: DEFAULT_SQLITE_READERS,
     };
-    let mut sync = Synchronous::Full;
+    let Some((base, query)) = url.split_once('?') else {
+        return Ok((url.to_owned(), params));
+    };
+    let bad = |msg: String| Err(sqlx::Error::Configuration(msg.into()));
     let mut rest = Vec::new();
     for kv in query.split('&').filter(|kv| !kv.is_empty()) {
         match kv.split_once('=') {
             Some(("synchronous", v)) => {
-                sync = match v.to_ascii_lowercase().as_str() {
+                params.sync = match v.to_ascii_lowercase().as_str() {
                     "full" => Synchronous::Full,
                     "normal" => Synchronous::Normal,
                     _ => {
-                        return Err(sqlx::Error::Configuration(
-                            format!(
-                                "synchronous must be full or normal in DATABASE_URL, got {v:?}"
-                            )
-                            .into(),
+                        return bad(format!(
+                            "synchronous must be full or normal in DATABASE_URL, got {v:?}"
+                        ));
+                    }
+                }
+            }
+            Some(("readers", v)) => {
+                params.readers = match v.parse::<u32>() {
+                    Ok(n) if n <= 64 => n,
+                    _ => {
+                        return bad(format!(
+                            "readers must be a whole number 0..64 in DATABASE_URL, got {v:?}"
                         ));
                     }
                 }
@@ -360,7 +395,7 @@ fn take_synchronous(url: &str) -> Result<(String, Synchronous), sqlx::Error> {
     } else {
         format!("{base}?{}", rest.join("&"))
     };
-    Ok((url, sync))
+    Ok((url, params))
 }
 
 /// Per-connection SQLite settings. busy_timeout: a reader that meets a
@@ -394,17 +429,30 @@ mod tests {
     use super::*;
 
     #[test]
-    fn synchronous_is_taken_off_the_url_and_defaults_to_full() {
-        let (url, s) = take_synchronous("sqlite://a.db").unwrap();
+    fn fleetds_parameters_are_taken_off_the_url_with_their_defaults() {
+        fn sync(url: &str) -> Result<(String, Synchronous), sqlx::Error> {
+            take_sqlite_params(url).map(|(u, p)| (u, p.sync))
+        }
+        let (url, s) = sync("sqlite://a.db").unwrap();
         assert_eq!((url.as_str(), s), ("sqlite://a.db", Synchronous::Full));
-        let (url, s) = take_synchronous("sqlite://a.db?synchronous=normal&mode=rwc").unwrap();
+        let (url, s) = sync("sqlite://a.db?synchronous=normal&mode=rwc").unwrap();
         assert_eq!(
             (url.as_str(), s),
             ("sqlite://a.db?mode=rwc", Synchronous::Normal)
         );
-        let (url, s) = take_synchronous("sqlite://a.db?synchronous=FULL").unwrap();
+        let (url, s) = sync("sqlite://a.db?synchronous=FULL").unwrap();
         assert_eq!((url.as_str(), s), ("sqlite://a.db", Synchronous::Full));
-        assert!(take_synchronous("sqlite://a.db?synchronous=off").is_err());
+        assert!(sync("sqlite://a.db?synchronous=off").is_err());
+        fn readers(url: &str) -> Result<(String, u32), sqlx::Error> {
+            take_sqlite_params(url).map(|(u, p)| (u, p.readers))
+        }
+        assert_eq!(readers("sqlite://a.db").unwrap().1, DEFAULT_SQLITE_READERS);
+        let (url, n) = readers("sqlite://a.db?readers=0&synchronous=normal").unwrap();
+        assert_eq!((url.as_str(), n), ("sqlite://a.db", 0));
+        for bad in ["-1", "65", "two", ""] {
+            let e = readers(&format!("sqlite://a.db?readers={bad}")).unwrap_err();
+            assert!(e.to_string().contains("readers must be"), "{bad}: {e}");
+        }
     }
 
     /// The setting reaches both pools' connections (2 = FULL, 1 = NORMAL).

@@ -16,11 +16,15 @@ use sqlx::Connection;
 pub enum Db {
     /// A temporary SQLite file.
     Sqlite,
+    /// A temporary SQLite file, reads on the writer's connection (`readers=0`,
+    /// fleet-sim's setting).
+    SqliteOneConnection,
     /// A fresh PostgreSQL database.
     Postgres,
 }
 
-/// Run a test body on both databases, as two test functions.
+/// Run a test body on both databases (and SQLite with its reads on the
+/// writer's connection), as three test functions.
 #[macro_export]
 macro_rules! on_both {
     ($name:ident, $body:ident) => {
@@ -32,6 +36,10 @@ macro_rules! on_both {
             #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
             async fn postgres() {
                 super::$body($crate::api::common::Db::Postgres).await
+            }
+            #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+            async fn sqlite_one_connection() {
+                super::$body($crate::api::common::Db::SqliteOneConnection).await
             }
         }
     };
@@ -56,9 +64,12 @@ impl TestDb {
     /// A fresh database.
     pub async fn new(db: Db) -> Self {
         match db {
-            Db::Sqlite => {
+            Db::Sqlite | Db::SqliteOneConnection => {
                 let dir = tempfile::tempdir().unwrap();
-                let url = format!("sqlite://{}", dir.path().join("fleetd.db").display());
+                let mut url = format!("sqlite://{}", dir.path().join("fleetd.db").display());
+                if db == Db::SqliteOneConnection {
+                    url.push_str("?readers=0");
+                }
                 Self {
                     url,
                     pg_name: None,
