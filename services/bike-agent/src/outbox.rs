@@ -64,11 +64,11 @@ pub enum Durability {
 
 /// Whether an append must reach the disk before it returns.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Sync {
+enum Fsync {
     /// fsync (the data and the file's new length).
     Data,
     /// Written to the kernel only (survives a crash of the process).
-    None,
+    No,
 }
 
 /// One queued message.
@@ -184,7 +184,7 @@ impl Outbox {
             body,
             seq: self.next_seq,
         };
-        self.append(&Record::Put(entry.clone()), Sync::Data)?;
+        self.append(&Record::Put(entry.clone()), Fsync::Data)?;
         self.next_seq += 1;
         self.pending.insert(entry.seq, entry);
         Ok(true)
@@ -200,7 +200,7 @@ impl Outbox {
             &Record::Ack {
                 key: key.to_string(),
             },
-            Sync::None,
+            Fsync::No,
         )?;
         self.pending.retain(|_, e| e.key != key);
         if self.records - self.pending.len() > COMPACT_AFTER_RETIRED {
@@ -229,11 +229,11 @@ impl Outbox {
         &self.path
     }
 
-    fn append(&mut self, record: &Record, sync: Sync) -> Result<(), OutboxError> {
+    fn append(&mut self, record: &Record, sync: Fsync) -> Result<(), OutboxError> {
         let mut line = serde_json::to_vec(record)?;
         line.push(b'\n');
         self.file.write_all(&line).map_err(io(&self.path))?;
-        if sync == Sync::Data && self.durability == Durability::PowerCut {
+        if sync == Fsync::Data && self.durability == Durability::PowerCut {
             self.file.sync_data().map_err(io(&self.path))?;
         }
         self.records += 1;
