@@ -561,7 +561,7 @@ impl LowPass {
     /// `n` steps of `dt_s` with the same input `x`, in one: the exact
     /// y ← x + (y − x)·(1 − gain)ⁿ instead of `n` roundings (equal to the
     /// iterated [`LowPass::step`] to a few ulps).
-    pub fn step_n(&mut self, x: f64, dt_s: f64, n: u32) -> f64 {
+    pub fn step_n(&mut self, x: f64, dt_s: f64, n: u64) -> f64 {
         if n == 1 {
             return self.step(x, dt_s);
         }
@@ -809,9 +809,8 @@ impl TripSampler {
             self.raw_profile(self.ticks as f64 * GENERATOR_DT_S)
         };
         self.raw_mps = x;
-        let n = run.min(u32::MAX as u64) as u32;
-        self.profile.step_n(x, GENERATOR_DT_S, n);
-        self.slope.step_n(slope_raw, GENERATOR_DT_S, n);
+        self.profile.step_n(x, GENERATOR_DT_S, run);
+        self.slope.step_n(slope_raw, GENERATOR_DT_S, run);
     }
 
     fn tick(&mut self) {
@@ -947,6 +946,7 @@ mod tests {
         let mut rng = Pcg64Mcg::seed_from_u64(7);
         let sd = c / sqrt(1.0 - a * a);
         let (mut se, mut sm, mut sc) = (0.0, 0.0, 0.0);
+        let b = NoiseBlock::new(n as u64, a, c);
         for _ in 0..blocks {
             // Remove the start's share so the moments are the conditional ones.
             let x0 = sd * standard_normal_pair(&mut rng).0;
@@ -956,7 +956,6 @@ mod tests {
                 x = a * x + c * standard_normal_pair(&mut rng).0;
                 sum += x;
             }
-            let b = NoiseBlock::new(n as u64, a, c);
             let e = x - b.end_gain * x0;
             let m = sum / n as f64 - b.mean_gain * x0;
             se += e * e;
@@ -1122,7 +1121,7 @@ mod tests {
     #[test]
     fn n_filter_steps_in_one_equal_n_steps() {
         for (y0, x, n) in [
-            (3.0, 5.5, 10u32),
+            (3.0, 5.5, 10u64),
             (0.2, 0.0, 7),
             (-1.0, 2.0, 1),
             (4.0, 4.0, 30),

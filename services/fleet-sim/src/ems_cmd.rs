@@ -15,7 +15,7 @@ use ems_core::ems::{Ems, EmsSummary, RideSetpoint, SetpointInput, compute_setpoi
 use ems_core::fleet::{BikeCorrection, FleetStats};
 use ems_core::params::BikeParams;
 use ems_core::ride::{RideConfig, RideStep, RideSummary, simulate_ride};
-use ems_core::rider::{RiderParams, RiderType};
+use ems_core::rider::{RiderParams, RiderType, RunningStats};
 use plotters::prelude::*;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
@@ -375,13 +375,17 @@ fn ensure_in(flag: &str, v: f64, lo: f64, hi: f64) -> Result<()> {
     Ok(())
 }
 
-/// Sample standard deviation (n − 1); 0 for fewer than two values.
+/// Sample standard deviation (n − 1; ems-core's [`RunningStats`] gives the
+/// population variance); 0 for fewer than two values.
 fn std_dev(v: &[f64]) -> f64 {
-    if v.len() < 2 {
-        return 0.0;
+    let mut s = RunningStats::default();
+    v.iter().for_each(|&x| s.push(x));
+    let n = s.count() as f64;
+    if n < 2.0 {
+        0.0
+    } else {
+        (s.variance() * n / (n - 1.0)).sqrt()
     }
-    let m = mean(v);
-    (v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / (v.len() - 1) as f64).sqrt()
 }
 
 fn print_or_summarise(json_out: bool, v: &Value, human: &str) -> Result<()> {
