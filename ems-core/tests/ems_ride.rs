@@ -201,3 +201,47 @@ fn a_step_in_p_ref_settles_in_about_4_over_wc_in_the_ride_simulation() {
     let ratio = alpha_true / alpha_model;
     assert!(ratio > 0.8 && ratio < 1.2, "alpha true/model = {ratio}");
 }
+
+/// A bike a few points above its SoC target is asked for less charge (here the goal
+/// of a 0.15 W idle load, −3.45 W), which puts a fit rider's ū1 in the flat
+/// low-current part of the motor map. The u1 regulator must still act: normalised
+/// by the map's derivative there it had zero authority, was skipped and u1 never
+/// moved (fit riders ended 3.7 points short of SoC₀ on such trips).
+#[test]
+fn u1_still_regulates_when_the_goal_puts_it_in_the_flat_part_of_the_motor_map() {
+    use ems_core::ride::{RideConfig, simulate_ride};
+    let sp = compute_setpoint(&SetpointInput {
+        profile: Profile::default_for(RiderType::Fit),
+        soc: 0.6,
+        stats: FleetStats {
+            idle_load_w: 0.15,
+            ..FleetStats::default()
+        },
+        correction: BikeCorrection::default(),
+        params: BikeParams::default(),
+        route: None,
+    })
+    .unwrap();
+    assert!(
+        (0.15..0.35).contains(&sp.initial_u[0]),
+        "ū1 = {} is not in the flat part",
+        sp.initial_u[0]
+    );
+    assert!(sp.gains.integral_gain[0] != 0.0, "{:?}", sp.gains);
+    for seed in 1..=3 {
+        let cfg = RideConfig::new(RiderType::Fit, 1200.0, seed);
+        let mut ems = Ems::from_setpoint(&sp, cfg.bike).unwrap();
+        let ride = simulate_ride(&cfg, &mut ems, |_| {}).unwrap();
+        let u = ems.summary().u_final;
+        let err = ride.soc_end - sp.soc_reference.at(ride.duration_s);
+        eprintln!(
+            "seed {seed}: u1 {:.3} -> {:.3}, SoC error {err:.4}",
+            sp.initial_u[0], u[0]
+        );
+        assert!(
+            (u[0] - sp.initial_u[0]).abs() > 0.05,
+            "seed {seed}: u1 never moved"
+        );
+        assert!(err.abs() < 0.01, "seed {seed}: SoC error {err}");
+    }
+}

@@ -17,6 +17,12 @@ use crate::motor::Motor;
 use crate::params::BikeParams;
 use serde::{Deserialize, Serialize};
 
+/// Half-width of the span of u1 over which the u1 regulator's sensitivity is
+/// taken ([`PowerModel::secant_alpha1`]): u1's spread within a ride is ±0.8 at the
+/// design bandwidth (var(u1) ≈ 0.7 in `fleet-sim rentals`), and the span must be
+/// wider than the flat low-current part of the motor map (≈ 0.3 in u1).
+pub const ALPHA1_SPAN_HALF_WIDTH: f64 = 0.5;
+
 /// Nominal crossover of the daisy-chain loops, rad/s (CS paper IV-B.2: 0.009 rad/s).
 pub const DEFAULT_CROSSOVER_RAD_PER_S: f64 = 0.009;
 
@@ -164,11 +170,11 @@ impl PowerModel {
     }
 
     /// The sensitivities the daisy-chain regulators are normalised by (Eq. 16): as
-    /// [`Self::sensitivities`] but with α1 the *marginal* sensitivity ∂P̄/∂u1 of the
-    /// bike's own motor map at ū ([`Self::marginal_alpha1`]), not Eq. (14)'s
-    /// average-efficiency form.
+    /// [`Self::sensitivities`] but with α1 the slope of the cruise power on the
+    /// bike's own motor map across the span u1 moves over in a ride
+    /// ([`Self::secant_alpha1`]), not Eq. (14)'s average-efficiency form.
     ///
-    /// Why: Eq. (14) divides the cruise mechanical power by the ride-average
+    /// Why not Eq. (14): it divides the cruise mechanical power by the ride-average
     /// generalised efficiency η̄*. With the hub motor's losses (copper R·I², iron
     /// c_fe·ω paid whenever current flows; see [`crate::motor`]) the average
     /// efficiency of the small cruise-regeneration currents is low (≈ 0.65 at
@@ -176,23 +182,35 @@ impl PowerModel {
     /// converted at ≈ 0.95. A regulator normalised by the average form sees a plant
     /// ≈ 1.6 times stiffer than designed and crosses over that much faster than ω_c
     /// (measured in the ride simulation: 220 s settling instead of 4/ω_c = 444 s).
-    /// The level P̄(u) of Eq. (12), which Algorithm 1 solves and ψ's measured η̄*
-    /// calibrates, and the priority order stay as the paper has them; only the loop
-    /// gain uses the derivative.
+    ///
+    /// Why a secant and not the derivative at ū: the map is not smooth in u1. At
+    /// small regeneration currents the generated power does not cover the iron
+    /// loss, the map's efficiency is zero and P_b is flat (for the fit profile about
+    /// u1 ∈ [0, 0.3]); at u1 = 0 the cruise curve turns from regeneration into
+    /// assistance and P_b jumps. The derivative there is 0 (the regulator is then
+    /// skipped as having no authority and u1 never moves: measured with the goal of
+    /// a bike a few points above its target, −3.45 W, fit riders ended 3.7 points
+    /// short with u1 frozen) or huge (−236 W per unit a little below 0). The loop
+    /// sees the plant u1 actually sweeps, ±0.8 in a ride (var(u1) ≈ 0.7), so its gain
+    /// is the slope over ū1 ± [`ALPHA1_SPAN_HALF_WIDTH`], which is never zero (the
+    /// span is wider than the flat part) and equals the derivative where the map is
+    /// straight. The level P̄(u) of Eq. (12), which Algorithm 1 solves and ψ's
+    /// measured η̄* calibrates, and the priority order stay as the paper has them;
+    /// only the loop gain uses the slope.
     pub fn regulator_sensitivities(&self, motor: &Motor, u: &[f64; 4]) -> [f64; 4] {
         let mut a = self.sensitivities(u);
-        a[0] = self.marginal_alpha1(motor, u[0], u[3]);
+        a[0] = self.secant_alpha1(motor, u[0], u[3]);
         a
     }
 
-    /// ∂f_cruise/∂u1 at (u1, u4) on `motor`'s efficiency map, W per unit (≤ 0):
-    /// ρ·∫_{u4} ∂P_b(u1·I_nom(v), v)/∂u1 · p_v(v) dv, the derivative by a central
-    /// difference of ±0.02 in u1, the integral like [`Self::cruise_power_w`]'s.
-    pub fn marginal_alpha1(&self, motor: &Motor, u1: f64, u4_mps: f64) -> f64 {
-        const H: f64 = 0.02;
+    /// The slope of f_cruise in u1 on `motor`'s efficiency map over u1 ±
+    /// [`ALPHA1_SPAN_HALF_WIDTH`], W per unit (≤ 0):
+    /// ρ·∫_{u4} [P_b((u1 + h)·I_nom(v), v) − P_b((u1 − h)·I_nom(v), v)]/(2h) · p_v(v) dv,
+    /// integrated like [`Self::cruise_power_w`]. The map takes either sign of current
+    /// (u1 < 0 is cruise assistance), so the span may cross 0.
+    pub fn secant_alpha1(&self, motor: &Motor, u1: f64, u4_mps: f64) -> f64 {
+        const H: f64 = ALPHA1_SPAN_HALF_WIDTH;
         self.cruise_integral(u4_mps, |v| {
-            // Central difference; the map takes either sign of current (u1 < 0 is
-            // cruise assistance), so it holds on both sides of 0.
             let i_nom = math::interp(&self.cruise_speed_mps, &self.cruise_current_a, v);
             let hi = motor.battery_power_w((u1 + H) * i_nom, v);
             let lo = motor.battery_power_w((u1 - H) * i_nom, v);
@@ -638,9 +656,10 @@ mod tests {
     }
 
     #[test]
-    fn marginal_alpha1_is_the_motor_maps_derivative() {
-        // Dirac density at 6 m/s: α1 must be ρ·∂P_b/∂u1 of the plant's own motor
-        // (a wider difference than the model's own, so the test is not a copy of it).
+    fn secant_alpha1_is_the_motor_maps_slope_over_the_span() {
+        // Dirac density at 6 m/s: α1 must be ρ times the mean of ∂P_b/∂u1 of the
+        // plant's own motor over u1 ± ALPHA1_SPAN_HALF_WIDTH (here the mean of 200
+        // small central differences, not the model's two-point secant).
         let bike = BikeParams::default();
         let mut m = model();
         m.profile.cruise_speed_var_m2ps2 = 0.0;
@@ -648,21 +667,48 @@ mod tests {
         let motor = crate::motor::Motor::new(bike.motor, bike.vehicle.wheel_radius_m);
         let i_nom = math::interp(&m.cruise_speed_mps, &m.cruise_current_a, 6.0);
         assert!(i_nom < 0.0);
-        let u1 = 1.2;
-        let h = 0.05;
-        let fd = (motor.battery_power_w((u1 + h) * i_nom, 6.0)
-            - motor.battery_power_w((u1 - h) * i_nom, 6.0))
-            / (2.0 * h);
-        let a = m.marginal_alpha1(&motor, u1, 0.0);
-        let expected = m.profile.cruise_fraction * fd;
+        let slope_at = |u1: f64| {
+            let h = 1e-3;
+            (motor.battery_power_w((u1 + h) * i_nom, 6.0)
+                - motor.battery_power_w((u1 - h) * i_nom, 6.0))
+                / (2.0 * h)
+        };
+        let mean_slope = |u1: f64| {
+            let n = 200;
+            let w = 2.0 * ALPHA1_SPAN_HALF_WIDTH;
+            (0..n)
+                .map(|k| slope_at(u1 - ALPHA1_SPAN_HALF_WIDTH + w * (k as f64 + 0.5) / n as f64))
+                .sum::<f64>()
+                / n as f64
+        };
+        // Spans clear of u1 = 0 (0.6 covers the flat low-current part of the map).
+        for u1 in [1.2, 0.6, 2.5] {
+            let a = m.secant_alpha1(&motor, u1, 0.0);
+            let expected = m.profile.cruise_fraction * mean_slope(u1);
+            assert!(
+                (a - expected).abs() < 0.02 * expected.abs(),
+                "u1 = {u1}: secant {a} vs map {expected}"
+            );
+            assert!(
+                a < -1.0,
+                "u1 = {u1}: the regulator keeps its authority ({a})"
+            );
+        }
+        // A span across u1 = 0 also holds the step from assistance to regeneration,
+        // which no derivative sees: at least as steep as the mean derivative.
+        let a = m.secant_alpha1(&motor, 0.25, 0.0);
         assert!(
-            (a - expected).abs() < 0.02 * expected.abs(),
-            "marginal {a} vs map {expected}"
+            a <= m.profile.cruise_fraction * mean_slope(0.25) && a < -1.0,
+            "{a}"
         );
-        // And steeper than the average-efficiency form of Eq. (14).
-        assert!(a < m.sensitivities(&[u1, 1.0, 0.4, 0.0])[0]);
+        // At u1 = 0.25 the small regeneration current generates less than the iron
+        // loss: the map is flat there and the derivative alone would switch u1 off.
+        assert!(slope_at(0.25).abs() < 1e-9, "{}", slope_at(0.25));
+        // Steeper than the average-efficiency form of Eq. (14) where the map is straight.
+        let a = m.secant_alpha1(&motor, 1.2, 0.0);
+        assert!(a < m.sensitivities(&[1.2, 1.0, 0.4, 0.0])[0]);
         assert_eq!(
-            m.regulator_sensitivities(&motor, &[u1, 1.0, 0.4, 0.0])[0],
+            m.regulator_sensitivities(&motor, &[1.2, 1.0, 0.4, 0.0])[0],
             a
         );
     }
