@@ -13,6 +13,7 @@ use ems_core::ems::profile::{
 };
 use ems_core::ems::setpoint::{
     PlannedRoute, RideSetpoint, SETPOINT_VERSION, SetpointInput, compute_setpoint,
+    compute_setpoint_with_bounds,
 };
 use ems_core::ems::{Ems, system::EmsSummary};
 use ems_core::fleet::{BikeCorrection, FleetStats};
@@ -413,6 +414,34 @@ fn setpoint_applies_the_per_bike_correction_and_its_saturation() {
     assert!(high.goal.power_goal_w > 0.0);
     // A high bike is asked for less charge: less regeneration or more assistance.
     assert!(high.init.model_power_w > low.init.model_power_w);
+}
+
+#[test]
+fn setpoint_with_other_bounds_solves_algorithm_1_within_them() {
+    let i = input(0.2); // asks for the most charge the correction allows, −18 W
+    let comfort = compute_setpoint(&i).unwrap();
+    assert_eq!(
+        compute_setpoint_with_bounds(&i, &ControlBounds::default()).unwrap(),
+        comfort
+    );
+    let wide = ControlBounds {
+        lower: [-1.0, 0.2, 0.0, 5.0 / 3.6],
+        upper: [5.0, 1.5, 0.6, 20.0 / 3.6],
+    };
+    let sp = compute_setpoint_with_bounds(&i, &wide).unwrap();
+    assert_eq!(sp.bounds, wide);
+    for k in 0..4 {
+        assert!((wide.lower[k]..=wide.upper[k]).contains(&sp.initial_u[k]));
+    }
+    // More authority to charge: the model reaches the goal, or at least gets closer.
+    let miss = |sp: &RideSetpoint| (sp.init.model_power_w - sp.init.power_ref_w).abs();
+    assert!(miss(&sp) <= miss(&comfort) + 1e-9, "{sp:?}");
+    assert!(!comfort.init.reached || sp.init.reached);
+    let inverted = ControlBounds {
+        lower: [1.0, 0.5, 0.2, 3.0],
+        upper: [0.0, 1.5, 0.6, 5.0],
+    };
+    assert!(compute_setpoint_with_bounds(&i, &inverted).is_err());
 }
 
 #[test]

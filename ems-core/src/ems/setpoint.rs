@@ -225,6 +225,17 @@ impl RideSetpoint {
 ///    [`PowerModel::regulator_sensitivities`]; α4 is re-evaluated live by the loop),
 ///    regulators in Algorithm 1's priority order.
 pub fn compute_setpoint(input: &SetpointInput) -> Result<RideSetpoint, ParamError> {
+    compute_setpoint_with_bounds(input, &ControlBounds::default())
+}
+
+/// [`compute_setpoint`] with other bounds on u than the comfort bounds of
+/// [`ControlBounds::default`]: Algorithm 1 and the regulators' gains are computed
+/// within `bounds` (design studies of the EMS's authority, `fleet-sim rentals --bounds`).
+pub fn compute_setpoint_with_bounds(
+    input: &SetpointInput,
+    bounds: &ControlBounds,
+) -> Result<RideSetpoint, ParamError> {
+    bounds.validate()?;
     input.params.validate()?;
     input.profile.validate()?;
     check_range("setpoint.soc", input.soc, 0.0, 1.0)?;
@@ -238,7 +249,7 @@ pub fn compute_setpoint(input: &SetpointInput) -> Result<RideSetpoint, ParamErro
         capacity_wh: p.battery.capacity_wh,
         cap_soc: p.battery.regen_taper_start_soc,
     };
-    let bounds = ControlBounds::default();
+    let bounds = *bounds;
     let mut model = PowerModel::new(input.profile, p, &CurveParams::default());
     let mut expected_duration_s = input.stats.mean_ride_s;
     if let Some(route) = input.route {

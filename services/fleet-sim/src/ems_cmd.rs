@@ -9,8 +9,12 @@
 use anyhow::{Context, Result};
 use clap::Args;
 use ems_core::controller::{MotorCommand, MotorController, NoAssist, Sensors};
+use ems_core::ems::assist::ControlBounds;
 use ems_core::ems::assist::{CurveParams, Manoeuvre};
+use ems_core::ems::power_loop::RegulatorGains;
 use ems_core::ems::profile::{PROFILE_GAMMA, Profile};
+use ems_core::ems::setpoint::compute_setpoint_with_bounds;
+use ems_core::ems::soc_loop::SocLoopGains;
 use ems_core::ems::{Ems, EmsSummary, RideSetpoint, SetpointInput, compute_setpoint};
 use ems_core::fleet::{BikeCorrection, FleetStats};
 use ems_core::params::BikeParams;
@@ -59,6 +63,8 @@ struct Recorder {
     points: Vec<SeriesPoint>,
     step_at_s: Option<(f64, f64)>,
     t_s: f64,
+    /// Time with every regulator saturated in the direction asked, s.
+    saturated_s: f64,
 }
 
 impl MotorController for Recorder {
@@ -70,6 +76,9 @@ impl MotorController for Recorder {
         }
         self.t_s += dt_s;
         let st = *self.ems.step_status(sensors, dt_s);
+        if st.power.all_saturated {
+            self.saturated_s += dt_s;
+        }
         if self.every > 0 && self.n % self.every == 0 {
             self.points.push(SeriesPoint {
                 t_s: self.t_s,
@@ -114,21 +123,58 @@ pub struct EmsRun {
     pub soc_error_abs: f64,
     /// SoC at lock − SoC₀ at lock, fraction (positive: charged more than asked).
     pub soc_error: f64,
+    /// Share of the ride with every regulator saturated in the direction the power
+    /// loop asked (`PowerLoopOutput::all_saturated`): time the EMS had no authority left.
+    pub saturated_share: f64,
     /// The time series, if recorded.
     pub series: Vec<SeriesPoint>,
 }
 
 /// The set-point of a ride for `profile` at `soc` with the fleet defaults.
 pub fn setpoint_for(profile: Profile, soc: f64, bike: BikeParams) -> Result<RideSetpoint> {
+    setpoint_with(profile, soc, bike, FleetStats::default())
+}
+
+/// The set-point of a ride for `profile` at `soc` in a fleet described by `stats`.
+pub fn setpoint_with(
+    profile: Profile,
+    soc: f64,
+    bike: BikeParams,
+    stats: FleetStats,
+) -> Result<RideSetpoint> {
     compute_setpoint(&SetpointInput {
         profile,
         soc,
-        stats: FleetStats::default(),
+        stats,
         correction: BikeCorrection::default(),
         params: bike,
         route: None,
     })
     .context("set-point")
+}
+
+/// Design study of the loop speed: every time constant of the two feedback loops
+/// divided by `speed` (1 = the design). The power loop's crossover I (CS Eq. 16,
+/// 0.009 rad/s) and the pole of its error filter scale together, so the loop keeps
+/// its shape (I/(s(1 + s/p)), the same phase margin); the SoC loop is re-tuned on the
+/// new crossover (k_p = ω_c/3, k_i = k_p²/8) and its correction limits scale too,
+/// since a k_p `speed` times larger asks `speed` times more power for the same
+/// error and would otherwise only saturate sooner. The regulators' normalisation
+/// α_k and the priority stay the set-point's. Used by `rentals --loop-speed` to
+/// measure how the SoC error at lock depends on the bandwidth the issue fixes.
+pub fn scale_loop_speed(sp: &mut RideSetpoint, speed: f64) {
+    let g = sp.gains;
+    sp.gains = RegulatorGains::new(
+        g.alpha_w,
+        g.priority,
+        g.crossover_rad_per_s * speed,
+        g.filter_pole_rad_per_s * speed,
+    );
+    sp.soc_gains = SocLoopGains {
+        correction_min_w: sp.soc_gains.correction_min_w * speed,
+        correction_max_w: sp.soc_gains.correction_max_w * speed,
+        ..SocLoopGains::for_crossover(sp.gains.crossover_rad_per_s)
+    };
 }
 
 /// Ride `cfg` with an EMS built from `sp`.
@@ -150,6 +196,7 @@ pub fn run_ems_ride(cfg: &RideConfig, sp: &RideSetpoint, opts: RunOpts) -> Resul
         points: Vec::new(),
         step_at_s: opts.power_ref_step,
         t_s: 0.0,
+        saturated_s: 0.0,
     };
     let mut plant_side: Vec<(f64, f64)> = Vec::new();
     let mut n = 0u64;
@@ -171,6 +218,11 @@ pub fn run_ems_ride(cfg: &RideConfig, sp: &RideSetpoint, opts: RunOpts) -> Resul
     Ok(EmsRun {
         soc_error_abs: (ride.soc_end - soc_ref).abs(),
         soc_error: ride.soc_end - soc_ref,
+        saturated_share: if ride.duration_s > 0.0 {
+            rec.saturated_s / ride.duration_s
+        } else {
+            0.0
+        },
         ride,
         ems: ems_sum,
         series: rec.points,
@@ -479,6 +531,20 @@ pub struct RentalsArgs {
     /// Keep every rider on the starting profile (no profiling), for comparison.
     #[arg(long)]
     pub no_profiling: bool,
+    /// Design study: both feedback loops this many times faster than the design
+    /// (power-loop crossover 0.009 rad/s × S; see `scale_loop_speed`).
+    #[arg(long, default_value_t = 1.0)]
+    pub loop_speed: f64,
+    /// Design study: bounds on u as JSON (`ems_core::ems::assist::ControlBounds`,
+    /// `{"lower":[u1,u2,u3,u4_mps],"upper":[...]}`) instead of the comfort bounds.
+    #[arg(long, value_parser = parse_bounds)]
+    pub bounds: Option<ControlBounds>,
+}
+
+fn parse_bounds(s: &str) -> Result<ControlBounds, String> {
+    let b: ControlBounds = serde_json::from_str(s).map_err(|e| format!("--bounds: {e}"))?;
+    b.validate().map_err(|e| format!("--bounds: {e}"))?;
+    Ok(b)
 }
 
 /// Per-rental aggregates.
@@ -487,6 +553,16 @@ struct RentalAgg {
     soc_err: Vec<f64>,
     soc_err_signed: Vec<f64>,
     u1_var: Vec<f64>,
+    saturated: Vec<f64>,
+}
+
+impl RentalAgg {
+    fn push(&mut self, run: &EmsRun) {
+        self.soc_err.push(run.soc_error_abs);
+        self.soc_err_signed.push(run.soc_error);
+        self.u1_var.push(run.ems.u1_variance);
+        self.saturated.push(run.saturated_share);
+    }
 }
 
 /// Run `rentals`. Every rider starts from the same profile (the neutral one, not
@@ -494,6 +570,7 @@ struct RentalAgg {
 /// habitual route (their own ride duration, 15–25 min, drawn once) and rides a
 /// newly generated trip of their type on it at every rental, starting each at SoC 0.6.
 pub fn run_rentals(a: &RentalsArgs) -> Result<()> {
+    ensure_in("--loop-speed", a.loop_speed, 0.1, 100.0)?;
     let n = a.rentals as usize;
     let mut all = vec![RentalAgg::default(); n];
     let mut by_type: Vec<(RiderType, Vec<RentalAgg>)> = RiderType::ALL
@@ -512,14 +589,27 @@ pub fn run_rentals(a: &RentalsArgs) -> Result<()> {
                     duration_s,
                     rider_seed(a.seed, &[ti as u64, r as u64, k as u64, 2]),
                 );
-                let sp = setpoint_for(p, cfg.soc_start, cfg.bike)?;
+                let mut sp = match &a.bounds {
+                    None => setpoint_for(p, cfg.soc_start, cfg.bike)?,
+                    Some(b) => compute_setpoint_with_bounds(
+                        &SetpointInput {
+                            profile: p,
+                            soc: cfg.soc_start,
+                            stats: FleetStats::default(),
+                            correction: BikeCorrection::default(),
+                            params: cfg.bike,
+                            route: None,
+                        },
+                        b,
+                    )
+                    .context("set-point")?,
+                };
+                if a.loop_speed != 1.0 {
+                    scale_loop_speed(&mut sp, a.loop_speed);
+                }
                 let run = run_ems_ride(&cfg, &sp, RunOpts::default())?;
-                all[k].soc_err.push(run.soc_error_abs);
-                all[k].soc_err_signed.push(run.soc_error);
-                all[k].u1_var.push(run.ems.u1_variance);
-                by_type[ti].1[k].soc_err.push(run.soc_error_abs);
-                by_type[ti].1[k].soc_err_signed.push(run.soc_error);
-                by_type[ti].1[k].u1_var.push(run.ems.u1_variance);
+                all[k].push(&run);
+                by_type[ti].1[k].push(&run);
                 if !a.no_profiling {
                     if let Some(psi) = run.ems.psi_j {
                         p = p.ema_update(&psi, PROFILE_GAMMA);
@@ -539,6 +629,7 @@ pub fn run_rentals(a: &RentalsArgs) -> Result<()> {
                     "soc_error_mean": mean(&g.soc_err_signed),
                     "soc_error_std": std_dev(&g.soc_err_signed),
                     "u1_variance": mean(&g.u1_var),
+                    "saturated_share": mean(&g.saturated),
                 })
             })
             .collect()
@@ -557,6 +648,14 @@ pub fn run_rentals(a: &RentalsArgs) -> Result<()> {
         .iter()
         .flat_map(|g| g.soc_err_signed.iter().copied())
         .collect();
+    // Authority: the rides of rentals 9–11 that spent at least 5 % of their time with
+    // every regulator saturated, against the rest.
+    let (mut sat, mut free) = (Vec::new(), Vec::new());
+    for g in &all[8.min(n)..11.min(n)] {
+        for (&err, &share) in g.soc_err.iter().zip(&g.saturated) {
+            if share >= 0.05 { &mut sat } else { &mut free }.push(err);
+        }
+    }
     let first = e(0);
     let xs: Vec<f64> = (1..=n).map(|k| k as f64).collect();
     let ys: Vec<f64> = (0..n).map(|k| mean(&all[k].u1_var)).collect();
@@ -566,6 +665,7 @@ pub fn run_rentals(a: &RentalsArgs) -> Result<()> {
         "riders_per_type": a.riders_per_type,
         "seed": a.seed,
         "profiling": !a.no_profiling,
+        "loop_speed": a.loop_speed,
         "per_rental": per_rental,
         "by_rider_type": per_type,
         "soc_error_abs_rental_1": first,
@@ -573,6 +673,11 @@ pub fn run_rentals(a: &RentalsArgs) -> Result<()> {
         "soc_error_target": (0.2 * first).max(0.001),
         "soc_error_mean_rentals_9_11": mean(&late_signed),
         "soc_error_std_rentals_9_11": std_dev(&late_signed),
+        "rentals_9_11_saturated_rides": sat.len(),
+        "soc_error_abs_rentals_9_11_saturated": mean(&sat),
+        "rentals_9_11_unsaturated_rides": free.len(),
+        "soc_error_abs_rentals_9_11_unsaturated": mean(&free),
+        "bounds": a.bounds.unwrap_or_default(),
         "u1_variance_slope_per_rental": slope,
     });
     if let Some(dir) = &a.out {
@@ -797,6 +902,11 @@ pub struct EffortArgs {
     /// every field), ridden instead of the defaults.
     #[arg(long, value_parser = parse_curves)]
     pub curves: Option<CurveParams>,
+    /// Design study: the idle load P_idle (W) the rides pay back, which sets the
+    /// fleet goal P̄_goal of every trip (DESIGN.md; 0.3 W gives −6.9 W, 0 asks the
+    /// EMS only to cover its own riding load).
+    #[arg(long, default_value_t = FleetStats::default().idle_load_w)]
+    pub idle_load_w: f64,
 }
 
 fn parse_curves(s: &str) -> Result<CurveParams, String> {
@@ -830,6 +940,11 @@ fn perturbed_rider(t: RiderType, rng: &mut Pcg64) -> RiderParams {
 /// converged), SoC 0.6 at unlock.
 pub fn run_effort(a: &EffortArgs) -> Result<()> {
     ensure_in("--duration-s", a.duration_s, 60.0, 4.0 * 3600.0)?;
+    ensure_in("--idle-load-w", a.idle_load_w, 0.0, 5.0)?;
+    let stats = FleetStats {
+        idle_load_w: a.idle_load_w,
+        ..FleetStats::default()
+    };
     let mut by_type: Vec<(RiderType, EffortAgg)> = RiderType::ALL
         .iter()
         .map(|&t| (t, EffortAgg::default()))
@@ -841,7 +956,7 @@ pub fn run_effort(a: &EffortArgs) -> Result<()> {
             let mut cfg = RideConfig::new(t, a.duration_s, rng.random());
             cfg.rider = perturbed_rider(t, &mut rng);
             let musc = simulate_ride(&cfg, &mut NoAssist, |_| {}).context("muscular ride")?;
-            let sp = setpoint_for(profile, cfg.soc_start, cfg.bike)?;
+            let sp = setpoint_with(profile, cfg.soc_start, cfg.bike, stats)?;
             let e = run_ems_ride(
                 &cfg,
                 &sp,
@@ -912,6 +1027,8 @@ pub fn run_effort(a: &EffortArgs) -> Result<()> {
     v["by_rider_type"] = Value::Object(bt);
     v["seed"] = json!(a.seed);
     v["trips_per_type"] = json!(a.trips);
+    v["idle_load_w"] = json!(a.idle_load_w);
+    v["power_goal_w"] = json!(stats.power_goal_w().context("fleet goal")?);
     if let Some(dir) = &a.out {
         std::fs::create_dir_all(dir)?;
         plot_effort(dir, &by_type)?;
@@ -1149,3 +1266,54 @@ fn idle(
 }
 
 // ---------------------------------------------------------------------------
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn fit_setpoint() -> RideSetpoint {
+        let bike = BikeParams::default();
+        setpoint_for(Profile::default_for(RiderType::Fit), 0.6, bike).unwrap()
+    }
+
+    #[test]
+    fn a_loop_speed_of_one_is_the_design() {
+        let sp = fit_setpoint();
+        let mut same = sp;
+        scale_loop_speed(&mut same, 1.0);
+        assert_eq!(same, sp);
+    }
+
+    #[test]
+    fn a_faster_loop_scales_every_time_constant_and_still_validates() {
+        let sp = fit_setpoint();
+        let mut fast = sp;
+        scale_loop_speed(&mut fast, 4.0);
+        let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * b.abs().max(1.0);
+        assert!(close(
+            fast.gains.crossover_rad_per_s,
+            4.0 * sp.gains.crossover_rad_per_s
+        ));
+        assert!(close(
+            fast.gains.filter_pole_rad_per_s,
+            4.0 * sp.gains.filter_pole_rad_per_s
+        ));
+        for k in 0..4 {
+            assert!(close(
+                fast.gains.integral_gain[k],
+                4.0 * sp.gains.integral_gain[k]
+            ));
+        }
+        let (s, f) = (sp.soc_gains, fast.soc_gains);
+        assert!(close(f.proportional_per_s, 4.0 * s.proportional_per_s));
+        assert!(close(f.integral_per_s2, 16.0 * s.integral_per_s2));
+        assert!(close(f.correction_min_w, 4.0 * s.correction_min_w));
+        assert!(close(f.correction_max_w, 4.0 * s.correction_max_w));
+        // What the study leaves alone: the model, Algorithm 1's u and the priority.
+        assert_eq!(fast.initial_u, sp.initial_u);
+        assert_eq!(fast.gains.priority, sp.gains.priority);
+        assert_eq!(fast.gains.alpha_w, sp.gains.alpha_w);
+        fast.validate().unwrap();
+        Ems::from_setpoint(&fast, BikeParams::default()).unwrap();
+    }
+}

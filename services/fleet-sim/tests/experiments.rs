@@ -115,6 +115,67 @@ fn effort_compares_the_same_trips_on_both_bikes_with_a_ledger() {
 }
 
 #[test]
+fn effort_pays_back_the_idle_load_it_is_given() {
+    let run = |idle: &'static str| {
+        fleet_sim_json(&[
+            "effort",
+            "--trips",
+            "2",
+            "--seed",
+            "3",
+            "--idle-load-w",
+            idle,
+            "--json",
+        ])
+    };
+    let (none, design) = (run("0"), run("0.3"));
+    assert_eq!(num(&none, "idle_load_w"), 0.0);
+    assert_eq!(num(&none, "power_goal_w"), 0.0, "no idle drain, no goal");
+    // DESIGN.md: 0.3 W idle at three 20-minute rides a day is a −6.9 W goal.
+    assert!(
+        (num(&design, "power_goal_w") + 6.9).abs() < 0.05,
+        "{design}"
+    );
+    // The same trips charge more when the fleet asks for more.
+    assert!(
+        num(&design, "mean_soc_gain_per_trip") > num(&none, "mean_soc_gain_per_trip") + 0.005,
+        "{none} {design}"
+    );
+    // The muscular side does not depend on the goal.
+    assert_eq!(
+        none["friction_brake_wh_per_trip_muscular"],
+        design["friction_brake_wh_per_trip_muscular"]
+    );
+}
+
+#[test]
+fn rentals_at_another_loop_speed_ride_the_same_trips_with_other_gains() {
+    let run = |speed: &'static str| {
+        fleet_sim_json(&[
+            "rentals",
+            "--rentals",
+            "1",
+            "--riders-per-type",
+            "1",
+            "--seed",
+            "4",
+            "--loop-speed",
+            speed,
+            "--json",
+        ])
+    };
+    let (design, fast) = (run("1"), run("4"));
+    assert_eq!(num(&design, "loop_speed"), 1.0);
+    assert_eq!(num(&fast, "loop_speed"), 4.0);
+    assert_ne!(design["per_rental"][0], fast["per_rental"][0]);
+    // u follows the ride more closely when the loops are faster.
+    assert!(
+        num(&fast["per_rental"][0], "u1_variance") > num(&design["per_rental"][0], "u1_variance"),
+        "{design} {fast}"
+    );
+}
+
+#[test]
 fn days_reports_start_final_and_minimum_charge_with_and_without_poisson() {
     for extra in [None, Some("--poisson")] {
         let mut args = vec!["days", "--days", "3", "--seed", "2", "--json"];
@@ -158,6 +219,8 @@ fn experiments_refuse_bad_sizes_with_a_clear_message() {
         &["days", "--soc-start", "1.5"][..],
         &["days", "--rides-per-day", "NaN"][..],
         &["effort", "--duration-s=-5"][..],
+        &["effort", "--idle-load-w", "NaN"][..],
+        &["rentals", "--loop-speed", "0"][..],
     ] {
         let out = fleet_sim(args);
         assert!(!out.status.success(), "{args:?} was accepted");
