@@ -46,7 +46,7 @@ if [ "$WHAT" = all ] || [ "$WHAT" = studies ]; then
     add "speed-$s-wide" rentals --rentals 11 --riders-per-type 30 --seed 1 --loop-speed "$s" --bounds "$WIDE" --json
     add "speed-$s-both" rentals --rentals 11 --riders-per-type 30 --seed 1 --loop-speed "$s" --bounds "$BOTH" --json
   done
-  for w in 0 0.1 0.2 0.3 0.42; do
+  for w in 0 0.05 0.1 0.2 0.3 0.42; do
     add "goal-idle-$w" effort --trips 200 --seed 1 --idle-load-w "$w" --json
   done
 fi
