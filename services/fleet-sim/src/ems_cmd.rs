@@ -15,7 +15,7 @@ use ems_core::ems::power_loop::RegulatorGains;
 use ems_core::ems::profile::{PROFILE_GAMMA, Profile};
 use ems_core::ems::setpoint::compute_setpoint_with_bounds;
 use ems_core::ems::soc_loop::SocLoopGains;
-use ems_core::ems::{Ems, EmsSummary, RideSetpoint, SetpointInput, compute_setpoint};
+use ems_core::ems::{Ems, EmsSummary, RideSetpoint, SetpointInput};
 use ems_core::fleet::{BikeCorrection, FleetStats};
 use ems_core::params::BikeParams;
 use ems_core::ride::{RideConfig, RideStep, RideSummary, simulate_ride};
@@ -132,24 +132,35 @@ pub struct EmsRun {
 
 /// The set-point of a ride for `profile` at `soc` with the fleet defaults.
 pub fn setpoint_for(profile: Profile, soc: f64, bike: BikeParams) -> Result<RideSetpoint> {
-    setpoint_with(profile, soc, bike, FleetStats::default())
+    setpoint_with(
+        profile,
+        soc,
+        bike,
+        FleetStats::default(),
+        &ControlBounds::default(),
+    )
 }
 
-/// The set-point of a ride for `profile` at `soc` in a fleet described by `stats`.
+/// The set-point of a ride for `profile` at `soc` in a fleet described by `stats`,
+/// with u within `bounds` (design studies; the comfort bounds give [`setpoint_for`]).
 pub fn setpoint_with(
     profile: Profile,
     soc: f64,
     bike: BikeParams,
     stats: FleetStats,
+    bounds: &ControlBounds,
 ) -> Result<RideSetpoint> {
-    compute_setpoint(&SetpointInput {
-        profile,
-        soc,
-        stats,
-        correction: BikeCorrection::default(),
-        params: bike,
-        route: None,
-    })
+    compute_setpoint_with_bounds(
+        &SetpointInput {
+            profile,
+            soc,
+            stats,
+            correction: BikeCorrection::default(),
+            params: bike,
+            route: None,
+        },
+        bounds,
+    )
     .context("set-point")
 }
 
@@ -589,21 +600,9 @@ pub fn run_rentals(a: &RentalsArgs) -> Result<()> {
                     duration_s,
                     rider_seed(a.seed, &[ti as u64, r as u64, k as u64, 2]),
                 );
-                let mut sp = match &a.bounds {
-                    None => setpoint_for(p, cfg.soc_start, cfg.bike)?,
-                    Some(b) => compute_setpoint_with_bounds(
-                        &SetpointInput {
-                            profile: p,
-                            soc: cfg.soc_start,
-                            stats: FleetStats::default(),
-                            correction: BikeCorrection::default(),
-                            params: cfg.bike,
-                            route: None,
-                        },
-                        b,
-                    )
-                    .context("set-point")?,
-                };
+                let bounds = a.bounds.unwrap_or_default();
+                let mut sp =
+                    setpoint_with(p, cfg.soc_start, cfg.bike, FleetStats::default(), &bounds)?;
                 if a.loop_speed != 1.0 {
                     scale_loop_speed(&mut sp, a.loop_speed);
                 }
@@ -956,7 +955,13 @@ pub fn run_effort(a: &EffortArgs) -> Result<()> {
             let mut cfg = RideConfig::new(t, a.duration_s, rng.random());
             cfg.rider = perturbed_rider(t, &mut rng);
             let musc = simulate_ride(&cfg, &mut NoAssist, |_| {}).context("muscular ride")?;
-            let sp = setpoint_with(profile, cfg.soc_start, cfg.bike, stats)?;
+            let sp = setpoint_with(
+                profile,
+                cfg.soc_start,
+                cfg.bike,
+                stats,
+                &ControlBounds::default(),
+            )?;
             let e = run_ems_ride(
                 &cfg,
                 &sp,
