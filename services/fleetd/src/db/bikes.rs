@@ -14,14 +14,29 @@ use super::{
 pub(crate) const UNACCOUNTED: &str = "EXISTS (SELECT 1 FROM rentals l WHERE l.bike_id = b.id
         AND l.state = 'lost_contact' AND l.closed_at > b.last_reported)";
 
+/// The states of an open rental, as the SQL list `(…)`. It is, to the letter, the
+/// predicate of the partial unique indexes `rentals_one_open_per_bike` and
+/// `…_per_rider` (migrations), so a query that filters on it can use them; a test
+/// checks both migrations. A macro so that `concat!` can build constant queries.
+macro_rules! open_rental_states {
+    () => {
+        "('reserved', 'unlocking', 'active')"
+    };
+}
+
+/// [`open_rental_states!`] for `format!` queries.
+pub(crate) const OPEN_RENTAL_STATES: &str = open_rental_states!();
+
 /// The columns of [`BikeRow`], with the bike's open rental joined in.
-pub(crate) const BIKE_SELECT: &str =
+pub(crate) const BIKE_SELECT: &str = concat!(
     "SELECT b.id, b.bike_type, b.soc, b.lat, b.lon, b.status, b.fault, b.public_id,
         b.last_reported, b.created_at, r.state AS rental_state, r.id AS rental_id,
         (SELECT MAX(l.closed_at) FROM rentals l WHERE l.bike_id = b.id AND l.state = 'lost_contact')
             AS lost_contact_at
      FROM bikes b
-     LEFT JOIN rentals r ON r.bike_id = b.id AND r.state IN ('reserved', 'unlocking', 'active')";
+     LEFT JOIN rentals r ON r.bike_id = b.id AND r.state IN ",
+    open_rental_states!()
+);
 
 /// The columns of [`RiderRow`].
 const RIDER_SELECT: &str = "SELECT r.id, r.name, r.rider_type, r.created_at, r.retired_at,
@@ -307,7 +322,7 @@ impl Store {
              WHERE b.lat BETWEEN $1 AND $2 AND b.lon BETWEEN $3 AND $4
                AND b.status = 'in_service' AND b.fault IS NULL
                AND NOT EXISTS (SELECT 1 FROM rentals r WHERE r.bike_id = b.id
-                               AND r.state IN ('reserved', 'unlocking', 'active'))
+                               AND r.state IN {OPEN_RENTAL_STATES})
                AND NOT {UNACCOUNTED}"
         ))
         .bind(lat.0)
@@ -323,12 +338,13 @@ impl Store {
     /// `Ok(false)`: unknown or already retired. A bike on an open rental cannot be retired.
     pub async fn retire_bike(&self, id: &str, now: i64) -> StoreResult<bool> {
         let mut tx = self.write.begin().await.map_err(db)?;
-        let open: Option<(String,)> =
-            sqlx::query_as("SELECT id FROM rentals WHERE bike_id = $1 AND state IN ('reserved', 'unlocking', 'active')")
-                .bind(id)
-                .fetch_optional(&mut *tx)
-                .await
-                .map_err(db)?;
+        let open: Option<(String,)> = sqlx::query_as(&format!(
+            "SELECT id FROM rentals WHERE bike_id = $1 AND state IN {OPEN_RENTAL_STATES}"
+        ))
+        .bind(id)
+        .fetch_optional(&mut *tx)
+        .await
+        .map_err(db)?;
         if open.is_some() {
             return Err(super::StoreError::Conflict("bike_has_open_rental"));
         }
@@ -472,5 +488,36 @@ impl Store {
         .fetch_all(&self.read)
         .await
         .map_err(db)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::OPEN_RENTAL_STATES;
+
+    /// The queries' open-rental predicate is the partial indexes' own, on both backends.
+    #[test]
+    fn the_open_rental_predicate_is_the_partial_indexes_one() {
+        for (backend, sql) in [
+            (
+                "sqlite",
+                include_str!("../../../../migrations/sqlite/0001_init.sql"),
+            ),
+            (
+                "postgres",
+                include_str!("../../../../migrations/postgres/0001_init.sql"),
+            ),
+        ] {
+            for index in ["rentals_one_open_per_bike", "rentals_one_open_per_rider"] {
+                let at = sql
+                    .find(index)
+                    .unwrap_or_else(|| panic!("{backend}: no {index}"));
+                let stmt = &sql[at..at + sql[at..].find(';').expect("a statement")];
+                assert!(
+                    stmt.ends_with(&format!("WHERE state IN {OPEN_RENTAL_STATES}")),
+                    "{backend}: {index} is `{stmt}`"
+                );
+            }
+        }
     }
 }
