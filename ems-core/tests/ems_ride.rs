@@ -206,7 +206,7 @@ fn a_step_in_p_ref_settles_in_about_4_over_wc_in_the_ride_simulation() {
 /// of a 0.15 W idle load, −3.45 W), which puts a fit rider's ū1 in the flat
 /// low-current part of the motor map. The u1 regulator must still act: normalised
 /// by the map's derivative there it had zero authority, was skipped and u1 never
-/// moved (fit riders ended 3.7 points short of SoC₀ on such trips).
+/// moved (106 of 200 fit riders' trips ended more than a point short of SoC₀).
 #[test]
 fn u1_still_regulates_when_the_goal_puts_it_in_the_flat_part_of_the_motor_map() {
     use ems_core::ride::{RideConfig, simulate_ride};

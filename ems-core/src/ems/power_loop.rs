@@ -189,8 +189,8 @@ impl PowerModel {
     /// u1 ∈ [0, 0.3]); at u1 = 0 the cruise curve turns from regeneration into
     /// assistance and P_b jumps. The derivative there is 0 (the regulator is then
     /// skipped as having no authority and u1 never moves: measured with the goal of
-    /// a bike a few points above its target, −3.45 W, fit riders ended 3.7 points
-    /// short with u1 frozen) or huge (−236 W per unit a little below 0). The loop
+    /// a bike a few points above its target, −3.45 W, 106 of 200 fit riders' trips
+    /// ended more than a point short of SoC₀, the worst 3.9, with u1 frozen) or huge (−236 W per unit a little below 0). The loop
     /// sees the plant u1 actually sweeps, ±0.8 in a ride (var(u1) ≈ 0.7), so its gain
     /// is the slope over ū1 ± [`ALPHA1_SPAN_HALF_WIDTH`], which is never zero (the
     /// span is wider than the flat part) and equals the derivative where the map is
