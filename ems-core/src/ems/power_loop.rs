@@ -563,14 +563,19 @@ impl PowerLoop {
             // 1) Unwind the lowest-priority displaced variable that the error moves home.
             for &k in self.gains.priority.iter().rev() {
                 let k = k as usize;
+                let off = self.u[k] - self.home[k];
+                let tol = 1e-9 * (1.0 + math::abs(self.home[k]));
+                // A variable at home needs no unwinding: skip it before evaluating its
+                // α (α4 is a live model evaluation, the dearest part of the step).
+                if math::abs(off) <= tol {
+                    continue;
+                }
                 let a = self.alpha(k);
                 if math::abs(a) < self.gains.min_authority_w {
                     continue;
                 }
                 let du = i_gain * ef / a * dt;
-                let off = self.u[k] - self.home[k];
-                let tol = 1e-9 * (1.0 + math::abs(self.home[k]));
-                if math::abs(off) > tol && off * du < 0.0 {
+                if off * du < 0.0 {
                     pick = Some((k, du, true));
                     break;
                 }
