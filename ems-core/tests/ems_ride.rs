@@ -182,7 +182,7 @@ fn a_step_in_p_ref_settles_in_about_4_over_wc_in_the_ride_simulation() {
     }
     let ts = settled.unwrap_or(f64::INFINITY);
     // Only u1 moved (cruise on flat): the ride's true sensitivity is ΔP/Δu1. The
-    // regulator is normalised by the model's marginal α1
+    // regulator is normalised by the model's α1 (the map's slope over ū1 ± 0.5)
     // (`PowerModel::regulator_sensitivities`), so the loop should cross over at the
     // design ω_c = 0.009 rad/s on the nonlinear plant too: settling 4/ω_c ≈ 444 s.
     assert_eq!(ua[1..], ub[1..]);

@@ -221,7 +221,7 @@ impl RideSetpoint {
 ///    the model predict the route's planned energy at u₀ (the route knows this trip's
 ///    hills better than the habits do).
 /// 4. Algorithm 1 from u₀ = [`DEFAULT_U0`] for P_ref = P̄_goal,i.
-/// 5. Eq. (16) gains from the sensitivities at ū (α1 in its marginal form,
+/// 5. Eq. (16) gains from the sensitivities at ū (α1 as the motor map's slope over ū1 ± 0.5,
 ///    [`PowerModel::regulator_sensitivities`]; α4 is re-evaluated live by the loop),
 ///    regulators in Algorithm 1's priority order.
 pub fn compute_setpoint(input: &SetpointInput) -> Result<RideSetpoint, ParamError> {
