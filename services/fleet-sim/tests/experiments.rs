@@ -221,6 +221,11 @@ fn experiments_refuse_bad_sizes_with_a_clear_message() {
         &["effort", "--duration-s=-5"][..],
         &["effort", "--idle-load-w", "NaN"][..],
         &["rentals", "--loop-speed", "0"][..],
+        &[
+            "rentals",
+            r#"--bounds={"lower":[1,0.5,0.2,3],"upper":[0,1.5,0.6,5]}"#,
+        ][..],
+        &["rentals", "--bounds", "[1, 2]"][..],
     ] {
         let out = fleet_sim(args);
         assert!(!out.status.success(), "{args:?} was accepted");
