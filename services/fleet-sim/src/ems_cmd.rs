@@ -543,7 +543,7 @@ pub struct RentalsArgs {
     #[arg(long)]
     pub no_profiling: bool,
     /// Design study: both feedback loops this many times faster than the design
-    /// (power-loop crossover 0.009 rad/s × S; see `scale_loop_speed`).
+    /// (power-loop crossover 0.009 rad/s × S, S in 0.1..=32; see `scale_loop_speed`).
     #[arg(long, default_value_t = 1.0)]
     pub loop_speed: f64,
     /// Design study: bounds on u as JSON (`ems_core::ems::assist::ControlBounds`,
@@ -581,7 +581,9 @@ impl RentalAgg {
 /// habitual route (their own ride duration, 15–25 min, drawn once) and rides a
 /// newly generated trip of their type on it at every rental, starting each at SoC 0.6.
 pub fn run_rentals(a: &RentalsArgs) -> Result<()> {
-    ensure_in("--loop-speed", a.loop_speed, 0.1, 100.0)?;
+    // Up to 32: the SoC loop's correction limits (±20 W × S) stay inside what a
+    // set-point may carry (±1000 W), and at × 32 the loops already follow each manoeuvre.
+    ensure_in("--loop-speed", a.loop_speed, 0.1, 32.0)?;
     let n = a.rentals as usize;
     let mut all = vec![RentalAgg::default(); n];
     let mut by_type: Vec<(RiderType, Vec<RentalAgg>)> = RiderType::ALL

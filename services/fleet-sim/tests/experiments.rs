@@ -221,6 +221,7 @@ fn experiments_refuse_bad_sizes_with_a_clear_message() {
         &["effort", "--duration-s=-5"][..],
         &["effort", "--idle-load-w", "NaN"][..],
         &["rentals", "--loop-speed", "0"][..],
+        &["rentals", "--loop-speed", "40"][..],
         &[
             "rentals",
             r#"--bounds={"lower":[1,0.5,0.2,3],"upper":[0,1.5,0.6,5]}"#,
