@@ -110,7 +110,13 @@ impl PowerModel {
 
     /// Eq. (12)'s f_cruise with the regeneration efficiency for every u1.
     fn cruise_power_unsigned_w(&self, u1: f64, u4_mps: f64) -> f64 {
-        u1 * self.cruise_integral(u4_mps, |v| self.cruise_power_at(v))
+        u1 * self.unit_cruise_power_w(u4_mps)
+    }
+
+    /// f_cruise at u1 = 1 with the regeneration efficiency, W: the cruise integral,
+    /// which depends on u4 only (f_cruise is u1 times it).
+    fn unit_cruise_power_w(&self, u4_mps: f64) -> f64 {
+        self.cruise_integral(u4_mps, |v| self.cruise_power_at(v))
     }
 
     /// ρ_cruise·∫_{u4}^∞ f(v)·p_v(v) dv: Simpson's rule over ±6σ of the cruise-speed
@@ -148,8 +154,15 @@ impl PowerModel {
 
     /// P̄_batt(u), W: Eq. (12), f_cruise(u1,u4) + α2 u2 + α3 u3 + β_braking + β_downhill + P_load.
     pub fn average_power_w(&self, u: &[f64; 4]) -> f64 {
+        self.average_power_with_unit_cruise_w(u, self.unit_cruise_power_w(u[3]))
+    }
+
+    /// [`Self::average_power_w`] with the cruise integral at u[3] already computed
+    /// (`unit_cruise_w` = [`Self::unit_cruise_power_w`]): a search over u1..u3 at a
+    /// fixed u4 needs it once, not at every step. Same expression, same result.
+    fn average_power_with_unit_cruise_w(&self, u: &[f64; 4], unit_cruise_w: f64) -> f64 {
         let p = &self.profile;
-        self.cruise_power_w(u[0], u[3])
+        self.cruise_direction_factor(u[0]) * (u[0] * unit_cruise_w)
             + p.alpha_start_w * u[1]
             + p.alpha_uphill_w * u[2]
             + p.beta_braking_w
@@ -368,10 +381,15 @@ fn bisect(
 ) -> f64 {
     let mut w = *u;
     let lo_above = p_lo > p_ref;
+    // The cruise integral depends on u4 alone: for u1..u3 it is computed once.
+    let unit_cruise_w = (k != 3).then(|| model.unit_cruise_power_w(u[3]));
     for _ in 0..60 {
         let mid = 0.5 * (lo + hi);
         w[k] = mid;
-        let p = model.average_power_w(&w);
+        let p = match unit_cruise_w {
+            Some(c) => model.average_power_with_unit_cruise_w(&w, c),
+            None => model.average_power_w(&w),
+        };
         if (p > p_ref) == lo_above {
             lo = mid;
         } else {
