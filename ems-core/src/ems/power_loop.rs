@@ -381,7 +381,8 @@ fn bisect(
 ) -> f64 {
     let mut w = *u;
     let lo_above = p_lo > p_ref;
-    // The cruise integral depends on u4 alone: for u1..u3 it is computed once.
+    // The cruise integral depends on u4 alone: for u1 (u2, u3 are solved in closed
+    // form) it is computed once.
     let unit_cruise_w = (k != 3).then(|| model.unit_cruise_power_w(u[3]));
     for _ in 0..60 {
         let mid = 0.5 * (lo + hi);
