@@ -584,6 +584,7 @@ pub fn run_rentals(a: &RentalsArgs) -> Result<()> {
     // Up to 32: the SoC loop's correction limits (±20 W × S) stay inside what a
     // set-point may carry (±1000 W), and at × 32 the loops already follow each manoeuvre.
     ensure_in("--loop-speed", a.loop_speed, 0.1, 32.0)?;
+    let bounds = a.bounds.unwrap_or_default();
     let n = a.rentals as usize;
     let mut all = vec![RentalAgg::default(); n];
     let mut by_type: Vec<(RiderType, Vec<RentalAgg>)> = RiderType::ALL
@@ -602,7 +603,6 @@ pub fn run_rentals(a: &RentalsArgs) -> Result<()> {
                     duration_s,
                     rider_seed(a.seed, &[ti as u64, r as u64, k as u64, 2]),
                 );
-                let bounds = a.bounds.unwrap_or_default();
                 let mut sp =
                     setpoint_with(p, cfg.soc_start, cfg.bike, FleetStats::default(), &bounds)?;
                 if a.loop_speed != 1.0 {
@@ -678,7 +678,7 @@ pub fn run_rentals(a: &RentalsArgs) -> Result<()> {
         "soc_error_abs_rentals_9_11_saturated": mean(&sat),
         "rentals_9_11_unsaturated_rides": free.len(),
         "soc_error_abs_rentals_9_11_unsaturated": mean(&free),
-        "bounds": a.bounds.unwrap_or_default(),
+        "bounds": bounds,
         "u1_variance_slope_per_rental": slope,
     });
     if let Some(dir) = &a.out {
