@@ -437,6 +437,12 @@ fn setpoint_with_other_bounds_solves_algorithm_1_within_them() {
     let miss = |sp: &RideSetpoint| (sp.init.model_power_w - sp.init.power_ref_w).abs();
     assert!(miss(&sp) <= miss(&comfort) + 1e-9, "{sp:?}");
     assert!(!comfort.init.reached || sp.init.reached);
+    // Here the comfort bounds cannot reach −18 W (every variable at its charging
+    // bound) and the wider ones can: the bounds are really used.
+    assert!(
+        !comfort.init.reached && sp.init.reached,
+        "{comfort:?} {sp:?}"
+    );
     let inverted = ControlBounds {
         lower: [1.0, 0.5, 0.2, 3.0],
         upper: [0.0, 1.5, 0.6, 5.0],
