@@ -908,6 +908,10 @@ pub struct EffortArgs {
     /// EMS only to cover its own riding load).
     #[arg(long, default_value_t = FleetStats::default().idle_load_w)]
     pub idle_load_w: f64,
+    /// Design study: bounds on u as JSON (as `rentals --bounds`) instead of the
+    /// comfort bounds, for the set-point of every EMS trip.
+    #[arg(long, value_parser = parse_bounds)]
+    pub bounds: Option<ControlBounds>,
 }
 
 fn parse_curves(s: &str) -> Result<CurveParams, String> {
@@ -946,6 +950,7 @@ pub fn run_effort(a: &EffortArgs) -> Result<()> {
         idle_load_w: a.idle_load_w,
         ..FleetStats::default()
     };
+    let bounds = a.bounds.unwrap_or_default();
     let mut by_type: Vec<(RiderType, EffortAgg)> = RiderType::ALL
         .iter()
         .map(|&t| (t, EffortAgg::default()))
@@ -957,13 +962,7 @@ pub fn run_effort(a: &EffortArgs) -> Result<()> {
             let mut cfg = RideConfig::new(t, a.duration_s, rng.random());
             cfg.rider = perturbed_rider(t, &mut rng);
             let musc = simulate_ride(&cfg, &mut NoAssist, |_| {}).context("muscular ride")?;
-            let sp = setpoint_with(
-                profile,
-                cfg.soc_start,
-                cfg.bike,
-                stats,
-                &ControlBounds::default(),
-            )?;
+            let sp = setpoint_with(profile, cfg.soc_start, cfg.bike, stats, &bounds)?;
             let e = run_ems_ride(
                 &cfg,
                 &sp,
@@ -1035,6 +1034,7 @@ pub fn run_effort(a: &EffortArgs) -> Result<()> {
     v["seed"] = json!(a.seed);
     v["trips_per_type"] = json!(a.trips);
     v["idle_load_w"] = json!(a.idle_load_w);
+    v["bounds"] = json!(bounds);
     v["power_goal_w"] = json!(stats.power_goal_w().context("fleet goal")?);
     if let Some(dir) = &a.out {
         std::fs::create_dir_all(dir)?;

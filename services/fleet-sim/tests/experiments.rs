@@ -149,6 +149,31 @@ fn effort_pays_back_the_idle_load_it_is_given() {
 }
 
 #[test]
+fn effort_rides_its_set_points_within_the_bounds_it_is_given() {
+    let run = |bounds: Option<&'static str>| {
+        let mut args = vec!["effort", "--trips", "2", "--seed", "3", "--json"];
+        args.extend(bounds);
+        fleet_sim_json(&args)
+    };
+    // u1 pinned at 0: no cruise regeneration, and no cruise assistance either.
+    let pinned = r#"--bounds={"lower":[0,0.5,0.2,2.2222222222222223],"upper":[0,1.5,0.6,5.555555555555555]}"#;
+    let (design, no_cruise) = (run(None), run(Some(pinned)));
+    assert_eq!(design["bounds"]["lower"][0], -1.0, "the comfort bounds");
+    assert_eq!(no_cruise["bounds"]["upper"][0], 0.0);
+    // The cruise curve scaled by u1 = 0 moves no energy; what is left is the tail
+    // of the other manoeuvres' current, slew-limited into the cruise state.
+    let cruise_wh = |v: &Value| num(&v["energy_ledger"]["cruise"], "motor_mech_wh_per_trip");
+    assert!(
+        cruise_wh(&no_cruise).abs() < 0.02 * cruise_wh(&design).abs(),
+        "{design} {no_cruise}"
+    );
+    assert!(
+        num(&no_cruise, "mean_soc_gain_per_trip") < num(&design, "mean_soc_gain_per_trip"),
+        "{design} {no_cruise}"
+    );
+}
+
+#[test]
 fn rentals_at_another_loop_speed_ride_the_same_trips_with_other_gains() {
     let run = |speed: &'static str| {
         fleet_sim_json(&[
@@ -227,6 +252,7 @@ fn experiments_refuse_bad_sizes_with_a_clear_message() {
             r#"--bounds={"lower":[1,0.5,0.2,3],"upper":[0,1.5,0.6,5]}"#,
         ][..],
         &["rentals", "--bounds", "[1, 2]"][..],
+        &["effort", "--bounds", "{}"][..],
     ] {
         let out = fleet_sim(args);
         assert!(!out.status.success(), "{args:?} was accepted");
