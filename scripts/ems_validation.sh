@@ -9,6 +9,7 @@
 #
 #   scripts/ems_validation.sh                  # everything (about 12 min on 2 cores)
 #   OUT=/tmp/e scripts/ems_validation.sh main  # only the experiments, not the studies
+#   scripts/ems_validation.sh studies|design   # only the two studies / the curve design study
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -49,6 +50,22 @@ if [ "$WHAT" = all ] || [ "$WHAT" = studies ]; then
   for w in 0 0.05 0.1 0.2 0.3 0.42; do
     add "goal-idle-$w" effort --trips 200 --seed 1 --idle-load-w "$w" --json
   done
+fi
+
+U1POS='{"lower":[0,0.5,0.2,2.2222222222222223],"upper":[3,1.5,0.6,5.555555555555555]}'
+if [ "$WHAT" = all ] || [ "$WHAT" = design ]; then
+  # The curve design study (VALIDATION, Effort): 60 trips per type for each variant.
+  # Rows 2-6 each add one change to the row above; the last two change one thing
+  # from row 1. Session-1 curves: start on the 0.6 contour with a 2 A floor,
+  # downhill regeneration also while pedalling; "u1pos" keeps u1 >= 0.
+  add design-s1-u1pos effort --trips 60 --seed 1 --curves '{"start_efficiency":0.6,"start_min_current_a":2.0,"braking_share":1.0,"regen_min_speed_mps":1.5,"downhill_share":1.0,"downhill_pedalling_share":1.0,"cruise_accel_fade_mps2":[0.15,0.4],"cruise_speed_mps":[0.0,2.2222222222222223,2.7777777777777777,4.166666666666667,5.555555555555555,6.944444444444445],"cruise_current_a":[0.0,0.0,-0.6,-1.0,-1.3,-1.6]}' --bounds "$U1POS" --json
+  add design-s1 effort --trips 60 --seed 1 --curves '{"start_efficiency":0.6,"start_min_current_a":2.0,"braking_share":1.0,"regen_min_speed_mps":1.5,"downhill_share":1.0,"downhill_pedalling_share":1.0,"cruise_accel_fade_mps2":[0.15,0.4],"cruise_speed_mps":[0.0,2.2222222222222223,2.7777777777777777,4.166666666666667,5.555555555555555,6.944444444444445],"cruise_current_a":[0.0,0.0,-0.6,-1.0,-1.3,-1.6]}' --json
+  add design-no-pedal-downhill effort --trips 60 --seed 1 --curves '{"start_efficiency":0.6,"start_min_current_a":2.0,"braking_share":1.0,"regen_min_speed_mps":1.5,"downhill_share":1.0,"downhill_pedalling_share":0.0,"cruise_accel_fade_mps2":[0.15,0.4],"cruise_speed_mps":[0.0,2.2222222222222223,2.7777777777777777,4.166666666666667,5.555555555555555,6.944444444444445],"cruise_current_a":[0.0,0.0,-0.6,-1.0,-1.3,-1.6]}' --json
+  add design-start-055 effort --trips 60 --seed 1 --curves '{"start_efficiency":0.55,"start_min_current_a":3.0,"braking_share":1.0,"regen_min_speed_mps":1.5,"downhill_share":1.0,"downhill_pedalling_share":0.0,"cruise_accel_fade_mps2":[0.15,0.4],"cruise_speed_mps":[0.0,2.2222222222222223,2.7777777777777777,4.166666666666667,5.555555555555555,6.944444444444445],"cruise_current_a":[0.0,0.0,-0.6,-1.0,-1.3,-1.6]}' --json
+  add design-start-050 effort --trips 60 --seed 1 --curves '{"start_efficiency":0.5,"start_min_current_a":4.0,"braking_share":1.0,"regen_min_speed_mps":1.5,"downhill_share":1.0,"downhill_pedalling_share":0.0,"cruise_accel_fade_mps2":[0.15,0.4],"cruise_speed_mps":[0.0,2.2222222222222223,2.7777777777777777,4.166666666666667,5.555555555555555,6.944444444444445],"cruise_current_a":[0.0,0.0,-0.6,-1.0,-1.3,-1.6]}' --json
+  add design-start-045 effort --trips 60 --seed 1 --curves '{"start_efficiency":0.45,"start_min_current_a":5.0,"braking_share":1.0,"regen_min_speed_mps":1.5,"downhill_share":1.0,"downhill_pedalling_share":0.0,"cruise_accel_fade_mps2":[0.15,0.4],"cruise_speed_mps":[0.0,2.2222222222222223,2.7777777777777777,4.166666666666667,5.555555555555555,6.944444444444445],"cruise_current_a":[0.0,0.0,-0.6,-1.0,-1.3,-1.6]}' --json
+  add design-s1-u1pos-braking-06 effort --trips 60 --seed 1 --curves '{"start_efficiency":0.6,"start_min_current_a":2.0,"braking_share":0.6,"regen_min_speed_mps":1.5,"downhill_share":1.0,"downhill_pedalling_share":1.0,"cruise_accel_fade_mps2":[0.15,0.4],"cruise_speed_mps":[0.0,2.2222222222222223,2.7777777777777777,4.166666666666667,5.555555555555555,6.944444444444445],"cruise_current_a":[0.0,0.0,-0.6,-1.0,-1.3,-1.6]}' --bounds "$U1POS" --json
+  add design-s1-u1pos-cruise-x2 effort --trips 60 --seed 1 --curves '{"start_efficiency":0.6,"start_min_current_a":2.0,"braking_share":1.0,"regen_min_speed_mps":1.5,"downhill_share":1.0,"downhill_pedalling_share":1.0,"cruise_accel_fade_mps2":[0.15,0.4],"cruise_speed_mps":[0.0,2.2222222222222223,2.7777777777777777,4.166666666666667,5.555555555555555,6.944444444444445],"cruise_current_a":[0.0,0.0,-1.2,-2.0,-2.6,-3.2]}' --bounds "$U1POS" --json
 fi
 
 i=0
