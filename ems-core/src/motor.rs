@@ -123,6 +123,11 @@ impl Motor {
     /// positive discharging). CS paper III-B with η from the map.
     pub fn battery_power_w(&self, current_a: f64, speed_mps: f64) -> f64 {
         let p_m = self.mechanical_power_w(current_a, speed_mps);
+        if p_m == 0.0 {
+            // Nothing flows (the motor is off most of a ride): skip the map lookup.
+            // Same bits as below, since 0/η and 0·η keep the zero's sign for η > 0.
+            return p_m;
+        }
         let eta = self.efficiency(current_a, speed_mps) * self.params.gear_efficiency;
         if p_m >= 0.0 {
             p_m / eta.max(MOTORING_EFFICIENCY_FLOOR)
