@@ -785,7 +785,11 @@ impl Store {
                     Err(StoreError::Conflict("lock_report_differs"))
                 };
             }
-            "active" | "lost_contact" | "force_closed" => {}
+            "active" | "lost_contact" => {}
+            // An operator may close a rental before its ride started (reserved
+            // or unlocking → force_closed): there was no ride to report, and
+            // completing it would break `rentals_active_has_start`.
+            "force_closed" if row.started_at.is_some() => {}
             "reserved" | "unlocking" => return Err(StoreError::Conflict("rental_not_started")),
             _ => return Err(StoreError::Conflict("rental_never_started")),
         }

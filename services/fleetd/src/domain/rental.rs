@@ -69,7 +69,8 @@ impl RentalState {
         matches!(self, Self::Reserved | Self::Unlocking | Self::Active)
     }
 
-    /// Whether a lock report may close a rental in this state.
+    /// Whether a lock report may close a rental in this state (a
+    /// `ForceClosed` one only if its ride had started: `started_at` is set).
     pub fn accepts_lock(self) -> bool {
         matches!(self, Self::Active | Self::LostContact | Self::ForceClosed)
     }

@@ -624,3 +624,67 @@ on_both!(
     a_restarted_fleetd_resumes_its_manual_clock,
     manual_clock_survives_restart
 );
+
+/// A rental an operator closed before its ride started (reserved or
+/// unlocking → force_closed) never had a ride: a lock report for it is the
+/// documented 409 "ended before a ride started", like one for a cancelled or
+/// expired rental, and changes nothing. (It was a 422 naming the database
+/// constraint `rentals_active_has_start` that refused the write.)
+async fn lock_after_force_close_before_start(db: Db) {
+    let s = Server::start(db).await;
+    let (bike, bike_tok) = s.bike("b1", 0.6).await;
+    let (_, rider_tok) = s.rider("fay").await;
+    for unlock_first in [false, true] {
+        let id = s.reserve(&rider_tok, &bike).await["id"]
+            .as_str()
+            .unwrap()
+            .to_owned();
+        if unlock_first {
+            let (st, v) = s
+                .post(
+                    &format!("/v1/rentals/{id}/unlock"),
+                    Some(&rider_tok),
+                    json!({}),
+                )
+                .await;
+            assert_eq!(st, StatusCode::OK, "{v}");
+        }
+        let (st, v) = s
+            .post(&format!("/v1/rentals/{id}/close"), Some(&s.op), json!({}))
+            .await;
+        assert_eq!(st, StatusCode::OK, "{v}");
+        assert_eq!(v["state"], "force_closed");
+        let before = s.dump().await;
+        let (st, ct, v) = s
+            .call_full(
+                Method::POST,
+                &format!("/v1/rentals/{id}/lock"),
+                Some(&bike_tok),
+                Some(lock_report(0.6, "2026-06-01T08:20:00Z")),
+            )
+            .await;
+        assert_eq!(
+            st,
+            StatusCode::CONFLICT,
+            "unlock first: {unlock_first}: {v}"
+        );
+        assert_eq!(ct, "application/problem+json");
+        assert!(
+            v["detail"]
+                .as_str()
+                .unwrap()
+                .contains("before a ride started"),
+            "{v}"
+        );
+        assert_eq!(
+            s.dump().await,
+            before,
+            "a refused lock report changed state"
+        );
+    }
+    s.stop().await;
+}
+on_both!(
+    a_lock_report_for_a_rental_closed_before_its_ride_is_a_409,
+    lock_after_force_close_before_start
+);
