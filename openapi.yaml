@@ -2131,7 +2131,11 @@ components:
           type: number
           minimum: -180
           maximum: 180
-        ended_at: *id005
+        ended_at:
+          type: string
+          format: date-time
+          description: Ride end by the bike's clock; more than a day (86 400 s) after fleetd's clock is a 422, as a
+            broken clock would otherwise move the fleet statistics' window past every other ride.
         energy:
           type: object
           properties:

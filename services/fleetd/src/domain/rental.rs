@@ -253,9 +253,21 @@ pub struct LockReport {
     pub energy: RideEnergy,
 }
 
+/// How far after fleetd's clock a lock report's `ended_at` may lie, s.
+///
+/// Why a bound at all: the fleet statistics window ends at the latest
+/// bike-reported ride end (never the server clock, see `db/fleet.rs`), so a
+/// single report from a bike whose clock reads years ahead moved the window
+/// past every other ride and set every later set-point from the defaults.
+/// Why a day: a bike's clock may run ahead of fleetd's (a simulator moves
+/// fleetd's manual clock in steps), and a report up to a day ahead can shift
+/// the seven-day window by a day at most, until fleetd's clock catches up.
+pub const MAX_ENDED_AHEAD_S: i64 = 86_400;
+
 impl LockReport {
-    /// Check every field; ψ through ems-core's own validation.
-    pub fn validate(&self, bike: &BikeParams) -> Result<(), Invalid> {
+    /// Check every field (`ended_at` against fleetd's clock `now`); ψ through
+    /// ems-core's own validation.
+    pub fn validate(&self, bike: &BikeParams, now: DateTime<Utc>) -> Result<(), Invalid> {
         self.psi.validate().map_err(|e| {
             let mut i = Invalid::from(e);
             i.field = format!("psi.{}", i.field.trim_start_matches("profile."));
@@ -268,6 +280,16 @@ impl LockReport {
         let cap = bike.battery.capacity_wh;
         check::range("energy.charged_wh", self.energy.charged_wh, -cap, cap)?;
         check::range("energy.assist_wh", self.energy.assist_wh, 0.0, 20.0 * cap)?;
+        if self.ended_at > now + chrono::Duration::seconds(MAX_ENDED_AHEAD_S) {
+            return Err(Invalid::new(
+                "ended_at",
+                format!(
+                    "{} is more than {MAX_ENDED_AHEAD_S} s after fleetd's clock ({}): check the bike's clock",
+                    self.ended_at.to_rfc3339(),
+                    now.to_rfc3339()
+                ),
+            ));
+        }
         Ok(())
     }
 
@@ -369,19 +391,25 @@ mod tests {
     #[test]
     fn lock_report_validation_names_the_field() {
         let bike = BikeParams::default();
-        report().validate(&bike).unwrap();
+        let now = report().ended_at;
+        report().validate(&bike, now).unwrap();
         let mut r = report();
         r.soc = 1.2;
-        assert_eq!(r.validate(&bike).unwrap_err().field, "soc");
+        assert_eq!(r.validate(&bike, now).unwrap_err().field, "soc");
         let mut r = report();
         r.duration_s = -1.0;
-        assert_eq!(r.validate(&bike).unwrap_err().field, "duration_s");
+        assert_eq!(r.validate(&bike, now).unwrap_err().field, "duration_s");
         let mut r = report();
         r.psi.version = 9;
-        assert_eq!(r.validate(&bike).unwrap_err().field, "psi.version");
+        assert_eq!(r.validate(&bike, now).unwrap_err().field, "psi.version");
         let mut r = report();
         r.psi.cruise_fraction = f64::NAN;
-        assert!(r.validate(&bike).is_err());
+        assert!(r.validate(&bike, now).is_err());
+        let mut r = report();
+        r.ended_at = now + chrono::Duration::seconds(MAX_ENDED_AHEAD_S);
+        r.validate(&bike, now).unwrap();
+        r.ended_at += chrono::Duration::milliseconds(1);
+        assert_eq!(r.validate(&bike, now).unwrap_err().field, "ended_at");
     }
 
     #[test]

@@ -224,7 +224,7 @@ async fn lock(
         return Err(ApiError::Forbidden("bikes only".into()));
     };
     check::ident("id", &id).map_err(|_| ApiError::NotFound("no such rental".into()))?;
-    report.validate(&s.bike)?;
+    report.validate(&s.bike, s.clock.now())?;
     let write = LockWrite {
         report_json: report.canonical(),
         ended_at: report.ended_at.timestamp_millis(),

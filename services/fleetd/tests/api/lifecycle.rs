@@ -688,3 +688,77 @@ on_both!(
     a_lock_report_for_a_rental_closed_before_its_ride_is_a_409,
     lock_after_force_close_before_start
 );
+
+/// The fleet statistics are measured over a window that ends at the latest
+/// bike-reported `ended_at`, so one lock report from a bike whose clock says
+/// year 9999 used to move that window past every other ride: the measured ν
+/// and t̄_ride fell back to the defaults for the whole fleet, for good. A
+/// ride end more than a day after fleetd's clock is refused (422) and
+/// changes nothing; one a little ahead (a bike's clock runs early) is taken.
+async fn lock_report_from_the_future(db: Db) {
+    let s = Server::start_with(db, |c| {
+        c.stats_min_rentals = 2;
+        c.stats_cache = std::time::Duration::ZERO;
+    })
+    .await;
+    let source = || async {
+        let (st, v) = s.get("/v1/fleet/summary", Some(&s.op)).await;
+        assert_eq!(st, StatusCode::OK, "{v}");
+        v["stats"]["source"].as_str().unwrap().to_owned()
+    };
+    for (i, end) in ["2026-06-01T08:20:00Z", "2026-06-01T08:25:00Z"]
+        .into_iter()
+        .enumerate()
+    {
+        let (bike, bike_tok) = s.bike(&format!("b{i}"), 0.6).await;
+        let (_, rider_tok) = s.rider(&format!("r{i}")).await;
+        let id = s.ride(&rider_tok, &bike, &bike_tok).await;
+        let (st, v) = s
+            .post(
+                &format!("/v1/rentals/{id}/lock"),
+                Some(&bike_tok),
+                lock_report(0.6, end),
+            )
+            .await;
+        assert_eq!(st, StatusCode::OK, "{v}");
+    }
+    assert_eq!(source().await, "measured");
+    let (bike, bike_tok) = s.bike("b9", 0.6).await;
+    let (_, rider_tok) = s.rider("r9").await;
+    let id = s.ride(&rider_tok, &bike, &bike_tok).await;
+    let before = s.dump().await;
+    for end in ["9999-12-31T00:00:00Z", "2026-06-03T08:00:00Z"] {
+        let (st, ct, v) = s
+            .call_full(
+                Method::POST,
+                &format!("/v1/rentals/{id}/lock"),
+                Some(&bike_tok),
+                Some(lock_report(0.6, end)),
+            )
+            .await;
+        assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{end}: {v}");
+        assert_eq!(ct, "application/problem+json");
+        assert!(v["detail"].as_str().unwrap().contains("ended_at"), "{v}");
+    }
+    assert_eq!(
+        s.dump().await,
+        before,
+        "a refused lock report changed state"
+    );
+    assert_eq!(source().await, "measured");
+    // An hour ahead of fleetd's clock is a clock running early, not a broken one.
+    let (st, v) = s
+        .post(
+            &format!("/v1/rentals/{id}/lock"),
+            Some(&bike_tok),
+            lock_report(0.6, "2026-06-01T09:00:00Z"),
+        )
+        .await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    assert_eq!(source().await, "measured");
+    s.stop().await;
+}
+on_both!(
+    a_lock_report_ending_far_in_the_future_is_refused,
+    lock_report_from_the_future
+);
