@@ -18,6 +18,25 @@ pub fn bounding_box(lat: f64, radius_m: f64) -> (f64, f64) {
     (dlat, (dlat / coslat).min(180.0))
 }
 
+/// The longitude intervals, inside −180..=180, of the box `lon ± dlon`.
+///
+/// Why two: near the antimeridian the box runs past ±180° and a single
+/// `BETWEEN` then matches nothing on the other side (a rider at 179.999° W
+/// did not see a bike 200 m away at 179.999° E); the part beyond is wrapped
+/// around. A box as wide as the world is the one interval −180..=180.
+pub fn lon_ranges(lon: f64, dlon: f64) -> Vec<(f64, f64)> {
+    let (lo, hi) = (lon - dlon, lon + dlon);
+    if hi - lo >= 360.0 {
+        vec![(-180.0, 180.0)]
+    } else if lo < -180.0 {
+        vec![(-180.0, hi), (lo + 360.0, 180.0)]
+    } else if hi > 180.0 {
+        vec![(lo, 180.0), (-180.0, hi - 360.0)]
+    } else {
+        vec![(lo, hi)]
+    }
+}
+
 /// How much a bike needs charge, 0..1: how far below `target_soc` it stands,
 /// relative to the target.
 pub fn need(soc: f64, target_soc: f64) -> f64 {
@@ -52,6 +71,20 @@ mod tests {
         assert!(further_low < near_full);
         // ...but not one far away.
         assert!(score_m(900.0, 0.0, 0.6, 300.0) > near_full);
+    }
+
+    #[test]
+    fn boxes_wrap_around_the_antimeridian() {
+        assert_eq!(lon_ranges(9.0, 1.0), vec![(8.0, 10.0)]);
+        assert_eq!(
+            lon_ranges(179.5, 1.0),
+            vec![(178.5, 180.0), (-180.0, -179.5)]
+        );
+        assert_eq!(
+            lon_ranges(-179.5, 1.0),
+            vec![(-180.0, -178.5), (179.5, 180.0)]
+        );
+        assert_eq!(lon_ranges(0.0, 180.0), vec![(-180.0, 180.0)]);
     }
 
     #[test]

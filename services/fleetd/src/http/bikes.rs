@@ -210,10 +210,14 @@ async fn nearby_bikes(
         return Err(ApiError::Unprocessable("limit: must be 1 to 100".into()));
     }
     let (dlat, dlon) = nearby::bounding_box(lat, radius);
-    let rows = s
-        .store
-        .free_bikes_in_box((lat - dlat, lat + dlat), (lon - dlon, lon + dlon))
-        .await?;
+    let mut rows = Vec::new();
+    for lons in nearby::lon_ranges(lon, dlon) {
+        rows.extend(
+            s.store
+                .free_bikes_in_box((lat - dlat, lat + dlat), lons)
+                .await?,
+        );
+    }
     let (stats, _) = s.fleet_stats().await?;
     let target = s.correction.target_soc;
     // Rank on what is cheap (distance and need), then dress only the bikes

@@ -762,3 +762,46 @@ on_both!(
     a_lock_report_ending_far_in_the_future_is_refused,
     lock_report_from_the_future
 );
+
+/// Nearby bikes across the antimeridian: a rider at 179.999° W sees a bike
+/// 200 m away at 179.999° E. The database pre-filter's longitude box used to
+/// run past ±180° and match nothing on the other side.
+async fn nearby_across_the_antimeridian(db: Db) {
+    let s = Server::start(db).await;
+    let (_, rider_tok) = s.rider("ana").await;
+    for (id, lon) in [("east", 179.999), ("west", -179.999)] {
+        let (st, v) = s
+            .post(
+                "/v1/bikes",
+                Some(&s.op),
+                json!({"id": id, "soc": 0.6, "lat": -16.8, "lon": lon}),
+            )
+            .await;
+        assert_eq!(st, StatusCode::CREATED, "{v}");
+    }
+    for lon in [-179.9995, 179.9995] {
+        let (st, v) = s
+            .get(
+                &format!("/v1/bikes/nearby?lat=-16.8&lon={lon}&radius_m=1000"),
+                Some(&rider_tok),
+            )
+            .await;
+        assert_eq!(st, StatusCode::OK, "{v}");
+        let mut ids: Vec<&str> = v["bikes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|b| b["bike_id"].as_str().unwrap())
+            .collect();
+        ids.sort();
+        assert_eq!(ids, ["east", "west"], "from {lon}: {v}");
+        for b in v["bikes"].as_array().unwrap() {
+            assert!(b["distance_m"].as_f64().unwrap() < 200.0, "{b}");
+        }
+    }
+    s.stop().await;
+}
+on_both!(
+    nearby_bikes_are_found_across_the_antimeridian,
+    nearby_across_the_antimeridian
+);
