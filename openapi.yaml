@@ -311,6 +311,14 @@ paths:
           type: string
           format: date-time
         description: Only rentals reserved before this time (the previous page's next_before)
+      - &id_before_id
+        name: before_id
+        in: query
+        required: false
+        schema:
+          type: string
+        description: With before, also the rentals reserved at that very time whose id sorts before this one (the previous
+          page's next_before_id); several rentals can share a time. 422 without before.
       tags:
       - riders
   /v1/riders/{id}:
@@ -434,6 +442,7 @@ paths:
         description: Identifier
       - *id001
       - *id002
+      - *id_before_id
       tags:
       - riders
   /v1/bikes:
@@ -2105,9 +2114,15 @@ components:
           items:
             $ref: '#/components/schemas/Rental'
         next_before: *id006
+        next_before_id:
+          type:
+          - string
+          - 'null'
+          description: The id of the page's last rental; send it as before_id with next_before
       required:
       - rentals
       - next_before
+      - next_before_id
       additionalProperties: false
     LockReport:
       type: object

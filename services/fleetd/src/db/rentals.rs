@@ -468,19 +468,24 @@ impl Store {
         Ok((expired.len(), lost.len()))
     }
 
-    /// A rider's rentals, newest first, reserved before the cursor `before` (ms).
+    /// A rider's rentals, newest first (by time, then id), after the cursor
+    /// (`before` ms, `before_id`): reserved before `before`, or at `before`
+    /// with an id below `before_id` (`""`: none).
     pub async fn rider_rentals(
         &self,
         rider_id: &str,
         before: i64,
+        before_id: &str,
         limit: i64,
     ) -> StoreResult<Vec<RentalRow>> {
         sqlx::query_as::<_, RentalRow>(&format!(
-            "SELECT {RENTAL_COLS} FROM rentals WHERE rider_id = $1 AND reserved_at < $2
-             ORDER BY reserved_at DESC, id DESC LIMIT $3"
+            "SELECT {RENTAL_COLS} FROM rentals
+             WHERE rider_id = $1 AND (reserved_at < $2 OR (reserved_at = $2 AND id < $3))
+             ORDER BY reserved_at DESC, id DESC LIMIT $4"
         ))
         .bind(rider_id)
         .bind(before)
+        .bind(before_id)
         .bind(limit)
         .fetch_all(&self.read)
         .await

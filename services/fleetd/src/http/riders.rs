@@ -145,6 +145,15 @@ pub struct Page {
     /// Only rentals reserved before this time (the previous page's `next_before`).
     #[serde(default)]
     pub before: Option<DateTime<Utc>>,
+    /// With `before`, also the rentals reserved at that very time whose id
+    /// sorts before this one (the previous page's `next_before_id`).
+    ///
+    /// Why: the time alone is not a cursor. Several rentals of one rider can
+    /// share a `reserved_at` (a manual clock that did not move, or the same
+    /// millisecond), and `reserved_at < before` skipped all but the first of
+    /// them; (time, id) is the page order, so it is the cursor.
+    #[serde(default)]
+    pub before_id: Option<String>,
 }
 
 async fn history(s: &AppState, id: &str, p: Page) -> ApiResult<serde_json::Value> {
@@ -156,12 +165,23 @@ async fn history(s: &AppState, id: &str, p: Page) -> ApiResult<serde_json::Value
         .rider(id)
         .await?
         .ok_or_else(|| ApiError::NotFound("no such rider".into()))?;
+    if let Some(b) = &p.before_id {
+        if p.before.is_none() {
+            return Err(ApiError::Unprocessable(
+                "before_id: give it with before (the previous page's next_before)".into(),
+            ));
+        }
+        check::ident("before_id", b)?;
+    }
     let before = p.before.map(|t| t.timestamp_millis()).unwrap_or(i64::MAX);
-    let rows = s.store.rider_rentals(id, before, limit).await?;
-    let next = (rows.len() as i64 == limit)
-        .then(|| rfc3339(from_ms(rows.last().map(|r| r.reserved_at).unwrap_or(0))));
+    // No id: nothing sorts before "", so only times strictly before `before`.
+    let before_id = p.before_id.as_deref().unwrap_or("");
+    let rows = s.store.rider_rentals(id, before, before_id, limit).await?;
+    let last = rows.last().filter(|_| rows.len() as i64 == limit);
+    let next = last.map(|r| rfc3339(from_ms(r.reserved_at)));
+    let next_id = last.map(|r| r.id.clone());
     let list: Vec<views::Rental> = rows.iter().map(views::Rental::from).collect();
-    Ok(json!({"rentals": list, "next_before": next}))
+    Ok(json!({"rentals": list, "next_before": next, "next_before_id": next_id}))
 }
 
 async fn my_rentals(

@@ -805,3 +805,65 @@ on_both!(
     nearby_bikes_are_found_across_the_antimeridian,
     nearby_across_the_antimeridian
 );
+
+/// A rider's history, paged one rental at a time, lists every rental even
+/// when several were reserved at the same instant (a manual clock that did not
+/// move, or the same millisecond). The cursor was the time alone
+/// (`reserved_at < before`), so the second of two rentals reserved together
+/// was on no page.
+async fn history_pages_with_equal_times(db: Db) {
+    let s = Server::start(db).await;
+    let (bike, _) = s.bike("b1", 0.6).await;
+    let (_, rider_tok) = s.rider("gil").await;
+    let mut made = Vec::new();
+    for _ in 0..3 {
+        let id = s.reserve(&rider_tok, &bike).await["id"]
+            .as_str()
+            .unwrap()
+            .to_owned();
+        let (st, v) = s
+            .post(
+                &format!("/v1/rentals/{id}/cancel"),
+                Some(&rider_tok),
+                json!({}),
+            )
+            .await;
+        assert_eq!(st, StatusCode::OK, "{v}");
+        made.push(id);
+    }
+    let mut seen = Vec::new();
+    let mut query = "limit=1".to_owned();
+    loop {
+        let (st, v) = s
+            .get(&format!("/v1/riders/me/rentals?{query}"), Some(&rider_tok))
+            .await;
+        assert_eq!(st, StatusCode::OK, "{v}");
+        for r in v["rentals"].as_array().unwrap() {
+            seen.push(r["id"].as_str().unwrap().to_owned());
+        }
+        if v["next_before"].is_null() || seen.len() > made.len() {
+            break;
+        }
+        query = format!(
+            "limit=1&before={}&before_id={}",
+            v["next_before"].as_str().unwrap(),
+            v["next_before_id"].as_str().unwrap()
+        );
+    }
+    let mut sorted = seen.clone();
+    sorted.sort();
+    sorted.dedup();
+    made.sort();
+    assert_eq!(sorted, made, "every rental once: {seen:?}");
+    assert_eq!(seen.len(), made.len(), "no rental twice: {seen:?}");
+    // A cursor id without its time is refused.
+    let (st, v) = s
+        .get("/v1/riders/me/rentals?before_id=rnt_x", Some(&rider_tok))
+        .await;
+    assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{v}");
+    s.stop().await;
+}
+on_both!(
+    a_paged_history_lists_rentals_reserved_at_the_same_instant,
+    history_pages_with_equal_times
+);
