@@ -41,14 +41,35 @@ pub struct ManualClock {
     now: Mutex<DateTime<Utc>>,
 }
 
-/// The manual clock was asked to go back in time.
+/// The manual clock refused a move.
 #[derive(Debug, thiserror::Error, PartialEq)]
-#[error("the clock only moves forward: it reads {current}, asked for {requested}")]
-pub struct ClockBackwards {
-    /// Current reading.
-    pub current: DateTime<Utc>,
-    /// Requested time.
-    pub requested: DateTime<Utc>,
+pub enum ClockMoveError {
+    /// Asked to go back in time.
+    #[error("the clock only moves forward: it reads {current}, asked for {requested}")]
+    Backwards {
+        /// Current reading.
+        current: DateTime<Utc>,
+        /// Requested time.
+        requested: DateTime<Utc>,
+    },
+    /// Asked to go past the last instant RFC 3339 can write.
+    #[error(
+        "the clock cannot go past {}: asked for {requested}",
+        rfc3339(latest())
+    )]
+    BeyondRange {
+        /// The requested time (or the step that would overshoot), as given.
+        requested: String,
+    },
+}
+
+/// The last instant the manual clock may read, 9999-12-31T23:59:59.999Z.
+///
+/// Why a bound: every time fleetd writes is RFC 3339, whose year has four
+/// digits; past it chrono writes `+10000-…`, which no client parses, and a
+/// step far enough beyond would overflow chrono's range.
+pub fn latest() -> DateTime<Utc> {
+    DateTime::from_timestamp_millis(253_402_300_799_999).unwrap_or(DateTime::<Utc>::MAX_UTC)
 }
 
 impl ManualClock {
@@ -60,24 +81,36 @@ impl ManualClock {
     }
 
     /// Move the clock to `t` (not backwards: time-ordered data such as expiries
-    /// and the event log assume a monotonic clock).
-    pub fn set(&self, t: DateTime<Utc>) -> Result<DateTime<Utc>, ClockBackwards> {
+    /// and the event log assume a monotonic clock; not past [`latest`]).
+    pub fn set(&self, t: DateTime<Utc>) -> Result<DateTime<Utc>, ClockMoveError> {
         let mut now = self.now.lock().unwrap_or_else(|e| e.into_inner());
         if t < *now {
-            return Err(ClockBackwards {
+            return Err(ClockMoveError::Backwards {
                 current: *now,
                 requested: t,
+            });
+        }
+        if t > latest() {
+            return Err(ClockMoveError::BeyondRange {
+                requested: t.to_rfc3339(),
             });
         }
         *now = t;
         Ok(t)
     }
 
-    /// Move the clock forward by `d`.
-    pub fn advance(&self, d: chrono::Duration) -> DateTime<Utc> {
+    /// Move the clock forward by `d` (a negative `d` does not move it), not past
+    /// [`latest`]; a refused step leaves the clock where it was.
+    pub fn advance(&self, d: chrono::Duration) -> Result<DateTime<Utc>, ClockMoveError> {
         let mut now = self.now.lock().unwrap_or_else(|e| e.into_inner());
-        *now += d.max(chrono::Duration::zero());
-        *now
+        let next = now
+            .checked_add_signed(d.max(chrono::Duration::zero()))
+            .filter(|t| *t <= latest())
+            .ok_or_else(|| ClockMoveError::BeyondRange {
+                requested: format!("{} + {} s", now.to_rfc3339(), d.num_seconds()),
+            })?;
+        *now = next;
+        Ok(next)
     }
 }
 
@@ -116,10 +149,26 @@ mod tests {
             .to_utc();
         let c = ManualClock::new(t0);
         assert_eq!(c.now(), t0);
-        let t1 = c.advance(chrono::Duration::seconds(60));
+        let t1 = c.advance(chrono::Duration::seconds(60)).unwrap();
         assert_eq!(c.now(), t1);
         assert!(c.set(t0).is_err());
         assert_eq!(c.now(), t1);
+    }
+
+    #[test]
+    fn manual_clock_stays_within_what_rfc3339_can_write() {
+        let c = ManualClock::new(from_ms(0));
+        assert_eq!(rfc3339(latest()), "9999-12-31T23:59:59.999Z");
+        c.set(latest()).unwrap();
+        assert!(matches!(
+            c.advance(chrono::Duration::milliseconds(1)),
+            Err(ClockMoveError::BeyondRange { .. })
+        ));
+        assert!(c.set(latest() + chrono::Duration::milliseconds(1)).is_err());
+        assert_eq!(c.now(), latest(), "a refused move leaves the clock");
+        let c = ManualClock::new(from_ms(0));
+        assert!(c.advance(chrono::Duration::MAX).is_err());
+        assert_eq!(c.now(), from_ms(0));
     }
 
     #[test]

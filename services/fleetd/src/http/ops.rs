@@ -120,7 +120,9 @@ async fn set_clock(
                     "advance_s must be a finite number of seconds in 0..1e9".into(),
                 ));
             }
-            manual.advance(chrono::Duration::milliseconds((d * 1000.0) as i64))
+            manual
+                .advance(chrono::Duration::milliseconds((d * 1000.0) as i64))
+                .map_err(|e| ApiError::Unprocessable(e.to_string()))?
         }
         _ => {
             return Err(ApiError::Unprocessable(
