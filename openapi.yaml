@@ -116,7 +116,8 @@ paths:
       description: 'Give `now` (not before the current time) or `advance_s`. The new reading is saved in the database before
         the answer, and a restarted fleetd with CLOCK=manual resumes at the later of the saved reading and CLOCK_START, so
         simulated time never goes back across restarts. Runs the expiry / lost-contact sweep at the new time before answering.
-        409 when fleetd runs on the system clock.
+        409 when fleetd runs on the system clock; 422 for a move back in time or past 9999-12-31T23:59:59.999Z (the last
+        instant RFC 3339 can write), which leaves the clock where it was.
 
 
         Roles: operator.'
@@ -154,7 +155,7 @@ paths:
   /v1/tokens:
     post:
       summary: Issue a token (printed once; only its hash is stored)
-      description: 'Roles: operator.'
+      description: 'Roles: operator. 409: the bike or rider named is retired.'
       responses:
         '201':
           description: Created
@@ -168,6 +169,8 @@ paths:
           $ref: '#/components/responses/P401'
         '403':
           $ref: '#/components/responses/P403'
+        '409':
+          $ref: '#/components/responses/P409'
         '413':
           $ref: '#/components/responses/P413'
         '415':
@@ -354,7 +357,10 @@ paths:
       - riders
     delete:
       summary: Retire a rider (history stays)
-      description: 'Roles: operator.'
+      description: 'The rider''s tokens are revoked, and no new one is issued.
+
+
+        Roles: operator.'
       responses:
         '204':
           description: Retired
@@ -773,7 +779,8 @@ paths:
       summary: Reserve a bike; the answer carries the ride's set-point
       description: '409: the bike or the rider already has an open rental, or the bike is retired or faulty, or its last
         ride lost contact and it has not reported since. 404: unknown bike or rider. 422: invalid values, a route the
-        planner cannot read or the fleet bike cannot ride in the expected time.
+        planner cannot read or the fleet bike cannot ride in the expected time. 503 with Retry-After: a route with
+        elevations must be planned and every planner permit (PLAN_CONCURRENCY, shared with /v1/plans) is in use.
 
 
         Roles: rider (for themself), operator (with rider_id).'
@@ -806,6 +813,8 @@ paths:
           $ref: '#/components/responses/P415'
         '422':
           $ref: '#/components/responses/P422'
+        '503':
+          $ref: '#/components/responses/P503'
       security:
       - bearer: []
       requestBody:

@@ -210,16 +210,32 @@ impl Store {
             .map_err(db)
     }
 
-    /// Retire a rider (their history stays); whether they existed and were active.
+    /// Retire a rider (their history stays) and revoke their tokens; whether they
+    /// existed and were active.
     pub async fn retire_rider(&self, id: &str, now: i64) -> StoreResult<bool> {
+        let mut tx = self.write.begin().await.map_err(db)?;
         let r =
             sqlx::query("UPDATE riders SET retired_at = $1 WHERE id = $2 AND retired_at IS NULL")
                 .bind(now)
                 .bind(id)
-                .execute(&self.write)
+                .execute(&mut *tx)
                 .await
                 .map_err(db)?;
-        Ok(r.rows_affected() > 0)
+        if r.rows_affected() == 0 {
+            return Ok(false);
+        }
+        // As for a bike: a retired rider's credentials stop working at once
+        // (their rentals and profile stay, for the history).
+        sqlx::query(
+            "UPDATE api_tokens SET revoked_at = $1 WHERE rider_id = $2 AND revoked_at IS NULL",
+        )
+        .bind(now)
+        .bind(id)
+        .execute(&mut *tx)
+        .await
+        .map_err(db)?;
+        tx.commit().await.map_err(db)?;
+        Ok(true)
     }
 
     /// Register a bike, with its first SoC sample and a `register` event.

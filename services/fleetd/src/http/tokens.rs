@@ -57,17 +57,27 @@ async fn create(
         (Role::Operator, None, None) => {}
         (Role::Rider, Some(r), None) => {
             check::ident("rider_id", r)?;
-            s.store
+            let rider = s
+                .store
                 .rider(r)
                 .await?
                 .ok_or_else(|| ApiError::Unprocessable("rider_id: no such rider".into()))?;
+            // Retiring revokes a rider's tokens; a new one would undo that.
+            if rider.retired_at.is_some() {
+                return Err(ApiError::Conflict("the rider is retired".into()));
+            }
         }
         (Role::Bike, None, Some(bk)) => {
             check::ident("bike_id", bk)?;
-            s.store
+            let bike = s
+                .store
                 .bike(bk)
                 .await?
                 .ok_or_else(|| ApiError::Unprocessable("bike_id: no such bike".into()))?;
+            // Retiring revokes a bike's tokens; a new one would undo that.
+            if bike.status == "retired" {
+                return Err(ApiError::Conflict("the bike is retired".into()));
+            }
         }
         _ => {
             return Err(ApiError::Unprocessable(

@@ -867,3 +867,66 @@ on_both!(
     a_paged_history_lists_rentals_reserved_at_the_same_instant,
     history_pages_with_equal_times
 );
+
+/// The manual clock stops at the last instant RFC 3339 can write: a move past
+/// it is a 422 and leaves the clock (and the database) where they were.
+async fn clock_stays_within_rfc3339(db: Db) {
+    let s = Server::start(db).await;
+    let last = "9999-12-31T23:59:00Z";
+    let (st, v) = s
+        .call(
+            Method::PUT,
+            "/v1/clock",
+            Some(&s.op),
+            Some(json!({"now": last})),
+        )
+        .await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    let before = s.dump().await;
+    for body in [json!({"advance_s": 120}), json!({"advance_s": 1e9})] {
+        let (st, v) = s
+            .call(Method::PUT, "/v1/clock", Some(&s.op), Some(body.clone()))
+            .await;
+        assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{body}: {v}");
+        assert!(v["detail"].as_str().unwrap().contains("9999-12-31"), "{v}");
+    }
+    let (_, v) = s.get("/v1/clock", None).await;
+    assert_eq!(v["now"], "9999-12-31T23:59:00.000Z", "{v}");
+    assert_eq!(s.dump().await, before, "a refused move changed nothing");
+    s.stop().await;
+}
+on_both!(
+    the_manual_clock_stays_within_rfc3339,
+    clock_stays_within_rfc3339
+);
+
+/// Retiring a bike or a rider revokes its tokens, and no new one is issued:
+/// `POST /v1/tokens` for a retired bike or rider is a 409 that stores nothing.
+async fn no_tokens_for_the_retired(db: Db) {
+    let s = Server::start(db).await;
+    let (bike, bike_tok) = s.bike("b-retired", 0.6).await;
+    let (rider, rider_tok) = s.rider("r-retired").await;
+    for path in [format!("/v1/bikes/{bike}"), format!("/v1/riders/{rider}")] {
+        let (st, v) = s.call(Method::DELETE, &path, Some(&s.op), None).await;
+        assert!(st.is_success(), "{path}: {st} {v}");
+    }
+    for tok in [&bike_tok, &rider_tok] {
+        let (st, _) = s.get("/v1/riders/me", Some(tok)).await;
+        assert_eq!(st, StatusCode::UNAUTHORIZED, "retiring revoked the token");
+    }
+    let before = s.dump().await;
+    for body in [
+        json!({"role": "bike", "bike_id": bike}),
+        json!({"role": "rider", "rider_id": rider}),
+    ] {
+        let (st, v) = s.post("/v1/tokens", Some(&s.op), body.clone()).await;
+        assert_eq!(st, StatusCode::CONFLICT, "{body}: {v}");
+        assert!(v["detail"].as_str().unwrap().contains("retired"), "{v}");
+    }
+    assert_eq!(s.dump().await, before, "no token was stored");
+    s.stop().await;
+}
+on_both!(
+    no_tokens_are_issued_for_the_retired,
+    no_tokens_for_the_retired
+);
