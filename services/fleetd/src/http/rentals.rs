@@ -77,12 +77,32 @@ async fn reserve(
                     ems_core::plan::MAX_DURATION_S
                 )));
             }
-            let bike = s.bike;
-            Some(
-                tokio::task::spawn_blocking(move || setpoint::route_terrain(&route, &bike))
+            if !hilly {
+                Some(setpoint::route_terrain(&route, &s.bike)?)
+            } else {
+                // Planning costs up to seconds of CPU: do it only for a bike that
+                // exists, and within the planner's permits (PLAN_CONCURRENCY, shared
+                // with POST /v1/plans), so routed reservations cannot take every
+                // core. The transaction below checks the bike again.
+                if s.store.bike(&req.bike_id).await?.is_none() {
+                    return Err(ApiError::NotFound("no such bike".into()));
+                }
+                let Ok(permit) = s.planner.clone().try_acquire_owned() else {
+                    let busy = ApiError::Unavailable(
+                        "the planner is busy with other routes; retry in a second".into(),
+                    );
+                    return Ok(([(header::RETRY_AFTER, "1")], busy).into_response());
+                };
+                let bike = s.bike;
+                Some(
+                    tokio::task::spawn_blocking(move || {
+                        let _permit = permit;
+                        setpoint::route_terrain(&route, &bike)
+                    })
                     .await
                     .map_err(|e| ApiError::Internal(format!("route task failed: {e}")))??,
-            )
+                )
+            }
         }
     };
     let (stats, _source) = s.fleet_stats().await?;

@@ -184,3 +184,45 @@ async fn a_busy_planner_answers_503_with_retry_after_instead_of_queueing() {
     assert_eq!(st, StatusCode::OK, "{v}");
     s.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_routed_reservation_plans_within_the_planner_permits_and_only_for_a_real_bike() {
+    let s = Server::start_with(Db::Sqlite, |c| c.plan_concurrency = 1).await;
+    let (bike, _) = s.bike("b-hill", 0.6).await;
+    let (_, rider_tok) = s.rider("rosa").await;
+    let routed = |bike: &str| {
+        json!({"bike_id": bike, "route": {"distance_m": 5000.0, "expected_duration_s": 1200.0,
+                "elevation": [{"s_m": 0.0, "z_m": 240.0}, {"s_m": 5000.0, "z_m": 260.0}]}})
+    };
+    // No planning for a bike that does not exist, even with the planner free.
+    let (st, v) = s
+        .post("/v1/reservations", Some(&rider_tok), routed("b-none"))
+        .await;
+    assert_eq!(st, StatusCode::NOT_FOUND, "{v}");
+    // A busy planner: 503 with Retry-After, and nothing reserved.
+    let held = s.state.planner.clone().try_acquire_owned().unwrap();
+    let before = s.dump().await;
+    let res = s
+        .http
+        .post(format!("{}/v1/reservations", s.base))
+        .bearer_auth(&rider_tok)
+        .json(&routed(&bike))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(res.status(), StatusCode::SERVICE_UNAVAILABLE);
+    assert_eq!(res.headers()["retry-after"], "1");
+    assert_eq!(res.headers()["content-type"], "application/problem+json");
+    assert_eq!(s.dump().await, before, "a 503 reserved nothing");
+    // A route without elevations needs no planning and is served at once.
+    let (st, v) = s
+        .post(
+            "/v1/reservations",
+            Some(&rider_tok),
+            json!({"bike_id": bike, "route": {"distance_m": 5000.0, "expected_duration_s": 1200.0}}),
+        )
+        .await;
+    assert_eq!(st, StatusCode::CREATED, "{v}");
+    drop(held);
+    s.stop().await;
+}
