@@ -403,6 +403,7 @@ impl Store {
 
     /// An idle report: SoC, position and fault. Appends a SoC sample and any
     /// battery event `battery_event` decides from (old SoC, new SoC).
+    /// `Ok(None)`: no such bike; a bike on a ride is a conflict (`bike_on_ride`).
     #[allow(clippy::too_many_arguments)]
     pub async fn idle_report(
         &self,
@@ -426,6 +427,23 @@ impl Store {
         let Some((old_soc,)) = old else {
             return Ok(None);
         };
+        // A bike on a ride reports through its lock report. The check is made
+        // here, inside the write, not before it: an unlock acknowledged between
+        // an earlier check and this write would let an idle report land in the
+        // ride. On PostgreSQL, locking the bike's unlocking or active rental waits
+        // for an acknowledgement in flight to commit, and READ COMMITTED then
+        // re-reads the row's new state; on SQLite the one writer orders the two.
+        let ride: Option<(String,)> = sqlx::query_as(&format!(
+            "SELECT state FROM rentals WHERE bike_id = $1 AND state IN ('unlocking', 'active'){}",
+            self.for_update()
+        ))
+        .bind(bike_id)
+        .fetch_optional(&mut *tx)
+        .await
+        .map_err(db)?;
+        if ride.is_some_and(|(state,)| state == "active") {
+            return Err(super::StoreError::Conflict("bike_on_ride"));
+        }
         sqlx::query("UPDATE bikes SET soc = $1, lat = $2, lon = $3, fault = $4, last_reported = $5 WHERE id = $6")
             .bind(soc)
             .bind(lat)

@@ -366,16 +366,6 @@ async fn report(
 ) -> ApiResult<impl IntoResponse> {
     auth.bike(&id)?;
     r.validate()?;
-    let bike = s
-        .store
-        .bike(&id)
-        .await?
-        .ok_or_else(|| ApiError::NotFound("no such bike".into()))?;
-    if bike.rental_state.as_deref() == Some("active") {
-        return Err(ApiError::Conflict(
-            "the bike is on a ride: its lock report ends the ride".into(),
-        ));
-    }
     let (low, charged) = (s.config.low_soc, s.config.charged_soc);
     let row = s
         .store

@@ -170,6 +170,9 @@ impl From<StoreError> for ApiError {
                 ),
                 "rider_retired" => Self::Conflict("the rider is retired".into()),
                 "bike_has_open_rental" => Self::Conflict("the bike has an open rental".into()),
+                "bike_on_ride" => {
+                    Self::Conflict("the bike is on a ride: its lock report ends the ride".into())
+                }
                 "bikes_pkey" => Self::Conflict("a bike with this id exists".into()),
                 "riders_pkey" => Self::Conflict("a rider with this id exists".into()),
                 other => Self::Conflict(format!("conflict ({other})")),
