@@ -115,9 +115,20 @@ pub async fn run(
         };
         match polled {
             Ok(cmds) => {
-                poll_backoff.reset();
-                for cmd in cmds {
-                    handle_unlock(session, cfg, &mut rng, &cmd).await?;
+                let mut taken = cmds.is_empty();
+                for cmd in &cmds {
+                    taken |= handle_unlock(session, cfg, &mut rng, cmd).await?;
+                }
+                if taken {
+                    poll_backoff.reset();
+                } else {
+                    // Every command was refused, and the server offers it again
+                    // at once until the reservation expires: without a pause the
+                    // bike would poll as fast as the network allows.
+                    tokio::select! {
+                        _ = tokio::time::sleep(poll_backoff.next_delay()) => {}
+                        _ = shutdown.changed() => break,
+                    }
                 }
             }
             Err(e) => {
@@ -133,13 +144,22 @@ pub async fn run(
     Ok(())
 }
 
-/// Acknowledge, ride, queue and deliver one rental.
+/// Acknowledge, ride, queue and deliver one rental; false if the lock stayed
+/// closed.
+///
+/// The set-point is checked before the acknowledgement: once acknowledged the
+/// server counts the ride as started, and a ride that then cannot run leaves
+/// the rider at an open bike with no EMS and the rental without a lock report.
 async fn handle_unlock(
     session: &mut Session,
     cfg: &AgentConfig,
     rng: &mut Pcg64Mcg,
     cmd: &UnlockCommand,
-) -> Result<(), SessionError> {
+) -> Result<bool, SessionError> {
+    if let Err(e) = cmd.setpoint.validate() {
+        tracing::error!(rental = %cmd.rental_id, error = %e, "unusable set-point; staying locked");
+        return Ok(false);
+    }
     let mut backoff = Backoff::new(
         Duration::from_millis(100),
         Duration::from_secs(5),
@@ -154,7 +174,7 @@ async fn handle_unlock(
             Err(e) => {
                 // Expired, cancelled or taken: the lock stays closed.
                 tracing::warn!(rental = %cmd.rental_id, error = %e, "unlock not acknowledged; staying locked");
-                return Ok(());
+                return Ok(false);
             }
         }
     }
@@ -192,5 +212,5 @@ async fn handle_unlock(
     if let Err(e) = session.flush_outbox().await {
         tracing::warn!(error = %e, "lock report not delivered yet; it stays in the outbox");
     }
-    Ok(())
+    Ok(true)
 }

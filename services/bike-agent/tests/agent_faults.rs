@@ -1,0 +1,166 @@
+//! The standalone agent against a hostile server: a stub HTTP server that
+//! answers what a test needs (fleetd cannot be made to send a corrupt
+//! set-point or a duplicate command, and bike-agent never depends on fleetd).
+
+use bike_agent::agent::{self, AgentConfig};
+use bike_agent::client::FleetClient;
+use bike_agent::hal::SimulatedBike;
+use bike_agent::outbox::Outbox;
+use bike_agent::session::{Session, SessionError};
+use ems_core::ems::profile::Profile;
+use ems_core::ems::{SetpointInput, compute_setpoint};
+use ems_core::fleet::{BikeCorrection, FleetStats};
+use ems_core::params::BikeParams;
+use ems_core::rider::RiderType;
+use serde_json::{Value, json};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+
+/// What the stub saw: (method, path, body) of every request.
+type Log = Arc<Mutex<Vec<(String, String, Value)>>>;
+type Handler = Arc<dyn Fn(&str, &str, &Value) -> (u16, Value) + Send + Sync>;
+
+/// A one-request-per-connection HTTP/1.1 server on loopback.
+async fn stub(handler: Handler) -> (String, Log) {
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let base = format!("http://{}", listener.local_addr().unwrap());
+    let log: Log = Arc::default();
+    let seen = log.clone();
+    tokio::spawn(async move {
+        loop {
+            let Ok((mut sock, _)) = listener.accept().await else {
+                return;
+            };
+            let (handler, seen) = (handler.clone(), seen.clone());
+            tokio::spawn(async move {
+                let mut buf = Vec::new();
+                let mut chunk = [0u8; 4096];
+                let head_end = loop {
+                    let n = sock.read(&mut chunk).await.unwrap_or(0);
+                    if n == 0 {
+                        return;
+                    }
+                    buf.extend_from_slice(&chunk[..n]);
+                    if let Some(i) = buf.windows(4).position(|w| w == b"\r\n\r\n") {
+                        break i + 4;
+                    }
+                };
+                let head = String::from_utf8_lossy(&buf[..head_end]).to_string();
+                let len = head
+                    .lines()
+                    .find_map(|l| {
+                        let (k, v) = l.split_once(':')?;
+                        k.eq_ignore_ascii_case("content-length")
+                            .then(|| v.trim().parse::<usize>().ok())?
+                    })
+                    .unwrap_or(0);
+                while buf.len() < head_end + len {
+                    let n = sock.read(&mut chunk).await.unwrap_or(0);
+                    if n == 0 {
+                        return;
+                    }
+                    buf.extend_from_slice(&chunk[..n]);
+                }
+                let mut words = head.split_whitespace();
+                let method = words.next().unwrap_or_default().to_string();
+                let path = words.next().unwrap_or_default().to_string();
+                let body: Value =
+                    serde_json::from_slice(&buf[head_end..head_end + len]).unwrap_or(Value::Null);
+                let (status, answer) = handler(&method, &path, &body);
+                seen.lock().unwrap().push((method, path, body));
+                let answer = answer.to_string();
+                let res = format!(
+                    "HTTP/1.1 {status} X\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{answer}",
+                    answer.len()
+                );
+                let _ = sock.write_all(res.as_bytes()).await;
+                let _ = sock.shutdown().await;
+            });
+        }
+    });
+    (base, log)
+}
+
+/// A set-point as fleetd computes it, as JSON.
+fn setpoint() -> Value {
+    let sp = compute_setpoint(&SetpointInput {
+        profile: Profile::default_for(RiderType::Fit),
+        soc: 0.6,
+        stats: FleetStats::default(),
+        correction: BikeCorrection::default(),
+        params: BikeParams::default(),
+        route: None,
+    })
+    .unwrap();
+    serde_json::to_value(sp).unwrap()
+}
+
+fn unlock_command(rental: &str, setpoint: Value) -> Value {
+    json!({
+        "type": "unlock",
+        "rental_id": rental,
+        "expires_at": "2030-01-01T00:00:00.000Z",
+        "setpoint": setpoint,
+    })
+}
+
+fn session(base: &str, outbox: Outbox) -> Session {
+    Session {
+        client: FleetClient::new(base, "b1", "t"),
+        outbox,
+        bike: SimulatedBike::new(BikeParams::default(), 0.6).unwrap(),
+        lat: 45.46,
+        lon: 9.19,
+    }
+}
+
+fn config() -> AgentConfig {
+    AgentConfig {
+        poll_wait_s: 0.05,
+        ..AgentConfig::default()
+    }
+}
+
+/// Run the agent for `for_s` seconds, then stop it.
+async fn run_for(session: &mut Session, for_s: f64) -> Result<(), SessionError> {
+    let (tx, rx) = tokio::sync::watch::channel(false);
+    tokio::spawn(async move {
+        tokio::time::sleep(Duration::from_secs_f64(for_s)).await;
+        let _ = tx.send(true);
+    });
+    agent::run(session, &config(), rx).await
+}
+
+fn count(log: &Log, pred: impl Fn(&str, &str) -> bool) -> usize {
+    log.lock()
+        .unwrap()
+        .iter()
+        .filter(|(m, p, _)| pred(m, p))
+        .count()
+}
+
+#[tokio::test]
+async fn an_unlock_whose_setpoint_fails_validation_leaves_the_lock_closed_and_the_agent_running() {
+    // A newer fleetd's set-point: it decodes, but ems-core refuses to build an EMS from it.
+    let mut sp = setpoint();
+    sp["version"] = json!(2);
+    let (base, log) = stub(Arc::new(move |m, p, _| match (m, p) {
+        ("GET", p) if p.contains("/commands") => {
+            (200, json!({"commands": [unlock_command("r1", sp.clone())]}))
+        }
+        ("POST", _) => (200, json!({"state": "active"})),
+        _ => (404, json!({})),
+    }))
+    .await;
+    let dir = tempfile::tempdir().unwrap();
+    let mut s = session(&base, Outbox::open(dir.path().join("o.log")).unwrap());
+    let res = run_for(&mut s, 1.5).await;
+    assert!(res.is_ok(), "the agent stopped: {res:?}");
+    let acks = count(&log, |m, p| m == "POST" && p.ends_with("/unlocked"));
+    assert_eq!(acks, 0, "a ride that cannot run must not be acknowledged");
+    // The server keeps offering the command until the reservation expires:
+    // the agent backs off instead of polling as fast as the network allows.
+    let polls = count(&log, |_, p| p.contains("/commands"));
+    assert!(polls < 20, "{polls} polls in 1.5 s");
+}
