@@ -15,6 +15,7 @@ use ems_core::ride::RideConfig;
 use ems_core::rider::RiderType;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
+use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 use tokio::sync::watch;
 
@@ -73,6 +74,7 @@ pub async fn run(
     let mut next_outbox_try = Instant::now();
     let mut last_idle = Instant::now();
     let mut last_report = Instant::now() - cfg.idle_report_every;
+    let mut ridden = VecDeque::new();
     while !*shutdown.borrow() {
         if !session.outbox.is_empty() && Instant::now() >= next_outbox_try {
             match session.flush_outbox().await {
@@ -117,7 +119,7 @@ pub async fn run(
             Ok(cmds) => {
                 let mut taken = cmds.is_empty();
                 for cmd in &cmds {
-                    taken |= handle_unlock(session, cfg, &mut rng, cmd).await?;
+                    taken |= handle_unlock(session, cfg, &mut rng, &mut ridden, cmd).await?;
                 }
                 if taken {
                     poll_backoff.reset();
@@ -144,18 +146,29 @@ pub async fn run(
     Ok(())
 }
 
+/// How many rentals the agent remembers having ridden.
+const RIDDEN_KEPT: usize = 16;
+
 /// Acknowledge, ride, queue and deliver one rental; false if the lock stayed
 /// closed.
 ///
 /// The set-point is checked before the acknowledgement: once acknowledged the
 /// server counts the ride as started, and a ride that then cannot run leaves
 /// the rider at an open bike with no EMS and the rental without a lock report.
+/// A command for a rental in `ridden` (a stale read listing it again; fleetd
+/// answers a repeated acknowledgement with 200) is ignored: the lock must not
+/// open again for a ride that is over.
 async fn handle_unlock(
     session: &mut Session,
     cfg: &AgentConfig,
     rng: &mut Pcg64Mcg,
+    ridden: &mut VecDeque<String>,
     cmd: &UnlockCommand,
 ) -> Result<bool, SessionError> {
+    if ridden.contains(&cmd.rental_id) {
+        tracing::warn!(rental = %cmd.rental_id, "unlock command for a rental already ridden; ignored");
+        return Ok(false);
+    }
     if let Err(e) = cmd.setpoint.validate() {
         tracing::error!(rental = %cmd.rental_id, error = %e, "unusable set-point; staying locked");
         return Ok(false);
@@ -179,6 +192,10 @@ async fn handle_unlock(
         }
     }
     tracing::info!(rental = %cmd.rental_id, "unlocked; ride starts");
+    if ridden.len() == RIDDEN_KEPT {
+        ridden.pop_front();
+    }
+    ridden.push_back(cmd.rental_id.clone());
     let rider = RiderType::ALL[rng.random_range(0..3)];
     let duration_s = if cmd.setpoint.expected_duration_s.is_finite()
         && cmd.setpoint.expected_duration_s > 60.0

@@ -164,3 +164,43 @@ async fn an_unlock_whose_setpoint_fails_validation_leaves_the_lock_closed_and_th
     let polls = count(&log, |_, p| p.contains("/commands"));
     assert!(polls < 20, "{polls} polls in 1.5 s");
 }
+
+#[tokio::test]
+async fn a_repeated_unlock_command_for_a_rental_already_ridden_does_not_open_the_lock_again() {
+    // A stale read (a lagging replica, a caching proxy) lists the unlock after
+    // it was acknowledged; fleetd answers a repeated acknowledgement with 200
+    // (idempotent), and the first lock report closes the rental.
+    let sp = setpoint();
+    let first_report: Arc<Mutex<Option<Value>>> = Arc::default();
+    let (base, log) = stub(Arc::new(move |m, p, body| match (m, p) {
+        ("GET", p) if p.contains("/commands") => {
+            (200, json!({"commands": [unlock_command("r1", sp.clone())]}))
+        }
+        ("POST", p) if p.ends_with("/unlocked") => (200, json!({"state": "active"})),
+        ("POST", p) if p.ends_with("/lock") => {
+            let mut first = first_report.lock().unwrap();
+            match &*first {
+                None => {
+                    *first = Some(body.clone());
+                    (200, json!({"state": "completed"}))
+                }
+                Some(b) if b == body => (200, json!({"state": "completed"})),
+                Some(_) => (409, json!({"detail": "a different report closed it"})),
+            }
+        }
+        ("POST", _) => (200, json!({})),
+        _ => (404, json!({})),
+    }))
+    .await;
+    let dir = tempfile::tempdir().unwrap();
+    let mut s = session(&base, Outbox::open(dir.path().join("o.log")).unwrap());
+    run_for(&mut s, 1.5).await.unwrap();
+    let acks = count(&log, |m, p| m == "POST" && p.ends_with("/unlocked"));
+    let locks = count(&log, |m, p| m == "POST" && p.ends_with("/lock"));
+    assert_eq!(
+        (acks, locks),
+        (1, 1),
+        "the bike rode rental r1 more than once"
+    );
+    assert!(s.outbox.is_empty());
+}
