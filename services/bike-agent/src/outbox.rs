@@ -129,9 +129,12 @@ impl Outbox {
         let mut records = 0;
         if path.exists() {
             let reader = BufReader::new(File::open(&path).map_err(io(&path))?);
-            for line in reader.lines() {
+            // Lines as bytes, not `lines()`: a stray byte that is not UTF-8
+            // (flash corruption) would fail the whole open and keep the agent
+            // from starting, instead of costing one record.
+            for line in reader.split(b'\n') {
                 let line = line.map_err(io(&path))?;
-                let Ok(record) = serde_json::from_str::<Record>(&line) else {
+                let Ok(record) = serde_json::from_slice::<Record>(&line) else {
                     // A torn append from a crash: its caller never got an Ok.
                     tracing::warn!(path = %path.display(), "outbox: ignoring an unreadable record");
                     continue;
@@ -395,6 +398,23 @@ mod tests {
         let o = Outbox::open(&path).unwrap();
         let keys: Vec<_> = o.pending().into_iter().map(|e| e.key).collect();
         assert_eq!(keys, ["a", "c"]);
+    }
+
+    #[test]
+    fn bytes_that_are_not_utf8_are_skipped_like_any_unreadable_record() {
+        // Flash corruption, or a torn write inside a multi-byte character.
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("o.log");
+        {
+            let mut o = Outbox::open(&path).unwrap();
+            o.push("a", "lock_report", "/a", json!({"x": 1})).unwrap();
+        }
+        let mut f = OpenOptions::new().append(true).open(&path).unwrap();
+        f.write_all(b"\xff\xfe garbage \xc3\n").unwrap();
+        drop(f);
+        let o = Outbox::open(&path).expect("the agent can start");
+        let keys: Vec<_> = o.pending().into_iter().map(|e| e.key).collect();
+        assert_eq!(keys, ["a"]);
     }
 
     #[test]
