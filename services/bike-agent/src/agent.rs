@@ -9,7 +9,7 @@
 //! (a 20-minute ride takes milliseconds); `--realtime` paces it instead.
 
 use crate::backoff::Backoff;
-use crate::client::{IdleReport, UnlockCommand};
+use crate::client::{IdleReport, LockReport, UnlockCommand, lock_path};
 use crate::session::{Assist, Session, SessionError};
 use ems_core::ride::RideConfig;
 use ems_core::rider::RiderType;
@@ -220,7 +220,15 @@ async fn handle_unlock(
     session.lon += d_deg * bearing.sin() / session.lat.to_radians().cos().max(0.1);
     let ended_at = chrono::Utc::now().to_rfc3339_opts(chrono::SecondsFormat::Millis, true);
     let report = session.lock_report(&cmd.setpoint, &outcome, &ended_at);
-    session.queue_lock(&cmd.rental_id, &report)?;
+    if let Err(e) = session.queue_lock(&cmd.rental_id, &report) {
+        // A full disk or a read-only outbox: the report cannot be made
+        // durable, but the server may well be reachable. Ending the agent
+        // here lost the report (it was only in memory) and took the bike
+        // off the network; send it from memory instead.
+        tracing::error!(rental = %cmd.rental_id, error = %e, "lock report not queued; sending it without the outbox");
+        send_unqueued(session, rng, &cmd.rental_id, &report).await;
+        return Ok(true);
+    }
     tracing::info!(rental = %cmd.rental_id, soc = report.soc, "locked; report queued");
     if cfg.crash_after_queue {
         tracing::error!("fault injection: exiting between lock and acknowledgement");
@@ -230,4 +238,42 @@ async fn handle_unlock(
         tracing::warn!(error = %e, "lock report not delivered yet; it stays in the outbox");
     }
     Ok(true)
+}
+
+/// Deliver a lock report the outbox could not hold, retrying transient
+/// failures as the acknowledgement does; it is lost only if the server stays
+/// unreachable for that long (or the agent stops meanwhile).
+async fn send_unqueued(
+    session: &Session,
+    rng: &mut Pcg64Mcg,
+    rental_id: &str,
+    report: &LockReport,
+) {
+    let body = match serde_json::to_value(report) {
+        Ok(body) => body,
+        Err(e) => {
+            tracing::error!(rental = %rental_id, error = %e, "lock report lost");
+            return;
+        }
+    };
+    let mut backoff = Backoff::new(
+        Duration::from_millis(100),
+        Duration::from_secs(5),
+        rng.random(),
+    );
+    loop {
+        match session.client.post(&lock_path(rental_id), &body).await {
+            Ok(_) => {
+                tracing::info!(rental = %rental_id, "lock report delivered without the outbox");
+                return;
+            }
+            Err(e) if e.retryable() && backoff.attempts() < 12 => {
+                tokio::time::sleep(backoff.next_delay()).await;
+            }
+            Err(e) => {
+                tracing::error!(rental = %rental_id, error = %e, "lock report lost");
+                return;
+            }
+        }
+    }
 }

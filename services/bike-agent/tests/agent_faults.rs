@@ -204,3 +204,63 @@ async fn a_repeated_unlock_command_for_a_rental_already_ridden_does_not_open_the
     );
     assert!(s.outbox.is_empty());
 }
+
+/// Run the test `name` again in a child process whose files may not grow
+/// (RLIMIT_FSIZE 0, SIGXFSZ ignored so a write fails with EFBIG, as on a full
+/// disk); true in that child.
+fn in_child_with_a_full_disk(name: &str) -> bool {
+    const CHILD: &str = "BIKE_AGENT_FULL_DISK_CHILD";
+    if std::env::var_os(CHILD).is_some() {
+        return true;
+    }
+    let out = std::process::Command::new("sh")
+        .arg("-c")
+        .arg("trap '' XFSZ; ulimit -f 0 && exec \"$0\" \"$@\"")
+        .arg(std::env::current_exe().unwrap())
+        .args(["--exact", name, "--nocapture", "--test-threads=1"])
+        .env(CHILD, "1")
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "child failed:\n{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    false
+}
+
+#[tokio::test]
+async fn a_lock_report_that_cannot_be_queued_is_still_delivered_and_the_agent_keeps_running() {
+    if !in_child_with_a_full_disk(
+        "a_lock_report_that_cannot_be_queued_is_still_delivered_and_the_agent_keeps_running",
+    ) {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let mut outbox = Outbox::open(dir.path().join("o.log")).unwrap();
+    assert!(
+        outbox.push("probe", "x", "/x", json!(1)).is_err(),
+        "the disk is full"
+    );
+    let sp = setpoint();
+    let offered = Arc::new(Mutex::new(false));
+    let (base, log) = stub(Arc::new(move |m, p, _| match (m, p) {
+        ("GET", p) if p.contains("/commands") => {
+            let cmds = if std::mem::replace(&mut *offered.lock().unwrap(), true) {
+                vec![]
+            } else {
+                vec![unlock_command("r1", sp.clone())]
+            };
+            (200, json!({ "commands": cmds }))
+        }
+        ("POST", _) => (200, json!({"state": "completed"})),
+        _ => (404, json!({})),
+    }))
+    .await;
+    let mut s = session(&base, outbox);
+    let res = run_for(&mut s, 1.0).await;
+    assert!(res.is_ok(), "the agent stopped: {res:?}");
+    let locks = count(&log, |m, p| m == "POST" && p == "/v1/rentals/r1/lock");
+    assert_eq!(locks, 1, "the lock report never reached the server");
+}
