@@ -102,6 +102,9 @@ pub struct Outbox {
     next_seq: u64,
     records: usize,
     durability: Durability,
+    /// An append failed: the log may end in part of a record (a short write
+    /// on a full disk) that the next append would glue onto.
+    torn: bool,
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> OutboxError + '_ {
@@ -163,6 +166,7 @@ impl Outbox {
             next_seq,
             records,
             durability,
+            torn: false,
         };
         // A torn tail would glue onto the next append; compacting rewrites it clean.
         outbox.compact()?;
@@ -233,11 +237,25 @@ impl Outbox {
     }
 
     fn append(&mut self, record: &Record, sync: Fsync) -> Result<(), OutboxError> {
+        if self.torn {
+            // Rewrite the log from memory first: appended after a partial
+            // record, this one would be unreadable on replay, and lost
+            // although it was fsynced and reported queued.
+            self.compact()?;
+            self.torn = false;
+        }
         let mut line = serde_json::to_vec(record)?;
         line.push(b'\n');
-        self.file.write_all(&line).map_err(io(&self.path))?;
-        if sync == Fsync::Data && self.durability == Durability::PowerCut {
-            self.file.sync_data().map_err(io(&self.path))?;
+        let written = self.file.write_all(&line).and_then(|()| {
+            if sync == Fsync::Data && self.durability == Durability::PowerCut {
+                self.file.sync_data()
+            } else {
+                Ok(())
+            }
+        });
+        if let Err(e) = written {
+            self.torn = true;
+            return Err(io(&self.path)(e));
         }
         self.records += 1;
         Ok(())
@@ -415,6 +433,68 @@ mod tests {
         let o = Outbox::open(&path).expect("the agent can start");
         let keys: Vec<_> = o.pending().into_iter().map(|e| e.key).collect();
         assert_eq!(keys, ["a"]);
+    }
+
+    #[test]
+    fn an_append_that_failed_half_way_does_not_swallow_the_next_one() {
+        // A full disk: the write stops part-way through the record. Modelled
+        // in a child whose file-size limit is 512 bytes (SIGXFSZ ignored, so
+        // the write fails with EFBIG after a short write), lifted by the
+        // parent with prlimit(1) before the child appends again.
+        const CHILD: &str = "BIKE_AGENT_TORN_APPEND_DIR";
+        const NAME: &str =
+            "outbox::tests::an_append_that_failed_half_way_does_not_swallow_the_next_one";
+        if let Some(dir) = std::env::var_os(CHILD) {
+            let mut o = Outbox::open(Path::new(&dir).join("o.log")).unwrap();
+            o.push("a", "lock_report", "/a", json!(1)).unwrap();
+            let big = json!("x".repeat(4096));
+            assert!(o.push("b", "lock_report", "/b", big).is_err());
+            println!("\nOUTBOX-TORN");
+            std::io::stdout().flush().unwrap();
+            let mut line = String::new();
+            std::io::stdin().read_line(&mut line).unwrap();
+            assert!(o.push("c", "lock_report", "/c", json!(3)).unwrap());
+            return;
+        }
+        if std::process::Command::new("prlimit")
+            .arg("--version")
+            .output()
+            .is_err()
+        {
+            eprintln!("skipped: no prlimit(1)");
+            return;
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let mut child = std::process::Command::new("sh")
+            .arg("-c")
+            .arg("trap '' XFSZ; ulimit -S -f 1 && exec \"$0\" \"$@\"")
+            .arg(std::env::current_exe().unwrap())
+            .args(["--exact", NAME, "--nocapture", "--test-threads=1"])
+            .env(CHILD, dir.path())
+            .stdin(std::process::Stdio::piped())
+            .stdout(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let mut out = BufReader::new(child.stdout.take().unwrap());
+        let mut line = String::new();
+        while line.trim() != "OUTBOX-TORN" {
+            line.clear();
+            assert!(
+                out.read_line(&mut line).unwrap() > 0,
+                "the child ended early"
+            );
+        }
+        let lifted = std::process::Command::new("prlimit")
+            .arg(format!("--pid={}", child.id()))
+            .arg("--fsize=unlimited")
+            .status()
+            .unwrap();
+        assert!(lifted.success());
+        child.stdin.take().unwrap().write_all(b"go\n").unwrap();
+        assert!(child.wait().unwrap().success(), "the child failed");
+        let o = Outbox::open(dir.path().join("o.log")).unwrap();
+        let keys: Vec<_> = o.pending().into_iter().map(|e| e.key).collect();
+        assert_eq!(keys, ["a", "c"], "c was fsynced and reported queued");
     }
 
     #[test]
