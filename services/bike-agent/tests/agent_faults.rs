@@ -132,6 +132,26 @@ async fn run_for(session: &mut Session, for_s: f64) -> Result<(), SessionError> 
     agent::run(session, &config(), rx).await
 }
 
+/// Run the agent until `done` holds for what the stub saw (checked every
+/// 10 ms), then stop it. The 120 s cap only keeps a broken agent from hanging
+/// the suite; the tests wait for events, never for a time.
+async fn run_until(
+    session: &mut Session,
+    log: &Log,
+    done: impl Fn(&Log) -> bool + Send + 'static,
+) -> Result<(), SessionError> {
+    let (tx, rx) = tokio::sync::watch::channel(false);
+    let log = log.clone();
+    tokio::spawn(async move {
+        let start = std::time::Instant::now();
+        while !done(&log) && start.elapsed() < Duration::from_secs(120) {
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+        let _ = tx.send(true);
+    });
+    agent::run(session, &config(), rx).await
+}
+
 fn count(log: &Log, pred: impl Fn(&str, &str) -> bool) -> usize {
     log.lock()
         .unwrap()
@@ -194,7 +214,18 @@ async fn a_repeated_unlock_command_for_a_rental_already_ridden_does_not_open_the
     .await;
     let dir = tempfile::tempdir().unwrap();
     let mut s = session(&base, Outbox::open(dir.path().join("o.log")).unwrap());
-    run_for(&mut s, 1.5).await.unwrap();
+    // Until the lock report and three more polls, each offering r1 again.
+    let polls_at_lock = Mutex::new(None);
+    run_until(&mut s, &log, move |log| {
+        let polls = count(log, |_, p| p.contains("/commands"));
+        let mut at = polls_at_lock.lock().unwrap();
+        if at.is_none() && count(log, |m, p| m == "POST" && p.ends_with("/lock")) > 0 {
+            *at = Some(polls);
+        }
+        at.is_some_and(|n| polls >= n + 3)
+    })
+    .await
+    .unwrap();
     let acks = count(&log, |m, p| m == "POST" && p.ends_with("/unlocked"));
     let locks = count(&log, |m, p| m == "POST" && p.ends_with("/lock"));
     assert_eq!(
@@ -259,7 +290,10 @@ async fn a_lock_report_that_cannot_be_queued_is_still_delivered_and_the_agent_ke
     }))
     .await;
     let mut s = session(&base, outbox);
-    let res = run_for(&mut s, 1.0).await;
+    let res = run_until(&mut s, &log, |log| {
+        count(log, |m, p| m == "POST" && p == "/v1/rentals/r1/lock") > 0
+    })
+    .await;
     assert!(res.is_ok(), "the agent stopped: {res:?}");
     let locks = count(&log, |m, p| m == "POST" && p == "/v1/rentals/r1/lock");
     assert_eq!(locks, 1, "the lock report never reached the server");
