@@ -276,17 +276,26 @@ impl Outbox {
             }
         }
         std::fs::rename(&tmp, &self.path).map_err(io(&self.path))?;
-        let dir = self.path.parent().filter(|d| !d.as_os_str().is_empty());
-        if let Some(dir) = dir.filter(|_| self.durability == Durability::PowerCut) {
-            File::open(dir)
-                .and_then(|d| d.sync_all())
-                .map_err(io(&self.path))?;
-        }
+        // Append to the new file before anything else can fail: were the
+        // directory's fsync below to fail with the old handle kept, every later
+        // append would go to the unlinked old log and be lost on reopen.
         self.file = OpenOptions::new()
             .append(true)
             .open(&self.path)
             .map_err(io(&self.path))?;
         self.records = self.pending.len();
+        if self.durability == Durability::PowerCut {
+            // The rename is durable only once the directory is. A bare file name
+            // ("o.log") has the empty path as its parent: that is the working
+            // directory, which must be synced too.
+            let dir = match self.path.parent() {
+                Some(d) if !d.as_os_str().is_empty() => d,
+                _ => Path::new("."),
+            };
+            File::open(dir)
+                .and_then(|d| d.sync_all())
+                .map_err(io(&self.path))?;
+        }
         Ok(())
     }
 }
