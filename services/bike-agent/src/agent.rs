@@ -9,7 +9,7 @@
 //! (a 20-minute ride takes milliseconds); `--realtime` paces it instead.
 
 use crate::backoff::Backoff;
-use crate::client::{IdleReport, LockReport, UnlockCommand, lock_path};
+use crate::client::{ClientError, IdleReport, LockReport, UnlockCommand, lock_path};
 use crate::session::{Assist, Session, SessionError};
 use ems_core::ride::RideConfig;
 use ems_core::rider::RiderType;
@@ -75,6 +75,7 @@ pub async fn run(
     let mut last_idle = Instant::now();
     let mut last_report = Instant::now() - cfg.idle_report_every;
     let mut ridden = VecDeque::new();
+    let mut poll_wait_s = cfg.poll_wait_s;
     while !*shutdown.borrow() {
         if !session.outbox.is_empty() && Instant::now() >= next_outbox_try {
             match session.flush_outbox().await {
@@ -107,9 +108,9 @@ pub async fn run(
             }
         }
         let wait_s = if session.outbox.is_empty() {
-            cfg.poll_wait_s
+            poll_wait_s
         } else {
-            cfg.poll_wait_s.min(2.0)
+            poll_wait_s.min(2.0)
         };
         let polled = tokio::select! {
             r = session.client.commands(wait_s) => r,
@@ -132,6 +133,16 @@ pub async fn run(
                         _ = shutdown.changed() => break,
                     }
                 }
+            }
+            Err(ClientError::Status {
+                status: 422,
+                detail,
+            }) if wait_s > 0.0 => {
+                // The server allows shorter polls than asked (its LONG_POLL_MAX_S):
+                // halve the window, down to a plain poll, rather than be refused
+                // forever and never see an unlock.
+                poll_wait_s = if wait_s > 1.0 { wait_s / 2.0 } else { 0.0 };
+                tracing::warn!(%detail, wait_s = poll_wait_s, "long poll refused; shortening it");
             }
             Err(e) => {
                 let wait = poll_backoff.next_delay();

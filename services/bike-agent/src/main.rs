@@ -79,6 +79,12 @@ async fn main() -> Result<()> {
         args.poll_wait_s.is_finite() && args.poll_wait_s >= 0.0,
         "--poll-wait-s must be >= 0"
     );
+    // Every idle and lock report carries the position: a bad one would have
+    // every report refused (422) and dropped.
+    anyhow::ensure!(
+        (-90.0..=90.0).contains(&args.lat) && (-180.0..=180.0).contains(&args.lon),
+        "--lat must be in -90..90 and --lon in -180..180 (WGS84 degrees)"
+    );
     let outbox = Outbox::open(&args.outbox)
         .with_context(|| format!("opening outbox {}", args.outbox.display()))?;
     if !outbox.is_empty() {

@@ -298,3 +298,45 @@ async fn a_lock_report_that_cannot_be_queued_is_still_delivered_and_the_agent_ke
     let locks = count(&log, |m, p| m == "POST" && p == "/v1/rentals/r1/lock");
     assert_eq!(locks, 1, "the lock report never reached the server");
 }
+
+#[tokio::test]
+async fn a_server_with_a_shorter_long_poll_limit_still_delivers_the_unlock() {
+    // fleetd refuses a wait_s above its LONG_POLL_MAX_S with 422; this one
+    // allows 3 s, the agent asks for 25 (its default) until told otherwise.
+    let sp = setpoint();
+    let (base, log) = stub(Arc::new(move |m, p, _| match (m, p) {
+        ("GET", p) if p.contains("/commands") => {
+            let wait: f64 = p.split("wait_s=").nth(1).unwrap().parse().unwrap();
+            if wait > 3.0 {
+                (422, json!({"detail": "wait_s: at most 3 s"}))
+            } else {
+                (200, json!({"commands": [unlock_command("r1", sp.clone())]}))
+            }
+        }
+        ("POST", _) => (200, json!({"state": "completed"})),
+        _ => (404, json!({})),
+    }))
+    .await;
+    let dir = tempfile::tempdir().unwrap();
+    let mut s = session(&base, Outbox::open(dir.path().join("o.log")).unwrap());
+    let cfg = AgentConfig {
+        poll_wait_s: 25.0,
+        ..AgentConfig::default()
+    };
+    let (tx, rx) = tokio::sync::watch::channel(false);
+    let seen = log.clone();
+    tokio::spawn(async move {
+        let start = std::time::Instant::now();
+        while count(&seen, |m, p| m == "POST" && p.ends_with("/lock")) == 0
+            && start.elapsed() < Duration::from_secs(120)
+        {
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+        let _ = tx.send(true);
+    });
+    agent::run(&mut s, &cfg, rx).await.unwrap();
+    let refused = count(&log, |_, p| p.contains("/commands?wait_s=25"));
+    assert_eq!(refused, 1, "the refused window is not asked again");
+    let locks = count(&log, |m, p| m == "POST" && p.ends_with("/lock"));
+    assert_eq!(locks, 1, "the bike never unlocked");
+}
