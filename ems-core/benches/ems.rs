@@ -5,7 +5,7 @@ use criterion::{Criterion, black_box, criterion_group, criterion_main};
 use ems_core::controller::{MotorController, Sensors};
 use ems_core::ems::profile::Profile;
 use ems_core::ems::{Ems, SetpointInput, compute_setpoint};
-use ems_core::fleet::{BikeCorrection, FleetStats};
+
 use ems_core::params::BikeParams;
 use ems_core::rider::RiderType;
 
@@ -32,14 +32,10 @@ fn inputs() -> Vec<Sensors> {
 }
 
 fn bench(c: &mut Criterion) {
-    let sp = compute_setpoint(&SetpointInput {
-        profile: Profile::default_for(RiderType::Fit),
-        soc: 0.6,
-        stats: FleetStats::default(),
-        correction: BikeCorrection::default(),
-        params: BikeParams::default(),
-        route: None,
-    })
+    let sp = compute_setpoint(&SetpointInput::new(
+        Profile::default_for(RiderType::Fit),
+        0.6,
+    ))
     .unwrap();
     let mut ems = Ems::from_setpoint(&sp, BikeParams::default()).unwrap();
     let xs = inputs();
@@ -53,14 +49,10 @@ fn bench(c: &mut Criterion) {
     });
     c.bench_function("compute_setpoint", |b| {
         b.iter(|| {
-            compute_setpoint(black_box(&SetpointInput {
-                profile: Profile::default_for(RiderType::Fit),
-                soc: 0.6,
-                stats: FleetStats::default(),
-                correction: BikeCorrection::default(),
-                params: BikeParams::default(),
-                route: None,
-            }))
+            compute_setpoint(black_box(&SetpointInput::new(
+                Profile::default_for(RiderType::Fit),
+                0.6,
+            )))
         })
     });
 }

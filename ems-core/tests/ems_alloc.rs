@@ -3,7 +3,7 @@
 use ems_core::controller::{MotorController, Sensors};
 use ems_core::ems::profile::{PROFILE_VERSION, Profile};
 use ems_core::ems::{Ems, SetpointInput, compute_setpoint};
-use ems_core::fleet::{BikeCorrection, FleetStats};
+
 use ems_core::params::BikeParams;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -49,15 +49,7 @@ fn an_ems_step_allocates_nothing() {
         beta_braking_w: -2.0,
         beta_downhill_w: -0.5,
     };
-    let sp = compute_setpoint(&SetpointInput {
-        profile,
-        soc: 0.6,
-        stats: FleetStats::default(),
-        correction: BikeCorrection::default(),
-        params: BikeParams::default(),
-        route: None,
-    })
-    .unwrap();
+    let sp = compute_setpoint(&SetpointInput::new(profile, 0.6)).unwrap();
     let mut ems = Ems::from_setpoint(&sp, BikeParams::default()).unwrap();
     let mut inputs = Vec::new();
     for k in 0..5000 {

@@ -5,7 +5,7 @@
 use ems_core::controller::{MotorController, Sensors};
 use ems_core::ems::profile::{PROFILE_VERSION, Profile};
 use ems_core::ems::{Ems, SetpointInput, compute_setpoint};
-use ems_core::fleet::{BikeCorrection, FleetStats};
+
 use ems_core::params::BikeParams;
 use proptest::prelude::*;
 
@@ -21,15 +21,7 @@ fn ems(soc: f64) -> Ems {
         beta_braking_w: -2.0,
         beta_downhill_w: -0.5,
     };
-    let sp = compute_setpoint(&SetpointInput {
-        profile,
-        soc,
-        stats: FleetStats::default(),
-        correction: BikeCorrection::default(),
-        params: BikeParams::default(),
-        route: None,
-    })
-    .unwrap();
+    let sp = compute_setpoint(&SetpointInput::new(profile, soc)).unwrap();
     Ems::from_setpoint(&sp, BikeParams::default()).unwrap()
 }
 

@@ -16,7 +16,7 @@ use ems_core::ems::setpoint::{
     compute_setpoint_with_bounds,
 };
 use ems_core::ems::{Ems, system::EmsSummary};
-use ems_core::fleet::{BikeCorrection, FleetStats};
+use ems_core::fleet::BikeCorrection;
 use ems_core::params::BikeParams;
 
 const R: f64 = 0.35;
@@ -357,14 +357,7 @@ fn daisy_chain_step_response_settles_in_about_4_over_wc_on_the_static_model() {
 }
 
 fn input(soc: f64) -> SetpointInput {
-    SetpointInput {
-        profile: profile(),
-        soc,
-        stats: FleetStats::default(),
-        correction: BikeCorrection::default(),
-        params: BikeParams::default(),
-        route: None,
-    }
+    SetpointInput::new(profile(), soc)
 }
 
 #[test]

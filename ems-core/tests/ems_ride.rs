@@ -4,21 +4,13 @@
 use ems_core::controller::{MotorCommand, MotorController, NoAssist};
 use ems_core::ems::profile::Profile;
 use ems_core::ems::{Ems, RideSetpoint, SetpointInput, compute_setpoint};
-use ems_core::fleet::{BikeCorrection, FleetStats};
+use ems_core::fleet::FleetStats;
 use ems_core::params::BikeParams;
 use ems_core::plant::{Plant, PlantInput};
 use ems_core::rider::{Cyclist, CyclistInput, RiderParams, RiderType};
 
 fn setpoint(profile: Profile, soc: f64) -> RideSetpoint {
-    compute_setpoint(&SetpointInput {
-        profile,
-        soc,
-        stats: FleetStats::default(),
-        correction: BikeCorrection::default(),
-        params: BikeParams::default(),
-        route: None,
-    })
-    .unwrap()
+    compute_setpoint(&SetpointInput::new(profile, soc)).unwrap()
 }
 
 fn ems_for(profile: Profile, soc: f64) -> Ems {
@@ -211,15 +203,11 @@ fn a_step_in_p_ref_settles_in_about_4_over_wc_in_the_ride_simulation() {
 fn u1_still_regulates_when_the_goal_puts_it_in_the_flat_part_of_the_motor_map() {
     use ems_core::ride::{RideConfig, simulate_ride};
     let sp = compute_setpoint(&SetpointInput {
-        profile: Profile::default_for(RiderType::Fit),
-        soc: 0.6,
         stats: FleetStats {
             idle_load_w: 0.15,
             ..FleetStats::default()
         },
-        correction: BikeCorrection::default(),
-        params: BikeParams::default(),
-        route: None,
+        ..SetpointInput::new(Profile::default_for(RiderType::Fit), 0.6)
     })
     .unwrap();
     assert!(

@@ -58,6 +58,24 @@ pub struct SetpointInput {
     pub route: Option<PlannedRoute>,
 }
 
+impl SetpointInput {
+    /// A set-point request for `profile` at `soc` on the defaults: the
+    /// default fleet statistics (ν = 3, 20-minute rides, 0.3 W idle), no
+    /// per-bike correction, the default bike and no planned route. What a
+    /// new fleet asks for before it has statistics of its own; override a
+    /// field with struct update syntax.
+    pub fn new(profile: Profile, soc: f64) -> Self {
+        Self {
+            profile,
+            soc,
+            stats: FleetStats::default(),
+            correction: BikeCorrection::default(),
+            params: BikeParams::default(),
+            route: None,
+        }
+    }
+}
+
 /// The ride set-point sent to the bike at unlock.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
