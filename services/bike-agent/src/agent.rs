@@ -9,12 +9,13 @@
 //! (a 20-minute ride takes milliseconds); `--realtime` paces it instead.
 
 use crate::backoff::Backoff;
-use crate::client::{ClientError, IdleReport, LockReport, UnlockCommand, lock_path};
+use crate::client::{ClientError, IdleReport, LockReport, UnlockCommand, lock_path, unlocked_path};
 use crate::session::{Assist, Session, SessionError};
 use ems_core::ride::RideConfig;
 use ems_core::rider::RiderType;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
+use serde_json::Value;
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 use tokio::sync::watch;
@@ -86,7 +87,8 @@ pub async fn run(
                     }
                 }
                 Err(e) => {
-                    let wait = outbox_backoff.next_delay();
+                    let wait =
+                        outbox_backoff.next_delay_at_least(e.retry_after().unwrap_or_default());
                     tracing::warn!(error = %e, retry_in_ms = wait.as_millis() as u64, pending = session.outbox.len(), "outbox delivery failed");
                     next_outbox_try = Instant::now() + wait;
                 }
@@ -137,6 +139,7 @@ pub async fn run(
             Err(ClientError::Status {
                 status: 422,
                 detail,
+                ..
             }) if wait_s > 0.0 => {
                 // The server allows shorter polls than asked (its LONG_POLL_MAX_S):
                 // halve the window, down to a plain poll, rather than be refused
@@ -145,7 +148,7 @@ pub async fn run(
                 tracing::warn!(%detail, wait_s = poll_wait_s, "long poll refused; shortening it");
             }
             Err(e) => {
-                let wait = poll_backoff.next_delay();
+                let wait = poll_backoff.next_delay_at_least(e.retry_after().unwrap_or_default());
                 tracing::warn!(error = %e, retry_in_ms = wait.as_millis() as u64, "command poll failed");
                 tokio::select! {
                     _ = tokio::time::sleep(wait) => {}
@@ -184,23 +187,29 @@ async fn handle_unlock(
         tracing::error!(rental = %cmd.rental_id, error = %e, "unusable set-point; staying locked");
         return Ok(false);
     }
-    let mut backoff = Backoff::new(
-        Duration::from_millis(100),
-        Duration::from_secs(5),
-        rng.random(),
-    );
-    loop {
-        match session.client.ack_unlocked(&cmd.rental_id).await {
-            Ok(()) => break,
-            Err(e) if e.retryable() && backoff.attempts() < 12 => {
-                tokio::time::sleep(backoff.next_delay()).await;
-            }
-            Err(e) => {
-                // Expired, cancelled or taken: the lock stays closed.
-                tracing::warn!(rental = %cmd.rental_id, error = %e, "unlock not acknowledged; staying locked");
-                return Ok(false);
-            }
-        }
+    // Retried until the reservation expires: past it the server has released
+    // the bike (or soon will), and an unlock acknowledged then would open a
+    // lock for a rental that no longer exists.
+    let deadline = chrono::DateTime::parse_from_rfc3339(&cmd.expires_at)
+        .ok()
+        .map(|at| {
+            let left = (at.with_timezone(&chrono::Utc) - chrono::Utc::now())
+                .to_std()
+                .unwrap_or(Duration::ZERO);
+            Instant::now() + left
+        });
+    let ack = retry_post(
+        session,
+        rng,
+        &unlocked_path(&cmd.rental_id),
+        &Value::Object(Default::default()),
+        deadline,
+    )
+    .await;
+    if let Err(e) = ack {
+        // Expired, cancelled or taken: the lock stays closed.
+        tracing::warn!(rental = %cmd.rental_id, error = %e, "unlock not acknowledged; staying locked");
+        return Ok(false);
     }
     tracing::info!(rental = %cmd.rental_id, "unlocked; ride starts");
     if ridden.len() == RIDDEN_KEPT {
@@ -260,31 +269,45 @@ async fn send_unqueued(
     rental_id: &str,
     report: &LockReport,
 ) {
-    let body = match serde_json::to_value(report) {
-        Ok(body) => body,
-        Err(e) => {
-            tracing::error!(rental = %rental_id, error = %e, "lock report lost");
-            return;
-        }
+    let sent = match serde_json::to_value(report) {
+        Ok(body) => retry_post(session, rng, &lock_path(rental_id), &body, None).await,
+        Err(e) => Err(ClientError::Decode(e.to_string())),
     };
+    match sent {
+        Ok(_) => tracing::info!(rental = %rental_id, "lock report delivered without the outbox"),
+        Err(e) => tracing::error!(rental = %rental_id, error = %e, "lock report lost"),
+    }
+}
+
+/// Attempts of [`retry_post`] (with its 5 s backoff cap, about a minute).
+const RETRY_ATTEMPTS: u32 = 12;
+
+/// POST `body` to `path`, retrying transient failures ([`ClientError::retryable`])
+/// with jittered backoff, never sooner than the server's `Retry-After`, for
+/// up to [`RETRY_ATTEMPTS`] attempts and not past `deadline`: a retry that
+/// would start after it is not made. The last error if none got through.
+async fn retry_post(
+    session: &Session,
+    rng: &mut Pcg64Mcg,
+    path: &str,
+    body: &Value,
+    deadline: Option<Instant>,
+) -> Result<Value, ClientError> {
     let mut backoff = Backoff::new(
         Duration::from_millis(100),
         Duration::from_secs(5),
         rng.random(),
     );
     loop {
-        match session.client.post(&lock_path(rental_id), &body).await {
-            Ok(_) => {
-                tracing::info!(rental = %rental_id, "lock report delivered without the outbox");
-                return;
+        match session.client.post(path, body).await {
+            Err(e) if e.retryable() && backoff.attempts() < RETRY_ATTEMPTS => {
+                let wait = backoff.next_delay_at_least(e.retry_after().unwrap_or_default());
+                if deadline.is_some_and(|d| Instant::now() + wait >= d) {
+                    return Err(e);
+                }
+                tokio::time::sleep(wait).await;
             }
-            Err(e) if e.retryable() && backoff.attempts() < 12 => {
-                tokio::time::sleep(backoff.next_delay()).await;
-            }
-            Err(e) => {
-                tracing::error!(rental = %rental_id, error = %e, "lock report lost");
-                return;
-            }
+            answer => return answer,
         }
     }
 }

@@ -48,6 +48,13 @@ impl Backoff {
         })
     }
 
+    /// The next delay, but no shorter than `floor` (a server's
+    /// `Retry-After`): the jitter still spreads the fleet above the floor the
+    /// server set, and the attempt is counted as usual.
+    pub fn next_delay_at_least(&mut self, floor: Duration) -> Duration {
+        self.next_delay().max(floor)
+    }
+
     /// Attempts so far.
     pub fn attempts(&self) -> u32 {
         self.attempt
@@ -80,6 +87,24 @@ mod tests {
         assert!(delays.iter().zip(&ceilings).any(|(d, c)| d < c));
         b.reset();
         assert_eq!(b.ceiling(), Duration::from_millis(100));
+    }
+
+    #[test]
+    fn a_floor_lengthens_short_delays_and_keeps_long_ones() {
+        let mut b = Backoff::new(Duration::from_millis(100), Duration::from_secs(5), 1);
+        for _ in 0..5 {
+            assert!(b.next_delay_at_least(Duration::from_secs(2)) >= Duration::from_secs(2));
+        }
+        assert_eq!(b.attempts(), 5);
+        let mut free = Backoff::new(Duration::from_millis(100), Duration::from_secs(5), 1);
+        let mut floored = free.clone();
+        for _ in 0..10 {
+            assert_eq!(
+                free.next_delay(),
+                floored.next_delay_at_least(Duration::ZERO),
+                "a zero floor changes nothing"
+            );
+        }
     }
 
     #[test]

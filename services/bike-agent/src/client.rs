@@ -10,12 +10,21 @@
 //!
 //! Errors say whether a retry can help ([`ClientError::retryable`]): the
 //! network and 5xx/429 answers are transient, other 4xx answers are not.
+//! A `Retry-After` on an error answer is kept ([`ClientError::retry_after`])
+//! so that the callers' backoff waits at least that long.
 
 use ems_core::ems::RideSetpoint;
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
-use std::time::Duration;
+use std::time::{Duration, SystemTime};
 use thiserror::Error;
+
+/// The longest `Retry-After` the bike obeys. A server (or a proxy in front
+/// of it) that asks for an hour would otherwise keep a lock report, and the
+/// rental it closes, waiting for an hour; past this the bike's own backoff
+/// cap decides again. Five minutes is longer than any overload fleetd signals
+/// (it asks for 1 s) and short against a reservation's lifetime.
+pub const RETRY_AFTER_MAX: Duration = Duration::from_secs(300);
 
 /// What went wrong talking to the server.
 #[derive(Debug, Error)]
@@ -30,6 +39,9 @@ pub enum ClientError {
         status: u16,
         /// The problem+json `detail` (or the body).
         detail: String,
+        /// How long the server asked the client to wait (`Retry-After`),
+        /// capped at [`RETRY_AFTER_MAX`].
+        retry_after: Option<Duration>,
     },
     /// The answer could not be decoded.
     #[error("unexpected answer: {0}")]
@@ -45,6 +57,14 @@ impl ClientError {
                 *status >= 500 || *status == 429 || *status == 408
             }
             ClientError::Decode(_) => false,
+        }
+    }
+
+    /// How long the server asked to be left alone before a retry.
+    pub fn retry_after(&self) -> Option<Duration> {
+        match self {
+            ClientError::Status { retry_after, .. } => *retry_after,
+            _ => None,
         }
     }
 
@@ -165,6 +185,11 @@ impl FleetClient {
             .await
             .map_err(|e| ClientError::Unreachable(e.to_string()))?;
         let status = res.status();
+        let retry_after = res
+            .headers()
+            .get(reqwest::header::RETRY_AFTER)
+            .and_then(|v| v.to_str().ok())
+            .and_then(|v| parse_retry_after(v, SystemTime::now()));
         let body = res
             .bytes()
             .await
@@ -177,6 +202,7 @@ impl FleetClient {
             return Err(ClientError::Status {
                 status: status.as_u16(),
                 detail,
+                retry_after,
             });
         }
         if body.is_empty() {
@@ -220,7 +246,7 @@ impl FleetClient {
     /// Acknowledge that the lock opened: the ride starts now.
     pub async fn ack_unlocked(&self, rental_id: &str) -> Result<(), ClientError> {
         self.post(
-            &format!("/v1/rentals/{rental_id}/unlocked"),
+            &unlocked_path(rental_id),
             &Value::Object(Default::default()),
         )
         .await
@@ -234,6 +260,30 @@ impl FleetClient {
             .await
             .map(|_| ())
     }
+}
+
+/// A `Retry-After` value (RFC 9110 §10.2.3): delay-seconds or an HTTP date,
+/// as a wait from `now`, capped at [`RETRY_AFTER_MAX`]. A date in the past is
+/// no wait; a value that is neither form is ignored (None), as the RFC asks
+/// of a malformed header.
+pub fn parse_retry_after(value: &str, now: SystemTime) -> Option<Duration> {
+    let value = value.trim();
+    let wait = if !value.is_empty() && value.bytes().all(|b| b.is_ascii_digit()) {
+        // Saturates rather than fails on absurdly long digit strings.
+        Duration::from_secs(value.parse::<u64>().unwrap_or(u64::MAX))
+    } else {
+        let at = chrono::DateTime::parse_from_rfc2822(value).ok()?;
+        let now = chrono::DateTime::<chrono::Utc>::from(now);
+        (at.with_timezone(&chrono::Utc) - now)
+            .to_std()
+            .unwrap_or(Duration::ZERO)
+    };
+    Some(wait.min(RETRY_AFTER_MAX))
+}
+
+/// The server path of a rental's unlock acknowledgement.
+pub fn unlocked_path(rental_id: &str) -> String {
+    format!("/v1/rentals/{rental_id}/unlocked")
 }
 
 /// The server path of a rental's lock report.
@@ -260,8 +310,39 @@ mod tests {
             let e = ClientError::Status {
                 status,
                 detail: String::new(),
+                retry_after: None,
             };
             assert_eq!(e.retryable(), retry, "{status}");
+        }
+    }
+
+    #[test]
+    fn retry_after_reads_seconds_and_http_dates_and_is_capped() {
+        let now = SystemTime::UNIX_EPOCH + Duration::from_secs(784_111_777); // Sun, 06 Nov 1994 08:49:37 GMT
+        assert_eq!(parse_retry_after("1", now), Some(Duration::from_secs(1)));
+        assert_eq!(
+            parse_retry_after(" 120 ", now),
+            Some(Duration::from_secs(120))
+        );
+        assert_eq!(parse_retry_after("0", now), Some(Duration::ZERO));
+        assert_eq!(
+            parse_retry_after("Sun, 06 Nov 1994 08:50:07 GMT", now),
+            Some(Duration::from_secs(30))
+        );
+        // A date already past: retry at once.
+        assert_eq!(
+            parse_retry_after("Sun, 06 Nov 1994 08:00:00 GMT", now),
+            Some(Duration::ZERO)
+        );
+        // An hour, or a number that does not fit in u64: the cap.
+        assert_eq!(parse_retry_after("3600", now), Some(RETRY_AFTER_MAX));
+        assert_eq!(
+            parse_retry_after("99999999999999999999999", now),
+            Some(RETRY_AFTER_MAX)
+        );
+        // Malformed: ignored.
+        for bad in ["", "-1", "1.5", "soon", "5 s"] {
+            assert_eq!(parse_retry_after(bad, now), None, "{bad:?}");
         }
     }
 }

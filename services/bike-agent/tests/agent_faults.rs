@@ -9,7 +9,7 @@ use bike_agent::outbox::Outbox;
 use bike_agent::session::{Session, SessionError};
 use ems_core::ems::profile::Profile;
 use ems_core::ems::{SetpointInput, compute_setpoint};
-use ems_core::fleet::{BikeCorrection, FleetStats};
+
 use ems_core::params::BikeParams;
 use ems_core::rider::RiderType;
 use serde_json::{Value, json};
@@ -20,9 +20,21 @@ use tokio::io::{AsyncReadExt, AsyncWriteExt};
 /// What the stub saw: (method, path, body) of every request.
 type Log = Arc<Mutex<Vec<(String, String, Value)>>>;
 type Handler = Arc<dyn Fn(&str, &str, &Value) -> (u16, Value) + Send + Sync>;
+/// A handler that also sets response headers.
+type HeaderHandler =
+    Arc<dyn Fn(&str, &str, &Value) -> (u16, Vec<(&'static str, String)>, Value) + Send + Sync>;
 
 /// A one-request-per-connection HTTP/1.1 server on loopback.
 async fn stub(handler: Handler) -> (String, Log) {
+    stub_with_headers(Arc::new(move |m, p, b| {
+        let (status, answer) = handler(m, p, b);
+        (status, vec![], answer)
+    }))
+    .await
+}
+
+/// [`stub`] whose answers may carry headers.
+async fn stub_with_headers(handler: HeaderHandler) -> (String, Log) {
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let base = format!("http://{}", listener.local_addr().unwrap());
     let log: Log = Arc::default();
@@ -67,11 +79,15 @@ async fn stub(handler: Handler) -> (String, Log) {
                 let path = words.next().unwrap_or_default().to_string();
                 let body: Value =
                     serde_json::from_slice(&buf[head_end..head_end + len]).unwrap_or(Value::Null);
-                let (status, answer) = handler(&method, &path, &body);
+                let (status, headers, answer) = handler(&method, &path, &body);
                 seen.lock().unwrap().push((method, path, body));
                 let answer = answer.to_string();
+                let headers: String = headers
+                    .iter()
+                    .map(|(k, v)| format!("{k}: {v}\r\n"))
+                    .collect();
                 let res = format!(
-                    "HTTP/1.1 {status} X\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{answer}",
+                    "HTTP/1.1 {status} X\r\nContent-Type: application/json\r\nContent-Length: {}\r\n{headers}Connection: close\r\n\r\n{answer}",
                     answer.len()
                 );
                 let _ = sock.write_all(res.as_bytes()).await;
@@ -84,14 +100,10 @@ async fn stub(handler: Handler) -> (String, Log) {
 
 /// A set-point as fleetd computes it, as JSON.
 fn setpoint() -> Value {
-    let sp = compute_setpoint(&SetpointInput {
-        profile: Profile::default_for(RiderType::Fit),
-        soc: 0.6,
-        stats: FleetStats::default(),
-        correction: BikeCorrection::default(),
-        params: BikeParams::default(),
-        route: None,
-    })
+    let sp = compute_setpoint(&SetpointInput::new(
+        Profile::default_for(RiderType::Fit),
+        0.6,
+    ))
     .unwrap();
     serde_json::to_value(sp).unwrap()
 }
@@ -140,6 +152,16 @@ async fn run_until(
     log: &Log,
     done: impl Fn(&Log) -> bool + Send + 'static,
 ) -> Result<(), SessionError> {
+    run_until_with(session, &config(), log, done).await
+}
+
+/// [`run_until`] with the agent's settings given.
+async fn run_until_with(
+    session: &mut Session,
+    cfg: &AgentConfig,
+    log: &Log,
+    done: impl Fn(&Log) -> bool + Send + 'static,
+) -> Result<(), SessionError> {
     let (tx, rx) = tokio::sync::watch::channel(false);
     let log = log.clone();
     tokio::spawn(async move {
@@ -149,7 +171,7 @@ async fn run_until(
         }
         let _ = tx.send(true);
     });
-    agent::run(session, &config(), rx).await
+    agent::run(session, cfg, rx).await
 }
 
 fn count(log: &Log, pred: impl Fn(&str, &str) -> bool) -> usize {
@@ -323,20 +345,100 @@ async fn a_server_with_a_shorter_long_poll_limit_still_delivers_the_unlock() {
         poll_wait_s: 25.0,
         ..AgentConfig::default()
     };
-    let (tx, rx) = tokio::sync::watch::channel(false);
-    let seen = log.clone();
-    tokio::spawn(async move {
-        let start = std::time::Instant::now();
-        while count(&seen, |m, p| m == "POST" && p.ends_with("/lock")) == 0
-            && start.elapsed() < Duration::from_secs(120)
-        {
-            tokio::time::sleep(Duration::from_millis(10)).await;
-        }
-        let _ = tx.send(true);
-    });
-    agent::run(&mut s, &cfg, rx).await.unwrap();
+    run_until_with(&mut s, &cfg, &log, |log| {
+        count(log, |m, p| m == "POST" && p.ends_with("/lock")) > 0
+    })
+    .await
+    .unwrap();
     let refused = count(&log, |_, p| p.contains("/commands?wait_s=25"));
     assert_eq!(refused, 1, "the refused window is not asked again");
     let locks = count(&log, |m, p| m == "POST" && p.ends_with("/lock"));
     assert_eq!(locks, 1, "the bike never unlocked");
+}
+
+#[tokio::test]
+async fn an_outbox_delivery_answered_with_retry_after_waits_at_least_that_long() {
+    // An overloaded server (fleetd's busy planner, a proxy shedding load)
+    // answers 503 with Retry-After: 2. The outbox backoff alone would retry
+    // within 200 ms; the bike must leave the server alone for the 2 s asked.
+    let attempts: Arc<Mutex<Vec<std::time::Instant>>> = Arc::default();
+    let seen = attempts.clone();
+    let (base, log) = stub_with_headers(Arc::new(move |m, p, _| match (m, p) {
+        ("GET", p) if p.contains("/commands") => (200, vec![], json!({"commands": []})),
+        ("POST", p) if p.ends_with("/lock") => {
+            let mut at = seen.lock().unwrap();
+            at.push(std::time::Instant::now());
+            if at.len() == 1 {
+                let busy = json!({"detail": "busy"});
+                (503, vec![("Retry-After", "2".to_string())], busy)
+            } else {
+                (200, vec![], json!({"state": "completed"}))
+            }
+        }
+        _ => (404, vec![], json!({})),
+    }))
+    .await;
+    let dir = tempfile::tempdir().unwrap();
+    let mut outbox = Outbox::open(dir.path().join("o.log")).unwrap();
+    outbox
+        .push("lock:r1", "lock_report", "/v1/rentals/r1/lock", json!({}))
+        .unwrap();
+    let mut s = session(&base, outbox);
+    run_until(&mut s, &log, |log| {
+        count(log, |m, p| m == "POST" && p.ends_with("/lock")) >= 2
+    })
+    .await
+    .unwrap();
+    let at = attempts.lock().unwrap();
+    assert!(at.len() >= 2, "the report was not retried");
+    let gap = at[1] - at[0];
+    assert!(gap >= Duration::from_secs(2), "retried after {gap:?}");
+    assert!(s.outbox.is_empty(), "delivered on the retry");
+}
+
+#[tokio::test]
+async fn an_unlock_acknowledgement_is_not_retried_past_the_reservation_expiry() {
+    // The reservation expires in a second; the server asks for 5 s of quiet.
+    // A retry then would acknowledge a rental the server has released: the
+    // bike gives up at once and stays locked.
+    let expires = (chrono::Utc::now() + chrono::Duration::seconds(1))
+        .to_rfc3339_opts(chrono::SecondsFormat::Millis, true);
+    let sp = setpoint();
+    let offered = Arc::new(Mutex::new(false));
+    let (base, log) = stub_with_headers(Arc::new(move |m, p, _| match (m, p) {
+        ("GET", p) if p.contains("/commands") => {
+            let cmds = if std::mem::replace(&mut *offered.lock().unwrap(), true) {
+                vec![]
+            } else {
+                let mut cmd = unlock_command("r1", sp.clone());
+                cmd["expires_at"] = json!(expires);
+                vec![cmd]
+            };
+            (200, vec![], json!({ "commands": cmds }))
+        }
+        ("POST", p) if p.ends_with("/unlocked") => {
+            let busy = json!({"detail": "busy"});
+            (503, vec![("Retry-After", "5".to_string())], busy)
+        }
+        ("POST", _) => (200, vec![], json!({"state": "completed"})),
+        _ => (404, vec![], json!({})),
+    }))
+    .await;
+    let dir = tempfile::tempdir().unwrap();
+    let mut s = session(&base, Outbox::open(dir.path().join("o.log")).unwrap());
+    // Until three polls after the first acknowledgement attempt.
+    let polls_at_ack = Mutex::new(None);
+    run_until(&mut s, &log, move |log| {
+        let polls = count(log, |_, p| p.contains("/commands"));
+        let mut at = polls_at_ack.lock().unwrap();
+        if at.is_none() && count(log, |m, p| m == "POST" && p.ends_with("/unlocked")) > 0 {
+            *at = Some(polls);
+        }
+        at.is_some_and(|n| polls >= n + 3)
+    })
+    .await
+    .unwrap();
+    let acks = count(&log, |m, p| m == "POST" && p.ends_with("/unlocked"));
+    let locks = count(&log, |m, p| m == "POST" && p.ends_with("/lock"));
+    assert_eq!((acks, locks), (1, 0), "retried past the expiry, or rode");
 }
