@@ -16,6 +16,17 @@
 //! and the directory is fsynced, so the log is always either the old or the
 //! new one.
 //!
+//! One process owns an outbox at a time: [`Outbox::open`] takes an exclusive
+//! advisory lock (flock) on a sidecar file `<log>.lock` and holds it until the
+//! outbox is dropped; a second agent started on the same log (a
+//! misconfigured unit, a restart racing the old process) is refused with
+//! [`OutboxError::Busy`] instead of interleaving its appends and compactions
+//! with the first one's, which loses messages. The lock is on a sidecar, not
+//! on the log, because compaction renames a new file over the log and a lock
+//! on the old inode would stop guarding it. The kernel drops the lock when the
+//! process dies, so a crash never leaves the outbox locked; the sidecar file
+//! itself stays and is harmless.
+//!
 //! Messages carry an idempotency key (e.g. `lock:<rental id>`): pushing the
 //! same key twice queues it once, and the server applies a key once, so a
 //! message resent after a crash between "server applied" and "ack written"
@@ -45,6 +56,14 @@ pub enum OutboxError {
     /// A message could not be serialised.
     #[error("outbox: {0}")]
     Encode(#[from] serde_json::Error),
+    /// Another process (or another `Outbox` in this one) holds the log.
+    #[error("outbox {path} is in use by another agent (lock {lock})")]
+    Busy {
+        /// The log file.
+        path: PathBuf,
+        /// The lock file held by the other owner.
+        lock: PathBuf,
+    },
 }
 
 /// What a queued message must survive: how far an append reaches before
@@ -98,6 +117,8 @@ enum Record {
 pub struct Outbox {
     path: PathBuf,
     file: File,
+    /// Holds the exclusive lock on `<log>.lock` for the outbox's lifetime.
+    _lock: File,
     pending: BTreeMap<u64, OutboxEntry>,
     next_seq: u64,
     records: usize,
@@ -114,6 +135,54 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> OutboxError + '_ {
     }
 }
 
+/// Tries, and the pause between them, before a held outbox lock means
+/// another owner (about one second in all).
+const LOCK_ATTEMPTS: u32 = 50;
+const LOCK_RETRY: std::time::Duration = std::time::Duration::from_millis(20);
+
+/// Take the exclusive lock on the sidecar of the log at `path`.
+///
+/// A file system without flock support (some network mounts) gets no lock
+/// rather than no outbox: a bike that cannot start loses more than one that
+/// is merely unguarded against a second copy of itself.
+fn lock_exclusively(path: &Path) -> Result<File, OutboxError> {
+    let mut name = path.file_name().unwrap_or_default().to_os_string();
+    name.push(".lock");
+    let lock_path = path.with_file_name(name);
+    let file = OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&lock_path)
+        .map_err(io(&lock_path))?;
+    // A lock held for a moment is let go of: the old agent of a restart that
+    // is still exiting, or a child process forked by another thread of this
+    // one, which shares the lock's open file until it execs. Only a holder
+    // that keeps it for a second is another owner.
+    let mut attempts = 0;
+    let locked = loop {
+        match file.try_lock() {
+            Err(std::fs::TryLockError::WouldBlock) if attempts < LOCK_ATTEMPTS => {
+                attempts += 1;
+                std::thread::sleep(LOCK_RETRY);
+            }
+            other => break other,
+        }
+    };
+    match locked {
+        Ok(()) => Ok(file),
+        Err(std::fs::TryLockError::WouldBlock) => Err(OutboxError::Busy {
+            path: path.to_path_buf(),
+            lock: lock_path,
+        }),
+        Err(std::fs::TryLockError::Error(e)) if e.kind() == std::io::ErrorKind::Unsupported => {
+            tracing::warn!(lock = %lock_path.display(), "outbox: no file locking here; a second agent on this log would not be refused");
+            Ok(file)
+        }
+        Err(std::fs::TryLockError::Error(e)) => Err(io(&lock_path)(e)),
+    }
+}
+
 impl Outbox {
     /// Open (or create) the outbox at `path` and replay its log; messages
     /// survive a power cut ([`Durability::PowerCut`]).
@@ -127,6 +196,8 @@ impl Outbox {
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir).map_err(io(&path))?;
         }
+        // Before the replay: the owner may be compacting the log right now.
+        let lock = lock_exclusively(&path)?;
         let mut pending = BTreeMap::new();
         let mut next_seq = 0;
         let mut records = 0;
@@ -162,6 +233,7 @@ impl Outbox {
         let mut outbox = Self {
             path,
             file,
+            _lock: lock,
             pending,
             next_seq,
             records,
@@ -395,6 +467,30 @@ mod tests {
                 .iter()
                 .all(|e| e.body.as_u64().unwrap() % 2 == 1)
         );
+    }
+
+    #[test]
+    fn a_second_owner_of_the_same_log_is_refused_until_the_first_is_gone() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("o.log");
+        let mut first = Outbox::open(&path).unwrap();
+        first.push("a", "lock_report", "/a", json!(1)).unwrap();
+        match Outbox::open(&path) {
+            Err(OutboxError::Busy { path: p, lock }) => {
+                assert_eq!(p, path);
+                assert_eq!(lock, dir.path().join("o.log.lock"));
+            }
+            other => panic!("a second owner was let in: {other:?}"),
+        }
+        // The refused open changed nothing: the owner goes on, and the log
+        // still holds its message.
+        first.push("b", "lock_report", "/b", json!(2)).unwrap();
+        drop(first);
+        let o = Outbox::open(&path).expect("free once the owner is gone");
+        let keys: Vec<_> = o.pending().into_iter().map(|e| e.key).collect();
+        assert_eq!(keys, ["a", "b"]);
+        // Another log in the same directory has its own lock.
+        Outbox::open(dir.path().join("other.log")).unwrap();
     }
 
     #[test]

@@ -42,3 +42,48 @@ fn bad_start_up_values_are_refused_with_a_message_that_names_them() {
         assert!(!err.contains("panicked"), "{args:?}: {err}");
     }
 }
+
+#[test]
+fn a_second_agent_on_an_outbox_in_use_refuses_to_start_and_leaves_it_alone() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("o.log");
+    let mut owner = bike_agent::outbox::Outbox::open(&path).unwrap();
+    owner
+        .push(
+            "lock:r1",
+            "lock_report",
+            "/v1/rentals/r1/lock",
+            serde_json::json!({}),
+        )
+        .unwrap();
+    let before = std::fs::read(&path).unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_bike-agent"))
+        .args([
+            "--server",
+            "http://127.0.0.1:9",
+            "--bike-id",
+            "b1",
+            "--token",
+            "t",
+        ])
+        .arg("--outbox")
+        .arg(&path)
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // An agent let in would run (and retry the unreachable server) forever:
+    // give it a minute to exit, then stop it and fail, rather than hang.
+    let start = std::time::Instant::now();
+    while child.try_wait().unwrap().is_none() && start.elapsed().as_secs() < 60 {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    if child.try_wait().unwrap().is_none() {
+        child.kill().unwrap();
+    }
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "a second agent started: {err}");
+    assert!(err.contains("in use by another agent"), "{err}");
+    assert_eq!(std::fs::read(&path).unwrap(), before, "the log was touched");
+    drop(owner);
+}
