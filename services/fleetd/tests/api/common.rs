@@ -185,6 +185,13 @@ impl Server {
         }
     }
 
+    /// The URL of the server's database, for tests that must hold a lock of
+    /// their own in it.
+    #[allow(dead_code)]
+    pub fn db_url(&self) -> &str {
+        &self.db.url
+    }
+
     /// Shut down gracefully and drop the database.
     pub async fn stop(mut self) {
         if let Some(tx) = self.stop.take() {

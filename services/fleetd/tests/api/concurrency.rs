@@ -212,3 +212,100 @@ on_both!(
     a_burst_of_lock_reports_gets_one_answer_each,
     a_burst_of_lock_reports
 );
+
+/// An idle report that arrives while an unlock acknowledgement is being
+/// written must wait for it and then see the ride, not land in it. The
+/// acknowledgement in flight is played by this test's own transaction: it
+/// locks the `unlocking` rental and makes it `active` (what the ack's
+/// transaction does to the row), and commits only once PostgreSQL shows the
+/// idle report's transaction waiting for that lock. PostgreSQL only: on SQLite
+/// the single writer orders the two and there is no interleaving to test.
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn an_idle_report_racing_an_unlock_acknowledgement_waits_for_it_and_is_refused() {
+    use sqlx::Connection;
+    let s = Server::start(Db::Postgres).await;
+    let (bike, bike_token) = s.bike("racer", 0.6).await;
+    let (_, rider) = s.rider("r").await;
+    let rental = s.reserve(&rider, &bike).await;
+    let id = rental["id"].as_str().unwrap().to_owned();
+    let (status, v) = s
+        .post(&format!("/v1/rentals/{id}/unlock"), Some(&rider), json!({}))
+        .await;
+    assert_eq!(status, StatusCode::OK, "{v}");
+    let before = s.dump().await;
+
+    let mut ack = sqlx::PgConnection::connect(s.db_url()).await.unwrap();
+    let mut tx = sqlx::Connection::begin(&mut ack).await.unwrap();
+    sqlx::query("SELECT id FROM rentals WHERE id = $1 FOR UPDATE")
+        .bind(&id)
+        .execute(&mut *tx)
+        .await
+        .unwrap();
+    let now_ms = super::common::t0().timestamp_millis();
+    sqlx::query("UPDATE rentals SET state = 'active', started_at = $1 WHERE id = $2")
+        .bind(now_ms)
+        .bind(&id)
+        .execute(&mut *tx)
+        .await
+        .unwrap();
+
+    let report = {
+        let (http, url) = (
+            s.http.clone(),
+            format!("{}/v1/bikes/{bike}/reports", s.base),
+        );
+        tokio::spawn(async move {
+            let res = http
+                .post(url)
+                .bearer_auth(bike_token)
+                .json(&json!({"soc": 0.42, "lat": 45.46, "lon": 9.19}))
+                .send()
+                .await
+                .unwrap();
+            (res.status(), res.text().await.unwrap())
+        })
+    };
+    // Wait (for the event, capped so a regression fails instead of hanging)
+    // until the idle report's transaction is blocked on our lock.
+    let mut watcher = sqlx::PgConnection::connect(s.db_url()).await.unwrap();
+    let mut waiting = 0;
+    for _ in 0..6000 {
+        waiting = sqlx::query_scalar::<_, i64>(
+            "SELECT COUNT(*) FROM pg_stat_activity
+             WHERE datname = current_database() AND wait_event_type = 'Lock'",
+        )
+        .fetch_one(&mut watcher)
+        .await
+        .unwrap();
+        if waiting > 0 || report.is_finished() {
+            break;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(10)).await;
+    }
+    assert!(
+        waiting > 0,
+        "the idle report did not wait for the acknowledgement in flight"
+    );
+    tx.commit().await.unwrap();
+    let (status, body) = report.await.unwrap();
+    assert_eq!(status, StatusCode::CONFLICT, "{body}");
+    assert!(body.contains("ride"), "{body}");
+
+    // Nothing of the report was written: the bike's SoC and its reports are
+    // as before (only the rental moved, by our hand).
+    let after = s.dump().await;
+    let bike_of = |d: &serde_json::Value| {
+        d["bikes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|b| b["id"] == bike.as_str())
+            .cloned()
+            .unwrap()
+    };
+    assert_eq!(bike_of(&after)["soc"], bike_of(&before)["soc"]);
+    assert_eq!(after["bike_reports"], before["bike_reports"]);
+    watcher.close().await.ok();
+    ack.close().await.ok();
+    s.stop().await;
+}
