@@ -866,7 +866,10 @@ paths:
   /v1/rentals/{id}/unlock:
     post:
       summary: 'The rider asks to unlock: reserved → unlocking'
-      description: 'Idempotent. 410 when the reservation expired.
+      description: 'Idempotent. 410 when the reservation expired. The rental''s `expires_at` becomes the deadline
+        of the bike''s acknowledgement and is moved to at least two long-poll windows (`LONG_POLL_MAX_S`), and at
+        least 60 s, after the request, so an unlock asked for in the reservation''s last seconds can still be
+        acknowledged.
 
 
         Roles: its rider.'
@@ -895,7 +898,9 @@ paths:
   /v1/rentals/{id}/unlocked:
     post:
       summary: 'The bike acknowledges the unlock: the ride starts now'
-      description: 'Idempotent. 409 when the rider has not asked to unlock.
+      description: 'Idempotent: a repeated acknowledgement of a ride that started is a 200. 409 when the rider has
+        not asked to unlock. 410 after the rental''s `expires_at`, whether or not the expiry sweep has run yet (the
+        rental is expired by this request); the bike must then keep its lock closed.
 
 
         Roles: its bike.'

@@ -274,11 +274,25 @@ impl Store {
     }
 
     /// Move a rental from one of `from` to `to`, with an event. Returns the new row.
-    #[allow(clippy::too_many_arguments)]
     async fn transition(
         &self,
         id: &str,
         now: i64,
+        decide: impl FnOnce(
+            &RentalRow,
+        )
+            -> StoreResult<Option<(&'static str, &'static str, Option<&'static str>)>>,
+    ) -> StoreResult<RentalRow> {
+        self.transition_with(id, now, 0, decide).await
+    }
+
+    /// [`Store::transition`]; a move to `unlocking` also extends `expires_at`
+    /// to at least `now + ack_window_ms`.
+    async fn transition_with(
+        &self,
+        id: &str,
+        now: i64,
+        ack_window_ms: i64,
         decide: impl FnOnce(
             &RentalRow,
         )
@@ -321,20 +335,25 @@ impl Store {
             return Ok(row);
         };
         let col = match to {
-            "unlocking" => ", unlock_requested_at = $1",
+            // CASE rather than GREATEST/MAX: the same SQL on both databases.
+            "unlocking" => {
+                ", unlock_requested_at = $1,
+                 expires_at = CASE WHEN expires_at < $1 + CAST($5 AS BIGINT)
+                                   THEN $1 + CAST($5 AS BIGINT) ELSE expires_at END"
+            }
             "active" => ", started_at = $1",
             _ => ", closed_at = $1",
         };
-        let r = sqlx::query(&format!(
-            "UPDATE rentals SET state = $2{col} WHERE id = $3 AND state = $4"
-        ))
-        .bind(now)
-        .bind(to)
-        .bind(id)
-        .bind(&row.state)
-        .execute(&mut *tx)
-        .await
-        .map_err(db)?;
+        let sql = format!("UPDATE rentals SET state = $2{col} WHERE id = $3 AND state = $4");
+        let mut update = sqlx::query(&sql)
+            .bind(now)
+            .bind(to)
+            .bind(id)
+            .bind(&row.state);
+        if to == "unlocking" {
+            update = update.bind(ack_window_ms);
+        }
+        let r = update.execute(&mut *tx).await.map_err(db)?;
         if r.rows_affected() != 1 {
             return Err(StoreError::Conflict("rentals_state_transition"));
         }
@@ -345,8 +364,18 @@ impl Store {
     }
 
     /// The rider asks to unlock: reserved → unlocking (the bike's long poll picks it up).
-    pub async fn request_unlock(&self, id: &str, now: i64) -> StoreResult<RentalRow> {
-        self.transition(id, now, |row| match row.state.as_str() {
+    ///
+    /// The deadline moves to at least `now + ack_window_ms`: the bike must
+    /// see the command and acknowledge it before `expires_at`, and a rider
+    /// who asks in the reservation's last seconds would otherwise leave it no
+    /// time to. The deadline is then strict ([`Store::ack_unlocked`]).
+    pub async fn request_unlock(
+        &self,
+        id: &str,
+        now: i64,
+        ack_window_ms: i64,
+    ) -> StoreResult<RentalRow> {
+        self.transition_with(id, now, ack_window_ms, |row| match row.state.as_str() {
             "reserved" | "unlocking" if row.expires_at <= now => Err(StoreError::Gone),
             "reserved" => Ok(Some((
                 "unlocking",
@@ -361,8 +390,15 @@ impl Store {
     }
 
     /// The bike acknowledges the unlock: unlocking → active; the ride starts now.
+    ///
+    /// Past `expires_at` the acknowledgement is refused (410) and the rental
+    /// expired in the same transaction, whether or not the sweep has run yet:
+    /// the answer must not depend on the sweep's timing, and the bike opens its
+    /// lock only on a successful acknowledgement. A repeated acknowledgement of
+    /// a ride that started is still a 200.
     pub async fn ack_unlocked(&self, id: &str, now: i64) -> StoreResult<RentalRow> {
         self.transition(id, now, |row| match row.state.as_str() {
+            "unlocking" if row.expires_at <= now => Err(StoreError::Gone),
             "unlocking" => Ok(Some(("active", "trip_start", None))),
             "active" | "completed" | "lost_contact" | "force_closed" => Ok(None),
             "reserved" => Err(StoreError::Conflict("unlock_not_requested")),

@@ -182,10 +182,22 @@ async fn unlock(
     if !matches!(auth.0, Principal::Rider(_)) {
         return Err(ApiError::Forbidden("the rider unlocks".into()));
     }
-    let row = s.store.request_unlock(&row.id, s.now_ms()).await?;
+    let row = s
+        .store
+        .request_unlock(&row.id, s.now_ms(), unlock_ack_window_ms(&s))
+        .await?;
     // Wake this process's long polls; other replicas see it on their next poll.
     s.unlocks.notify_waiters();
     Ok(rental_json(&row))
+}
+
+/// The least time the bike gets, after the rider asks to unlock, to
+/// acknowledge it: two long-poll windows (a replica that did not see the
+/// unlock answers the bike's current poll empty; the next one carries it),
+/// and never under a minute, for the acknowledgement's own retries.
+fn unlock_ack_window_ms(s: &AppState) -> i64 {
+    let two_polls = 2 * s.config.long_poll_max.as_millis() as i64;
+    two_polls.max(60_000)
 }
 
 async fn unlocked(

@@ -930,3 +930,96 @@ on_both!(
     no_tokens_are_issued_for_the_retired,
     no_tokens_for_the_retired
 );
+
+/// An unlock asked for in a reservation's last seconds still gives the bike
+/// time to acknowledge it, and an acknowledgement after the deadline is a
+/// 410 that expires the rental, whether or not the sweep has run.
+async fn unlock_deadline(db: Db) {
+    let s = Server::start(db).await;
+    let (bike, bike_tok) = s.bike("b1", 0.6).await;
+    let (_, rider_tok) = s.rider("ann").await;
+    let r = s.reserve(&rider_tok, &bike).await;
+    let id = r["id"].as_str().unwrap().to_owned();
+    assert_eq!(r["expires_at"], "2026-06-01T08:15:00.000Z");
+    s.advance(890.0).await;
+    let (st, v) = s
+        .post(
+            &format!("/v1/rentals/{id}/unlock"),
+            Some(&rider_tok),
+            json!({}),
+        )
+        .await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    // 10 s were left; the bike gets the minute (2 × the 25 s long poll < 60 s).
+    assert_eq!(v["expires_at"], "2026-06-01T08:15:50.000Z", "{v}");
+    let (st, v) = s
+        .get("/v1/bikes/b1/commands?wait_s=0", Some(&bike_tok))
+        .await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    assert_eq!(v["commands"][0]["expires_at"], "2026-06-01T08:15:50.000Z");
+    // Past the reservation's own 15 minutes, inside the window: the ride starts.
+    s.advance(30.0).await;
+    let (st, v) = s
+        .post(
+            &format!("/v1/rentals/{id}/unlocked"),
+            Some(&bike_tok),
+            json!({}),
+        )
+        .await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    assert_eq!(v["state"], "active");
+    // A repeated acknowledgement after the deadline is still the same ride.
+    s.advance(60.0).await;
+    let (st, v) = s
+        .post(
+            &format!("/v1/rentals/{id}/unlocked"),
+            Some(&bike_tok),
+            json!({}),
+        )
+        .await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    assert_eq!(v["state"], "active");
+
+    // A second bike whose acknowledgement comes late. The clock is moved in
+    // process, so no sweep has expired the rental when the bike answers.
+    let (bike2, bike2_tok) = s.bike("b2", 0.6).await;
+    let (_, rider2_tok) = s.rider("bo").await;
+    let r = s.reserve(&rider2_tok, &bike2).await;
+    let id2 = r["id"].as_str().unwrap().to_owned();
+    let (st, v) = s
+        .post(
+            &format!("/v1/rentals/{id2}/unlock"),
+            Some(&rider2_tok),
+            json!({}),
+        )
+        .await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    s.clock.advance(chrono::Duration::seconds(901)).unwrap();
+    let (st, v) = s
+        .get(&format!("/v1/rentals/{id2}"), Some(&rider2_tok))
+        .await;
+    assert_eq!(
+        (st, v["state"].as_str()),
+        (StatusCode::OK, Some("unlocking"))
+    );
+    let (st, v) = s
+        .post(
+            &format!("/v1/rentals/{id2}/unlocked"),
+            Some(&bike2_tok),
+            json!({}),
+        )
+        .await;
+    assert_eq!(st, StatusCode::GONE, "{v}");
+    let (_, v) = s
+        .get(&format!("/v1/rentals/{id2}"), Some(&rider2_tok))
+        .await;
+    assert_eq!(v["state"], "expired", "the answer and the state agree");
+    // The bike is free for the next rider.
+    let (_, rider3_tok) = s.rider("cy").await;
+    s.reserve(&rider3_tok, &bike2).await;
+    s.stop().await;
+}
+on_both!(
+    an_unlock_near_the_deadline_gets_time_and_a_late_acknowledgement_is_refused,
+    unlock_deadline
+);
