@@ -193,7 +193,7 @@ async fn handle_unlock(
     let deadline = chrono::DateTime::parse_from_rfc3339(&cmd.expires_at)
         .ok()
         .map(|at| {
-            let left = (at.with_timezone(&chrono::Utc) - chrono::Utc::now())
+            let left = (at.with_timezone(&chrono::Utc) - session.client.server_now())
                 .to_std()
                 .unwrap_or(Duration::ZERO);
             Instant::now() + left
@@ -238,7 +238,12 @@ async fn handle_unlock(
     let d_deg = outcome.ride.distance_m / 111_000.0 * 0.5;
     session.lat += d_deg * bearing.cos();
     session.lon += d_deg * bearing.sin() / session.lat.to_radians().cos().max(0.1);
-    let ended_at = chrono::Utc::now().to_rfc3339_opts(chrono::SecondsFormat::Millis, true);
+    // In the server's time: a bike clock that is wrong would have the report
+    // refused, or counted in the wrong window of the fleet statistics.
+    let ended_at = session
+        .client
+        .server_now()
+        .to_rfc3339_opts(chrono::SecondsFormat::Millis, true);
     let report = session.lock_report(&cmd.setpoint, &outcome, &ended_at);
     if let Err(e) = session.queue_lock(&cmd.rental_id, &report) {
         // A full disk or a read-only outbox: the report cannot be made

@@ -16,6 +16,8 @@
 use ems_core::ems::RideSetpoint;
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicI64, Ordering};
 use std::time::{Duration, SystemTime};
 use thiserror::Error;
 
@@ -132,6 +134,11 @@ pub struct IdleReport {
     pub fault: Option<String>,
 }
 
+/// A bike clock this close to the server's is left alone: the `Date` header
+/// has whole seconds and the request's latency on top, so a smaller
+/// "correction" would only add noise to an NTP-synced clock.
+pub const CLOCK_TRUSTED_WITHIN: Duration = Duration::from_secs(5);
+
 /// A client for one bike.
 #[derive(Debug, Clone)]
 pub struct FleetClient {
@@ -139,6 +146,9 @@ pub struct FleetClient {
     base_url: String,
     token: String,
     bike_id: String,
+    /// Server clock minus bike clock, ms, from the last answer's `Date`
+    /// header; 0 while the two agree within [`CLOCK_TRUSTED_WITHIN`].
+    clock_offset_ms: Arc<AtomicI64>,
 }
 
 impl FleetClient {
@@ -165,6 +175,47 @@ impl FleetClient {
             base_url: base_url.trim_end_matches('/').to_string(),
             token: token.to_string(),
             bike_id: bike_id.to_string(),
+            clock_offset_ms: Arc::default(),
+        }
+    }
+
+    /// The time on the server's clock, as far as the bike can tell: its own
+    /// clock corrected by the offset the server's `Date` headers show.
+    ///
+    /// Why: the times the bike reports (a ride's `ended_at`) and the deadlines
+    /// it obeys (a reservation's `expires_at`) are the server's. A bike whose
+    /// real-time clock was reset (a drained backup cell) or drifted would have
+    /// its lock reports refused (fleetd refuses an `ended_at` more than a day
+    /// ahead) or dated wrongly in the fleet statistics.
+    pub fn server_now(&self) -> chrono::DateTime<chrono::Utc> {
+        chrono::Utc::now()
+            + chrono::Duration::milliseconds(self.clock_offset_ms.load(Ordering::Relaxed))
+    }
+
+    /// Learn the clock offset from an answer's `Date` header.
+    fn observe_date(&self, headers: &reqwest::header::HeaderMap) {
+        let Some(server) = headers
+            .get(reqwest::header::DATE)
+            .and_then(|v| v.to_str().ok())
+            .and_then(|v| chrono::DateTime::parse_from_rfc2822(v).ok())
+        else {
+            return;
+        };
+        let offset = server.with_timezone(&chrono::Utc) - chrono::Utc::now();
+        let trusted = chrono::Duration::from_std(CLOCK_TRUSTED_WITHIN).unwrap_or_default();
+        let offset_ms = if offset.abs() < trusted {
+            0
+        } else {
+            offset.num_milliseconds()
+        };
+        let old = self.clock_offset_ms.swap(offset_ms, Ordering::Relaxed);
+        if offset_ms != 0 && old == 0 {
+            tracing::warn!(
+                offset_ms,
+                "the bike clock is off the server's; the times it reports are corrected"
+            );
+        } else if offset_ms == 0 && old != 0 {
+            tracing::info!("the bike clock agrees with the server's again");
         }
     }
 
@@ -185,6 +236,7 @@ impl FleetClient {
             .await
             .map_err(|e| ClientError::Unreachable(e.to_string()))?;
         let status = res.status();
+        self.observe_date(res.headers());
         let retry_after = res
             .headers()
             .get(reqwest::header::RETRY_AFTER)

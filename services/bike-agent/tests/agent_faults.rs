@@ -442,3 +442,49 @@ async fn an_unlock_acknowledgement_is_not_retried_past_the_reservation_expiry() 
     let locks = count(&log, |m, p| m == "POST" && p.ends_with("/lock"));
     assert_eq!((acks, locks), (1, 0), "retried past the expiry, or rode");
 }
+
+#[tokio::test]
+async fn a_bike_clock_three_days_behind_reports_the_ride_end_in_the_servers_time() {
+    // The bike's real-time clock lost three days (its backup cell ran flat);
+    // the server's Date header says what time it is.
+    let server_now = || chrono::Utc::now() + chrono::Duration::days(3);
+    let date = move || server_now().format("%a, %d %b %Y %H:%M:%S GMT").to_string();
+    let sp = setpoint();
+    let offered = Arc::new(Mutex::new(false));
+    let (base, log) = stub_with_headers(Arc::new(move |m, p, _| {
+        let (status, body) = match (m, p) {
+            ("GET", p) if p.contains("/commands") => {
+                let cmds = if std::mem::replace(&mut *offered.lock().unwrap(), true) {
+                    vec![]
+                } else {
+                    vec![unlock_command("r1", sp.clone())]
+                };
+                (200, json!({ "commands": cmds }))
+            }
+            ("POST", _) => (200, json!({"state": "completed"})),
+            _ => (404, json!({})),
+        };
+        (status, vec![("Date", date())], body)
+    }))
+    .await;
+    let dir = tempfile::tempdir().unwrap();
+    let mut s = session(&base, Outbox::open(dir.path().join("o.log")).unwrap());
+    run_until(&mut s, &log, |log| {
+        count(log, |m, p| m == "POST" && p.ends_with("/lock")) > 0
+    })
+    .await
+    .unwrap();
+    let ended_at = log
+        .lock()
+        .unwrap()
+        .iter()
+        .find(|(m, p, _)| m == "POST" && p.ends_with("/lock"))
+        .map(|(_, _, body)| body["ended_at"].as_str().unwrap().to_owned())
+        .unwrap();
+    let ended_at = chrono::DateTime::parse_from_rfc3339(&ended_at).unwrap();
+    let behind = server_now() - ended_at.with_timezone(&chrono::Utc);
+    assert!(
+        behind >= chrono::Duration::zero() && behind < chrono::Duration::minutes(1),
+        "ended_at {ended_at} is {behind} before the server's now"
+    );
+}
