@@ -174,6 +174,24 @@ async fn run_until_with(
     agent::run(session, cfg, rx).await
 }
 
+/// A [`run_until`] condition: `extra` more command polls after the first
+/// POST to a path ending in `suffix` (what the agent does next, once it has
+/// done that).
+fn polls_after_first_post(
+    suffix: &'static str,
+    extra: usize,
+) -> impl Fn(&Log) -> bool + Send + 'static {
+    let polls_then = Mutex::new(None);
+    move |log| {
+        let polls = count(log, |_, p| p.contains("/commands"));
+        let mut at = polls_then.lock().unwrap();
+        if at.is_none() && count(log, |m, p| m == "POST" && p.ends_with(suffix)) > 0 {
+            *at = Some(polls);
+        }
+        at.is_some_and(|n| polls >= n + extra)
+    }
+}
+
 fn count(log: &Log, pred: impl Fn(&str, &str) -> bool) -> usize {
     log.lock()
         .unwrap()
@@ -237,17 +255,9 @@ async fn a_repeated_unlock_command_for_a_rental_already_ridden_does_not_open_the
     let dir = tempfile::tempdir().unwrap();
     let mut s = session(&base, Outbox::open(dir.path().join("o.log")).unwrap());
     // Until the lock report and three more polls, each offering r1 again.
-    let polls_at_lock = Mutex::new(None);
-    run_until(&mut s, &log, move |log| {
-        let polls = count(log, |_, p| p.contains("/commands"));
-        let mut at = polls_at_lock.lock().unwrap();
-        if at.is_none() && count(log, |m, p| m == "POST" && p.ends_with("/lock")) > 0 {
-            *at = Some(polls);
-        }
-        at.is_some_and(|n| polls >= n + 3)
-    })
-    .await
-    .unwrap();
+    run_until(&mut s, &log, polls_after_first_post("/lock", 3))
+        .await
+        .unwrap();
     let acks = count(&log, |m, p| m == "POST" && p.ends_with("/unlocked"));
     let locks = count(&log, |m, p| m == "POST" && p.ends_with("/lock"));
     assert_eq!(
@@ -427,17 +437,9 @@ async fn an_unlock_acknowledgement_is_not_retried_past_the_reservation_expiry() 
     let dir = tempfile::tempdir().unwrap();
     let mut s = session(&base, Outbox::open(dir.path().join("o.log")).unwrap());
     // Until three polls after the first acknowledgement attempt.
-    let polls_at_ack = Mutex::new(None);
-    run_until(&mut s, &log, move |log| {
-        let polls = count(log, |_, p| p.contains("/commands"));
-        let mut at = polls_at_ack.lock().unwrap();
-        if at.is_none() && count(log, |m, p| m == "POST" && p.ends_with("/unlocked")) > 0 {
-            *at = Some(polls);
-        }
-        at.is_some_and(|n| polls >= n + 3)
-    })
-    .await
-    .unwrap();
+    run_until(&mut s, &log, polls_after_first_post("/unlocked", 3))
+        .await
+        .unwrap();
     let acks = count(&log, |m, p| m == "POST" && p.ends_with("/unlocked"));
     let locks = count(&log, |m, p| m == "POST" && p.ends_with("/lock"));
     assert_eq!((acks, locks), (1, 0), "retried past the expiry, or rode");

@@ -3,23 +3,26 @@
 
 use std::process::Command;
 
+/// The agent on `outbox`, against a server that is not there.
+fn agent(outbox: &std::path::Path) -> Command {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_bike-agent"));
+    cmd.args([
+        "--server",
+        "http://127.0.0.1:9",
+        "--bike-id",
+        "b1",
+        "--token",
+        "t",
+    ])
+    .arg("--outbox")
+    .arg(outbox);
+    cmd
+}
+
 fn run(extra: &[&str]) -> (bool, String) {
     let dir = tempfile::tempdir().unwrap();
     let outbox = dir.path().join("o.log");
-    let out = Command::new(env!("CARGO_BIN_EXE_bike-agent"))
-        .args([
-            "--server",
-            "http://127.0.0.1:9",
-            "--bike-id",
-            "b1",
-            "--token",
-            "t",
-        ])
-        .arg("--outbox")
-        .arg(&outbox)
-        .args(extra)
-        .output()
-        .unwrap();
+    let out = agent(&outbox).args(extra).output().unwrap();
     assert!(!outbox.exists(), "{extra:?}: the outbox was created");
     (
         out.status.success(),
@@ -57,17 +60,7 @@ fn a_second_agent_on_an_outbox_in_use_refuses_to_start_and_leaves_it_alone() {
         )
         .unwrap();
     let before = std::fs::read(&path).unwrap();
-    let mut child = Command::new(env!("CARGO_BIN_EXE_bike-agent"))
-        .args([
-            "--server",
-            "http://127.0.0.1:9",
-            "--bike-id",
-            "b1",
-            "--token",
-            "t",
-        ])
-        .arg("--outbox")
-        .arg(&path)
+    let mut child = agent(&path)
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
