@@ -187,23 +187,16 @@ async fn handle_unlock(
         tracing::error!(rental = %cmd.rental_id, error = %e, "unusable set-point; staying locked");
         return Ok(false);
     }
-    // Retried until the reservation expires: past it the server has released
-    // the bike (or soon will), and an unlock acknowledged then would open a
-    // lock for a rental that no longer exists.
-    let deadline = chrono::DateTime::parse_from_rfc3339(&cmd.expires_at)
-        .ok()
-        .map(|at| {
-            let left = (at.with_timezone(&chrono::Utc) - session.client.server_now())
-                .to_std()
-                .unwrap_or(Duration::ZERO);
-            Instant::now() + left
-        });
+    // Retried, across the reservation's expiry too: fleetd's answer decides
+    // (after `expires_at` it refuses an acknowledgement that was not applied,
+    // 410, and repeats the 200 of one that was). A bike that stopped at its
+    // own reading of the deadline would stay locked on a ride the server had
+    // started, when the first answer was lost on the way back.
     let ack = retry_post(
         session,
         rng,
         &unlocked_path(&cmd.rental_id),
         &Value::Object(Default::default()),
-        deadline,
     )
     .await;
     if let Err(e) = ack {
@@ -275,7 +268,7 @@ async fn send_unqueued(
     report: &LockReport,
 ) {
     let sent = match serde_json::to_value(report) {
-        Ok(body) => retry_post(session, rng, &lock_path(rental_id), &body, None).await,
+        Ok(body) => retry_post(session, rng, &lock_path(rental_id), &body).await,
         Err(e) => Err(ClientError::Decode(e.to_string())),
     };
     match sent {
@@ -289,14 +282,12 @@ const RETRY_ATTEMPTS: u32 = 12;
 
 /// POST `body` to `path`, retrying transient failures ([`ClientError::retryable`])
 /// with jittered backoff, never sooner than the server's `Retry-After`, for
-/// up to [`RETRY_ATTEMPTS`] attempts and not past `deadline`: a retry that
-/// would start after it is not made. The last error if none got through.
+/// up to [`RETRY_ATTEMPTS`] attempts. The last error if none got through.
 async fn retry_post(
     session: &Session,
     rng: &mut Pcg64Mcg,
     path: &str,
     body: &Value,
-    deadline: Option<Instant>,
 ) -> Result<Value, ClientError> {
     let mut backoff = Backoff::new(
         Duration::from_millis(100),
@@ -307,9 +298,6 @@ async fn retry_post(
         match session.client.post(path, body).await {
             Err(e) if e.retryable() && backoff.attempts() < RETRY_ATTEMPTS => {
                 let wait = backoff.next_delay_at_least(e.retry_after().unwrap_or_default());
-                if deadline.is_some_and(|d| Instant::now() + wait >= d) {
-                    return Err(e);
-                }
                 tokio::time::sleep(wait).await;
             }
             answer => return answer,

@@ -406,15 +406,16 @@ async fn an_outbox_delivery_answered_with_retry_after_waits_at_least_that_long()
     assert!(s.outbox.is_empty(), "delivered on the retry");
 }
 
-#[tokio::test]
-async fn an_unlock_acknowledgement_is_not_retried_past_the_reservation_expiry() {
-    // The reservation expires in a second; the server asks for 5 s of quiet.
-    // A retry then would acknowledge a rental the server has released: the
-    // bike gives up at once and stays locked.
+/// An agent whose first acknowledgement is answered 503 with Retry-After: 2
+/// while the reservation has 1 s left; the second answer is `second`. Returns
+/// (acknowledgements, lock reports) sent, once the agent has polled three
+/// more times after the second acknowledgement (or sent its lock report).
+async fn acknowledged_across_the_expiry(second: (u16, Value)) -> (usize, usize) {
     let expires = (chrono::Utc::now() + chrono::Duration::seconds(1))
         .to_rfc3339_opts(chrono::SecondsFormat::Millis, true);
     let sp = setpoint();
     let offered = Arc::new(Mutex::new(false));
+    let acks = Arc::new(Mutex::new(0));
     let (base, log) = stub_with_headers(Arc::new(move |m, p, _| match (m, p) {
         ("GET", p) if p.contains("/commands") => {
             let cmds = if std::mem::replace(&mut *offered.lock().unwrap(), true) {
@@ -427,8 +428,14 @@ async fn an_unlock_acknowledgement_is_not_retried_past_the_reservation_expiry() 
             (200, vec![], json!({ "commands": cmds }))
         }
         ("POST", p) if p.ends_with("/unlocked") => {
-            let busy = json!({"detail": "busy"});
-            (503, vec![("Retry-After", "5".to_string())], busy)
+            let mut n = acks.lock().unwrap();
+            *n += 1;
+            if *n == 1 {
+                let busy = json!({"detail": "busy"});
+                (503, vec![("Retry-After", "2".to_string())], busy)
+            } else {
+                (second.0, vec![], second.1.clone())
+            }
         }
         ("POST", _) => (200, vec![], json!({"state": "completed"})),
         _ => (404, vec![], json!({})),
@@ -436,13 +443,31 @@ async fn an_unlock_acknowledgement_is_not_retried_past_the_reservation_expiry() 
     .await;
     let dir = tempfile::tempdir().unwrap();
     let mut s = session(&base, Outbox::open(dir.path().join("o.log")).unwrap());
-    // Until three polls after the first acknowledgement attempt.
-    run_until(&mut s, &log, polls_after_first_post("/unlocked", 3))
-        .await
-        .unwrap();
+    let settled = polls_after_first_post("/unlocked", 3);
+    run_until(&mut s, &log, move |log| {
+        let acks = count(log, |m, p| m == "POST" && p.ends_with("/unlocked"));
+        let locks = count(log, |m, p| m == "POST" && p.ends_with("/lock"));
+        // `settled` starts counting polls at its first call, here after the
+        // second acknowledgement.
+        locks > 0 || (acks >= 2 && settled(log))
+    })
+    .await
+    .unwrap();
     let acks = count(&log, |m, p| m == "POST" && p.ends_with("/unlocked"));
     let locks = count(&log, |m, p| m == "POST" && p.ends_with("/lock"));
-    assert_eq!((acks, locks), (1, 0), "retried past the expiry, or rode");
+    (acks, locks)
+}
+
+#[tokio::test]
+async fn an_acknowledgement_retried_past_the_expiry_follows_the_servers_answer() {
+    // The first acknowledgement was applied but its answer lost: after the
+    // expiry the server repeats its 200, and the bike rides.
+    let active = (200, json!({"state": "active"}));
+    assert_eq!(acknowledged_across_the_expiry(active).await, (2, 1));
+    // It was not applied: after the expiry the server refuses it, and the lock
+    // stays closed.
+    let gone = (410, json!({"detail": "the reservation expired"}));
+    assert_eq!(acknowledged_across_the_expiry(gone).await, (2, 0));
 }
 
 #[tokio::test]
