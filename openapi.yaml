@@ -1352,7 +1352,14 @@ components:
           schema:
             $ref: '#/components/schemas/Problem'
     P503:
-      description: Database unreachable (readiness) or request timed out
+      description: 'Transient: the database is unreachable (readiness) or busy (no connection in time, a lock or
+        serialization conflict), or the request timed out. Every 503 carries `Retry-After: 1`; retrying is safe
+        (a retried write is applied once: rental ids and idempotency keys).'
+      headers:
+        Retry-After:
+          description: Seconds to wait before retrying (always 1).
+          schema:
+            type: integer
       content:
         application/problem+json:
           schema:

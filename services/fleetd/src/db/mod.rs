@@ -65,7 +65,12 @@ pub enum StoreError {
     /// A domain rule refused a value computed inside the transaction (→ 422).
     #[error(transparent)]
     Domain(#[from] crate::domain::Invalid),
-    /// Anything else: the database is unreachable or a query is wrong (→ 5xx, logged).
+    /// The database could not serve the request now but may in a moment:
+    /// no pooled connection in time, a lost connection, a lock or
+    /// serialization conflict, too many clients (→ 503 with Retry-After).
+    #[error("database busy: {0}")]
+    Busy(sqlx::Error),
+    /// Anything else: a query is wrong or the data is not what it should be (→ 500, logged).
     #[error("database: {0}")]
     Db(#[from] sqlx::Error),
 }
@@ -107,8 +112,17 @@ impl StoreError {
     /// Sort a sqlx error by the constraint it names.
     pub fn classify(e: sqlx::Error) -> Self {
         let sqlx::Error::Database(db) = &e else {
-            return Self::Db(e);
+            return match e {
+                sqlx::Error::PoolTimedOut
+                | sqlx::Error::PoolClosed
+                | sqlx::Error::Io(_)
+                | sqlx::Error::WorkerCrashed => Self::Busy(e),
+                _ => Self::Db(e),
+            };
         };
+        if db.code().is_some_and(|c| transient_code(&c)) {
+            return Self::Busy(e);
+        }
         let msg = db.message().to_owned();
         let name = db.constraint().map(str::to_owned);
         for (pg, sqlite_cols) in UNIQUE_CONSTRAINTS {
@@ -139,6 +153,24 @@ impl StoreError {
             _ => Self::Db(e),
         }
     }
+}
+
+/// Whether a database error code means "try again": PostgreSQL SQLSTATEs of
+/// serialization failure (40001), deadlock (40P01), too many connections
+/// (53300), a server shutting down or restarting (57P01–57P03) and the
+/// connection exceptions (class 08); SQLite's BUSY (5) and LOCKED (6), with
+/// their extended codes (the low byte is the primary code). A SQLSTATE has
+/// exactly five characters; SQLite's codes, extended ones included, have at
+/// most four digits (the largest is 8458), which tells the two apart.
+pub fn transient_code(code: &str) -> bool {
+    if code.len() == 5 {
+        return matches!(
+            code,
+            "40001" | "40P01" | "53300" | "57P01" | "57P02" | "57P03"
+        ) || code.starts_with("08");
+    }
+    code.parse::<u32>()
+        .is_ok_and(|sqlite| matches!(sqlite & 0xff, 5 | 6))
 }
 
 /// Result of a store call.
@@ -427,6 +459,51 @@ mod futures_core_box {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn transient_codes_of_both_databases_are_told_from_the_rest() {
+        for code in [
+            "40001", "40P01", "53300", "57P01", "08006", "08001", "5", "6", "517", "261",
+        ] {
+            assert!(transient_code(code), "{code}");
+        }
+        // Unique and check violations, a syntax error; SQLite CONSTRAINT (19,
+        // and its extended 2067), READONLY (8).
+        for code in ["23505", "23514", "42601", "19", "2067", "8"] {
+            assert!(!transient_code(code), "{code}");
+        }
+        assert!(matches!(
+            StoreError::classify(sqlx::Error::PoolTimedOut),
+            StoreError::Busy(_)
+        ));
+        assert!(matches!(
+            StoreError::classify(sqlx::Error::RowNotFound),
+            StoreError::Db(_)
+        ));
+    }
+
+    #[tokio::test]
+    async fn a_locked_sqlite_database_is_busy_not_broken() {
+        use sqlx::Connection;
+        sqlx::any::install_default_drivers();
+        let dir = tempfile::tempdir().unwrap();
+        let url = format!("sqlite://{}?mode=rwc", dir.path().join("b.db").display());
+        let mut holder = sqlx::AnyConnection::connect(&url).await.unwrap();
+        let mut other = sqlx::AnyConnection::connect(&url).await.unwrap();
+        sqlx::query("PRAGMA busy_timeout = 0")
+            .execute(&mut other)
+            .await
+            .unwrap();
+        sqlx::query("BEGIN IMMEDIATE")
+            .execute(&mut holder)
+            .await
+            .unwrap();
+        let e = sqlx::query("BEGIN IMMEDIATE")
+            .execute(&mut other)
+            .await
+            .unwrap_err();
+        assert!(matches!(StoreError::classify(e), StoreError::Busy(_)));
+    }
 
     #[test]
     fn fleetds_parameters_are_taken_off_the_url_with_their_defaults() {

@@ -788,7 +788,7 @@ impl Store {
                 Ok(Checked::Apply(found, psi)) => {
                     Ok(self.lock_apply(&mut tx, req, &found, psi).await?)
                 }
-                Err(e @ StoreError::Db(_)) => return Err(e),
+                Err(e @ (StoreError::Db(_) | StoreError::Busy(_))) => return Err(e),
                 Err(refused) => Err(refused),
             });
         }

@@ -121,6 +121,13 @@ impl IntoResponse for ApiError {
         let mut res = (status, serde_json::to_string(&body).unwrap_or_default()).into_response();
         res.headers_mut()
             .insert(header::CONTENT_TYPE, HeaderValue::from_static(PROBLEM_JSON));
+        if status == StatusCode::SERVICE_UNAVAILABLE {
+            // Every 503 is transient (a busy planner or database, a timeout):
+            // clients that honour it (the bike agent does) come back in a
+            // second rather than at once.
+            res.headers_mut()
+                .insert(header::RETRY_AFTER, HeaderValue::from_static("1"));
+        }
         res
     }
 }
@@ -184,6 +191,10 @@ impl From<StoreError> for ApiError {
             StoreError::Forbidden(why) => Self::Forbidden(why.into()),
             StoreError::Gone => Self::Gone("the reservation expired".into()),
             StoreError::Domain(i) => i.into(),
+            StoreError::Busy(e) => {
+                tracing::warn!(error = %e, "database busy; answered 503");
+                Self::Unavailable("the database is busy; retry in a second".into())
+            }
             StoreError::Db(e) => Self::Internal(e.to_string()),
         }
     }
@@ -191,3 +202,23 @@ impl From<StoreError> for ApiError {
 
 /// Result of a handler.
 pub type ApiResult<T> = Result<T, ApiError>;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[tokio::test]
+    async fn a_busy_database_is_a_503_with_retry_after_that_names_no_internals() {
+        let res = ApiError::from(StoreError::Busy(sqlx::Error::PoolTimedOut)).into_response();
+        assert_eq!(res.status(), StatusCode::SERVICE_UNAVAILABLE);
+        assert_eq!(res.headers()[header::RETRY_AFTER], "1");
+        assert_eq!(res.headers()[header::CONTENT_TYPE], PROBLEM_JSON);
+        let body = axum::body::to_bytes(res.into_body(), 4096).await.unwrap();
+        let body = String::from_utf8(body.to_vec()).unwrap();
+        assert!(body.contains("retry in a second"), "{body}");
+        assert!(!body.to_lowercase().contains("pool"), "{body}");
+        // Other errors carry no Retry-After.
+        let res = ApiError::Conflict("x".into()).into_response();
+        assert!(res.headers().get(header::RETRY_AFTER).is_none());
+    }
+}

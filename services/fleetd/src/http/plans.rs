@@ -13,7 +13,6 @@
 
 use axum::Router;
 use axum::extract::State;
-use axum::http::header;
 use axum::response::{IntoResponse, Json as AxumJson, Response};
 use axum::routing::post;
 use ems_core::plan::{PlanReport, PlanRequest};
@@ -57,11 +56,7 @@ async fn create(
     check_bounds(&req, s.config.plan_max_distance_m)?;
     let permit = s.planner.clone().try_acquire_owned().map_err(|_| {
         ApiError::Unavailable("the planner is busy with other routes; retry in a second".into())
-    });
-    let permit = match permit {
-        Ok(p) => p,
-        Err(e) => return Ok(([(header::RETRY_AFTER, "1")], e).into_response()),
-    };
+    })?;
     let report = tokio::task::spawn_blocking(move || {
         let _permit = permit;
         ems_core::plan::plan(&req)

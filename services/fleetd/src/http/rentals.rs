@@ -88,10 +88,9 @@ async fn reserve(
                     return Err(ApiError::NotFound("no such bike".into()));
                 }
                 let Ok(permit) = s.planner.clone().try_acquire_owned() else {
-                    let busy = ApiError::Unavailable(
+                    return Err(ApiError::Unavailable(
                         "the planner is busy with other routes; retry in a second".into(),
-                    );
-                    return Ok(([(header::RETRY_AFTER, "1")], busy).into_response());
+                    ));
                 };
                 let bike = s.bike;
                 Some(
