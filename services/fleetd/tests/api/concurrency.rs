@@ -309,3 +309,48 @@ async fn an_idle_report_racing_an_unlock_acknowledgement_waits_for_it_and_is_ref
     ack.close().await.ok();
     s.stop().await;
 }
+
+/// A real PostgreSQL deadlock (40P01) is sorted as "busy" (503 with
+/// Retry-After), not as a broken database (500): two transactions take two
+/// rows in opposite orders; PostgreSQL aborts one of them.
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn a_postgres_deadlock_is_busy_not_broken() {
+    use fleetd::db::StoreError;
+    use sqlx::Connection;
+    let s = Server::start(Db::Postgres).await;
+    s.bike("d1", 0.6).await;
+    s.bike("d2", 0.6).await;
+    let mut a = sqlx::PgConnection::connect(s.db_url()).await.unwrap();
+    let mut b = sqlx::PgConnection::connect(s.db_url()).await.unwrap();
+    let lock = "SELECT id FROM bikes WHERE id = $1 FOR UPDATE";
+    let mut ta = sqlx::Connection::begin(&mut a).await.unwrap();
+    let mut tb = sqlx::Connection::begin(&mut b).await.unwrap();
+    sqlx::query(lock)
+        .bind("d1")
+        .execute(&mut *ta)
+        .await
+        .unwrap();
+    sqlx::query(lock)
+        .bind("d2")
+        .execute(&mut *tb)
+        .await
+        .unwrap();
+    let (ra, rb) = tokio::join!(
+        sqlx::query(lock).bind("d2").execute(&mut *ta),
+        sqlx::query(lock).bind("d1").execute(&mut *tb),
+    );
+    let e = match (ra, rb) {
+        (Err(e), Ok(_)) | (Ok(_), Err(e)) => e,
+        other => panic!("expected exactly one deadlock victim: {other:?}"),
+    };
+    let code = e
+        .as_database_error()
+        .and_then(|d| d.code())
+        .map(|c| c.into_owned());
+    assert_eq!(code.as_deref(), Some("40P01"), "{e}");
+    assert!(matches!(StoreError::classify(e), StoreError::Busy(_)));
+    drop((ta, tb));
+    a.close().await.ok();
+    b.close().await.ok();
+    s.stop().await;
+}
