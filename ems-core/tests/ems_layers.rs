@@ -9,7 +9,7 @@ use ems_core::ems::assist::{
 };
 use ems_core::ems::power_loop::{PowerLoop, PowerModel, RegulatorGains, Saturation, initialize};
 use ems_core::ems::profile::{
-    PROFILE_GAMMA, PROFILE_VERSION, Profile, ProfileAccumulator, ProfileSample,
+    MIN_PROFILED_RIDE_S, PROFILE_GAMMA, PROFILE_VERSION, Profile, ProfileAccumulator, ProfileSample,
 };
 use ems_core::ems::setpoint::{
     PlannedRoute, RideSetpoint, SETPOINT_VERSION, SetpointInput, compute_setpoint,
@@ -515,6 +515,27 @@ fn psi_j_of_a_hand_built_ride_log() {
     assert!((p.beta_braking_w + 2.0).abs() < 1e-12);
     assert!((p.beta_downhill_w + 1.0).abs() < 1e-12);
     p.validate().unwrap();
+}
+
+#[test]
+fn a_ride_too_short_to_profile_has_no_psi_j() {
+    let mut acc = ProfileAccumulator::new(2.5, 1.2, 0.35);
+    let start = ProfileSample {
+        manoeuvre: Manoeuvre::Start,
+        speed_mps: 2.0,
+        battery_power_w: 102.5,
+        command_current_a: 10.0,
+        u: [1.0, 0.5, 0.4, 3.0],
+    };
+    assert!(acc.profile().is_none(), "nothing ridden");
+    // An unlock, a start and a stop: 20 s, no cruise at all.
+    acc.add(&start, 20.0);
+    assert!(
+        acc.profile().is_none(),
+        "a 20 s ride would set v̄_cruise = 0"
+    );
+    acc.add(&start, MIN_PROFILED_RIDE_S - 20.0);
+    assert!(acc.profile().is_some(), "long enough at the threshold");
 }
 
 #[test]

@@ -16,6 +16,19 @@ pub const PROFILE_VERSION: u32 = 1;
 /// Weight γ of the old profile in the EMA of Eq. (17) (CS paper: γ = 2/3).
 pub const PROFILE_GAMMA: f64 = 2.0 / 3.0;
 
+/// The shortest ride whose ψ_j is learnt from, s.
+///
+/// The paper is silent on short rides. ψ_j's entries are time fractions and
+/// per-unit powers averaged over the ride (Eq. 15); in a few seconds one start
+/// or one stop is the whole ride, and a ride with no cruise has a mean cruise
+/// speed of 0. With γ = 2/3 a single such ride (a rider who unlocks and locks
+/// again, a lock that never opened) would move the rider's ψ a third of the
+/// way to it. Half a minute holds a start (5–10 s) and some riding; shorter
+/// rides leave ψ as it was, on the bike ([`ProfileAccumulator::profile`] is
+/// `None`) and in the fleet service. Every ride of the experiments and of the
+/// fleet simulation is minutes long, so none of their numbers moves.
+pub const MIN_PROFILED_RIDE_S: f64 = 30.0;
+
 /// ψ = [v̄_cruise, σ²_cruise, ρ_cruise, η̄*, α₂, α₃, β_braking, β_downhill] (Eq. 15).
 ///
 /// Sign conventions (DESIGN.md): battery power is positive when discharging;
@@ -262,9 +275,10 @@ impl ProfileAccumulator {
         }
     }
 
-    /// ψ_j of the ride so far; `None` before any time has been accumulated.
+    /// ψ_j of the ride so far; `None` for a ride shorter than
+    /// [`MIN_PROFILED_RIDE_S`] (the rider's ψ then stays as it was).
     pub fn profile(&self) -> Option<Profile> {
-        if self.time_s <= 0.0 {
+        if self.time_s.is_nan() || self.time_s < MIN_PROFILED_RIDE_S {
             return None;
         }
         let t = self.time_s;

@@ -167,10 +167,22 @@ pub fn assists(soc: f64, bike: &BikeParams) -> bool {
     soc > bike.battery.reserve_soc
 }
 
-/// The rider's new ψ after a ride: Eq. (17) with γ from ems-core, from their
-/// stored ψ or, on a first ride, from the default of their type.
-pub fn updated_profile(old: Option<&Profile>, rider: RiderType, ride: &Profile) -> Profile {
-    profile_or_default(old, rider).ema_update(ride, PROFILE_GAMMA)
+/// The rider's new ψ after a ride of `duration_s`: Eq. (17) with γ from
+/// ems-core, from their stored ψ or, on a first ride, from the default of
+/// their type. A ride shorter than ems-core's `MIN_PROFILED_RIDE_S` leaves it
+/// as it was, whatever ψ_j the bike sent (a bike with older software may
+/// still send one).
+pub fn updated_profile(
+    old: Option<&Profile>,
+    rider: RiderType,
+    ride: &Profile,
+    duration_s: f64,
+) -> Profile {
+    let old = profile_or_default(old, rider);
+    if duration_s < ems_core::ems::profile::MIN_PROFILED_RIDE_S {
+        return old;
+    }
+    old.ema_update(ride, PROFILE_GAMMA)
 }
 
 /// Fleet statistics with ems-core's idle load of the fleet bike.
@@ -338,11 +350,28 @@ mod tests {
     }
 
     #[test]
+    fn a_ride_too_short_to_profile_leaves_the_riders_psi_as_it_was() {
+        let mut psi = crate::domain::rental::tests_support::psi();
+        psi.cruise_speed_mean_mps = 0.0; // what a 20 s ride without cruise gives
+        let d = Profile::default_for(RiderType::Fit);
+        assert_eq!(updated_profile(None, RiderType::Fit, &psi, 20.0), d);
+        let stored = d.ema_update(&crate::domain::rental::tests_support::psi(), PROFILE_GAMMA);
+        assert_eq!(
+            updated_profile(Some(&stored), RiderType::Fit, &psi, 20.0),
+            stored
+        );
+        assert_ne!(
+            updated_profile(Some(&stored), RiderType::Fit, &psi, 600.0),
+            stored
+        );
+    }
+
+    #[test]
     fn first_ride_blends_into_the_type_default() {
         let psi = crate::domain::rental::tests_support::psi();
         let d = Profile::default_for(RiderType::Athletic);
         assert_eq!(
-            updated_profile(None, RiderType::Athletic, &psi),
+            updated_profile(None, RiderType::Athletic, &psi, 1200.0),
             d.ema_update(&psi, PROFILE_GAMMA)
         );
         assert_eq!(rider_type(Some("sedentary")).unwrap(), RiderType::Sedentary);

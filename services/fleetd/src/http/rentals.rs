@@ -279,6 +279,7 @@ async fn lock(
             write,
             rules: Box::new(ReportRules {
                 psi: report.psi,
+                duration_s: report.duration_s,
                 low_soc: s.config.low_soc,
                 charged_soc: s.config.charged_soc,
             }),
@@ -295,6 +296,7 @@ async fn lock(
 #[derive(Debug)]
 struct ReportRules {
     psi: Profile,
+    duration_s: f64,
     low_soc: f64,
     charged_soc: f64,
 }
@@ -307,10 +309,13 @@ impl LockRules for ReportRules {
     ) -> Result<String, crate::domain::Invalid> {
         let kind = setpoint::rider_type(rider_type)?;
         let old: Option<Profile> = old.and_then(|p| serde_json::from_str(p).ok());
-        Ok(
-            serde_json::to_string(&setpoint::updated_profile(old.as_ref(), kind, &self.psi))
-                .expect("ψ serialises"),
-        )
+        Ok(serde_json::to_string(&setpoint::updated_profile(
+            old.as_ref(),
+            kind,
+            &self.psi,
+            self.duration_s,
+        ))
+        .expect("ψ serialises"))
     }
 
     fn render(&self, done: &RentalRow) -> String {

@@ -1023,3 +1023,40 @@ on_both!(
     an_unlock_near_the_deadline_gets_time_and_a_late_acknowledgement_is_refused,
     unlock_deadline
 );
+
+/// A ride too short to profile (unlocked and locked again within seconds)
+/// completes, but the rider's ψ stays what it was: here, on a first ride, the
+/// default of their type, not a third of the way to a ψ_j with no cruise.
+async fn short_ride_keeps_the_profile(db: Db) {
+    let s = Server::start(db).await;
+    let (bike, bike_tok) = s.bike("b1", 0.6).await;
+    let (rider, rider_tok) = s.rider("al").await;
+    let id = s.ride(&rider_tok, &bike, &bike_tok).await;
+    let mut report = lock_report(0.6, "2026-06-01T08:00:20.000Z");
+    report["duration_s"] = json!(20.0);
+    report["distance_m"] = json!(0.0);
+    report["psi"]["cruise_speed_mean_mps"] = json!(0.0);
+    let (st, v) = s
+        .post(&format!("/v1/rentals/{id}/lock"), Some(&bike_tok), report)
+        .await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    assert_eq!(v["state"], "completed");
+    let dump = s.dump().await;
+    let row = dump["profiles"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["rider_id"] == rider.as_str())
+        .cloned()
+        .expect("the ride left a profile row");
+    let psi: Profile = match &row["psi"] {
+        Value::String(text) => serde_json::from_str(text).unwrap(),
+        other => serde_json::from_value(other.clone()).unwrap(),
+    };
+    assert_eq!(psi, Profile::default_for(RiderType::Fit));
+    s.stop().await;
+}
+on_both!(
+    a_ride_too_short_to_profile_leaves_the_riders_profile_alone,
+    short_ride_keeps_the_profile
+);
