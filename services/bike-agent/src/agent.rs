@@ -11,6 +11,7 @@
 use crate::backoff::Backoff;
 use crate::client::{ClientError, IdleReport, LockReport, UnlockCommand, lock_path, unlocked_path};
 use crate::session::{Assist, Session, SessionError};
+use ems_core::ems::RideSetpoint;
 use ems_core::ride::RideConfig;
 use ems_core::rider::RiderType;
 use rand::{Rng, SeedableRng};
@@ -39,6 +40,10 @@ pub struct AgentConfig {
     /// report is queued, before it is sent (a crash between lock and
     /// acknowledgement).
     pub crash_after_queue: bool,
+    /// Attempts of each retried POST: the unlock acknowledgement and a lock
+    /// report sent without the outbox (12: about a minute with the 5 s
+    /// backoff cap).
+    pub retry_attempts: u32,
 }
 
 impl Default for AgentConfig {
@@ -51,6 +56,7 @@ impl Default for AgentConfig {
             assist: Assist::Ems,
             realtime: false,
             crash_after_queue: false,
+            retry_attempts: 12,
         }
     }
 }
@@ -76,8 +82,12 @@ pub async fn run(
     let mut last_idle = Instant::now();
     let mut last_report = Instant::now() - cfg.idle_report_every;
     let mut ridden = VecDeque::new();
+    let mut unconfirmed = Vec::new();
     let mut poll_wait_s = cfg.poll_wait_s;
     while !*shutdown.borrow() {
+        if !unconfirmed.is_empty() {
+            reconcile(session, &mut rng, cfg, &mut unconfirmed).await;
+        }
         if !session.outbox.is_empty() && Instant::now() >= next_outbox_try {
             match session.flush_outbox().await {
                 Ok(stats) => {
@@ -122,7 +132,9 @@ pub async fn run(
             Ok(cmds) => {
                 let mut taken = cmds.is_empty();
                 for cmd in &cmds {
-                    taken |= handle_unlock(session, cfg, &mut rng, &mut ridden, cmd).await?;
+                    taken |=
+                        handle_unlock(session, cfg, &mut rng, &mut ridden, &mut unconfirmed, cmd)
+                            .await?;
                 }
                 if taken {
                     poll_backoff.reset();
@@ -177,6 +189,7 @@ async fn handle_unlock(
     cfg: &AgentConfig,
     rng: &mut Pcg64Mcg,
     ridden: &mut VecDeque<String>,
+    unconfirmed: &mut Vec<(String, RideSetpoint)>,
     cmd: &UnlockCommand,
 ) -> Result<bool, SessionError> {
     if ridden.contains(&cmd.rental_id) {
@@ -197,12 +210,25 @@ async fn handle_unlock(
         rng,
         &unlocked_path(&cmd.rental_id),
         &Value::Object(Default::default()),
+        cfg.retry_attempts,
     )
     .await;
-    if let Err(e) = ack {
-        // Expired, cancelled or taken: the lock stays closed.
-        tracing::warn!(rental = %cmd.rental_id, error = %e, "unlock not acknowledged; staying locked");
-        return Ok(false);
+    match ack {
+        Ok(_) => {}
+        Err(e) if e.retryable() => {
+            // No answer got through: the server may have started the ride.
+            // The lock stays closed, and the bike asks once it can (`reconcile`).
+            tracing::warn!(rental = %cmd.rental_id, error = %e, "unlock acknowledgement unanswered; staying locked, will ask the server");
+            if !unconfirmed.iter().any(|(id, _)| *id == cmd.rental_id) {
+                unconfirmed.push((cmd.rental_id.clone(), cmd.setpoint));
+            }
+            return Ok(false);
+        }
+        Err(e) => {
+            // Expired, cancelled or taken: the lock stays closed.
+            tracing::warn!(rental = %cmd.rental_id, error = %e, "unlock not acknowledged; staying locked");
+            return Ok(false);
+        }
     }
     tracing::info!(rental = %cmd.rental_id, "unlocked; ride starts");
     if ridden.len() == RIDDEN_KEPT {
@@ -244,7 +270,7 @@ async fn handle_unlock(
         // here lost the report (it was only in memory) and took the bike
         // off the network; send it from memory instead.
         tracing::error!(rental = %cmd.rental_id, error = %e, "lock report not queued; sending it without the outbox");
-        send_unqueued(session, rng, &cmd.rental_id, &report).await;
+        send_unqueued(session, rng, cfg, &cmd.rental_id, &report).await;
         return Ok(true);
     }
     tracing::info!(rental = %cmd.rental_id, soc = report.soc, "locked; report queued");
@@ -264,11 +290,21 @@ async fn handle_unlock(
 async fn send_unqueued(
     session: &Session,
     rng: &mut Pcg64Mcg,
+    cfg: &AgentConfig,
     rental_id: &str,
     report: &LockReport,
 ) {
     let sent = match serde_json::to_value(report) {
-        Ok(body) => retry_post(session, rng, &lock_path(rental_id), &body).await,
+        Ok(body) => {
+            retry_post(
+                session,
+                rng,
+                &lock_path(rental_id),
+                &body,
+                cfg.retry_attempts,
+            )
+            .await
+        }
         Err(e) => Err(ClientError::Decode(e.to_string())),
     };
     match sent {
@@ -277,17 +313,53 @@ async fn send_unqueued(
     }
 }
 
-/// Attempts of [`retry_post`] (with its 5 s backoff cap, about a minute).
-const RETRY_ATTEMPTS: u32 = 12;
+/// Rentals whose unlock acknowledgement never got an answer: ask the server
+/// how each one stands. A ride it started (the acknowledgement was applied,
+/// its answer lost) is closed by a lock report of an unopened ride, through
+/// the outbox, so the rider is not charged for a ride that never happened
+/// and the bike is not held "on a ride" until the server gives up on it
+/// (`LOST_CONTACT_AFTER_S`). Any other state needs nothing: an unlock still
+/// pending comes back with the next poll. A transient failure keeps the
+/// rental for the next turn of the loop.
+async fn reconcile(
+    session: &mut Session,
+    rng: &mut Pcg64Mcg,
+    cfg: &AgentConfig,
+    unconfirmed: &mut Vec<(String, RideSetpoint)>,
+) {
+    let mut keep = Vec::new();
+    for (rental_id, setpoint) in unconfirmed.drain(..) {
+        match session.client.rental_state(&rental_id).await {
+            Ok(state) if state == "active" => {
+                tracing::warn!(rental = %rental_id, "the server started a ride the lock never opened for; closing it");
+                let ended_at = session
+                    .client
+                    .server_now()
+                    .to_rfc3339_opts(chrono::SecondsFormat::Millis, true);
+                let report = session.unopened_lock_report(&setpoint, &ended_at);
+                if session.queue_lock(&rental_id, &report).is_err() {
+                    send_unqueued(session, rng, cfg, &rental_id, &report).await;
+                }
+            }
+            Ok(_) => {}
+            Err(e) if e.retryable() => keep.push((rental_id, setpoint)),
+            Err(e) => {
+                tracing::warn!(rental = %rental_id, error = %e, "could not ask for a rental; forgetting it");
+            }
+        }
+    }
+    *unconfirmed = keep;
+}
 
 /// POST `body` to `path`, retrying transient failures ([`ClientError::retryable`])
 /// with jittered backoff, never sooner than the server's `Retry-After`, for
-/// up to [`RETRY_ATTEMPTS`] attempts. The last error if none got through.
+/// up to `attempts` attempts. The last error if none got through.
 async fn retry_post(
     session: &Session,
     rng: &mut Pcg64Mcg,
     path: &str,
     body: &Value,
+    attempts: u32,
 ) -> Result<Value, ClientError> {
     let mut backoff = Backoff::new(
         Duration::from_millis(100),
@@ -296,7 +368,7 @@ async fn retry_post(
     );
     loop {
         match session.client.post(path, body).await {
-            Err(e) if e.retryable() && backoff.attempts() < RETRY_ATTEMPTS => {
+            Err(e) if e.retryable() && backoff.attempts() + 1 < attempts => {
                 let wait = backoff.next_delay_at_least(e.retry_after().unwrap_or_default());
                 tokio::time::sleep(wait).await;
             }

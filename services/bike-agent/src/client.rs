@@ -270,6 +270,18 @@ impl FleetClient {
             .await
     }
 
+    /// The state of a rental of this bike (`GET /v1/rentals/{id}`).
+    pub async fn rental_state(&self, rental_id: &str) -> Result<String, ClientError> {
+        let url = format!("{}/v1/rentals/{rental_id}", self.base_url);
+        let v = self
+            .send(self.http.get(url), Duration::from_secs(20))
+            .await?;
+        v.get("state")
+            .and_then(Value::as_str)
+            .map(String::from)
+            .ok_or_else(|| ClientError::Decode("no `state` in the rental".into()))
+    }
+
     /// Long-poll for commands for up to `wait_s` seconds; unknown command
     /// types are skipped (a newer server may send more).
     pub async fn commands(&self, wait_s: f64) -> Result<Vec<UnlockCommand>, ClientError> {

@@ -154,6 +154,26 @@ impl Session {
         }
     }
 
+    /// The lock report of a ride the server started but the bike never
+    /// opened its lock for (the acknowledgement was applied, its answer lost):
+    /// no time, no distance, no energy, the SoC as it is, and the set-point's
+    /// own ψ (a ride that short leaves the rider's ψ as it was in any case).
+    pub fn unopened_lock_report(&self, setpoint: &RideSetpoint, ended_at: &str) -> LockReport {
+        LockReport {
+            psi: setpoint.profile,
+            soc: self.bike.soc(),
+            duration_s: 0.0,
+            distance_m: 0.0,
+            lat: self.lat,
+            lon: self.lon,
+            ended_at: ended_at.to_string(),
+            energy: RideEnergy {
+                charged_wh: 0.0,
+                assist_wh: 0.0,
+            },
+        }
+    }
+
     /// Queue the lock report durably (idempotent by rental id).
     pub fn queue_lock(
         &mut self,

@@ -515,3 +515,73 @@ async fn a_bike_clock_three_days_behind_reports_the_ride_end_in_the_servers_time
         "ended_at {ended_at} is {behind} before the server's now"
     );
 }
+
+/// An agent whose every unlock acknowledgement goes unanswered (503), asked
+/// afterwards how the rental stands: the server says `state`. Returns the
+/// log once the agent has sent a lock report or polled three more times
+/// after asking.
+async fn unanswered_acknowledgement(state: &'static str) -> Log {
+    let sp = setpoint();
+    let offered = Arc::new(Mutex::new(false));
+    let (base, log) = stub(Arc::new(move |m, p, _| match (m, p) {
+        ("GET", p) if p.contains("/commands") => {
+            let cmds = if std::mem::replace(&mut *offered.lock().unwrap(), true) {
+                vec![]
+            } else {
+                vec![unlock_command("r1", sp.clone())]
+            };
+            (200, json!({ "commands": cmds }))
+        }
+        ("POST", p) if p.ends_with("/unlocked") => (503, json!({"detail": "overloaded"})),
+        ("GET", "/v1/rentals/r1") => (200, json!({ "id": "r1", "state": state })),
+        ("POST", p) if p.ends_with("/lock") => (200, json!({"state": "completed"})),
+        _ => (404, json!({})),
+    }))
+    .await;
+    let dir = tempfile::tempdir().unwrap();
+    let mut s = session(&base, Outbox::open(dir.path().join("o.log")).unwrap());
+    let cfg = AgentConfig {
+        retry_attempts: 2,
+        ..config()
+    };
+    let settled = Mutex::new(None);
+    run_until_with(&mut s, &cfg, &log, move |log| {
+        let asked = count(log, |m, p| m == "GET" && p == "/v1/rentals/r1");
+        let locks = count(log, |m, p| m == "POST" && p.ends_with("/lock"));
+        let polls = count(log, |_, p| p.contains("/commands"));
+        let mut at = settled.lock().unwrap();
+        if at.is_none() && asked > 0 {
+            *at = Some(polls);
+        }
+        locks > 0 || at.is_some_and(|n| polls >= n + 3)
+    })
+    .await
+    .unwrap();
+    assert!(s.outbox.is_empty(), "a queued report was not delivered");
+    log
+}
+
+#[tokio::test]
+async fn a_ride_the_server_started_but_the_lock_never_opened_for_is_closed_as_unopened() {
+    let log = unanswered_acknowledgement("active").await;
+    let acks = count(&log, |m, p| m == "POST" && p.ends_with("/unlocked"));
+    assert_eq!(acks, 2, "the configured attempts");
+    let reports: Vec<Value> = log
+        .lock()
+        .unwrap()
+        .iter()
+        .filter(|(m, p, _)| m == "POST" && p == "/v1/rentals/r1/lock")
+        .map(|(_, _, b)| b.clone())
+        .collect();
+    assert_eq!(reports.len(), 1, "the rental was not closed");
+    assert_eq!(reports[0]["duration_s"], 0.0);
+    assert_eq!(reports[0]["distance_m"], 0.0);
+    assert_eq!(reports[0]["energy"]["assist_wh"], 0.0);
+}
+
+#[tokio::test]
+async fn an_unanswered_acknowledgement_of_a_rental_that_did_not_start_sends_nothing() {
+    let log = unanswered_acknowledgement("expired").await;
+    assert_eq!(count(&log, |m, p| m == "GET" && p == "/v1/rentals/r1"), 1);
+    assert_eq!(count(&log, |m, p| m == "POST" && p.ends_with("/lock")), 0);
+}
