@@ -108,6 +108,17 @@ fn setpoint() -> Value {
     serde_json::to_value(sp).unwrap()
 }
 
+/// The command-poll answer of a server that offers `cmd` once: the first
+/// poll carries it, every later one is empty.
+fn offered_once(cmd: Value) -> impl Fn() -> Value + Send + Sync + 'static {
+    let offered = Mutex::new(false);
+    move || {
+        let first = !std::mem::replace(&mut *offered.lock().unwrap(), true);
+        let cmds = if first { vec![cmd.clone()] } else { vec![] };
+        json!({ "commands": cmds })
+    }
+}
+
 fn unlock_command(rental: &str, setpoint: Value) -> Value {
     json!({
         "type": "unlock",
@@ -306,17 +317,9 @@ async fn a_lock_report_that_cannot_be_queued_is_still_delivered_and_the_agent_ke
         outbox.push("probe", "x", "/x", json!(1)).is_err(),
         "the disk is full"
     );
-    let sp = setpoint();
-    let offered = Arc::new(Mutex::new(false));
+    let commands = offered_once(unlock_command("r1", setpoint()));
     let (base, log) = stub(Arc::new(move |m, p, _| match (m, p) {
-        ("GET", p) if p.contains("/commands") => {
-            let cmds = if std::mem::replace(&mut *offered.lock().unwrap(), true) {
-                vec![]
-            } else {
-                vec![unlock_command("r1", sp.clone())]
-            };
-            (200, json!({ "commands": cmds }))
-        }
+        ("GET", p) if p.contains("/commands") => (200, commands()),
         ("POST", _) => (200, json!({"state": "completed"})),
         _ => (404, json!({})),
     }))
@@ -413,20 +416,12 @@ async fn an_outbox_delivery_answered_with_retry_after_waits_at_least_that_long()
 async fn acknowledged_across_the_expiry(second: (u16, Value)) -> (usize, usize) {
     let expires = (chrono::Utc::now() + chrono::Duration::seconds(1))
         .to_rfc3339_opts(chrono::SecondsFormat::Millis, true);
-    let sp = setpoint();
-    let offered = Arc::new(Mutex::new(false));
+    let mut cmd = unlock_command("r1", setpoint());
+    cmd["expires_at"] = json!(expires);
+    let commands = offered_once(cmd);
     let acks = Arc::new(Mutex::new(0));
     let (base, log) = stub_with_headers(Arc::new(move |m, p, _| match (m, p) {
-        ("GET", p) if p.contains("/commands") => {
-            let cmds = if std::mem::replace(&mut *offered.lock().unwrap(), true) {
-                vec![]
-            } else {
-                let mut cmd = unlock_command("r1", sp.clone());
-                cmd["expires_at"] = json!(expires);
-                vec![cmd]
-            };
-            (200, vec![], json!({ "commands": cmds }))
-        }
+        ("GET", p) if p.contains("/commands") => (200, vec![], commands()),
         ("POST", p) if p.ends_with("/unlocked") => {
             let mut n = acks.lock().unwrap();
             *n += 1;
@@ -476,18 +471,10 @@ async fn a_bike_clock_three_days_behind_reports_the_ride_end_in_the_servers_time
     // the server's Date header says what time it is.
     let server_now = || chrono::Utc::now() + chrono::Duration::days(3);
     let date = move || server_now().format("%a, %d %b %Y %H:%M:%S GMT").to_string();
-    let sp = setpoint();
-    let offered = Arc::new(Mutex::new(false));
+    let commands = offered_once(unlock_command("r1", setpoint()));
     let (base, log) = stub_with_headers(Arc::new(move |m, p, _| {
         let (status, body) = match (m, p) {
-            ("GET", p) if p.contains("/commands") => {
-                let cmds = if std::mem::replace(&mut *offered.lock().unwrap(), true) {
-                    vec![]
-                } else {
-                    vec![unlock_command("r1", sp.clone())]
-                };
-                (200, json!({ "commands": cmds }))
-            }
+            ("GET", p) if p.contains("/commands") => (200, commands()),
             ("POST", _) => (200, json!({"state": "completed"})),
             _ => (404, json!({})),
         };
@@ -521,17 +508,9 @@ async fn a_bike_clock_three_days_behind_reports_the_ride_end_in_the_servers_time
 /// log once the agent has sent a lock report or polled three more times
 /// after asking.
 async fn unanswered_acknowledgement(state: &'static str) -> Log {
-    let sp = setpoint();
-    let offered = Arc::new(Mutex::new(false));
+    let commands = offered_once(unlock_command("r1", setpoint()));
     let (base, log) = stub(Arc::new(move |m, p, _| match (m, p) {
-        ("GET", p) if p.contains("/commands") => {
-            let cmds = if std::mem::replace(&mut *offered.lock().unwrap(), true) {
-                vec![]
-            } else {
-                vec![unlock_command("r1", sp.clone())]
-            };
-            (200, json!({ "commands": cmds }))
-        }
+        ("GET", p) if p.contains("/commands") => (200, commands()),
         ("POST", p) if p.ends_with("/unlocked") => (503, json!({"detail": "overloaded"})),
         ("GET", "/v1/rentals/r1") => (200, json!({ "id": "r1", "state": state })),
         ("POST", p) if p.ends_with("/lock") => (200, json!({"state": "completed"})),
