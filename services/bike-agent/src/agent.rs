@@ -11,7 +11,7 @@
 use crate::backoff::Backoff;
 use crate::client::{ClientError, IdleReport, LockReport, UnlockCommand, lock_path, unlocked_path};
 use crate::session::{Assist, Session, SessionError};
-use ems_core::ems::RideSetpoint;
+use crate::unconfirmed::Unconfirmed;
 use ems_core::ride::RideConfig;
 use ems_core::rider::RiderType;
 use rand::{Rng, SeedableRng};
@@ -82,7 +82,8 @@ pub async fn run(
     let mut last_idle = Instant::now();
     let mut last_report = Instant::now() - cfg.idle_report_every;
     let mut ridden = VecDeque::new();
-    let mut unconfirmed = Vec::new();
+    // Left by an earlier run that could not ask the server in time.
+    let mut unconfirmed = Unconfirmed::open(session.outbox.path());
     let mut poll_wait_s = cfg.poll_wait_s;
     while !*shutdown.borrow() {
         if !unconfirmed.is_empty() {
@@ -189,7 +190,7 @@ async fn handle_unlock(
     cfg: &AgentConfig,
     rng: &mut Pcg64Mcg,
     ridden: &mut VecDeque<String>,
-    unconfirmed: &mut Vec<(String, RideSetpoint)>,
+    unconfirmed: &mut Unconfirmed,
     cmd: &UnlockCommand,
 ) -> Result<bool, SessionError> {
     if ridden.contains(&cmd.rental_id) {
@@ -219,9 +220,7 @@ async fn handle_unlock(
             // No answer got through: the server may have started the ride.
             // The lock stays closed, and the bike asks once it can (`reconcile`).
             tracing::warn!(rental = %cmd.rental_id, error = %e, "unlock acknowledgement unanswered; staying locked, will ask the server");
-            if !unconfirmed.iter().any(|(id, _)| *id == cmd.rental_id) {
-                unconfirmed.push((cmd.rental_id.clone(), cmd.setpoint));
-            }
+            unconfirmed.add(&cmd.rental_id, cmd.setpoint);
             return Ok(false);
         }
         Err(e) => {
@@ -320,35 +319,38 @@ async fn send_unqueued(
 /// and the bike is not held "on a ride" until the server gives up on it
 /// (`LOST_CONTACT_AFTER_S`). Any other state needs nothing: an unlock still
 /// pending comes back with the next poll. A transient failure keeps the
-/// rental for the next turn of the loop.
+/// rental for the next turn of the loop; the list is on disk
+/// ([`Unconfirmed`]), so a restart keeps it too.
 async fn reconcile(
     session: &mut Session,
     rng: &mut Pcg64Mcg,
     cfg: &AgentConfig,
-    unconfirmed: &mut Vec<(String, RideSetpoint)>,
+    unconfirmed: &mut Unconfirmed,
 ) {
-    let mut keep = Vec::new();
-    for (rental_id, setpoint) in unconfirmed.drain(..) {
-        match session.client.rental_state(&rental_id).await {
+    let mut settled = Vec::new();
+    for entry in unconfirmed.entries().to_vec() {
+        match session.client.rental_state(&entry.rental_id).await {
             Ok(state) if state == "active" => {
-                tracing::warn!(rental = %rental_id, "the server started a ride the lock never opened for; closing it");
+                tracing::warn!(rental = %entry.rental_id, "the server started a ride the lock never opened for; closing it");
                 let ended_at = session
                     .client
                     .server_now()
                     .to_rfc3339_opts(chrono::SecondsFormat::Millis, true);
-                let report = session.unopened_lock_report(&setpoint, &ended_at);
-                if session.queue_lock(&rental_id, &report).is_err() {
-                    send_unqueued(session, rng, cfg, &rental_id, &report).await;
+                let report = session.unopened_lock_report(&entry.setpoint, &ended_at);
+                if session.queue_lock(&entry.rental_id, &report).is_err() {
+                    send_unqueued(session, rng, cfg, &entry.rental_id, &report).await;
                 }
+                settled.push(entry.rental_id);
             }
-            Ok(_) => {}
-            Err(e) if e.retryable() => keep.push((rental_id, setpoint)),
+            Ok(_) => settled.push(entry.rental_id),
+            Err(e) if e.retryable() => {}
             Err(e) => {
-                tracing::warn!(rental = %rental_id, error = %e, "could not ask for a rental; forgetting it");
+                tracing::warn!(rental = %entry.rental_id, error = %e, "could not ask for a rental; forgetting it");
+                settled.push(entry.rental_id);
             }
         }
     }
-    *unconfirmed = keep;
+    unconfirmed.retain(|e| !settled.contains(&e.rental_id));
 }
 
 /// POST `body` to `path`, retrying transient failures ([`ClientError::retryable`])

@@ -8,7 +8,9 @@
 //! - [`backoff`]: exponential backoff with full jitter for retries;
 //! - [`client`]: the bike's side of fleetd's REST API;
 //! - [`session`]: the protocol steps (flush, ride, queue the lock report),
-//!   composed by the standalone agent ([`agent`]) and by fleet-sim.
+//!   composed by the standalone agent ([`agent`]) and by fleet-sim;
+//! - [`unconfirmed`]: unlocks whose acknowledgement never got an answer,
+//!   kept beside the outbox until the server has been asked about them.
 
 pub mod agent;
 pub mod backoff;
@@ -17,3 +19,4 @@ pub mod hal;
 pub mod outbox;
 pub mod runtime;
 pub mod session;
+pub mod unconfirmed;

@@ -564,3 +564,56 @@ async fn an_unanswered_acknowledgement_of_a_rental_that_did_not_start_sends_noth
     assert_eq!(count(&log, |m, p| m == "GET" && p == "/v1/rentals/r1"), 1);
     assert_eq!(count(&log, |m, p| m == "POST" && p.ends_with("/lock")), 0);
 }
+
+#[tokio::test]
+async fn an_unanswered_acknowledgement_is_still_reconciled_after_a_restart() {
+    // First life: the acknowledgement and the question both get 503; the
+    // agent stops before it learns anything.
+    let commands = offered_once(unlock_command("r1", setpoint()));
+    let (base, log) = stub(Arc::new(move |m, p, _| match (m, p) {
+        ("GET", p) if p.contains("/commands") => (200, commands()),
+        _ => (503, json!({"detail": "overloaded"})),
+    }))
+    .await;
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("o.log");
+    let cfg = AgentConfig {
+        retry_attempts: 2,
+        ..config()
+    };
+    let mut s = session(&base, Outbox::open(&path).unwrap());
+    run_until_with(&mut s, &cfg, &log, |log| {
+        count(log, |m, p| m == "GET" && p == "/v1/rentals/r1") > 0
+    })
+    .await
+    .unwrap();
+    drop(s);
+
+    // Second life, the server reachable: it started the ride; the bike
+    // closes it as unopened.
+    let (base, log) = stub(Arc::new(move |m, p, _| match (m, p) {
+        ("GET", p) if p.contains("/commands") => (200, json!({"commands": []})),
+        ("GET", "/v1/rentals/r1") => (200, json!({"id": "r1", "state": "active"})),
+        ("POST", "/v1/rentals/r1/lock") => (200, json!({"state": "completed"})),
+        _ => (404, json!({})),
+    }))
+    .await;
+    let mut s = session(&base, Outbox::open(&path).unwrap());
+    run_until_with(&mut s, &cfg, &log, |log| {
+        count(log, |m, p| m == "POST" && p == "/v1/rentals/r1/lock") > 0
+    })
+    .await
+    .unwrap();
+    let report = log
+        .lock()
+        .unwrap()
+        .iter()
+        .find(|(m, p, _)| m == "POST" && p == "/v1/rentals/r1/lock")
+        .map(|(_, _, b)| b.clone())
+        .expect("the ride was not closed after the restart");
+    assert_eq!(report["duration_s"], 0.0);
+    assert!(s.outbox.is_empty());
+    drop(s);
+    // Settled: a third life has nothing to ask.
+    assert!(bike_agent::unconfirmed::Unconfirmed::open(&path).is_empty());
+}

@@ -1,0 +1,152 @@
+//! Rentals whose unlock acknowledgement never got an answer, kept on disk
+//! beside the outbox (`<log>.unconfirmed`), so that a restart still asks the
+//! server about them ([`crate::agent`] closes a ride the server started but
+//! the lock never opened for).
+//!
+//! The file is a JSON array, rewritten whole (temporary file, fsync, rename,
+//! directory fsync) on every change; changes are rare (a server unreachable
+//! during an unlock). One agent owns it, as it owns the outbox whose lock
+//! guards both. A file that cannot be read costs its entries, with a warning,
+//! not the start-up; a write that fails keeps the list in memory, so only a
+//! restart before the next successful write would forget it.
+
+use ems_core::ems::RideSetpoint;
+use serde::{Deserialize, Serialize};
+use std::fs::File;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// One rental to ask about.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Entry {
+    /// The rental.
+    pub rental_id: String,
+    /// Its set-point (the ψ its lock report carries).
+    pub setpoint: RideSetpoint,
+}
+
+/// The list and its file.
+#[derive(Debug)]
+pub struct Unconfirmed {
+    path: PathBuf,
+    entries: Vec<Entry>,
+}
+
+impl Unconfirmed {
+    /// The list kept beside the outbox log at `outbox_path`, as left by the
+    /// last run (empty if there is none or it cannot be read).
+    pub fn open(outbox_path: &Path) -> Self {
+        let mut name = outbox_path.file_name().unwrap_or_default().to_os_string();
+        name.push(".unconfirmed");
+        let path = outbox_path.with_file_name(name);
+        let entries = match std::fs::read(&path) {
+            Ok(bytes) => serde_json::from_slice(&bytes).unwrap_or_else(|e| {
+                tracing::warn!(path = %path.display(), error = %e, "unreadable list of unconfirmed unlocks; starting empty");
+                Vec::new()
+            }),
+            Err(_) => Vec::new(),
+        };
+        Self { path, entries }
+    }
+
+    /// Whether there is nothing to ask about.
+    pub fn is_empty(&self) -> bool {
+        self.entries.is_empty()
+    }
+
+    /// The rentals to ask about.
+    pub fn entries(&self) -> &[Entry] {
+        &self.entries
+    }
+
+    /// Remember `rental_id` (once).
+    pub fn add(&mut self, rental_id: &str, setpoint: RideSetpoint) {
+        if self.entries.iter().any(|e| e.rental_id == rental_id) {
+            return;
+        }
+        self.entries.push(Entry {
+            rental_id: rental_id.to_string(),
+            setpoint,
+        });
+        self.save();
+    }
+
+    /// Keep only the entries `keep` says to.
+    pub fn retain(&mut self, keep: impl FnMut(&Entry) -> bool) {
+        let before = self.entries.len();
+        self.entries.retain(keep);
+        if self.entries.len() != before {
+            self.save();
+        }
+    }
+
+    fn save(&self) {
+        if let Err(e) = self.write() {
+            tracing::warn!(path = %self.path.display(), error = %e, "could not save the unconfirmed unlocks; kept in memory");
+        }
+    }
+
+    fn write(&self) -> std::io::Result<()> {
+        let tmp = self.path.with_extension("unconfirmed-tmp");
+        {
+            let mut f = File::create(&tmp)?;
+            f.write_all(&serde_json::to_vec(&self.entries)?)?;
+            f.sync_all()?;
+        }
+        std::fs::rename(&tmp, &self.path)?;
+        let dir = match self.path.parent() {
+            Some(d) if !d.as_os_str().is_empty() => d,
+            _ => Path::new("."),
+        };
+        File::open(dir)?.sync_all()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ems_core::ems::profile::Profile;
+    use ems_core::ems::{SetpointInput, compute_setpoint};
+    use ems_core::rider::RiderType;
+
+    fn setpoint() -> RideSetpoint {
+        compute_setpoint(&SetpointInput::new(
+            Profile::default_for(RiderType::Fit),
+            0.6,
+        ))
+        .unwrap()
+    }
+
+    #[test]
+    fn the_list_survives_a_restart_and_forgets_what_was_settled() {
+        let dir = tempfile::tempdir().unwrap();
+        let outbox = dir.path().join("o.log");
+        let mut u = Unconfirmed::open(&outbox);
+        assert!(u.is_empty());
+        u.add("r1", setpoint());
+        u.add("r2", setpoint());
+        u.add("r1", setpoint());
+        drop(u);
+        let mut u = Unconfirmed::open(&outbox);
+        let ids: Vec<_> = u.entries().iter().map(|e| e.rental_id.clone()).collect();
+        assert_eq!(ids, ["r1", "r2"]);
+        assert_eq!(u.entries()[0].setpoint, setpoint());
+        u.retain(|e| e.rental_id != "r1");
+        drop(u);
+        let u = Unconfirmed::open(&outbox);
+        assert_eq!(u.entries().len(), 1);
+        assert_eq!(u.entries()[0].rental_id, "r2");
+    }
+
+    #[test]
+    fn an_unreadable_list_costs_its_entries_not_the_start_up() {
+        let dir = tempfile::tempdir().unwrap();
+        let outbox = dir.path().join("o.log");
+        std::fs::write(
+            dir.path().join("o.log.unconfirmed"),
+            b"[{\"rental_id\": \xff",
+        )
+        .unwrap();
+        assert!(Unconfirmed::open(&outbox).is_empty());
+    }
+}
