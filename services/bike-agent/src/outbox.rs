@@ -357,19 +357,21 @@ impl Outbox {
             .map_err(io(&self.path))?;
         self.records = self.pending.len();
         if self.durability == Durability::PowerCut {
-            // The rename is durable only once the directory is. A bare file name
-            // ("o.log") has the empty path as its parent: that is the working
-            // directory, which must be synced too.
-            let dir = match self.path.parent() {
-                Some(d) if !d.as_os_str().is_empty() => d,
-                _ => Path::new("."),
-            };
-            File::open(dir)
-                .and_then(|d| d.sync_all())
-                .map_err(io(&self.path))?;
+            sync_dir_of(&self.path).map_err(io(&self.path))?;
         }
         Ok(())
     }
+}
+
+/// fsync the directory holding `path`: a rename into it is durable only once
+/// the directory is. A bare file name ("o.log") has the empty path as its
+/// parent: that is the working directory, which must be synced too.
+pub(crate) fn sync_dir_of(path: &Path) -> std::io::Result<()> {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    File::open(dir)?.sync_all()
 }
 
 #[cfg(test)]

@@ -94,11 +94,7 @@ impl Unconfirmed {
             f.sync_all()?;
         }
         std::fs::rename(&tmp, &self.path)?;
-        let dir = match self.path.parent() {
-            Some(d) if !d.as_os_str().is_empty() => d,
-            _ => Path::new("."),
-        };
-        File::open(dir)?.sync_all()
+        crate::outbox::sync_dir_of(&self.path)
     }
 }
 
