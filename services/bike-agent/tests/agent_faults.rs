@@ -186,9 +186,10 @@ async fn run_until_with(
 }
 
 /// A [`run_until`] condition: `extra` more command polls after the first
-/// POST to a path ending in `suffix` (what the agent does next, once it has
-/// done that).
-fn polls_after_first_post(
+/// `method` request to a path ending in `suffix` (what the agent does next,
+/// once it has done that).
+fn polls_after_first(
+    method: &'static str,
     suffix: &'static str,
     extra: usize,
 ) -> impl Fn(&Log) -> bool + Send + 'static {
@@ -196,7 +197,7 @@ fn polls_after_first_post(
     move |log| {
         let polls = count(log, |_, p| p.contains("/commands"));
         let mut at = polls_then.lock().unwrap();
-        if at.is_none() && count(log, |m, p| m == "POST" && p.ends_with(suffix)) > 0 {
+        if at.is_none() && count(log, |m, p| m == method && p.ends_with(suffix)) > 0 {
             *at = Some(polls);
         }
         at.is_some_and(|n| polls >= n + extra)
@@ -266,7 +267,7 @@ async fn a_repeated_unlock_command_for_a_rental_already_ridden_does_not_open_the
     let dir = tempfile::tempdir().unwrap();
     let mut s = session(&base, Outbox::open(dir.path().join("o.log")).unwrap());
     // Until the lock report and three more polls, each offering r1 again.
-    run_until(&mut s, &log, polls_after_first_post("/lock", 3))
+    run_until(&mut s, &log, polls_after_first("POST", "/lock", 3))
         .await
         .unwrap();
     let acks = count(&log, |m, p| m == "POST" && p.ends_with("/unlocked"));
@@ -438,7 +439,7 @@ async fn acknowledged_across_the_expiry(second: (u16, Value)) -> (usize, usize) 
     .await;
     let dir = tempfile::tempdir().unwrap();
     let mut s = session(&base, Outbox::open(dir.path().join("o.log")).unwrap());
-    let settled = polls_after_first_post("/unlocked", 3);
+    let settled = polls_after_first("POST", "/unlocked", 3);
     run_until(&mut s, &log, move |log| {
         let acks = count(log, |m, p| m == "POST" && p.ends_with("/unlocked"));
         let locks = count(log, |m, p| m == "POST" && p.ends_with("/lock"));
@@ -523,16 +524,9 @@ async fn unanswered_acknowledgement(state: &'static str) -> Log {
         retry_attempts: 2,
         ..config()
     };
-    let settled = Mutex::new(None);
+    let asked = polls_after_first("GET", "/v1/rentals/r1", 3);
     run_until_with(&mut s, &cfg, &log, move |log| {
-        let asked = count(log, |m, p| m == "GET" && p == "/v1/rentals/r1");
-        let locks = count(log, |m, p| m == "POST" && p.ends_with("/lock"));
-        let polls = count(log, |_, p| p.contains("/commands"));
-        let mut at = settled.lock().unwrap();
-        if at.is_none() && asked > 0 {
-            *at = Some(polls);
-        }
-        locks > 0 || at.is_some_and(|n| polls >= n + 3)
+        count(log, |m, p| m == "POST" && p.ends_with("/lock")) > 0 || asked(log)
     })
     .await
     .unwrap();
