@@ -301,24 +301,23 @@ impl Server {
     pub async fn ride(&self, rider_token: &str, bike: &str, bike_token: &str) -> String {
         let r = self.reserve(rider_token, bike).await;
         let id = r["id"].as_str().unwrap().to_owned();
-        let (s, v) = self
-            .post(
-                &format!("/v1/rentals/{id}/unlock"),
-                Some(rider_token),
-                json!({}),
-            )
-            .await;
+        let (s, v) = self.act(&id, "unlock", rider_token).await;
         assert_eq!(s, StatusCode::OK, "{v}");
-        let (s, v) = self
-            .post(
-                &format!("/v1/rentals/{id}/unlocked"),
-                Some(bike_token),
-                json!({}),
-            )
-            .await;
+        let (s, v) = self.act(&id, "unlocked", bike_token).await;
         assert_eq!(s, StatusCode::OK, "{v}");
         assert_eq!(v["state"], "active");
         id
+    }
+
+    /// `POST /v1/rentals/{id}/{action}` with an empty body (unlock, unlocked,
+    /// cancel, close) as the holder of `token`.
+    pub async fn act(&self, id: &str, action: &str, token: &str) -> (StatusCode, Value) {
+        self.post(
+            &format!("/v1/rentals/{id}/{action}"),
+            Some(token),
+            json!({}),
+        )
+        .await
     }
 
     /// Move the manual clock forward.

@@ -942,13 +942,7 @@ async fn unlock_deadline(db: Db) {
     let id = r["id"].as_str().unwrap().to_owned();
     assert_eq!(r["expires_at"], "2026-06-01T08:15:00.000Z");
     s.advance(890.0).await;
-    let (st, v) = s
-        .post(
-            &format!("/v1/rentals/{id}/unlock"),
-            Some(&rider_tok),
-            json!({}),
-        )
-        .await;
+    let (st, v) = s.act(&id, "unlock", &rider_tok).await;
     assert_eq!(st, StatusCode::OK, "{v}");
     // 10 s were left; the bike gets the minute (2 × the 25 s long poll < 60 s).
     assert_eq!(v["expires_at"], "2026-06-01T08:15:50.000Z", "{v}");
@@ -959,24 +953,12 @@ async fn unlock_deadline(db: Db) {
     assert_eq!(v["commands"][0]["expires_at"], "2026-06-01T08:15:50.000Z");
     // Past the reservation's own 15 minutes, inside the window: the ride starts.
     s.advance(30.0).await;
-    let (st, v) = s
-        .post(
-            &format!("/v1/rentals/{id}/unlocked"),
-            Some(&bike_tok),
-            json!({}),
-        )
-        .await;
+    let (st, v) = s.act(&id, "unlocked", &bike_tok).await;
     assert_eq!(st, StatusCode::OK, "{v}");
     assert_eq!(v["state"], "active");
     // A repeated acknowledgement after the deadline is still the same ride.
     s.advance(60.0).await;
-    let (st, v) = s
-        .post(
-            &format!("/v1/rentals/{id}/unlocked"),
-            Some(&bike_tok),
-            json!({}),
-        )
-        .await;
+    let (st, v) = s.act(&id, "unlocked", &bike_tok).await;
     assert_eq!(st, StatusCode::OK, "{v}");
     assert_eq!(v["state"], "active");
 
@@ -986,13 +968,7 @@ async fn unlock_deadline(db: Db) {
     let (_, rider2_tok) = s.rider("bo").await;
     let r = s.reserve(&rider2_tok, &bike2).await;
     let id2 = r["id"].as_str().unwrap().to_owned();
-    let (st, v) = s
-        .post(
-            &format!("/v1/rentals/{id2}/unlock"),
-            Some(&rider2_tok),
-            json!({}),
-        )
-        .await;
+    let (st, v) = s.act(&id2, "unlock", &rider2_tok).await;
     assert_eq!(st, StatusCode::OK, "{v}");
     s.clock.advance(chrono::Duration::seconds(901)).unwrap();
     let (st, v) = s
@@ -1002,13 +978,7 @@ async fn unlock_deadline(db: Db) {
         (st, v["state"].as_str()),
         (StatusCode::OK, Some("unlocking"))
     );
-    let (st, v) = s
-        .post(
-            &format!("/v1/rentals/{id2}/unlocked"),
-            Some(&bike2_tok),
-            json!({}),
-        )
-        .await;
+    let (st, v) = s.act(&id2, "unlocked", &bike2_tok).await;
     assert_eq!(st, StatusCode::GONE, "{v}");
     let (_, v) = s
         .get(&format!("/v1/rentals/{id2}"), Some(&rider2_tok))
