@@ -91,3 +91,68 @@ fn one_and_two_physics_threads_give_the_same_json() {
     };
     assert_eq!(strip(&one), strip(&two));
 }
+
+/// `fleet-sim ARGS` under a shell's `ulimit LIMIT` (e.g. `-Sn 150`).
+#[cfg(target_os = "linux")]
+fn fleet_sim_with_ulimit(limit: &str, args: &[&str]) -> std::process::Output {
+    std::process::Command::new("sh")
+        .arg("-c")
+        .arg(format!("ulimit {limit} && exec \"$0\" \"$@\""))
+        .arg(env!("CARGO_BIN_EXE_fleet-sim"))
+        .args(args)
+        .output()
+        .expect("sh runs")
+}
+
+/// Each bike holds its outbox (log and lock) open all run: 100 bikes need
+/// 200 descriptors for that alone, more than a soft limit of 150 allows.
+/// The run raises its soft limit (the hard one is higher) and completes.
+#[cfg(target_os = "linux")]
+#[test]
+fn a_fleet_larger_than_the_soft_open_file_limit_raises_it_and_runs() {
+    let out = fleet_sim_with_ulimit(
+        "-Sn 150",
+        &[
+            "fleet",
+            "--bikes",
+            "100",
+            "--days",
+            "1",
+            "--rides-per-day",
+            "0.3",
+            "--seed",
+            "4",
+            "--json",
+        ],
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
+    assert_eq!(v["errors"].as_u64().unwrap(), 0, "{v}");
+    assert_eq!(
+        v["lock_reports_applied"].as_u64().unwrap(),
+        v["rides"].as_u64().unwrap(),
+        "{v}"
+    );
+}
+
+/// With a hard limit below the need the run is refused before anything
+/// starts, and the message says how many files it needs and may have.
+#[cfg(target_os = "linux")]
+#[test]
+fn a_fleet_larger_than_the_hard_open_file_limit_is_refused_with_the_numbers() {
+    let out = fleet_sim_with_ulimit(
+        "-n 300",
+        &["fleet", "--bikes", "100", "--days", "1", "--json"],
+    );
+    assert!(!out.status.success());
+    assert!(out.stdout.is_empty(), "no report on a refused run");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("712 open files") && err.contains("at most 300"),
+        "{err}"
+    );
+}

@@ -14,6 +14,7 @@ mod api;
 mod city;
 mod cores;
 mod link;
+mod open_files;
 mod outage;
 mod physics;
 mod server;
@@ -124,6 +125,8 @@ pub fn run(args: &FleetArgs) -> Result<()> {
         args.rate_hz.is_finite() && (1.0..=1000.0).contains(&args.rate_hz),
         "--rate-hz must be in 1..1000"
     );
+    // Before anything is opened: every bike holds its outbox open all run.
+    open_files::ensure_for(args.bikes)?;
     // Before fleetd starts, so its SQLite threads share the loop's core.
     let cores = cores::Cores::pin_event_loop();
     let cfg = FleetConfig {
