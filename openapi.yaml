@@ -117,7 +117,9 @@ paths:
         the answer, and a restarted fleetd with CLOCK=manual resumes at the later of the saved reading and CLOCK_START, so
         simulated time never goes back across restarts. Runs the expiry / lost-contact sweep at the new time before answering.
         409 when fleetd runs on the system clock; 422 for a move back in time or past 9999-12-31T23:59:59.999Z (the last
-        instant RFC 3339 can write), which leaves the clock where it was.
+        instant RFC 3339 can write), which leaves the clock where it was. A 503 (the database did not take the new
+        reading) also leaves it where it was, so retrying an `advance_s` moves the clock once; a reply lost in transit
+        cannot be told from one never sent, so a client that must not move twice sends `now`, which is idempotent.
 
 
         Roles: operator.'
@@ -1304,6 +1306,11 @@ components:
             $ref: '#/components/schemas/Problem'
     P401:
       description: Missing, unknown, expired or revoked token
+      headers:
+        WWW-Authenticate:
+          description: 'The scheme fleetd accepts (RFC 9110 §11.6.1): `Bearer realm="fleetd"`.'
+          schema:
+            type: string
       content:
         application/problem+json:
           schema:
@@ -1353,7 +1360,8 @@ components:
             $ref: '#/components/schemas/Problem'
     P503:
       description: 'Transient: the database is unreachable (readiness) or busy (no connection in time, a lock or
-        serialization conflict), or the request timed out. Every 503 carries `Retry-After: 1`; retrying is safe
+        serialization conflict), a lock report lost the race for its rider''s profile to other reports five times
+        running, or the request timed out. Every 503 carries `Retry-After: 1`; retrying is safe
         (a retried write is applied once: rental ids and idempotency keys).'
       headers:
         Retry-After:

@@ -39,6 +39,11 @@ impl Clock for SystemClock {
 #[derive(Debug)]
 pub struct ManualClock {
     now: Mutex<DateTime<Utc>>,
+    /// Held by `PUT /v1/clock` from computing a move to applying it, so that
+    /// the move is saved before the clock shows it (a refused save leaves
+    /// the clock where it was) and two moves cannot both start from the same
+    /// reading (each `advance_s` counts once).
+    pub moving: tokio::sync::Mutex<()>,
 }
 
 /// The manual clock refused a move.
@@ -77,6 +82,7 @@ impl ManualClock {
     pub fn new(start: DateTime<Utc>) -> Self {
         Self {
             now: Mutex::new(start),
+            moving: tokio::sync::Mutex::new(()),
         }
     }
 
@@ -84,9 +90,32 @@ impl ManualClock {
     /// and the event log assume a monotonic clock; not past [`latest`]).
     pub fn set(&self, t: DateTime<Utc>) -> Result<DateTime<Utc>, ClockMoveError> {
         let mut now = self.now.lock().unwrap_or_else(|e| e.into_inner());
-        if t < *now {
+        *now = Self::to(*now, t)?;
+        Ok(t)
+    }
+
+    /// Move the clock forward by `d` (a negative `d` does not move it), not past
+    /// [`latest`]; a refused step leaves the clock where it was.
+    pub fn advance(&self, d: chrono::Duration) -> Result<DateTime<Utc>, ClockMoveError> {
+        let mut now = self.now.lock().unwrap_or_else(|e| e.into_inner());
+        *now = Self::by(*now, d)?;
+        Ok(*now)
+    }
+
+    /// Where [`ManualClock::set`] would take the clock, without moving it.
+    pub fn would_set(&self, t: DateTime<Utc>) -> Result<DateTime<Utc>, ClockMoveError> {
+        Self::to(self.now(), t)
+    }
+
+    /// Where [`ManualClock::advance`] would take the clock, without moving it.
+    pub fn would_advance(&self, d: chrono::Duration) -> Result<DateTime<Utc>, ClockMoveError> {
+        Self::by(self.now(), d)
+    }
+
+    fn to(now: DateTime<Utc>, t: DateTime<Utc>) -> Result<DateTime<Utc>, ClockMoveError> {
+        if t < now {
             return Err(ClockMoveError::Backwards {
-                current: *now,
+                current: now,
                 requested: t,
             });
         }
@@ -95,22 +124,15 @@ impl ManualClock {
                 requested: t.to_rfc3339(),
             });
         }
-        *now = t;
         Ok(t)
     }
 
-    /// Move the clock forward by `d` (a negative `d` does not move it), not past
-    /// [`latest`]; a refused step leaves the clock where it was.
-    pub fn advance(&self, d: chrono::Duration) -> Result<DateTime<Utc>, ClockMoveError> {
-        let mut now = self.now.lock().unwrap_or_else(|e| e.into_inner());
-        let next = now
-            .checked_add_signed(d.max(chrono::Duration::zero()))
+    fn by(now: DateTime<Utc>, d: chrono::Duration) -> Result<DateTime<Utc>, ClockMoveError> {
+        now.checked_add_signed(d.max(chrono::Duration::zero()))
             .filter(|t| *t <= latest())
             .ok_or_else(|| ClockMoveError::BeyondRange {
                 requested: format!("{} + {} s", now.to_rfc3339(), d.num_seconds()),
-            })?;
-        *now = next;
-        Ok(next)
+            })
     }
 }
 

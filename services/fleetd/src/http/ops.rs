@@ -32,11 +32,16 @@ async fn healthz() -> impl IntoResponse {
 
 /// Readiness: the database answers.
 async fn readyz(State(s): State<AppState>) -> ApiResult<impl IntoResponse> {
-    s.store
-        .ping()
-        .await
-        .map_err(|e| ApiError::Unavailable(format!("database unreachable: {e}")))?;
+    s.store.ping().await.map_err(unready)?;
     Ok(AxumJson(json!({"status": "ready"})))
+}
+
+/// The answer of `/readyz` when the database does not answer. Anyone may ask
+/// (load balancers do, without a token), so the cause (an OS error, a file
+/// path, a host name) goes to the log, never into the answer.
+fn unready(e: crate::db::StoreError) -> ApiError {
+    tracing::warn!(error = %e, "not ready: the database does not answer");
+    ApiError::Unavailable("the database does not answer; the cause is in the server log".into())
 }
 
 /// Prometheus text format.
@@ -110,9 +115,12 @@ async fn set_clock(
             "the clock is the system clock; start fleetd with CLOCK=manual".into(),
         ));
     };
+    // Computed, saved, then applied, one move at a time: a move the database
+    // refuses (503) leaves the clock where it was, so a retry counts once.
+    let moving = manual.moving.lock().await;
     let now = match (body.now, body.advance_s) {
         (Some(t), None) => manual
-            .set(t)
+            .would_set(t)
             .map_err(|e| ApiError::Unprocessable(e.to_string()))?,
         (None, Some(d)) => {
             if !(d.is_finite() && (0.0..=1e9).contains(&d)) {
@@ -121,7 +129,7 @@ async fn set_clock(
                 ));
             }
             manual
-                .advance(chrono::Duration::milliseconds((d * 1000.0) as i64))
+                .would_advance(chrono::Duration::milliseconds((d * 1000.0) as i64))
                 .map_err(|e| ApiError::Unprocessable(e.to_string()))?
         }
         _ => {
@@ -130,9 +138,37 @@ async fn set_clock(
             ));
         }
     };
-    // Saved before the answer, so a restart resumes at least here (AppState::resume).
+    // Saved before the clock shows it, so a restart resumes at least here
+    // (AppState::resume).
     s.store.save_clock(crate::clock::to_ms(now)).await?;
-    s.sweep().await?;
+    manual
+        .set(now)
+        .map_err(|e| ApiError::Internal(format!("the checked clock move was refused: {e}")))?;
+    drop(moving);
+    // The move is done; the sweep only makes the expiries it brings visible
+    // at once. If it fails the periodic sweep does it within seconds, and
+    // the answer stays "moved": a 503 here would invite a second advance.
+    if let Err(e) = s.sweep().await {
+        tracing::warn!(error = %e, "the sweep after a clock move failed; the periodic one will run it");
+    }
     s.unlocks.notify_waiters();
     Ok(AxumJson(json!({"now": rfc3339(now), "mode": "manual"})))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn not_ready_names_no_internals() {
+        let e = crate::db::StoreError::Busy(sqlx::Error::Io(std::io::Error::other(
+            "connect to /var/lib/secret/fleet.db: permission denied",
+        )));
+        let detail = unready(e).to_string();
+        assert!(detail.contains("does not answer"), "{detail}");
+        assert!(
+            !detail.contains("secret") && !detail.contains("permission"),
+            "{detail}"
+        );
+    }
 }

@@ -354,3 +354,40 @@ async fn a_postgres_deadlock_is_busy_not_broken() {
     b.close().await.ok();
     s.stop().await;
 }
+
+/// `PUT /v1/clock` while the database cannot take the move: a 503 that
+/// leaves the clock where it was, so the retry moves it once, not twice.
+/// SQLite: the test holds the write lock (`BEGIN IMMEDIATE`) until fleetd's
+/// busy timeout gives up on the save.
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn a_clock_move_the_database_refuses_does_not_move_the_clock() {
+    use reqwest::Method;
+    use sqlx::Connection;
+    let s = Server::start(Db::Sqlite).await;
+    let clock = |v: serde_json::Value| v["now"].as_str().unwrap().to_owned();
+    let before = clock(s.get("/v1/clock", None).await.1);
+    let mut holder = sqlx::SqliteConnection::connect(s.db_url()).await.unwrap();
+    sqlx::query("BEGIN IMMEDIATE")
+        .execute(&mut holder)
+        .await
+        .unwrap();
+    let advance = Some(json!({"advance_s": 60.0}));
+    let (st, v) = s
+        .call(Method::PUT, "/v1/clock", Some(&s.op), advance.clone())
+        .await;
+    assert_eq!(st, StatusCode::SERVICE_UNAVAILABLE, "{v}");
+    assert_eq!(
+        clock(s.get("/v1/clock", None).await.1),
+        before,
+        "moved on a 503"
+    );
+    sqlx::query("ROLLBACK").execute(&mut holder).await.unwrap();
+    holder.close().await.ok();
+    // The retry moves it by 60 s, once.
+    let (st, v) = s.call(Method::PUT, "/v1/clock", Some(&s.op), advance).await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    let moved = |t: &str| chrono::DateTime::parse_from_rfc3339(t).unwrap();
+    let after = clock(s.get("/v1/clock", None).await.1);
+    assert_eq!((moved(&after) - moved(&before)).num_seconds(), 60);
+    s.stop().await;
+}
