@@ -25,6 +25,12 @@ pub const MAX_TEXT_BYTES: usize = 8 * 1024 * 1024;
 pub const MAX_LENGTH_M: f64 = 100_000.0;
 /// Steepest segment accepted, |dz/ds| (a 35 % grade is beyond any cycle path).
 pub const MAX_GRADE: f64 = 0.35;
+/// Altitudes accepted, m: from below the Dead Sea shore (−430 m) to above
+/// Everest (8 849 m), the same range as fleetd's reservation routes. Only
+/// differences enter the planner, but an altitude of 1e12 m is a unit or
+/// parsing error upstream, and at that magnitude f64 keeps only 0.1 mm of
+/// the differences.
+pub const ALTITUDE_RANGE_M: (f64, f64) = (-500.0, 9_000.0);
 /// GPX points closer than this to the previous one are dropped (GPS jitter at rest), m.
 pub const GPX_MIN_STEP_M: f64 = 0.1;
 /// Mean Earth radius used by the haversine distance, m (IUGG).
@@ -70,6 +76,18 @@ pub enum ProfileError {
         /// The previous abscissa, m.
         prev_s_m: f64,
     },
+    /// An altitude outside [`ALTITUDE_RANGE_M`].
+    #[error(
+        "profile point {index}: altitude {z_m} m is outside the {} to {} m accepted",
+        ALTITUDE_RANGE_M.0,
+        ALTITUDE_RANGE_M.1
+    )]
+    AltitudeOutOfRange {
+        /// 0-based point index.
+        index: usize,
+        /// The altitude given, m.
+        z_m: f64,
+    },
     /// The route is longer than accepted.
     #[error("the profile is {0:.0} m long, more than the {MAX_LENGTH_M} m accepted")]
     TooLong(f64),
@@ -94,8 +112,10 @@ pub enum ProfileError {
     Gpx(String),
 }
 
-/// One input point of an elevation profile.
+/// One input point of an elevation profile (unknown fields are refused, as
+/// everywhere in fleetd's API: a misspelt `z_m` must not become a flat route).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct ElevationPoint {
     /// Curvilinear abscissa along the route, m.
     pub s_m: f64,
@@ -157,6 +177,12 @@ impl Profile {
                 return Err(ProfileError::NotFinite {
                     index: i,
                     field: "z_m",
+                });
+            }
+            if !(ALTITUDE_RANGE_M.0..=ALTITUDE_RANGE_M.1).contains(&z_m[i]) {
+                return Err(ProfileError::AltitudeOutOfRange {
+                    index: i,
+                    z_m: z_m[i],
                 });
             }
             if i > 0 && (s_m[i] <= s_m[i - 1] || s_m[i].is_nan()) {
@@ -596,6 +622,25 @@ mod tests {
             ),
             "{err}"
         );
+    }
+
+    #[test]
+    fn rejects_altitudes_no_road_has_with_the_point_named() {
+        // A flat route a trillion metres up: no grade to refuse, but a unit error.
+        let err = parse_csv("0,1e12\n10,1e12\n").unwrap_err();
+        assert!(
+            matches!(err, ProfileError::AltitudeOutOfRange { index: 0, .. }),
+            "{err}"
+        );
+        assert!(err.to_string().contains("-500 to 9000 m"), "{err}");
+        assert!(parse_csv("0,-430\n10,-430\n").is_ok(), "the Dead Sea shore");
+        assert!(parse_csv("0,5100\n100,5110\n").is_ok(), "a high pass");
+    }
+
+    #[test]
+    fn elevation_points_refuse_unknown_fields() {
+        let e = serde_json::from_str::<ElevationPoint>(r#"{"s_m":0,"z":1,"z_m":1}"#).unwrap_err();
+        assert!(e.to_string().contains("unknown field"), "{e}");
     }
 
     #[test]

@@ -235,6 +235,8 @@ impl Store {
         .await
         .map_err(db)?;
         tx.commit().await.map_err(db)?;
+        // Its credentials were revoked: stop trusting cached copies now.
+        self.tokens.clear();
         Ok(true)
     }
 

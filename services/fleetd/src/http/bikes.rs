@@ -129,6 +129,11 @@ async fn list(
     };
     let soc_min = check::soc("soc_min", q.soc_min.unwrap_or(0.0))?;
     let soc_max = check::soc("soc_max", q.soc_max.unwrap_or(1.0))?;
+    if soc_min > soc_max {
+        return Err(ApiError::Unprocessable(format!(
+            "soc_min ({soc_min}) is above soc_max ({soc_max}): no bike can match"
+        )));
+    }
     let limit = q.limit.unwrap_or(100);
     if !(1..=500).contains(&limit) {
         return Err(ApiError::Unprocessable("limit: must be 1 to 500".into()));

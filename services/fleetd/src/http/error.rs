@@ -121,6 +121,13 @@ impl IntoResponse for ApiError {
         let mut res = (status, serde_json::to_string(&body).unwrap_or_default()).into_response();
         res.headers_mut()
             .insert(header::CONTENT_TYPE, HeaderValue::from_static(PROBLEM_JSON));
+        if status == StatusCode::UNAUTHORIZED {
+            // RFC 9110 §11.6.1: a 401 names the scheme that would be accepted.
+            res.headers_mut().insert(
+                header::WWW_AUTHENTICATE,
+                HeaderValue::from_static("Bearer realm=\"fleetd\""),
+            );
+        }
         if status == StatusCode::SERVICE_UNAVAILABLE {
             // Every 503 is transient (a busy planner or database, a timeout):
             // clients that honour it (the bike agent does) come back in a
@@ -180,6 +187,13 @@ impl From<StoreError> for ApiError {
                 "bike_on_ride" => {
                     Self::Conflict("the bike is on a ride: its lock report ends the ride".into())
                 }
+                // A lock report that lost the race for its rider's profile
+                // version five times running (`Store::lock_alone`): nothing
+                // was written and a retry will succeed, so it is transient,
+                // not a conflict a bike might take as final and drop.
+                "profile_version" | "lock_raced" => Self::Unavailable(
+                    "other reports of this rider were applied meanwhile; retry in a second".into(),
+                ),
                 "bikes_pkey" => Self::Conflict("a bike with this id exists".into()),
                 "riders_pkey" => Self::Conflict("a rider with this id exists".into()),
                 other => Self::Conflict(format!("conflict ({other})")),
@@ -217,6 +231,16 @@ mod tests {
         let body = String::from_utf8(body.to_vec()).unwrap();
         assert!(body.contains("retry in a second"), "{body}");
         assert!(!body.to_lowercase().contains("pool"), "{body}");
+        // A lock report that kept losing its rider's profile race is transient too.
+        let res = ApiError::from(StoreError::Conflict("profile_version")).into_response();
+        assert_eq!(res.status(), StatusCode::SERVICE_UNAVAILABLE);
+        assert_eq!(res.headers()[header::RETRY_AFTER], "1");
+        // A 401 names its scheme.
+        let res = ApiError::Unauthorized("no token".into()).into_response();
+        assert_eq!(
+            res.headers()[header::WWW_AUTHENTICATE],
+            "Bearer realm=\"fleetd\""
+        );
         // Other errors carry no Retry-After.
         let res = ApiError::Conflict("x".into()).into_response();
         assert!(res.headers().get(header::RETRY_AFTER).is_none());

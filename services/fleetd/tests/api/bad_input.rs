@@ -1002,6 +1002,39 @@ async fn table(db: Db) {
             ),
             422,
         ),
+        case(
+            "plan with a misspelt point field",
+            M::POST,
+            "/v1/plans",
+            "/v1/plans",
+            Rider1,
+            Some(
+                json!({"points": [{"s_m": 0.0, "z": 1.0, "z_m": 1.0}, {"s_m": 100.0, "z_m": 1.0}],
+                        "duration_s": 30.0, "min_avg_speed_kmh": 12.0}),
+            ),
+            400,
+        ),
+        case(
+            "plan a trillion metres up",
+            M::POST,
+            "/v1/plans",
+            "/v1/plans",
+            Rider1,
+            Some(
+                json!({"points": [{"s_m": 0.0, "z_m": 1e12}, {"s_m": 100.0, "z_m": 1e12}],
+                        "duration_s": 30.0, "min_avg_speed_kmh": 12.0}),
+            ),
+            422,
+        ),
+        case(
+            "bike list with soc_min above soc_max",
+            M::GET,
+            "/v1/bikes",
+            "/v1/bikes?soc_min=0.8&soc_max=0.2",
+            Operator,
+            None,
+            422,
+        ),
     ];
     assert!(cases.len() >= 40);
     let spec = spec();
@@ -1039,6 +1072,11 @@ async fn table(db: Db) {
             .get("content-type")
             .map(|v| v.to_str().unwrap().to_owned())
             .unwrap_or_default();
+        // RFC 9110: a 401 names the scheme that would be accepted.
+        let challenge = res
+            .headers()
+            .get("www-authenticate")
+            .map(|v| v.to_str().unwrap().to_owned());
         let body: Value = serde_json::from_str(&res.text().await.unwrap()).unwrap_or(Value::Null);
         let documented = statuses(&spec, c.method.as_str(), c.template);
         if st != c.expect
@@ -1047,6 +1085,10 @@ async fn table(db: Db) {
             || body["status"] != json!(st)
             || !body["detail"].is_string()
             || st >= 500
+            || (st == 401)
+                != challenge
+                    .as_deref()
+                    .is_some_and(|c| c.starts_with("Bearer"))
         {
             failures.push(format!(
                 "{}: {} {} → {st} {ct} {body} (want {}, documented {documented:?})",

@@ -524,6 +524,22 @@ async fn tokens_and_roles(db: Db) {
         )
         .await;
     assert_eq!(st, StatusCode::UNAUTHORIZED);
+    // Retiring a rider revokes theirs at once, also on a replica that has
+    // just used (and so cached) the token.
+    let (rider, rider_tok) = s.rider("r1").await;
+    let (st, _) = s.get("/v1/riders/me/profile", Some(&rider_tok)).await;
+    assert_eq!(st, StatusCode::OK);
+    let (st, _) = s
+        .call(
+            Method::DELETE,
+            &format!("/v1/riders/{rider}"),
+            Some(&s.op),
+            None,
+        )
+        .await;
+    assert_eq!(st, StatusCode::NO_CONTENT);
+    let (st, _) = s.get("/v1/riders/me/profile", Some(&rider_tok)).await;
+    assert_eq!(st, StatusCode::UNAUTHORIZED);
     // Public endpoints need no token.
     for p in ["/healthz", "/readyz", "/gbfs/v3/gbfs.json", "/v1/clock"] {
         assert_eq!(s.get(p, None).await.0, StatusCode::OK, "{p}");
