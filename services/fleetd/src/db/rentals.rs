@@ -172,6 +172,25 @@ impl Store {
         Ok(())
     }
 
+    /// The rental a reservation with this rider's Idempotency-Key already
+    /// made, if any: `Ok(Some)` when `request_json` is the same request (its
+    /// replay), a conflict (`idempotency_key_reused`) when it is another one.
+    /// Asked before any costly work (a routed reservation's planning), so a
+    /// retry is answered from the database alone.
+    pub async fn reservation_replay(
+        &self,
+        rider_id: &str,
+        key: &str,
+        request_json: &str,
+    ) -> StoreResult<Option<RentalRow>> {
+        match self.rental_by_key(rider_id, key).await? {
+            None => Ok(None),
+            Some(found) => match replay(found, request_json)? {
+                Reserved::Replayed(row) | Reserved::Created(row) => Ok(Some(row)),
+            },
+        }
+    }
+
     /// Reserve a bike. `setpoint(soc, psi_json, rider_type)` computes the set-point
     /// JSON from the bike's SoC and the rider's stored ψ and type, inside the transaction.
     pub async fn reserve(
@@ -554,6 +573,31 @@ impl Store {
     }
 }
 
+/// A ride cannot end before it started. The bike's clock may lag fleetd's
+/// (the bike agent corrects it from each answer's `Date`, but a report can be
+/// from before the first answer), so the allowance is the same day that
+/// `LockReport::validate` gives a clock running ahead. Without the bound a
+/// report dated 1970 was stored as the ride's end, and receipts and the
+/// statistics window read it.
+fn check_ended_after_start(ended_at_ms: i64, started_at_ms: Option<i64>) -> StoreResult<()> {
+    use crate::domain::rental::MAX_ENDED_AHEAD_S;
+    let Some(started) = started_at_ms else {
+        return Ok(());
+    };
+    if ended_at_ms < started - MAX_ENDED_AHEAD_S * 1000 {
+        let at = |ms| crate::clock::rfc3339(crate::clock::from_ms(ms));
+        return Err(StoreError::Domain(crate::domain::Invalid::new(
+            "ended_at",
+            format!(
+                "{} is more than {MAX_ENDED_AHEAD_S} s before the ride started ({}): check the bike's clock",
+                at(ended_at_ms),
+                at(started)
+            ),
+        )));
+    }
+    Ok(())
+}
+
 fn replay(found: RentalRow, request_json: &str) -> StoreResult<Reserved> {
     if found.request_json == request_json {
         Ok(Reserved::Replayed(found))
@@ -834,6 +878,7 @@ impl Store {
             "reserved" | "unlocking" => return Err(StoreError::Conflict("rental_not_started")),
             _ => return Err(StoreError::Conflict("rental_never_started")),
         }
+        check_ended_after_start(req.write.ended_at, row.started_at)?;
         let psi = req
             .rules
             .updated_psi(found.psi.as_deref(), found.rider_type.as_deref())?;

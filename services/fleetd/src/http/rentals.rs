@@ -58,6 +58,19 @@ async fn reserve(
             return Err(ApiError::Forbidden("riders and operators only".into()));
         }
     };
+    let request_json =
+        serde_json::to_string(&req).map_err(|e| ApiError::Internal(e.to_string()))?;
+    // A retry (same Idempotency-Key) is answered before any planning: it
+    // must not wait for, or be refused by, a busy planner for a rental it has.
+    if let Some(k) = key.as_deref() {
+        if let Some(row) = s
+            .store
+            .reservation_replay(&rider_id, k, &request_json)
+            .await?
+        {
+            return Ok((StatusCode::OK, rental_json(&row)).into_response());
+        }
+    }
     // The route's terrain term is simulation work (ems-core's planner module):
     // on the blocking pool, before the transaction, bounded in distance and time.
     let terrain = match req.route.clone() {
@@ -106,8 +119,6 @@ async fn reserve(
     };
     let (stats, _source) = s.fleet_stats().await?;
     let now = s.now_ms();
-    let request_json =
-        serde_json::to_string(&req).map_err(|e| ApiError::Internal(e.to_string()))?;
     let route_json = req
         .route
         .as_ref()

@@ -226,3 +226,36 @@ async fn a_routed_reservation_plans_within_the_planner_permits_and_only_for_a_re
     drop(held);
     s.stop().await;
 }
+
+/// A retried routed reservation (same Idempotency-Key) gets its rental back
+/// from the database, even while the planner is busy: it plans nothing again.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_retried_routed_reservation_is_replayed_without_planning() {
+    let s = Server::start_with(Db::Sqlite, |c| c.plan_concurrency = 1).await;
+    let (bike, _) = s.bike("b-retry", 0.6).await;
+    let (_, rider_tok) = s.rider("tess").await;
+    let body = json!({"bike_id": bike, "route": {"distance_m": 5000.0, "expected_duration_s": 1200.0,
+            "elevation": [{"s_m": 0.0, "z_m": 240.0}, {"s_m": 5000.0, "z_m": 260.0}]}});
+    let reserve = || {
+        s.http
+            .post(format!("{}/v1/reservations", s.base))
+            .bearer_auth(&rider_tok)
+            .header("idempotency-key", "retry-1")
+            .json(&body)
+            .send()
+    };
+    let first = reserve().await.unwrap();
+    assert_eq!(first.status(), StatusCode::CREATED);
+    let first: Value = first.json().await.unwrap();
+    // The planner is now busy with someone else's route.
+    let held = s.state.planner.clone().try_acquire_owned().unwrap();
+    let before = s.dump().await;
+    let again = reserve().await.unwrap();
+    assert_eq!(again.status(), StatusCode::OK);
+    let again: Value = again.json().await.unwrap();
+    assert_eq!(again["id"], first["id"]);
+    assert_eq!(again["setpoint"], first["setpoint"]);
+    assert_eq!(s.dump().await, before, "a replay writes nothing");
+    drop(held);
+    s.stop().await;
+}
