@@ -2179,7 +2179,8 @@ components:
           type: string
           format: date-time
           description: Ride end by the bike's clock; more than a day (86 400 s) after fleetd's clock is a 422, as a
-            broken clock would otherwise move the fleet statistics' window past every other ride.
+            broken clock would otherwise move the fleet statistics' window past every other ride; more than a day before
+            the ride started is a 422 too.
         energy:
           type: object
           properties:

@@ -1046,3 +1046,41 @@ on_both!(
     a_ride_too_short_to_profile_leaves_the_riders_profile_alone,
     short_ride_keeps_the_profile
 );
+
+/// A lock report dated more than a day before its ride started (a bike
+/// clock reset to 1970) is a 422 that closes nothing; the same report with
+/// a sane date then completes the ride.
+async fn ended_before_start(db: Db) {
+    let s = Server::start(db).await;
+    let (bike, bike_tok) = s.bike("b-epoch", 0.6).await;
+    let (_, rider_tok) = s.rider("eve").await;
+    let id = s.ride(&rider_tok, &bike, &bike_tok).await;
+    let before = s.dump().await;
+    let (st, v) = s
+        .post(
+            &format!("/v1/rentals/{id}/lock"),
+            Some(&bike_tok),
+            lock_report(0.61, "1970-01-01T00:00:00Z"),
+        )
+        .await;
+    assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{v}");
+    let detail = v["detail"].as_str().unwrap();
+    assert!(
+        detail.contains("ended_at") && detail.contains("before the ride started"),
+        "{detail}"
+    );
+    assert_eq!(s.dump().await, before, "a refused report wrote nothing");
+    let (st, v) = s
+        .post(
+            &format!("/v1/rentals/{id}/lock"),
+            Some(&bike_tok),
+            lock_report(0.61, "2026-06-01T08:20:00Z"),
+        )
+        .await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    s.stop().await;
+}
+on_both!(
+    a_lock_report_dated_long_before_its_ride_is_refused,
+    ended_before_start
+);
