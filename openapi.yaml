@@ -221,8 +221,21 @@ paths:
   /v1/riders:
     post:
       summary: Register a rider (answers with a rider token)
-      description: 'Roles: operator.'
+      description: 'The rider and its first token are one transaction: a failure registers neither. Retried with the
+        same Idempotency-Key and body (an answer lost in transit), it answers 200 with the same rider and a fresh
+        token, and revokes the token of the lost answer (only token hashes are stored, so that one cannot be sent
+        again); with a different body under the key, 422; a rider retired since, 409. Without a key a repeated id is
+        a 409.
+
+
+        Roles: operator.'
       responses:
+        '200':
+          description: The rider an earlier request with the same Idempotency-Key registered, with a fresh token
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/RiderCreated'
         '201':
           description: Created
           content:
@@ -251,6 +264,16 @@ paths:
           application/json:
             schema:
               $ref: '#/components/schemas/NewRider'
+      parameters:
+      - name: Idempotency-Key
+        in: header
+        required: false
+        schema:
+          type: string
+          minLength: 1
+          maxLength: 128
+        description: A retry with the same key and body returns the same subject with a fresh token (200); with a
+          different body, 422.
       tags:
       - riders
   /v1/riders/me/profile:
@@ -456,8 +479,21 @@ paths:
   /v1/bikes:
     post:
       summary: Register a bike (answers with the bike's token)
-      description: 'Roles: operator.'
+      description: 'The bike and its first token are one transaction: a failure registers neither. Retried with the
+        same Idempotency-Key and body (an answer lost in transit), it answers 200 with the same bike and a fresh
+        token, and revokes the token of the lost answer (only token hashes are stored, so that one cannot be sent
+        again); with a different body under the key, 422; a bike retired since, 409. Without a key a repeated id is
+        a 409.
+
+
+        Roles: operator.'
       responses:
+        '200':
+          description: The bike an earlier request with the same Idempotency-Key registered, with a fresh token
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/BikeCreated'
         '201':
           description: Created
           content:
@@ -486,6 +522,16 @@ paths:
           application/json:
             schema:
               $ref: '#/components/schemas/NewBike'
+      parameters:
+      - name: Idempotency-Key
+        in: header
+        required: false
+        schema:
+          type: string
+          minLength: 1
+          maxLength: 128
+        description: A retry with the same key and body returns the same subject with a fresh token (200); with a
+          different body, 422.
       tags:
       - bikes
     get:

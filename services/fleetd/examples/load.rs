@@ -214,15 +214,15 @@ async fn fleet(a: &Args) -> anyhow::Result<()> {
         .await?;
     let token = format!("sus_{prefix}rider");
     store
-        .insert_token(
-            &format!("tok_{prefix}"),
-            &hash_token(&token),
-            "rider",
-            Some(&format!("{prefix}rider")),
-            None,
-            now,
-            None,
-        )
+        .insert_token(&fleetd::db::NewToken {
+            id: format!("tok_{prefix}"),
+            hash: hash_token(&token),
+            role: "rider",
+            rider_id: Some(format!("{prefix}rider")),
+            bike_id: None,
+            created_at: now,
+            expires_at: None,
+        })
         .await?;
     eprintln!(
         "seeded {} bikes and {} completed rentals in {:.1} s",

@@ -4,7 +4,7 @@
 use chrono::Utc;
 use sha2::{Digest, Sha256};
 
-use crate::db::{Store, StoreResult};
+use crate::db::{NewToken, Store, StoreResult};
 
 /// Who is calling.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -78,7 +78,30 @@ pub struct IssuedToken {
     pub token: String,
 }
 
-/// Create a token for `role` and its subject; `expires_in` in real seconds.
+/// A fresh token for `role` and its subject, `expires_in_s` real seconds from
+/// now: the secret to show once, and the row (its hash) to store.
+pub fn mint(
+    role: Role,
+    rider_id: Option<&str>,
+    bike_id: Option<&str>,
+    expires_in_s: Option<i64>,
+) -> (IssuedToken, NewToken) {
+    let token = new_token();
+    let id = new_id("tok");
+    let now = Utc::now().timestamp_millis();
+    let row = NewToken {
+        id: id.clone(),
+        hash: hash_token(&token),
+        role: role.as_str(),
+        rider_id: rider_id.map(str::to_owned),
+        bike_id: bike_id.map(str::to_owned),
+        created_at: now,
+        expires_at: expires_in_s.map(|s| now + s.saturating_mul(1000)),
+    };
+    (IssuedToken { id, token }, row)
+}
+
+/// Create and store a token for `role` and its subject; `expires_in` in real seconds.
 pub async fn create_token(
     store: &Store,
     role: Role,
@@ -86,21 +109,9 @@ pub async fn create_token(
     bike_id: Option<&str>,
     expires_in_s: Option<i64>,
 ) -> StoreResult<IssuedToken> {
-    let token = new_token();
-    let id = new_id("tok");
-    let now = Utc::now().timestamp_millis();
-    store
-        .insert_token(
-            &id,
-            &hash_token(&token),
-            role.as_str(),
-            rider_id,
-            bike_id,
-            now,
-            expires_in_s.map(|s| now + s.saturating_mul(1000)),
-        )
-        .await?;
-    Ok(IssuedToken { id, token })
+    let (issued, row) = mint(role, rider_id, bike_id, expires_in_s);
+    store.insert_token(&row).await?;
+    Ok(issued)
 }
 
 /// Why a token was refused.

@@ -2,8 +2,11 @@
 
 use sqlx::AnyConnection;
 
+use super::registrations::{self, Kind, Registration};
+use super::tokens::{NewToken, insert_token_on};
 use super::{
-    BikeRow, EventRow, FreeBikeRow, NewEvent, ReportRow, RiderRow, Store, StoreResult, db,
+    BikeRow, EventRow, FreeBikeRow, NewEvent, ReportRow, RiderRow, Store, StoreError, StoreResult,
+    db,
 };
 
 /// A bike whose ride went `lost_contact` and that has not reported since:
@@ -180,14 +183,18 @@ pub(crate) async fn insert_report(
 }
 
 impl Store {
-    /// Register a rider.
+    /// Register a rider with their first token (and, with an Idempotency-Key,
+    /// the registration: `db/registrations.rs`), in one transaction.
     pub async fn create_rider(
         &self,
         id: &str,
         name: &str,
         rider_type: Option<&str>,
+        token: &NewToken,
+        reg: Option<&Registration<'_>>,
         now: i64,
     ) -> StoreResult<RiderRow> {
+        let mut tx = self.write.begin().await.map_err(db)?;
         sqlx::query(
             "INSERT INTO riders (id, name, rider_type, created_at) VALUES ($1, $2, $3, $4)",
         )
@@ -195,10 +202,17 @@ impl Store {
         .bind(name)
         .bind(rider_type)
         .bind(now)
-        .execute(&self.write)
+        .execute(&mut *tx)
         .await
         .map_err(db)?;
-        Ok(self.rider(id).await?.expect("just inserted"))
+        insert_token_on(&mut tx, token).await?;
+        if let Some(reg) = reg {
+            registrations::record(&mut tx, Kind::Rider, reg, id, &token.id, now).await?;
+        }
+        tx.commit().await.map_err(db)?;
+        self.rider(id)
+            .await?
+            .ok_or(StoreError::NotFound("rider just registered"))
     }
 
     /// A rider with their profile.
@@ -240,7 +254,9 @@ impl Store {
         Ok(true)
     }
 
-    /// Register a bike, with its first SoC sample and a `register` event.
+    /// Register a bike, with its first SoC sample, a `register` event and its
+    /// first token (and, with an Idempotency-Key, the registration:
+    /// `db/registrations.rs`), in one transaction.
     #[allow(clippy::too_many_arguments)]
     pub async fn create_bike(
         &self,
@@ -250,6 +266,8 @@ impl Store {
         lat: f64,
         lon: f64,
         public_id: &str,
+        token: &NewToken,
+        reg: Option<&Registration<'_>>,
         now: i64,
     ) -> StoreResult<BikeRow> {
         let mut tx = self.write.begin().await.map_err(db)?;
@@ -281,8 +299,14 @@ impl Store {
             },
         )
         .await?;
+        insert_token_on(&mut tx, token).await?;
+        if let Some(reg) = reg {
+            registrations::record(&mut tx, Kind::Bike, reg, id, &token.id, now).await?;
+        }
         tx.commit().await.map_err(db)?;
-        Ok(self.bike(id).await?.expect("just inserted"))
+        self.bike(id)
+            .await?
+            .ok_or(StoreError::NotFound("bike just registered"))
     }
 
     /// One bike.

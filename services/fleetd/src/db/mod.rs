@@ -17,16 +17,18 @@
 mod bikes;
 mod clock;
 mod fleet;
+mod registrations;
 mod rentals;
 mod rows;
 mod seed;
 mod tokens;
 
 pub use bikes::BikeStateFilter;
+pub use registrations::{Kind as RegistrationKind, Registration};
 pub use rentals::{LockRequest, LockRules, LockWrite, Locked, NewRental, Reserved};
 pub use rows::*;
 pub use seed::{SEED_CITY, SeedSlot};
-pub use tokens::TokenCache;
+pub use tokens::{NewToken, TokenCache};
 
 use std::str::FromStr;
 use std::sync::Arc;
@@ -86,6 +88,10 @@ const UNIQUE_CONSTRAINTS: &[(&str, &str)] = &[
     ("rentals_one_open_per_rider", "rentals.rider_id"),
     ("bikes_public_id_unique", "bikes.public_id"),
     ("api_tokens_hash_unique", "api_tokens.token_hash"),
+    (
+        "registrations_pkey",
+        "registrations.kind, registrations.idempotency_key",
+    ),
     ("bikes_pkey", "bikes.id"),
     ("riders_pkey", "riders.id"),
     ("profiles_pkey", "profiles.rider_id"),
@@ -308,6 +314,7 @@ impl Store {
             ("events", "id"),
             ("api_tokens", "id"),
             ("manual_clock", "id"),
+            ("registrations", "idempotency_key"),
         ];
         let mut out = serde_json::Map::new();
         for (t, key) in tables {

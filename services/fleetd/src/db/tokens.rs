@@ -5,6 +5,8 @@ use std::collections::HashMap;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
+use sqlx::AnyConnection;
+
 use super::{Store, StoreResult, TokenRow, db};
 
 /// Tokens this process looked up recently, by hash.
@@ -80,34 +82,50 @@ impl TokenCache {
     }
 }
 
+/// A token to store: its id, the SHA-256 hash of its secret and whom it is for.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct NewToken {
+    /// Token id (`tok_…`), for revocation.
+    pub id: String,
+    /// Hash of the secret (the secret itself is never stored).
+    pub hash: String,
+    /// `operator`, `rider` or `bike`.
+    pub role: &'static str,
+    /// The rider it acts as (rider tokens).
+    pub rider_id: Option<String>,
+    /// The bike it acts as (bike tokens).
+    pub bike_id: Option<String>,
+    /// Created, ms (real time).
+    pub created_at: i64,
+    /// Expires, ms (real time); None: never.
+    pub expires_at: Option<i64>,
+}
+
+/// Insert `t` on `conn` (a pool connection or the caller's transaction, so a
+/// registration writes its subject and first token together).
+pub(super) async fn insert_token_on(conn: &mut AnyConnection, t: &NewToken) -> StoreResult<()> {
+    sqlx::query(
+        "INSERT INTO api_tokens (id, token_hash, role, rider_id, bike_id, created_at, expires_at)
+         VALUES ($1, $2, $3, $4, $5, $6, $7)",
+    )
+    .bind(&t.id)
+    .bind(&t.hash)
+    .bind(t.role)
+    .bind(t.rider_id.as_deref())
+    .bind(t.bike_id.as_deref())
+    .bind(t.created_at)
+    .bind(t.expires_at)
+    .execute(&mut *conn)
+    .await
+    .map_err(db)?;
+    Ok(())
+}
+
 impl Store {
     /// Store a new token's hash.
-    #[allow(clippy::too_many_arguments)]
-    pub async fn insert_token(
-        &self,
-        id: &str,
-        hash: &str,
-        role: &str,
-        rider_id: Option<&str>,
-        bike_id: Option<&str>,
-        created_at: i64,
-        expires_at: Option<i64>,
-    ) -> StoreResult<()> {
-        sqlx::query(
-            "INSERT INTO api_tokens (id, token_hash, role, rider_id, bike_id, created_at, expires_at)
-             VALUES ($1, $2, $3, $4, $5, $6, $7)",
-        )
-        .bind(id)
-        .bind(hash)
-        .bind(role)
-        .bind(rider_id)
-        .bind(bike_id)
-        .bind(created_at)
-        .bind(expires_at)
-        .execute(&self.write)
-        .await
-        .map_err(db)?;
-        Ok(())
+    pub async fn insert_token(&self, t: &NewToken) -> StoreResult<()> {
+        let mut conn = self.write.acquire().await.map_err(db)?;
+        insert_token_on(&mut conn, t).await
     }
 
     /// The token with this hash, if any (revoked and expired ones included:

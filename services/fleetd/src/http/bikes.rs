@@ -7,18 +7,19 @@ use std::time::Duration;
 use axum::Router;
 use axum::extract::State;
 use axum::http::StatusCode;
-use axum::response::{IntoResponse, Json as AxumJson};
+use axum::response::{IntoResponse, Json as AxumJson, Response};
 use axum::routing::{get, post};
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 
 use super::error::{ApiError, ApiResult};
-use super::extract::{Auth, Json, Path, Query};
+use super::extract::{Auth, IdempotencyKey, Json, Path, Query};
+use super::registration;
 use super::views;
 use crate::AppState;
-use crate::auth::{Principal, Role, create_token, new_id};
+use crate::auth::{IssuedToken, Principal, new_id};
 use crate::clock::{from_ms, rfc3339};
-use crate::db::{BikeStateFilter, FreeBikeRow};
+use crate::db::{BikeStateFilter, FreeBikeRow, Registration, RegistrationKind as Kind};
 use crate::domain::rental::IdleReport;
 use crate::domain::{check, fleet, nearby, setpoint};
 
@@ -33,7 +34,7 @@ pub fn router() -> Router<AppState> {
 }
 
 /// Body of `POST /v1/bikes`.
-#[derive(Debug, Deserialize)]
+#[derive(Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct NewBike {
     /// Chosen id (generated when absent).
@@ -50,15 +51,20 @@ pub struct NewBike {
     pub lon: f64,
 }
 
+/// Register a bike and its first token. With an `Idempotency-Key`, a retry
+/// of the same request gets the same bike (200) with a fresh token
+/// (`db/registrations.rs`).
 async fn create(
     State(s): State<AppState>,
     auth: Auth,
+    IdempotencyKey(key): IdempotencyKey,
     Json(b): Json<NewBike>,
-) -> ApiResult<impl IntoResponse> {
+) -> ApiResult<Response> {
     auth.operator()?;
-    let id = b.id.unwrap_or_else(|| new_id("bike"));
-    check::ident("id", &id)?;
-    let bike_type = b.bike_type.unwrap_or_else(|| "parallel".into());
+    if let Some(id) = &b.id {
+        check::ident("id", id)?;
+    }
+    let bike_type = b.bike_type.clone().unwrap_or_else(|| "parallel".into());
     if !matches!(bike_type.as_str(), "parallel" | "series") {
         return Err(ApiError::Unprocessable(
             "bike_type: must be parallel or series".into(),
@@ -66,7 +72,19 @@ async fn create(
     }
     check::soc("soc", b.soc)?;
     check::position(b.lat, b.lon)?;
-    let row = s
+    let request_json = serde_json::to_string(&b).map_err(|e| ApiError::Internal(e.to_string()))?;
+    let reg = key.as_deref().map(|key| Registration {
+        key,
+        request_json: &request_json,
+    });
+    if let Some(reg) = &reg {
+        if let Some(found) = registration::replay(&s, Kind::Bike, reg).await? {
+            return registered(&s, StatusCode::OK, found).await;
+        }
+    }
+    let id = b.id.unwrap_or_else(|| new_id("bike"));
+    let (tok, row) = registration::first_token(Kind::Bike, &id);
+    let created = s
         .store
         .create_bike(
             &id,
@@ -75,14 +93,36 @@ async fn create(
             b.lat,
             b.lon,
             &new_id("v"),
+            &row,
+            reg.as_ref(),
             s.now_ms(),
         )
-        .await?;
-    let tok = create_token(&s.store, Role::Bike, None, Some(&id), None).await?;
+        .await;
+    match created {
+        Ok(_) => registered(&s, StatusCode::CREATED, (id, tok)).await,
+        Err(e) => {
+            let found = registration::replay_after(&s, Kind::Bike, reg.as_ref(), e).await?;
+            registered(&s, StatusCode::OK, found).await
+        }
+    }
+}
+
+/// The answer of a registration: the bike as it is now and its token.
+async fn registered(
+    s: &AppState,
+    status: StatusCode,
+    (id, tok): (String, IssuedToken),
+) -> ApiResult<Response> {
+    let row = s
+        .store
+        .bike(&id)
+        .await?
+        .ok_or_else(|| ApiError::NotFound("no such bike".into()))?;
     Ok((
-        StatusCode::CREATED,
+        status,
         AxumJson(json!({"bike": views::Bike::from(&row), "token": tok.token, "token_id": tok.id})),
-    ))
+    )
+        .into_response())
 }
 
 /// Query of `GET /v1/bikes`.

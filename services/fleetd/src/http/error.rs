@@ -194,6 +194,9 @@ impl From<StoreError> for ApiError {
                 "profile_version" | "lock_raced" => Self::Unavailable(
                     "other reports of this rider were applied meanwhile; retry in a second".into(),
                 ),
+                "registrations_pkey" => Self::Conflict(
+                    "a registration with this Idempotency-Key is being made; retry".into(),
+                ),
                 "bikes_pkey" => Self::Conflict("a bike with this id exists".into()),
                 "riders_pkey" => Self::Conflict("a rider with this id exists".into()),
                 other => Self::Conflict(format!("conflict ({other})")),

@@ -8,6 +8,7 @@ pub mod extract;
 pub mod fleet;
 pub mod ops;
 pub mod plans;
+pub mod registration;
 pub mod rentals;
 pub mod riders;
 pub mod tokens;

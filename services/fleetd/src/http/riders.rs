@@ -3,18 +3,20 @@
 use axum::Router;
 use axum::extract::State;
 use axum::http::StatusCode;
-use axum::response::{IntoResponse, Json as AxumJson};
+use axum::response::{IntoResponse, Json as AxumJson, Response};
 use axum::routing::{get, post};
 use chrono::{DateTime, Utc};
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use serde_json::json;
 
 use super::error::{ApiError, ApiResult};
-use super::extract::{Auth, Json, Path, Query};
+use super::extract::{Auth, IdempotencyKey, Json, Path, Query};
+use super::registration;
 use super::views;
 use crate::AppState;
-use crate::auth::{Principal, Role, create_token, new_id};
+use crate::auth::{IssuedToken, Principal, new_id};
 use crate::clock::{from_ms, rfc3339};
+use crate::db::{Registration, RegistrationKind as Kind};
 use crate::domain::check;
 
 /// Routes.
@@ -29,7 +31,7 @@ pub fn router() -> Router<AppState> {
 }
 
 /// Body of `POST /v1/riders`.
-#[derive(Debug, Deserialize)]
+#[derive(Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct NewRider {
     /// Chosen id (generated when absent).
@@ -43,28 +45,72 @@ pub struct NewRider {
     pub rider_type: Option<String>,
 }
 
+/// Register a rider and their first token. With an `Idempotency-Key`, a
+/// retry of the same request gets the same rider (200) with a fresh token
+/// (`db/registrations.rs`).
 async fn create(
     State(s): State<AppState>,
     auth: Auth,
+    IdempotencyKey(key): IdempotencyKey,
     Json(b): Json<NewRider>,
-) -> ApiResult<impl IntoResponse> {
+) -> ApiResult<Response> {
     auth.operator()?;
-    let id = b.id.unwrap_or_else(|| new_id("rider"));
-    check::ident("id", &id)?;
-    let name = b.name.unwrap_or_default();
+    if let Some(id) = &b.id {
+        check::ident("id", id)?;
+    }
+    let name = b.name.clone().unwrap_or_default();
     check::text("name", &name, 200)?;
     crate::domain::setpoint::rider_type(b.rider_type.as_deref())?;
+    let request_json = serde_json::to_string(&b).map_err(|e| ApiError::Internal(e.to_string()))?;
+    let reg = key.as_deref().map(|key| Registration {
+        key,
+        request_json: &request_json,
+    });
+    if let Some(reg) = &reg {
+        if let Some(found) = registration::replay(&s, Kind::Rider, reg).await? {
+            return registered(&s, StatusCode::OK, found).await;
+        }
+    }
+    let id = b.id.unwrap_or_else(|| new_id("rider"));
+    let (tok, row) = registration::first_token(Kind::Rider, &id);
+    let created = s
+        .store
+        .create_rider(
+            &id,
+            &name,
+            b.rider_type.as_deref(),
+            &row,
+            reg.as_ref(),
+            s.now_ms(),
+        )
+        .await;
+    match created {
+        Ok(_) => registered(&s, StatusCode::CREATED, (id, tok)).await,
+        Err(e) => {
+            let found = registration::replay_after(&s, Kind::Rider, reg.as_ref(), e).await?;
+            registered(&s, StatusCode::OK, found).await
+        }
+    }
+}
+
+/// The answer of a registration: the rider as they are now and their token.
+async fn registered(
+    s: &AppState,
+    status: StatusCode,
+    (id, tok): (String, IssuedToken),
+) -> ApiResult<Response> {
     let row = s
         .store
-        .create_rider(&id, &name, b.rider_type.as_deref(), s.now_ms())
-        .await?;
-    let tok = create_token(&s.store, Role::Rider, Some(&id), None, None).await?;
+        .rider(&id)
+        .await?
+        .ok_or_else(|| ApiError::NotFound("no such rider".into()))?;
     Ok((
-        StatusCode::CREATED,
+        status,
         AxumJson(
             json!({"rider": views::Rider::from(&row), "token": tok.token, "token_id": tok.id}),
         ),
-    ))
+    )
+        .into_response())
 }
 
 /// Operators see everyone; a rider only themself (others are 404: their existence is private).

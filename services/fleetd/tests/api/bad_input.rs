@@ -147,15 +147,15 @@ async fn table(db: Db) {
     let past = chrono::Utc::now().timestamp_millis() - 1000;
     s.state
         .store
-        .insert_token(
-            "tok_expired",
-            &fleetd::auth::hash_token(&expired_tok),
-            "operator",
-            None,
-            None,
-            past - 1000,
-            Some(past),
-        )
+        .insert_token(&fleetd::db::NewToken {
+            id: "tok_expired".into(),
+            hash: fleetd::auth::hash_token(&expired_tok),
+            role: "operator",
+            rider_id: None,
+            bike_id: None,
+            created_at: past - 1000,
+            expires_at: Some(past),
+        })
         .await
         .unwrap();
 

@@ -1084,3 +1084,150 @@ on_both!(
     a_lock_report_dated_long_before_its_ride_is_refused,
     ended_before_start
 );
+
+/// `POST /v1/bikes` and `POST /v1/riders` retried with the same
+/// Idempotency-Key: the same subject (200, nothing registered twice) with a
+/// fresh token, the first one revoked; another body under the key is a 422;
+/// a subject retired since is a 409.
+async fn registration_retries(db: Db) {
+    let s = Server::start(db).await;
+    let register = |path: &'static str, key: &'static str, body: Value| {
+        let req = s
+            .http
+            .post(format!("{}{path}", s.base))
+            .bearer_auth(&s.op)
+            .header("idempotency-key", key)
+            .json(&body);
+        async move {
+            let res = req.send().await.unwrap();
+            let st = res.status();
+            (st, res.json::<Value>().await.unwrap())
+        }
+    };
+    let bike_body = json!({"soc": 0.6, "lat": 45.07, "lon": 7.68});
+    let (st, first) = register("/v1/bikes", "reg-b1", bike_body.clone()).await;
+    assert_eq!(st, StatusCode::CREATED, "{first}");
+    let id = first["bike"]["id"].as_str().unwrap().to_owned();
+    let commands = format!("/v1/bikes/{id}/commands?wait_s=0");
+    let bikes_before = s.dump().await["bikes"].clone();
+    let (st, again) = register("/v1/bikes", "reg-b1", bike_body.clone()).await;
+    assert_eq!(st, StatusCode::OK, "{again}");
+    assert_eq!(again["bike"]["id"], first["bike"]["id"], "the same bike");
+    assert_eq!(s.dump().await["bikes"], bikes_before, "no second bike");
+    assert_ne!(again["token"], first["token"]);
+    let (st, _) = s.get(&commands, first["token"].as_str()).await;
+    assert_eq!(
+        st,
+        StatusCode::UNAUTHORIZED,
+        "the unanswered token is revoked"
+    );
+    let (st, _) = s.get(&commands, again["token"].as_str()).await;
+    assert_eq!(st, StatusCode::OK, "the replayed token works");
+    // Another request under the same key changes nothing.
+    let before = s.dump().await;
+    let (st, v) = register(
+        "/v1/bikes",
+        "reg-b1",
+        json!({"soc": 0.7, "lat": 45.07, "lon": 7.68}),
+    )
+    .await;
+    assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{v}");
+    assert_eq!(s.dump().await, before);
+    // Retired since: no more tokens for it.
+    let (st, _) = s
+        .call(
+            Method::DELETE,
+            &format!("/v1/bikes/{id}"),
+            Some(&s.op),
+            None,
+        )
+        .await;
+    assert_eq!(st, StatusCode::NO_CONTENT);
+    let before = s.dump().await;
+    let (st, v) = register("/v1/bikes", "reg-b1", bike_body).await;
+    assert_eq!(st, StatusCode::CONFLICT, "{v}");
+    assert_eq!(s.dump().await, before);
+    // Riders, with a chosen id: the retry is a 200, not "a rider with this id exists".
+    let rider_body = json!({"id": "r-reg", "rider_type": "athletic"});
+    let (st, first) = register("/v1/riders", "reg-r1", rider_body.clone()).await;
+    assert_eq!(st, StatusCode::CREATED, "{first}");
+    let (st, again) = register("/v1/riders", "reg-r1", rider_body.clone()).await;
+    assert_eq!(st, StatusCode::OK, "{again}");
+    assert_eq!(again["rider"]["id"], "r-reg");
+    let (st, _) = s
+        .get("/v1/riders/me/profile", first["token"].as_str())
+        .await;
+    assert_eq!(st, StatusCode::UNAUTHORIZED);
+    let (st, _) = s
+        .get("/v1/riders/me/profile", again["token"].as_str())
+        .await;
+    assert_eq!(st, StatusCode::OK);
+    // Without a key a repeat is still a 409 (nothing to say it is a retry).
+    let (st, _) = s.post("/v1/riders", Some(&s.op), rider_body).await;
+    assert_eq!(st, StatusCode::CONFLICT);
+    s.stop().await;
+}
+on_both!(
+    a_registration_retried_with_its_key_is_the_same_subject_with_a_fresh_token,
+    registration_retries
+);
+
+/// A registration whose token cannot be stored registers nothing: the bike
+/// and its token are one transaction. The test makes the database refuse
+/// every token with a trigger of its own.
+async fn registration_is_atomic(db: Db) {
+    use sqlx::Connection;
+    let s = Server::start(db).await;
+    match db {
+        Db::Postgres => {
+            let mut c = sqlx::PgConnection::connect(s.db_url()).await.unwrap();
+            sqlx::query(
+                "CREATE FUNCTION no_tokens() RETURNS trigger LANGUAGE plpgsql AS
+                 $$ BEGIN RAISE EXCEPTION 'no tokens today'; END $$",
+            )
+            .execute(&mut c)
+            .await
+            .unwrap();
+            sqlx::query(
+                "CREATE TRIGGER no_tokens BEFORE INSERT ON api_tokens
+                 FOR EACH ROW EXECUTE FUNCTION no_tokens()",
+            )
+            .execute(&mut c)
+            .await
+            .unwrap();
+            c.close().await.ok();
+        }
+        Db::Sqlite | Db::SqliteOneConnection => {
+            let mut c = sqlx::SqliteConnection::connect(s.db_url().split('?').next().unwrap())
+                .await
+                .unwrap();
+            sqlx::query(
+                "CREATE TRIGGER no_tokens BEFORE INSERT ON api_tokens
+                 BEGIN SELECT RAISE(ABORT, 'no tokens today'); END",
+            )
+            .execute(&mut c)
+            .await
+            .unwrap();
+            c.close().await.ok();
+        }
+    }
+    let before = s.dump().await;
+    let (st, v) = s
+        .post(
+            "/v1/bikes",
+            Some(&s.op),
+            json!({"id": "b-half", "soc": 0.6, "lat": 45.07, "lon": 7.68}),
+        )
+        .await;
+    assert!(st.is_server_error(), "{st} {v}");
+    let (st, v) = s
+        .post("/v1/riders", Some(&s.op), json!({"id": "r-half"}))
+        .await;
+    assert!(st.is_server_error(), "{st} {v}");
+    assert_eq!(s.dump().await, before, "no bike or rider without its token");
+    s.stop().await;
+}
+on_both!(
+    a_registration_whose_token_fails_registers_nothing,
+    registration_is_atomic
+);

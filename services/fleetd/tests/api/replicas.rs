@@ -190,7 +190,9 @@ async fn two_processes_on_one_postgresql_behave_as_one_service() {
     )
     .await;
     assert_eq!(st, StatusCode::OK);
-    let report = lock_report(0.52, "2026-06-01T08:20:00Z");
+    // These replicas run on the system clock: the ride ends now.
+    let ended = chrono::Utc::now().to_rfc3339_opts(chrono::SecondsFormat::Secs, true);
+    let report = lock_report(0.52, &ended);
     let (st, first) = call(
         &http,
         M::POST,

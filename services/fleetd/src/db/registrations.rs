@@ -1,0 +1,154 @@
+//! Registrations of bikes and riders that carry an `Idempotency-Key`.
+//!
+//! `POST /v1/bikes` and `POST /v1/riders` create a subject and its first
+//! token. Both are written in one transaction, so a failure leaves neither
+//! (before, the bike was committed and a failed token insert answered 503:
+//! the retry then met "a bike with this id exists" and never got a token).
+//! With a key the transaction also records the registration here, and a
+//! retry finds it:
+//!
+//! - the same request: the same subject, answered again (200) with a fresh
+//!   token. The first token's secret is not stored anywhere (only hashes
+//!   are), so it cannot be sent again; its answer never arrived, so it is
+//!   revoked rather than left valid and unknown.
+//! - another request under the same key: refused (422), as for reservations.
+//! - a subject retired since: refused (409), as `POST /v1/tokens` refuses.
+
+use sqlx::AnyConnection;
+
+use super::tokens::{NewToken, insert_token_on};
+use super::{Store, StoreError, StoreResult, db};
+
+/// What a registration is of.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Kind {
+    /// `POST /v1/bikes`.
+    Bike,
+    /// `POST /v1/riders`.
+    Rider,
+}
+
+impl Kind {
+    fn as_str(self) -> &'static str {
+        match self {
+            Self::Bike => "bike",
+            Self::Rider => "rider",
+        }
+    }
+
+    /// Counts 1 when the subject `$1` is retired.
+    fn retired_sql(self) -> &'static str {
+        match self {
+            Self::Bike => "SELECT COUNT(*) FROM bikes WHERE id = $1 AND status = 'retired'",
+            Self::Rider => "SELECT COUNT(*) FROM riders WHERE id = $1 AND retired_at IS NOT NULL",
+        }
+    }
+
+    fn retired_conflict(self) -> &'static str {
+        match self {
+            Self::Bike => "bike_retired",
+            Self::Rider => "rider_retired",
+        }
+    }
+}
+
+/// A registration's key and its request as sent (canonical JSON, before any
+/// id was generated for it), compared with a retry's.
+#[derive(Debug, Clone, Copy)]
+pub struct Registration<'a> {
+    /// The `Idempotency-Key`.
+    pub key: &'a str,
+    /// The request body, canonical JSON.
+    pub request_json: &'a str,
+}
+
+/// Record `reg` of `subject_id` with its first token, in the caller's transaction.
+pub(super) async fn record(
+    conn: &mut AnyConnection,
+    kind: Kind,
+    reg: &Registration<'_>,
+    subject_id: &str,
+    token_id: &str,
+    now: i64,
+) -> StoreResult<()> {
+    sqlx::query(
+        "INSERT INTO registrations (kind, idempotency_key, subject_id, request_json, token_id, created_at)
+         VALUES ($1, $2, $3, $4, $5, $6)",
+    )
+    .bind(kind.as_str())
+    .bind(reg.key)
+    .bind(subject_id)
+    .bind(reg.request_json)
+    .bind(token_id)
+    .bind(now)
+    .execute(&mut *conn)
+    .await
+    .map_err(db)?;
+    Ok(())
+}
+
+impl Store {
+    /// Replay the registration made with `reg.key`, if there is one: revoke
+    /// the token its earlier answer carried, store the one `mint(subject_id)`
+    /// makes, and return the subject's id with what `mint` gave beside the
+    /// row (the secret to answer with). `Ok(None)`: no registration has this
+    /// key. Writes nothing unless it replays.
+    pub async fn replay_registration<T>(
+        &self,
+        kind: Kind,
+        reg: &Registration<'_>,
+        now: i64,
+        mint: impl FnOnce(&str) -> (T, NewToken),
+    ) -> StoreResult<Option<(String, T)>> {
+        let mut tx = self.write.begin().await.map_err(db)?;
+        // PostgreSQL: two replays of one key take turns (SQLite has one writer).
+        let lock = match self.backend {
+            super::Backend::Postgres => " FOR UPDATE",
+            super::Backend::Sqlite => "",
+        };
+        let found: Option<(String, String, String)> = sqlx::query_as(&format!(
+            "SELECT subject_id, request_json, token_id FROM registrations
+             WHERE kind = $1 AND idempotency_key = $2{lock}"
+        ))
+        .bind(kind.as_str())
+        .bind(reg.key)
+        .fetch_optional(&mut *tx)
+        .await
+        .map_err(db)?;
+        let Some((subject, request_json, old_token)) = found else {
+            return Ok(None);
+        };
+        if request_json != reg.request_json {
+            return Err(StoreError::Conflict("idempotency_key_reused"));
+        }
+        let (retired,): (i64,) = sqlx::query_as(kind.retired_sql())
+            .bind(&subject)
+            .fetch_one(&mut *tx)
+            .await
+            .map_err(db)?;
+        if retired > 0 {
+            return Err(StoreError::Conflict(kind.retired_conflict()));
+        }
+        let (out, token) = mint(&subject);
+        sqlx::query("UPDATE api_tokens SET revoked_at = $1 WHERE id = $2 AND revoked_at IS NULL")
+            .bind(now)
+            .bind(&old_token)
+            .execute(&mut *tx)
+            .await
+            .map_err(db)?;
+        insert_token_on(&mut tx, &token).await?;
+        sqlx::query(
+            "UPDATE registrations SET token_id = $1 WHERE kind = $2 AND idempotency_key = $3",
+        )
+        .bind(&token.id)
+        .bind(kind.as_str())
+        .bind(reg.key)
+        .execute(&mut *tx)
+        .await
+        .map_err(db)?;
+        tx.commit().await.map_err(db)?;
+        // The earlier token was revoked: stop trusting cached copies now.
+        self.tokens.clear();
+        Ok(Some((subject, out)))
+    }
+}
