@@ -180,9 +180,24 @@ pub struct SensorFlags {
     pub soc: bool,
     /// Battery power was NaN or beyond ±2 kW (the power loop holds its state).
     pub battery_power: bool,
-    /// The step duration was not finite, not positive or above 0.5 s (dropped samples).
+    /// The step duration was not finite, below 0.1 ms, or above 0.5 s (dropped samples).
     pub dt: bool,
+    /// The step duration has been unusable for more than [`MAX_BAD_DT_SAMPLES`]
+    /// samples in a row. Without a clock nothing that depends on time holds
+    /// (the speed hold, the slew limit, the acceleration estimate), so the EMS
+    /// commands zero current until a usable step duration comes back.
+    #[serde(default)]
+    pub clock_lost: bool,
 }
+
+/// Consecutive samples with an unusable step duration after which the clock
+/// counts as lost ([`SensorFlags::clock_lost`]): 0.25 s at 100 Hz, 2.5 s at 10 Hz.
+pub const MAX_BAD_DT_SAMPLES: u32 = 25;
+
+/// Shortest step duration the integrators accept, s. A step of 1e-309 s is
+/// not a sample period but a broken clock: Δv/dt overflowed to infinity and
+/// poisoned the acceleration filter for the rest of the ride.
+pub const MIN_DT_S: f64 = 1e-4;
 
 impl SensorFlags {
     /// Whether any flag is raised.
@@ -194,6 +209,7 @@ impl SensorFlags {
             || self.soc
             || self.battery_power
             || self.dt
+            || self.clock_lost
     }
 }
 
@@ -259,6 +275,8 @@ pub struct SensorConditioner {
     last_slope_rad: f64,
     last_soc: f64,
     initialised: bool,
+    /// Samples in a row whose step duration was unusable.
+    bad_dt_samples: u32,
 }
 
 impl SensorConditioner {
@@ -271,6 +289,7 @@ impl SensorConditioner {
             last_slope_rad: 0.0,
             last_soc: math::clamp(soc_init, 0.0, 1.0),
             initialised: false,
+            bad_dt_samples: 0,
         }
     }
 
@@ -278,7 +297,8 @@ impl SensorConditioner {
     pub fn condition(&mut self, s: &Sensors, dt_s: f64) -> CleanSensors {
         let p = self.params;
         let mut flags = SensorFlags::default();
-        let dt = if dt_s.is_finite() && dt_s > 0.0 {
+        let dt = if dt_s.is_finite() && dt_s >= MIN_DT_S {
+            self.bad_dt_samples = 0;
             if dt_s > p.max_dt_s {
                 flags.dt = true;
                 p.max_dt_s
@@ -287,8 +307,10 @@ impl SensorConditioner {
             }
         } else {
             flags.dt = true;
+            self.bad_dt_samples = self.bad_dt_samples.saturating_add(1);
             0.0
         };
+        flags.clock_lost = self.bad_dt_samples > MAX_BAD_DT_SAMPLES;
 
         // Speed: plausible range and acceleration; hold the last good value briefly.
         let v = s.speed_mps;
@@ -819,6 +841,19 @@ impl Default for EpacParams {
     }
 }
 
+/// Below this speed the motor does not regenerate, m/s: the wheel hardly
+/// turns, and a negative current would drive it backwards. Every nominal
+/// curve is already zero there; this bounds a command that lags its target.
+pub const MIN_REGEN_SPEED_MPS: f64 = 0.5;
+
+/// EN 15194's continuous rated power of an EPAC, W. The bike's own rating
+/// ([`crate::params::MotorParams::rated_power_w`]) applies when lower, never
+/// when higher: a configuration or a server cannot turn the EMS into a
+/// speed pedelec.
+pub const EN15194_RATED_POWER_W: f64 = 250.0;
+/// EN 15194's assistance cut-off speed, m/s (25 km/h); the bike's own applies when lower.
+pub const EN15194_CUTOFF_MPS: f64 = 25.0 / 3.6;
+
 /// The manoeuvre-assistance layer.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Assist {
@@ -866,6 +901,58 @@ impl Assist {
     /// The nominal curves in use.
     pub fn curves(&self) -> &NominalCurves {
         &self.curves
+    }
+
+    /// The range the motor current must lie in at this step, A: (most
+    /// regeneration, most assistance). Assistance only while pedalling, out
+    /// of the reserve, fading to zero at the cut-off and within the rated
+    /// power; regeneration tapered near a full battery and none below
+    /// [`MIN_REGEN_SPEED_MPS`] (there a negative current is reverse torque,
+    /// not braking); nothing at all with `stop` (speed or clock lost).
+    fn envelope_a(
+        &self,
+        s: &CleanSensors,
+        c: &ClassifierOutput,
+        cut_mps: f64,
+        rated_w: f64,
+        stop: bool,
+    ) -> (f64, f64) {
+        if stop {
+            return (0.0, 0.0);
+        }
+        let bike = self.curves.bike();
+        let limit_a = bike.motor.current_limit_a;
+        let v = s.speed_mps;
+        let most_assist = if !c.pedalling || self.in_reserve || v >= cut_mps {
+            0.0
+        } else {
+            let fade0 = self.epac.assist_fade_start_mps.min(cut_mps);
+            let fade = if v > fade0 {
+                (cut_mps - v) / (cut_mps - fade0)
+            } else {
+                1.0
+            };
+            let omega = v / bike.vehicle.wheel_radius_m;
+            let k = bike.motor.torque_constant_nm_per_a;
+            let by_power = if omega > 0.0 {
+                rated_w / (k * omega)
+            } else {
+                limit_a
+            };
+            (limit_a * fade).min(by_power)
+        };
+        let b = &bike.battery;
+        let taper = math::clamp(
+            (b.regen_taper_end_soc - s.soc) / (b.regen_taper_end_soc - b.regen_taper_start_soc),
+            0.0,
+            1.0,
+        );
+        let most_regen = if v < MIN_REGEN_SPEED_MPS {
+            0.0
+        } else {
+            -limit_a * taper
+        };
+        (most_regen, most_assist)
     }
 
     /// One step: classify, pick the curve, scale by `u`, apply the rules and limits.
@@ -924,8 +1011,13 @@ impl Assist {
             Manoeuvre::Coast => (0.0, 0.0),
         };
 
-        let mut i = scaled;
+        // A non-finite curve value (a curve parameter set to NaN) is no
+        // command: `math::clamp` would send NaN to the lower bound, full regeneration.
+        let mut i = if scaled.is_finite() { scaled } else { 0.0 };
         let limit_a = bike.motor.current_limit_a;
+        let cut = bike.motor.assist_cutoff_mps.min(EN15194_CUTOFF_MPS);
+        let rated_w = bike.motor.rated_power_w.min(EN15194_RATED_POWER_W);
+        let stop = s.flags.speed_lost || s.flags.clock_lost;
         if i > 0.0 {
             // Assistance: only while pedalling, not in the reserve, fading to zero at 25 km/h,
             // within the continuous rated power.
@@ -944,7 +1036,6 @@ impl Assist {
                 limits.reserve = true;
                 i = 0.0;
             }
-            let cut = bike.motor.assist_cutoff_mps;
             let fade0 = self.epac.assist_fade_start_mps.min(cut);
             if v >= cut {
                 if i > 0.0 {
@@ -957,9 +1048,9 @@ impl Assist {
             }
             let omega = v / bike.vehicle.wheel_radius_m;
             let k = bike.motor.torque_constant_nm_per_a;
-            if omega > 0.0 && i * k * omega > bike.motor.rated_power_w {
+            if omega > 0.0 && i * k * omega > rated_w {
                 limits.power_limited = true;
-                i = bike.motor.rated_power_w / (k * omega);
+                i = rated_w / (k * omega);
             }
         } else if i < 0.0 {
             // Regeneration tapers to zero between the taper SoCs: a full battery cannot take it.
@@ -974,10 +1065,18 @@ impl Assist {
                 i *= scale;
             }
         }
-        if s.flags.speed_lost {
-            // Without a speed we know neither the manoeuvre nor the limits: stop acting.
+        if stop {
+            // Without a speed (or a clock) we know neither the manoeuvre nor
+            // the limits: stop acting.
             i = 0.0;
         }
+        // The envelope every command must lie in, whatever the slew below
+        // leaves: the target `i` is inside it by construction, but a slewed
+        // command lags its target (and with no usable step duration it does
+        // not move at all), so limits that tightened meanwhile (more speed
+        // under the power limit, the cut-off, the rider stopping, a full
+        // battery, a lost sensor) are enforced on the command itself.
+        let envelope_a = self.envelope_a(s, &c, cut, rated_w, stop);
         if i > limit_a || i < -limit_a {
             limits.current_limited = true;
         }
@@ -987,18 +1086,7 @@ impl Assist {
         if slewed != i {
             limits.slew_limited = true;
         }
-        // Assistance only while pedalling also during the slew: never ramp down through an
-        // assisting current once the rider stopped or the speed is above the cut-off.
-        let mut cmd = slewed;
-        if cmd > 0.0
-            && (!c.pedalling
-                || v >= bike.motor.assist_cutoff_mps
-                || self.in_reserve
-                || s.flags.speed_lost)
-        {
-            cmd = 0.0;
-        }
-        let cmd = math::clamp(cmd, -limit_a, limit_a);
+        let cmd = math::clamp(slewed, envelope_a.0, envelope_a.1);
         self.last_command_a = cmd;
         AssistOutput {
             classifier: c,
@@ -1099,5 +1187,165 @@ mod tests {
         }
         assert_eq!(out.command_current_a, 0.0);
         assert!(out.limits.reserve);
+    }
+
+    /// Mechanical power of a command at speed `v`, W.
+    fn motor_w(i_a: f64, v: f64) -> f64 {
+        1.2 * i_a * v / 0.35
+    }
+
+    /// Climbing at the power limit, then a run of unusable step durations
+    /// (0, NaN, negative) while the speed reading creeps up: the slew cannot
+    /// move, so the command used to stay where it was, above 250 W and on
+    /// past 25 km/h. The envelope holds it inside the rules, and after
+    /// `MAX_BAD_DT_SAMPLES` the clock counts as lost and the motor stops.
+    #[test]
+    fn a_run_of_bad_step_durations_cannot_hold_the_motor_outside_the_rules() {
+        let bike = BikeParams::default();
+        let mut cond = SensorConditioner::new(ConditionerParams::default(), 0.6);
+        let mut a = Assist::with_defaults(bike);
+        let u = [1.0, 1.0, 0.6, 3.3];
+        let sensors = |v: f64| Sensors {
+            speed_mps: v,
+            cadence_rpm: cadence_for(v),
+            slope_rad: math::deg_to_rad(6.0),
+            soc: 0.6,
+            battery_current_a: 3.0,
+            battery_power_w: 100.0,
+        };
+        let mut out = a.step(&cond.condition(&sensors(3.0), 0.01), &u);
+        for _ in 0..300 {
+            out = a.step(&cond.condition(&sensors(3.0), 0.01), &u);
+        }
+        assert!(out.command_current_a > 5.0, "{out:?}");
+        let mut v = 3.0;
+        for k in 0..60 {
+            v += 0.08; // what the conditioner accepts per sample without a dt
+            let dt = [0.0, f64::NAN, -0.01][k % 3];
+            let clean = cond.condition(&sensors(v), dt);
+            out = a.step(&clean, &u);
+            let w = motor_w(out.command_current_a, clean.speed_mps);
+            assert!(
+                w <= 250.0 + 1e-9,
+                "sample {k}: {w} W at {} m/s",
+                clean.speed_mps
+            );
+            if clean.speed_mps >= 25.0 / 3.6 {
+                assert!(
+                    out.command_current_a <= 0.0,
+                    "assisting at {} m/s",
+                    clean.speed_mps
+                );
+            }
+            if k as u32 >= MAX_BAD_DT_SAMPLES {
+                assert!(clean.flags.clock_lost, "sample {k}");
+                assert_eq!(out.command_current_a, 0.0, "sample {k}");
+            }
+        }
+        // A usable clock again: the flag clears and assistance may resume.
+        let clean = cond.condition(&sensors(v), 0.01);
+        assert!(!clean.flags.clock_lost);
+    }
+
+    /// A subnormal step duration is a dt fault, not a sample period: Δv/dt
+    /// used to overflow to infinity and leave the acceleration estimate NaN,
+    /// which switched cruise regeneration off for the rest of the ride.
+    #[test]
+    fn a_tiny_step_duration_is_a_fault_and_leaves_the_estimates_finite() {
+        let bike = BikeParams::default();
+        let mut cond = SensorConditioner::new(ConditionerParams::default(), 0.6);
+        let mut a = Assist::with_defaults(bike);
+        let u = [1.0, 1.0, 0.4, 3.3];
+        let flat = |v: f64| Sensors {
+            speed_mps: v,
+            cadence_rpm: cadence_for(v),
+            slope_rad: 0.0,
+            soc: 0.6,
+            battery_current_a: 0.0,
+            battery_power_w: 0.0,
+        };
+        for _ in 0..300 {
+            a.step(&cond.condition(&flat(5.0), 0.01), &u);
+        }
+        let clean = cond.condition(&flat(5.05), 1e-309);
+        assert!(clean.flags.dt && clean.dt_s == 0.0, "{clean:?}");
+        a.step(&clean, &u);
+        let mut out = a.step(&cond.condition(&flat(5.05), 0.01), &u);
+        for _ in 0..300 {
+            out = a.step(&cond.condition(&flat(5.05), 0.01), &u);
+        }
+        assert!(a.accel_mps2.is_finite());
+        assert_eq!(out.classifier.manoeuvre, Manoeuvre::Cruise);
+        assert!(
+            out.command_current_a < 0.0,
+            "cruise regeneration still works: {out:?}"
+        );
+    }
+
+    /// Bike parameters above EN 15194 (a 2 kW motor, a 72 km/h cut-off) do
+    /// not lift the EMS's limits: 250 W and 25 km/h hold.
+    #[test]
+    fn the_en15194_limits_hold_whatever_the_bike_parameters_say() {
+        let mut bike = BikeParams::default();
+        bike.motor.rated_power_w = 2000.0;
+        bike.motor.assist_cutoff_mps = 20.0;
+        bike.motor.current_limit_a = 100.0;
+        let mut a = Assist::with_defaults(bike);
+        let u = [1.0, 1.5, 0.6, 3.3];
+        for v in [3.0, 5.0, 6.5, 7.0, 9.0] {
+            let s = CleanSensors {
+                speed_mps: v,
+                cadence_rpm: cadence_for(v),
+                slope_rad: math::deg_to_rad(8.0),
+                soc: 0.6,
+                battery_power_w: Some(0.0),
+                dt_s: 0.01,
+                flags: SensorFlags::default(),
+            };
+            let mut out = a.step(&s, &u);
+            for _ in 0..400 {
+                out = a.step(&s, &u);
+            }
+            assert!(
+                motor_w(out.command_current_a, v) <= 250.0 + 1e-9,
+                "{v} m/s: {out:?}"
+            );
+            if v >= 25.0 / 3.6 {
+                assert!(out.command_current_a <= 0.0, "{v} m/s: {out:?}");
+            }
+        }
+    }
+
+    /// A curve parameter set to NaN gives no current, not full regeneration
+    /// (`math::clamp` sends NaN to its lower bound, −15 A).
+    #[test]
+    fn a_nan_curve_parameter_gives_no_current() {
+        let bike = BikeParams::default();
+        let curves = CurveParams {
+            downhill_pedalling_share: f64::NAN,
+            ..CurveParams::default()
+        };
+        let mut a = Assist::new(
+            bike,
+            ClassifierParams::default(),
+            curves,
+            EpacParams::default(),
+        );
+        let v = 6.0;
+        let s = CleanSensors {
+            speed_mps: v,
+            cadence_rpm: cadence_for(v),
+            slope_rad: math::deg_to_rad(-4.0),
+            soc: 0.6,
+            battery_power_w: Some(0.0),
+            dt_s: 0.01,
+            flags: SensorFlags::default(),
+        };
+        let mut out = a.step(&s, &[1.0; 4]);
+        for _ in 0..400 {
+            out = a.step(&s, &[1.0; 4]);
+        }
+        assert_eq!(out.classifier.manoeuvre, Manoeuvre::Downhill);
+        assert_eq!(out.command_current_a, 0.0, "{out:?}");
     }
 }
