@@ -215,6 +215,19 @@ async fn handle_unlock(
     )
     .await;
     match ack {
+        // Only an answer that says the ride is on opens the lock. fleetd
+        // repeats its 200 for a rental that was closed meanwhile (an operator
+        // force-closed it between the poll and the acknowledgement; a stale
+        // command after a restart, when `ridden` is empty): riding then would
+        // be a ride without a rental, whose lock report is refused.
+        Ok(answer) if answer.get("state").and_then(Value::as_str) != Some("active") => {
+            let state = answer
+                .get("state")
+                .and_then(Value::as_str)
+                .unwrap_or("missing");
+            tracing::warn!(rental = %cmd.rental_id, state, "acknowledged, but the rental is not active; staying locked");
+            return Ok(false);
+        }
         Ok(_) => {}
         Err(e) if e.retryable() => {
             // No answer got through: the server may have started the ride.

@@ -321,6 +321,7 @@ async fn a_lock_report_that_cannot_be_queued_is_still_delivered_and_the_agent_ke
     let commands = offered_once(unlock_command("r1", setpoint()));
     let (base, log) = stub(Arc::new(move |m, p, _| match (m, p) {
         ("GET", p) if p.contains("/commands") => (200, commands()),
+        ("POST", p) if p.ends_with("/unlocked") => (200, json!({"state": "active"})),
         ("POST", _) => (200, json!({"state": "completed"})),
         _ => (404, json!({})),
     }))
@@ -349,6 +350,7 @@ async fn a_server_with_a_shorter_long_poll_limit_still_delivers_the_unlock() {
                 (200, json!({"commands": [unlock_command("r1", sp.clone())]}))
             }
         }
+        ("POST", p) if p.ends_with("/unlocked") => (200, json!({"state": "active"})),
         ("POST", _) => (200, json!({"state": "completed"})),
         _ => (404, json!({})),
     }))
@@ -476,6 +478,7 @@ async fn a_bike_clock_three_days_behind_reports_the_ride_end_in_the_servers_time
     let (base, log) = stub_with_headers(Arc::new(move |m, p, _| {
         let (status, body) = match (m, p) {
             ("GET", p) if p.contains("/commands") => (200, commands()),
+            ("POST", p) if p.ends_with("/unlocked") => (200, json!({"state": "active"})),
             ("POST", _) => (200, json!({"state": "completed"})),
             _ => (404, json!({})),
         };
@@ -610,4 +613,29 @@ async fn an_unanswered_acknowledgement_is_still_reconciled_after_a_restart() {
     drop(s);
     // Settled: a third life has nothing to ask.
     assert!(bike_agent::unconfirmed::Unconfirmed::open(&path).is_empty());
+}
+
+/// fleetd answers an acknowledgement of a rental closed meanwhile (an
+/// operator force-closed it between the poll and the acknowledgement) with
+/// a 200 that says so: the lock stays closed and no ride is reported.
+#[tokio::test]
+async fn an_acknowledged_unlock_of_a_closed_rental_leaves_the_lock_closed() {
+    for state in ["force_closed", "completed", "lost_contact"] {
+        let commands = offered_once(unlock_command("r1", setpoint()));
+        let (base, log) = stub(Arc::new(move |m, p, _| match (m, p) {
+            ("GET", p) if p.contains("/commands") => (200, commands()),
+            ("POST", p) if p.ends_with("/unlocked") => (200, json!({ "id": "r1", "state": state })),
+            ("POST", _) => (200, json!({})),
+            _ => (404, json!({})),
+        }))
+        .await;
+        let dir = tempfile::tempdir().unwrap();
+        let mut s = session(&base, Outbox::open(dir.path().join("o.log")).unwrap());
+        run_until(&mut s, &log, polls_after_first("POST", "/unlocked", 3))
+            .await
+            .unwrap();
+        let locks = count(&log, |m, p| m == "POST" && p.ends_with("/lock"));
+        assert_eq!(locks, 0, "{state}: the bike rode a closed rental");
+        assert!(s.outbox.is_empty(), "{state}: a report was queued");
+    }
 }
