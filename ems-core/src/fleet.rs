@@ -149,6 +149,17 @@ pub struct CorrectedGoal {
 }
 
 impl BikeCorrection {
+    /// Check every field: finite, K ≥ 0, the target a SoC, and the goal's
+    /// bounds an interval that holds 0 (`f64::clamp` panics on a reversed or
+    /// NaN interval, and this runs for every reservation).
+    pub fn validate(&self) -> Result<(), ParamError> {
+        check_range("correction.gain", self.gain, 0.0, 100.0)?;
+        check_range("correction.target_soc", self.target_soc, 0.0, 1.0)?;
+        check_range("correction.min_power_w", self.min_power_w, -1000.0, 0.0)?;
+        check_range("correction.max_power_w", self.max_power_w, 0.0, 1000.0)?;
+        Ok(())
+    }
+
     /// Per-bike goal for a bike at `soc` with `capacity_wh`, given the fleet statistics.
     pub fn apply(
         &self,
@@ -156,13 +167,14 @@ impl BikeCorrection {
         soc: f64,
         capacity_wh: f64,
     ) -> Result<CorrectedGoal, ParamError> {
+        self.validate()?;
         check_range("bike.soc", soc, 0.0, 1.0)?;
         check_range("bike.capacity_wh", capacity_wh, 1.0, 10_000.0)?;
         let fleet_goal_w = stats.power_goal_w()?;
         let correction_w =
             self.gain * (soc - self.target_soc) * capacity_wh * 3600.0 / stats.mean_ride_s;
         let raw = fleet_goal_w + correction_w;
-        let power_goal_w = raw.clamp(self.min_power_w, self.max_power_w);
+        let power_goal_w = crate::math::clamp(raw, self.min_power_w, self.max_power_w);
         Ok(CorrectedGoal {
             fleet_goal_w,
             correction_w,
@@ -175,6 +187,34 @@ impl BikeCorrection {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_reversed_or_nan_correction_is_an_error_not_a_panic() {
+        let stats = FleetStats::default();
+        for bad in [
+            BikeCorrection {
+                min_power_w: 10.0,
+                max_power_w: -18.0,
+                ..Default::default()
+            },
+            BikeCorrection {
+                max_power_w: f64::NAN,
+                ..Default::default()
+            },
+            BikeCorrection {
+                gain: f64::INFINITY,
+                ..Default::default()
+            },
+            BikeCorrection {
+                target_soc: 1.5,
+                ..Default::default()
+            },
+        ] {
+            let e = bad.apply(&stats, 0.5, 160.0).unwrap_err();
+            assert!(e.to_string().contains("correction."), "{e}");
+        }
+        assert!(BikeCorrection::default().apply(&stats, 0.5, 160.0).is_ok());
+    }
 
     #[test]
     fn default_goal_is_minus_6_9_w() {

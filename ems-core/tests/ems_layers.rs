@@ -388,6 +388,17 @@ fn setpoint_round_trips_through_json_and_validates() {
     assert!(bad.validate().is_err());
     assert!(Ems::from_setpoint(&bad, BikeParams::default()).is_err());
     Ems::from_setpoint(&sp, BikeParams::default()).unwrap();
+    // Priorities that are not an order of u1..u4 with u4 last, and a zero
+    // authority floor (a regulator with α = 0 would step by ±∞), are refused.
+    for priority in [[0, 0, 0, 0], [3, 0, 1, 2], [0, 1, 1, 3]] {
+        let mut bad = sp;
+        bad.gains.priority = priority;
+        let e = bad.validate().unwrap_err();
+        assert!(e.to_string().contains("priority"), "{priority:?}: {e}");
+    }
+    let mut bad = sp;
+    bad.gains.min_authority_w = 0.0;
+    assert!(bad.validate().is_err());
 }
 
 #[test]

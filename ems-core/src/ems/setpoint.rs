@@ -172,6 +172,19 @@ impl RideSetpoint {
                 });
             }
         }
+        // A permutation with u4 last (CS paper IV-B, Algorithm 1: u4 changes an
+        // activation speed, the least predictable for the rider): [0, 0, 0, 0]
+        // passed the range check and left u2, u3 and u4 never regulated.
+        let mut seen = [false; 4];
+        for &k in &self.gains.priority {
+            seen[k as usize] = true;
+        }
+        if seen.contains(&false) || self.gains.priority[3] != 3 {
+            return Err(ParamError::Inconsistent {
+                field: "setpoint.gains.priority",
+                reason: "must order u1..u4 each once, with u4 last",
+            });
+        }
         check_range(
             "setpoint.gains.crossover_rad_per_s",
             self.gains.crossover_rad_per_s,
@@ -184,10 +197,12 @@ impl RideSetpoint {
             1e-4,
             10.0,
         )?;
+        // Below it a regulator counts as having no authority; at 0 a variable
+        // with α = 0 would step by ±∞ (I·e/α) from bound to bound.
         check_range(
             "setpoint.gains.min_authority_w",
             self.gains.min_authority_w,
-            0.0,
+            1e-3,
             100.0,
         )?;
         check_range(
