@@ -140,15 +140,53 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> OutboxError + '_ {
 const LOCK_ATTEMPTS: u32 = 50;
 const LOCK_RETRY: std::time::Duration = std::time::Duration::from_millis(20);
 
+/// `<log><suffix>` beside the log at `path` (`o.log` → `o.log.lock`).
+pub(crate) fn sidecar(path: &Path, suffix: &str) -> PathBuf {
+    let mut name = path.file_name().unwrap_or_default().to_os_string();
+    name.push(suffix);
+    path.with_file_name(name)
+}
+
+/// Keep the records the replay could not read in `<log>.corrupt` (appended,
+/// fsynced) before compaction rewrites the log without them. A torn tail is
+/// a crash's half-written append that nobody was told was queued; a line
+/// unreadable in the middle is flash corruption or a newer agent's format
+/// (a rollback), and may be a lock report that was. Erasing it would lose
+/// it beyond any operator's reach; here it can be read and replayed by hand.
+/// Best effort: a bike that cannot keep them still starts.
+fn keep_unreadable(path: &Path, lines: &[Vec<u8>]) {
+    if lines.is_empty() {
+        return;
+    }
+    let corrupt = sidecar(path, ".corrupt");
+    let kept = OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&corrupt)
+        .and_then(|mut f| {
+            for l in lines {
+                f.write_all(l)?;
+                f.write_all(b"\n")?;
+            }
+            f.sync_all()
+        });
+    match kept {
+        Ok(()) => {
+            tracing::warn!(path = %corrupt.display(), records = lines.len(), "outbox: unreadable records kept aside")
+        }
+        Err(e) => {
+            tracing::error!(path = %corrupt.display(), error = %e, records = lines.len(), "outbox: unreadable records could not be kept aside; they are dropped")
+        }
+    }
+}
+
 /// Take the exclusive lock on the sidecar of the log at `path`.
 ///
 /// A file system without flock support (some network mounts) gets no lock
 /// rather than no outbox: a bike that cannot start loses more than one that
 /// is merely unguarded against a second copy of itself.
 fn lock_exclusively(path: &Path) -> Result<File, OutboxError> {
-    let mut name = path.file_name().unwrap_or_default().to_os_string();
-    name.push(".lock");
-    let lock_path = path.with_file_name(name);
+    let lock_path = sidecar(path, ".lock");
     let file = OpenOptions::new()
         .create(true)
         .truncate(false)
@@ -201,6 +239,7 @@ impl Outbox {
         let mut pending = BTreeMap::new();
         let mut next_seq = 0;
         let mut records = 0;
+        let mut unreadable = Vec::new();
         if path.exists() {
             let reader = BufReader::new(File::open(&path).map_err(io(&path))?);
             // Lines as bytes, not `lines()`: a stray byte that is not UTF-8
@@ -209,8 +248,12 @@ impl Outbox {
             for line in reader.split(b'\n') {
                 let line = line.map_err(io(&path))?;
                 let Ok(record) = serde_json::from_slice::<Record>(&line) else {
-                    // A torn append from a crash: its caller never got an Ok.
+                    // A torn append from a crash (its caller never got an
+                    // Ok), or worse: kept aside, see `keep_unreadable`.
                     tracing::warn!(path = %path.display(), "outbox: ignoring an unreadable record");
+                    if !line.iter().all(u8::is_ascii_whitespace) {
+                        unreadable.push(line);
+                    }
                     continue;
                 };
                 records += 1;
@@ -240,8 +283,14 @@ impl Outbox {
             durability,
             torn: false,
         };
-        // A torn tail would glue onto the next append; compacting rewrites it clean.
-        outbox.compact()?;
+        keep_unreadable(&outbox.path, &unreadable);
+        // A torn tail would glue onto the next append; compacting rewrites it
+        // clean. On a full disk it cannot: the agent starts anyway and
+        // delivers from memory, and the first append compacts first (`torn`).
+        if let Err(e) = outbox.compact() {
+            tracing::warn!(path = %outbox.path.display(), error = %e, "outbox: cannot compact at open; going on from memory");
+            outbox.torn = true;
+        }
         Ok(outbox)
     }
 
@@ -274,14 +323,17 @@ impl Outbox {
         if !self.pending.values().any(|e| e.key == key) {
             return Ok(());
         }
-        // Not fsynced: a lost ack only resends an idempotent message.
-        self.append(
+        // Not fsynced: a lost ack only resends an idempotent message. For the
+        // same reason the entry is retired in memory even when the ack cannot
+        // be written (a full disk): kept, it was resent on every flush.
+        let written = self.append(
             &Record::Ack {
                 key: key.to_string(),
             },
             Fsync::No,
-        )?;
+        );
         self.pending.retain(|_, e| e.key != key);
+        written?;
         if self.records - self.pending.len() > COMPACT_AFTER_RETIRED {
             self.compact()?;
         }
@@ -602,6 +654,66 @@ mod tests {
         let o = Outbox::open(dir.path().join("o.log")).unwrap();
         let keys: Vec<_> = o.pending().into_iter().map(|e| e.key).collect();
         assert_eq!(keys, ["a", "c"], "c was fsynced and reported queued");
+    }
+
+    /// A record unreadable in the middle of the log (flash corruption, a
+    /// newer agent's format) is kept aside in `<log>.corrupt`, not erased by
+    /// the compaction at open; the readable ones around it stay queued.
+    #[test]
+    fn unreadable_records_are_kept_aside_not_erased() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("o.log");
+        let mut o = Outbox::open(&path).unwrap();
+        o.push("a", "lock_report", "/a", json!(1)).unwrap();
+        drop(o);
+        let garbage = br#"{"v":2,"put":{"key":"x","compressed":"..."}}"#;
+        let mut f = OpenOptions::new().append(true).open(&path).unwrap();
+        f.write_all(garbage).unwrap();
+        f.write_all(b"\n").unwrap();
+        drop(f);
+        let mut o = Outbox::open(&path).unwrap();
+        o.push("b", "lock_report", "/b", json!(2)).unwrap();
+        drop(o);
+        let o = Outbox::open(&path).unwrap();
+        let keys: Vec<_> = o.pending().into_iter().map(|e| e.key).collect();
+        assert_eq!(keys, ["a", "b"]);
+        let kept = std::fs::read(dir.path().join("o.log.corrupt")).unwrap();
+        assert_eq!(
+            kept,
+            [&garbage[..], b"\n"].concat(),
+            "kept once, byte for byte"
+        );
+    }
+
+    /// On a full disk (a child whose file-size limit is 0, SIGXFSZ ignored):
+    /// an outbox with a queued report still opens (its compaction cannot be
+    /// written) so the bike can deliver it, and an ack that cannot be
+    /// written still retires the entry, which was otherwise resent on every
+    /// flush.
+    #[test]
+    fn a_full_disk_neither_keeps_the_outbox_shut_nor_its_delivered_entries_queued() {
+        const CHILD: &str = "BIKE_AGENT_FULL_DISK_DIR";
+        const NAME: &str = "outbox::tests::a_full_disk_neither_keeps_the_outbox_shut_nor_its_delivered_entries_queued";
+        if let Some(dir) = std::env::var_os(CHILD) {
+            let mut o = Outbox::open(Path::new(&dir).join("o.log")).expect("opens on a full disk");
+            assert_eq!(o.len(), 1);
+            assert!(o.ack("a").is_err(), "the ack cannot be written");
+            assert!(o.is_empty(), "but the entry is retired");
+            return;
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let mut o = Outbox::open(dir.path().join("o.log")).unwrap();
+        o.push("a", "lock_report", "/a", json!(1)).unwrap();
+        drop(o);
+        let status = std::process::Command::new("sh")
+            .arg("-c")
+            .arg("trap '' XFSZ; ulimit -S -f 0 && exec \"$0\" \"$@\"")
+            .arg(std::env::current_exe().unwrap())
+            .args(["--exact", NAME, "--nocapture", "--test-threads=1"])
+            .env(CHILD, dir.path())
+            .status()
+            .unwrap();
+        assert!(status.success(), "the child failed");
     }
 
     #[test]

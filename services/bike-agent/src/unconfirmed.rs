@@ -36,9 +36,7 @@ impl Unconfirmed {
     /// The list kept beside the outbox log at `outbox_path`, as left by the
     /// last run (empty if there is none or it cannot be read).
     pub fn open(outbox_path: &Path) -> Self {
-        let mut name = outbox_path.file_name().unwrap_or_default().to_os_string();
-        name.push(".unconfirmed");
-        let path = outbox_path.with_file_name(name);
+        let path = crate::outbox::sidecar(outbox_path, ".unconfirmed");
         let entries = match std::fs::read(&path) {
             Ok(bytes) => serde_json::from_slice(&bytes).unwrap_or_else(|e| {
                 tracing::warn!(path = %path.display(), error = %e, "unreadable list of unconfirmed unlocks; starting empty");
