@@ -44,6 +44,12 @@ pub struct AgentConfig {
     /// report sent without the outbox (12: about a minute with the 5 s
     /// backoff cap).
     pub retry_attempts: u32,
+    /// Shortest command-poll cycle when the server has nothing to say (1 s).
+    /// A long poll normally takes `poll_wait_s`; a server or proxy that
+    /// answers at once, a window of 0 (`--poll-wait-s 0`, or shortened to 0
+    /// by a server's 422s) would otherwise have the bike poll as fast as the
+    /// network allows: the idle budget spent on the radio, the server hammered.
+    pub min_poll_interval: Duration,
 }
 
 impl Default for AgentConfig {
@@ -57,6 +63,7 @@ impl Default for AgentConfig {
             realtime: false,
             crash_after_queue: false,
             retry_attempts: 12,
+            min_poll_interval: Duration::from_secs(1),
         }
     }
 }
@@ -78,7 +85,13 @@ pub async fn run(
         Duration::from_secs(30),
         cfg.seed ^ 2,
     );
+    let mut idle_backoff = Backoff::new(
+        Duration::from_secs(1),
+        Duration::from_secs(300),
+        cfg.seed ^ 3,
+    );
     let mut next_outbox_try = Instant::now();
+    let mut next_idle_try = Instant::now();
     let mut last_idle = Instant::now();
     let mut last_report = Instant::now() - cfg.idle_report_every;
     let mut ridden = VecDeque::new();
@@ -108,7 +121,7 @@ pub async fn run(
         // Idle drain by wall time.
         session.bike.idle(last_idle.elapsed().as_secs_f64());
         last_idle = Instant::now();
-        if last_report.elapsed() >= cfg.idle_report_every {
+        if last_report.elapsed() >= cfg.idle_report_every && Instant::now() >= next_idle_try {
             let report = IdleReport {
                 soc: session.bike.soc(),
                 lat: session.lat,
@@ -116,8 +129,17 @@ pub async fn run(
                 fault: None,
             };
             match session.client.idle_report(&report).await {
-                Ok(()) => last_report = Instant::now(),
-                Err(e) => tracing::warn!(error = %e, "idle report failed"),
+                Ok(()) => {
+                    last_report = Instant::now();
+                    idle_backoff.reset();
+                }
+                Err(e) => {
+                    // Backed off, not retried on every turn of the loop.
+                    let wait =
+                        idle_backoff.next_delay_at_least(e.retry_after().unwrap_or_default());
+                    tracing::warn!(error = %e, retry_in_ms = wait.as_millis() as u64, "idle report failed");
+                    next_idle_try = Instant::now() + wait;
+                }
             }
         }
         let wait_s = if session.outbox.is_empty() {
@@ -125,6 +147,7 @@ pub async fn run(
         } else {
             poll_wait_s.min(2.0)
         };
+        let poll_started = Instant::now();
         let polled = tokio::select! {
             r = session.client.commands(wait_s) => r,
             _ = shutdown.changed() => break,
@@ -139,6 +162,13 @@ pub async fn run(
                 }
                 if taken {
                     poll_backoff.reset();
+                    let early = cfg.min_poll_interval.saturating_sub(poll_started.elapsed());
+                    if cmds.is_empty() && !early.is_zero() {
+                        tokio::select! {
+                            _ = tokio::time::sleep(early) => {}
+                            _ = shutdown.changed() => break,
+                        }
+                    }
                 } else {
                     // Every command was refused, and the server offers it again
                     // at once until the reservation expires: without a pause the

@@ -141,6 +141,7 @@ fn session(base: &str, outbox: Outbox) -> Session {
 fn config() -> AgentConfig {
     AgentConfig {
         poll_wait_s: 0.05,
+        min_poll_interval: Duration::from_millis(10),
         ..AgentConfig::default()
     }
 }
@@ -638,4 +639,45 @@ async fn an_acknowledged_unlock_of_a_closed_rental_leaves_the_lock_closed() {
         assert_eq!(locks, 0, "{state}: the bike rode a closed rental");
         assert!(s.outbox.is_empty(), "{state}: a report was queued");
     }
+}
+
+/// A server that answers every poll at once with nothing (a window of 0, a
+/// proxy that does not hold long polls) is polled no faster than
+/// `min_poll_interval`, and a failing idle report is backed off rather than
+/// sent again on every turn. Only lower bounds of sleeps are relied on
+/// (tokio never wakes early), so a slow machine polls less, never more.
+#[tokio::test]
+async fn an_empty_instant_answer_is_not_polled_again_at_once() {
+    let (base, log) = stub(Arc::new(move |m, p, _| match (m, p) {
+        ("GET", p) if p.contains("/commands") => (200, json!({ "commands": [] })),
+        ("POST", p) if p.ends_with("/reports") => (503, json!({"detail": "busy"})),
+        _ => (404, json!({})),
+    }))
+    .await;
+    let dir = tempfile::tempdir().unwrap();
+    let mut s = session(&base, Outbox::open(dir.path().join("o.log")).unwrap());
+    let cfg = AgentConfig {
+        poll_wait_s: 0.0,
+        min_poll_interval: Duration::from_millis(200),
+        idle_report_every: Duration::ZERO,
+        ..config()
+    };
+    let started = std::time::Instant::now();
+    run_until_with(&mut s, &cfg, &log, |log| {
+        count(log, |_, p| p.contains("/commands")) >= 5
+    })
+    .await
+    .unwrap();
+    let elapsed = started.elapsed().as_secs_f64();
+    let polls = count(&log, |_, p| p.contains("/commands"));
+    assert!(
+        polls as f64 <= elapsed / 0.2 + 2.0,
+        "{polls} polls in {elapsed:.2} s"
+    );
+    // Idle reports: the first at once, then backed off from 1 s.
+    let reports = count(&log, |_, p| p.ends_with("/reports"));
+    assert!(
+        reports as f64 <= elapsed + 2.0,
+        "{reports} idle reports in {elapsed:.2} s"
+    );
 }
