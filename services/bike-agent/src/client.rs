@@ -17,7 +17,6 @@ use ems_core::ems::RideSetpoint;
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicI64, Ordering};
 use std::time::{Duration, SystemTime};
 use thiserror::Error;
 
@@ -146,9 +145,67 @@ pub struct FleetClient {
     base_url: String,
     token: String,
     bike_id: String,
-    /// Server clock minus bike clock, ms, from the last answer's `Date`
-    /// header; 0 while the two agree within [`CLOCK_TRUSTED_WITHIN`].
-    clock_offset_ms: Arc<AtomicI64>,
+    /// The server's clock as the last answer's `Date` header showed it.
+    server_clock: Arc<ServerClock>,
+}
+
+/// The server's time as the bike can tell it, from `Date` headers.
+///
+/// Kept as the server's reading at an instant of the bike's *monotonic*
+/// clock, not as an offset to its wall clock: a wall clock that NTP or GPS
+/// steps after the last answer (a bike that lost days fixes its RTC during
+/// a ride, when no request is made) would otherwise have the stale offset
+/// added on top of the corrected clock, and the ride's `ended_at` refused
+/// as days off. `None` while the bike's own clock agrees within
+/// [`CLOCK_TRUSTED_WITHIN`]. (A monotonic clock does not run while the
+/// system sleeps; every answer re-anchors it, and a ride keeps the agent awake.)
+#[derive(Debug, Default)]
+pub struct ServerClock {
+    anchor: std::sync::Mutex<Option<(chrono::DateTime<chrono::Utc>, std::time::Instant)>>,
+}
+
+impl ServerClock {
+    /// The server said `server` when the bike's wall clock read `bike_now`
+    /// and its monotonic clock `at`. Returns whether the bike's clock is
+    /// now corrected.
+    pub fn observe(
+        &self,
+        server: chrono::DateTime<chrono::Utc>,
+        bike_now: chrono::DateTime<chrono::Utc>,
+        at: std::time::Instant,
+    ) -> bool {
+        let trusted = chrono::Duration::from_std(CLOCK_TRUSTED_WITHIN).unwrap_or_default();
+        let off = (server - bike_now).abs() >= trusted;
+        let mut anchor = self.anchor.lock().unwrap_or_else(|e| e.into_inner());
+        let was = anchor.is_some();
+        *anchor = off.then_some((server, at));
+        if off && !was {
+            tracing::warn!(
+                offset_ms = (server - bike_now).num_milliseconds(),
+                "the bike clock is off the server's; the times it reports are corrected"
+            );
+        } else if !off && was {
+            tracing::info!("the bike clock agrees with the server's again");
+        }
+        off
+    }
+
+    /// The server's time when the bike's wall clock reads `bike_now` and
+    /// its monotonic clock `at`.
+    pub fn now(
+        &self,
+        bike_now: chrono::DateTime<chrono::Utc>,
+        at: std::time::Instant,
+    ) -> chrono::DateTime<chrono::Utc> {
+        match *self.anchor.lock().unwrap_or_else(|e| e.into_inner()) {
+            Some((server, then)) => {
+                server
+                    + chrono::Duration::from_std(at.saturating_duration_since(then))
+                        .unwrap_or_default()
+            }
+            None => bike_now,
+        }
+    }
 }
 
 impl FleetClient {
@@ -175,7 +232,7 @@ impl FleetClient {
             base_url: base_url.trim_end_matches('/').to_string(),
             token: token.to_string(),
             bike_id: bike_id.to_string(),
-            clock_offset_ms: Arc::default(),
+            server_clock: Arc::default(),
         }
     }
 
@@ -188,8 +245,8 @@ impl FleetClient {
     /// its lock reports refused (fleetd refuses an `ended_at` more than a day
     /// ahead) or dated wrongly in the fleet statistics.
     pub fn server_now(&self) -> chrono::DateTime<chrono::Utc> {
-        chrono::Utc::now()
-            + chrono::Duration::milliseconds(self.clock_offset_ms.load(Ordering::Relaxed))
+        self.server_clock
+            .now(chrono::Utc::now(), std::time::Instant::now())
     }
 
     /// Learn the clock offset from an answer's `Date` header.
@@ -201,22 +258,11 @@ impl FleetClient {
         else {
             return;
         };
-        let offset = server.with_timezone(&chrono::Utc) - chrono::Utc::now();
-        let trusted = chrono::Duration::from_std(CLOCK_TRUSTED_WITHIN).unwrap_or_default();
-        let offset_ms = if offset.abs() < trusted {
-            0
-        } else {
-            offset.num_milliseconds()
-        };
-        let old = self.clock_offset_ms.swap(offset_ms, Ordering::Relaxed);
-        if offset_ms != 0 && old == 0 {
-            tracing::warn!(
-                offset_ms,
-                "the bike clock is off the server's; the times it reports are corrected"
-            );
-        } else if offset_ms == 0 && old != 0 {
-            tracing::info!("the bike clock agrees with the server's again");
-        }
+        self.server_clock.observe(
+            server.with_timezone(&chrono::Utc),
+            chrono::Utc::now(),
+            std::time::Instant::now(),
+        );
     }
 
     /// The bike this client speaks for.
@@ -358,6 +404,41 @@ pub fn lock_path(rental_id: &str) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The bike's RTC lost three days; the server's `Date` says so. Then,
+    /// ten seconds later by the monotonic clock, NTP fixes the RTC. The
+    /// server's time is still ten seconds after the answer, not three days
+    /// more (an offset to the wall clock gave six days ahead).
+    #[test]
+    fn a_wall_clock_stepped_after_the_answer_does_not_move_the_servers_time() {
+        let clock = ServerClock::default();
+        let server = chrono::DateTime::parse_from_rfc3339("2026-12-13T12:00:00Z")
+            .unwrap()
+            .to_utc();
+        let bike = server - chrono::Duration::days(3);
+        let t0 = std::time::Instant::now();
+        assert!(clock.observe(server, bike, t0));
+        let later = t0 + Duration::from_secs(10);
+        let fixed_rtc = server + chrono::Duration::seconds(10);
+        assert_eq!(
+            clock.now(fixed_rtc, later),
+            server + chrono::Duration::seconds(10)
+        );
+        // The next answer finds the clocks agreeing: the bike's own is used.
+        assert!(!clock.observe(fixed_rtc, fixed_rtc, later));
+        let own = fixed_rtc + chrono::Duration::seconds(1);
+        assert_eq!(clock.now(own, later + Duration::from_secs(1)), own);
+    }
+
+    #[test]
+    fn a_clock_within_five_seconds_is_left_alone() {
+        let clock = ServerClock::default();
+        let server = chrono::Utc::now();
+        let t0 = std::time::Instant::now();
+        assert!(!clock.observe(server, server - chrono::Duration::seconds(4), t0));
+        let bike = server + chrono::Duration::seconds(30);
+        assert_eq!(clock.now(bike, t0), bike);
+    }
 
     #[test]
     fn transient_errors_are_retryable_and_refusals_are_not() {
