@@ -251,15 +251,23 @@ async fn handle_unlock(
         // command after a restart, when `ridden` is empty): riding then would
         // be a ride without a rental, whose lock report is refused.
         Ok(answer) if answer.get("state").and_then(Value::as_str) != Some("active") => {
-            let state = answer
-                .get("state")
-                .and_then(Value::as_str)
-                .unwrap_or("missing");
-            tracing::warn!(rental = %cmd.rental_id, state, "acknowledged, but the rental is not active; staying locked");
+            match answer.get("state").and_then(Value::as_str) {
+                Some(state) => {
+                    tracing::warn!(rental = %cmd.rental_id, state, "acknowledged, but the rental is not active; staying locked");
+                }
+                None => {
+                    // A 2xx without a rental in it (a proxy's page): the
+                    // server may have started the ride; ask it (`reconcile`).
+                    tracing::warn!(rental = %cmd.rental_id, "acknowledgement answered without a rental state; staying locked, will ask the server");
+                    unconfirmed.add(&cmd.rental_id, cmd.setpoint);
+                }
+            }
             return Ok(false);
         }
         Ok(_) => {}
-        Err(e) if e.retryable() => {
+        // Unanswered, or answered with a body that is not JSON (a truncated
+        // or foreign answer): the acknowledgement may have been applied.
+        Err(e) if e.retryable() || matches!(e, ClientError::Decode(_)) => {
             // No answer got through: the server may have started the ride.
             // The lock stays closed, and the bike asks once it can (`reconcile`).
             tracing::warn!(rental = %cmd.rental_id, error = %e, "unlock acknowledgement unanswered; staying locked, will ask the server");
@@ -373,8 +381,12 @@ async fn reconcile(
     let mut settled = Vec::new();
     for entry in unconfirmed.entries().to_vec() {
         match session.client.rental_state(&entry.rental_id).await {
-            Ok(state) if state == "active" => {
-                tracing::warn!(rental = %entry.rental_id, "the server started a ride the lock never opened for; closing it");
+            // A ride the server started and has not closed with a report:
+            // still on, marked lost (the bike was offline for longer than
+            // LOST_CONTACT_AFTER_S), or closed by an operator after it
+            // started. All three take a (late) lock report.
+            Ok(state) if matches!(state.as_str(), "active" | "lost_contact" | "force_closed") => {
+                tracing::warn!(rental = %entry.rental_id, %state, "the server started a ride the lock never opened for; closing it");
                 let ended_at = session
                     .client
                     .server_now()
@@ -386,7 +398,9 @@ async fn reconcile(
                 settled.push(entry.rental_id);
             }
             Ok(_) => settled.push(entry.rental_id),
-            Err(e) if e.retryable() => {}
+            // Transient, or credentials an operator may yet fix (as the
+            // outbox keeps its reports on 401/403): asked again later.
+            Err(e) if e.retryable() || matches!(e.status(), Some(401 | 403)) => {}
             Err(e) => {
                 tracing::warn!(rental = %entry.rental_id, error = %e, "could not ask for a rental; forgetting it");
                 settled.push(entry.rental_id);

@@ -681,3 +681,57 @@ async fn an_empty_instant_answer_is_not_polled_again_at_once() {
         "{reports} idle reports in {elapsed:.2} s"
     );
 }
+
+/// The server marked the ride lost (the bike was offline past
+/// LOST_CONTACT_AFTER_S) or an operator closed it after it started: both
+/// take a late lock report, so the unopened ride is closed as for `active`.
+#[tokio::test]
+async fn an_unanswered_acknowledgement_of_a_ride_since_lost_or_closed_is_closed_as_unopened() {
+    for state in ["lost_contact", "force_closed"] {
+        let log = unanswered_acknowledgement(state).await;
+        let locks: Vec<Value> = log
+            .lock()
+            .unwrap()
+            .iter()
+            .filter(|(m, p, _)| m == "POST" && p.ends_with("/lock"))
+            .map(|(_, _, b)| b.clone())
+            .collect();
+        assert_eq!(locks.len(), 1, "{state}");
+        assert_eq!(locks[0]["duration_s"], 0.0, "{state}");
+    }
+}
+
+/// A 200 to the acknowledgement that carries no rental (a proxy's page):
+/// the lock stays closed, and the bike asks the server how the rental
+/// stands; it was started, so the unopened ride is closed.
+#[tokio::test]
+async fn an_acknowledgement_answered_without_a_rental_is_asked_about() {
+    let commands = offered_once(unlock_command("r1", setpoint()));
+    let (base, log) = stub(Arc::new(move |m, p, _| match (m, p) {
+        ("GET", p) if p.contains("/commands") => (200, commands()),
+        ("POST", p) if p.ends_with("/unlocked") => (200, json!("<html>gateway</html>")),
+        ("GET", "/v1/rentals/r1") => (200, json!({ "id": "r1", "state": "active" })),
+        ("POST", p) if p.ends_with("/lock") => (200, json!({"state": "completed"})),
+        _ => (404, json!({})),
+    }))
+    .await;
+    let dir = tempfile::tempdir().unwrap();
+    let mut s = session(&base, Outbox::open(dir.path().join("o.log")).unwrap());
+    run_until(&mut s, &log, |log| {
+        count(log, |m, p| m == "POST" && p.ends_with("/lock")) > 0
+    })
+    .await
+    .unwrap();
+    let locks: Vec<Value> = log
+        .lock()
+        .unwrap()
+        .iter()
+        .filter(|(m, p, _)| m == "POST" && p.ends_with("/lock"))
+        .map(|(_, _, b)| b.clone())
+        .collect();
+    assert_eq!(locks.len(), 1);
+    assert_eq!(
+        locks[0]["duration_s"], 0.0,
+        "an unopened ride, not a ridden one"
+    );
+}
