@@ -153,7 +153,13 @@ async fn an_agent_killed_between_lock_and_acknowledgement_resends_and_is_applied
     let mut ride = RideConfig::new(RiderType::Fit, 180.0, 4);
     ride.rate_hz = 10.0;
     let outcome = a.ride(&cmd.setpoint, ride, Assist::Ems).unwrap();
-    let report = a.lock_report(&cmd.setpoint, &outcome, "2026-12-12T10:00:00.000Z");
+    // fleetd runs on the system clock here: the ride ends now in its time
+    // (a fixed date falls more than a day before the ride's start some day).
+    let ended_at = a
+        .client
+        .server_now()
+        .to_rfc3339_opts(chrono::SecondsFormat::Millis, true);
+    let report = a.lock_report(&cmd.setpoint, &outcome, &ended_at);
     assert!(a.queue_lock(&rental_id, &report).unwrap());
     drop(a);
     let snapshot = dir.path().join("snapshot.outbox");
