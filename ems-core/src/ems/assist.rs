@@ -362,8 +362,14 @@ impl SensorConditioner {
         };
         self.last_slope_rad = slope_rad;
 
-        // SoC: range then rate limit from the SoC known at unlock.
-        let soc = if s.soc.is_finite() && (0.0..=1.0).contains(&s.soc) {
+        // SoC: range, then rate limit. The first plausible reading is taken
+        // as it is: the SoC known at unlock is the server's, reported before
+        // the bike last stood idle, and rate-limiting from it would regenerate
+        // into a full battery (or assist below the reserve) for minutes when
+        // it is stale.
+        let soc = if s.soc.is_finite() && (0.0..=1.0).contains(&s.soc) && first {
+            s.soc
+        } else if s.soc.is_finite() && (0.0..=1.0).contains(&s.soc) {
             let step = p.soc_rate_per_s * dt;
             let lim = math::clamp(s.soc, self.last_soc - step, self.last_soc + step);
             if lim != s.soc {
@@ -1245,6 +1251,31 @@ mod tests {
         // A usable clock again: the flag clears and assistance may resume.
         let clean = cond.condition(&sensors(v), 0.01);
         assert!(!clean.flags.clock_lost);
+    }
+
+    /// The server's SoC at unlock is stale (the bike stood idle since, or its
+    /// BMS recalibrated): the first plausible reading of the bike's own wins,
+    /// so the regeneration taper sees a full battery as full at once, not
+    /// after minutes of a 0.2 %/s climb from the stale value.
+    #[test]
+    fn the_first_soc_reading_wins_over_a_stale_one_from_the_server() {
+        let mut cond = SensorConditioner::new(ConditionerParams::default(), 0.6);
+        let s = |soc: f64| Sensors {
+            speed_mps: 5.0,
+            cadence_rpm: 60.0,
+            slope_rad: 0.0,
+            soc,
+            battery_current_a: 0.0,
+            battery_power_w: 0.0,
+        };
+        let first = cond.condition(&s(0.97), 0.01);
+        assert_eq!(first.soc, 0.97);
+        // Later jumps are rate-limited as before.
+        let jump = cond.condition(&s(0.5), 0.01);
+        assert!((jump.soc - (0.97 - 0.002 * 0.01)).abs() < 1e-12 && jump.flags.soc);
+        // A first reading that is not plausible keeps the server's value.
+        let mut cond = SensorConditioner::new(ConditionerParams::default(), 0.6);
+        assert_eq!(cond.condition(&s(f64::NAN), 0.01).soc, 0.6);
     }
 
     /// A subnormal step duration is a dt fault, not a sample period: Δv/dt
