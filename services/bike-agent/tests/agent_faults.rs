@@ -205,6 +205,16 @@ fn polls_after_first(
     }
 }
 
+/// The bodies of the lock reports the stub received for rental r1, in order.
+fn lock_reports(log: &Log) -> Vec<Value> {
+    log.lock()
+        .unwrap()
+        .iter()
+        .filter(|(m, p, _)| m == "POST" && p == "/v1/rentals/r1/lock")
+        .map(|(_, _, b)| b.clone())
+        .collect()
+}
+
 fn count(log: &Log, pred: impl Fn(&str, &str) -> bool) -> usize {
     log.lock()
         .unwrap()
@@ -543,13 +553,7 @@ async fn a_ride_the_server_started_but_the_lock_never_opened_for_is_closed_as_un
     let log = unanswered_acknowledgement("active").await;
     let acks = count(&log, |m, p| m == "POST" && p.ends_with("/unlocked"));
     assert_eq!(acks, 2, "the configured attempts");
-    let reports: Vec<Value> = log
-        .lock()
-        .unwrap()
-        .iter()
-        .filter(|(m, p, _)| m == "POST" && p == "/v1/rentals/r1/lock")
-        .map(|(_, _, b)| b.clone())
-        .collect();
+    let reports = lock_reports(&log);
     assert_eq!(reports.len(), 1, "the rental was not closed");
     assert_eq!(reports[0]["duration_s"], 0.0);
     assert_eq!(reports[0]["distance_m"], 0.0);
@@ -602,12 +606,9 @@ async fn an_unanswered_acknowledgement_is_still_reconciled_after_a_restart() {
     })
     .await
     .unwrap();
-    let report = log
-        .lock()
-        .unwrap()
-        .iter()
-        .find(|(m, p, _)| m == "POST" && p == "/v1/rentals/r1/lock")
-        .map(|(_, _, b)| b.clone())
+    let report = lock_reports(&log)
+        .into_iter()
+        .next()
         .expect("the ride was not closed after the restart");
     assert_eq!(report["duration_s"], 0.0);
     assert!(s.outbox.is_empty());
@@ -689,13 +690,7 @@ async fn an_empty_instant_answer_is_not_polled_again_at_once() {
 async fn an_unanswered_acknowledgement_of_a_ride_since_lost_or_closed_is_closed_as_unopened() {
     for state in ["lost_contact", "force_closed"] {
         let log = unanswered_acknowledgement(state).await;
-        let locks: Vec<Value> = log
-            .lock()
-            .unwrap()
-            .iter()
-            .filter(|(m, p, _)| m == "POST" && p.ends_with("/lock"))
-            .map(|(_, _, b)| b.clone())
-            .collect();
+        let locks = lock_reports(&log);
         assert_eq!(locks.len(), 1, "{state}");
         assert_eq!(locks[0]["duration_s"], 0.0, "{state}");
     }
@@ -722,13 +717,7 @@ async fn an_acknowledgement_answered_without_a_rental_is_asked_about() {
     })
     .await
     .unwrap();
-    let locks: Vec<Value> = log
-        .lock()
-        .unwrap()
-        .iter()
-        .filter(|(m, p, _)| m == "POST" && p.ends_with("/lock"))
-        .map(|(_, _, b)| b.clone())
-        .collect();
+    let locks = lock_reports(&log);
     assert_eq!(locks.len(), 1);
     assert_eq!(
         locks[0]["duration_s"], 0.0,

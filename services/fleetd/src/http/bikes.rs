@@ -19,7 +19,7 @@ use super::views;
 use crate::AppState;
 use crate::auth::{IssuedToken, Principal, new_id};
 use crate::clock::{from_ms, rfc3339};
-use crate::db::{BikeStateFilter, FreeBikeRow, Registration, RegistrationKind as Kind};
+use crate::db::{BikeStateFilter, FreeBikeRow, RegistrationKind as Kind};
 use crate::domain::rental::IdleReport;
 use crate::domain::{check, fleet, nearby, setpoint};
 
@@ -73,10 +73,7 @@ async fn create(
     check::soc("soc", b.soc)?;
     check::position(b.lat, b.lon)?;
     let request_json = serde_json::to_string(&b).map_err(|e| ApiError::Internal(e.to_string()))?;
-    let reg = key.as_deref().map(|key| Registration {
-        key,
-        request_json: &request_json,
-    });
+    let reg = registration::under_key(key.as_deref(), &request_json);
     if let Some(reg) = &reg {
         if let Some(found) = registration::replay(&s, Kind::Bike, reg).await? {
             return registered(&s, StatusCode::OK, found).await;

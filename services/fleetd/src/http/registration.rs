@@ -16,6 +16,11 @@ pub fn first_token(kind: RegistrationKind, id: &str) -> (IssuedToken, crate::db:
     }
 }
 
+/// The registration `key` names, for `request_json` (None without a key).
+pub fn under_key<'a>(key: Option<&'a str>, request_json: &'a str) -> Option<Registration<'a>> {
+    key.map(|key| Registration { key, request_json })
+}
+
 /// The registration made under `reg.key`, replayed with a fresh token: the
 /// subject's id and the token. None: no registration has this key.
 pub async fn replay(

@@ -16,7 +16,7 @@ use super::views;
 use crate::AppState;
 use crate::auth::{IssuedToken, Principal, new_id};
 use crate::clock::{from_ms, rfc3339};
-use crate::db::{Registration, RegistrationKind as Kind};
+use crate::db::RegistrationKind as Kind;
 use crate::domain::check;
 
 /// Routes.
@@ -62,10 +62,7 @@ async fn create(
     check::text("name", &name, 200)?;
     crate::domain::setpoint::rider_type(b.rider_type.as_deref())?;
     let request_json = serde_json::to_string(&b).map_err(|e| ApiError::Internal(e.to_string()))?;
-    let reg = key.as_deref().map(|key| Registration {
-        key,
-        request_json: &request_json,
-    });
+    let reg = registration::under_key(key.as_deref(), &request_json);
     if let Some(reg) = &reg {
         if let Some(found) = registration::replay(&s, Kind::Rider, reg).await? {
             return registered(&s, StatusCode::OK, found).await;
