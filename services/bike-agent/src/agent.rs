@@ -100,7 +100,7 @@ pub async fn run(
     let mut poll_wait_s = cfg.poll_wait_s;
     while !*shutdown.borrow() {
         if !unconfirmed.is_empty() {
-            reconcile(session, &mut rng, cfg, &mut unconfirmed).await;
+            reconcile(session, &mut rng, cfg, &mut unconfirmed, &shutdown).await;
         }
         if !session.outbox.is_empty() && Instant::now() >= next_outbox_try {
             match session.flush_outbox().await {
@@ -156,9 +156,16 @@ pub async fn run(
             Ok(cmds) => {
                 let mut taken = cmds.is_empty();
                 for cmd in &cmds {
-                    taken |=
-                        handle_unlock(session, cfg, &mut rng, &mut ridden, &mut unconfirmed, cmd)
-                            .await?;
+                    taken |= handle_unlock(
+                        session,
+                        cfg,
+                        &mut rng,
+                        &mut ridden,
+                        &mut unconfirmed,
+                        cmd,
+                        &shutdown,
+                    )
+                    .await?;
                 }
                 if taken {
                     poll_backoff.reset();
@@ -222,6 +229,7 @@ async fn handle_unlock(
     ridden: &mut VecDeque<String>,
     unconfirmed: &mut Unconfirmed,
     cmd: &UnlockCommand,
+    stop: &watch::Receiver<bool>,
 ) -> Result<bool, SessionError> {
     if ridden.contains(&cmd.rental_id) {
         tracing::warn!(rental = %cmd.rental_id, "unlock command for a rental already ridden; ignored");
@@ -242,6 +250,7 @@ async fn handle_unlock(
         &unlocked_path(&cmd.rental_id),
         &Value::Object(Default::default()),
         cfg.retry_attempts,
+        stop,
     )
     .await;
     match ack {
@@ -320,7 +329,7 @@ async fn handle_unlock(
         // here lost the report (it was only in memory) and took the bike
         // off the network; send it from memory instead.
         tracing::error!(rental = %cmd.rental_id, error = %e, "lock report not queued; sending it without the outbox");
-        send_unqueued(session, rng, cfg, &cmd.rental_id, &report).await;
+        send_unqueued(session, rng, cfg, &cmd.rental_id, &report, stop).await;
         return Ok(true);
     }
     tracing::info!(rental = %cmd.rental_id, soc = report.soc, "locked; report queued");
@@ -343,6 +352,7 @@ async fn send_unqueued(
     cfg: &AgentConfig,
     rental_id: &str,
     report: &LockReport,
+    stop: &watch::Receiver<bool>,
 ) {
     let sent = match serde_json::to_value(report) {
         Ok(body) => {
@@ -352,6 +362,7 @@ async fn send_unqueued(
                 &lock_path(rental_id),
                 &body,
                 cfg.retry_attempts,
+                stop,
             )
             .await
         }
@@ -377,6 +388,7 @@ async fn reconcile(
     rng: &mut Pcg64Mcg,
     cfg: &AgentConfig,
     unconfirmed: &mut Unconfirmed,
+    stop: &watch::Receiver<bool>,
 ) {
     let mut settled = Vec::new();
     for entry in unconfirmed.entries().to_vec() {
@@ -393,7 +405,7 @@ async fn reconcile(
                     .to_rfc3339_opts(chrono::SecondsFormat::Millis, true);
                 let report = session.unopened_lock_report(&entry.setpoint, &ended_at);
                 if session.queue_lock(&entry.rental_id, &report).is_err() {
-                    send_unqueued(session, rng, cfg, &entry.rental_id, &report).await;
+                    send_unqueued(session, rng, cfg, &entry.rental_id, &report, stop).await;
                 }
                 settled.push(entry.rental_id);
             }
@@ -412,14 +424,18 @@ async fn reconcile(
 
 /// POST `body` to `path`, retrying transient failures ([`ClientError::retryable`])
 /// with jittered backoff, never sooner than the server's `Retry-After`, for
-/// up to `attempts` attempts. The last error if none got through.
+/// up to `attempts` attempts, and not past a shutdown (`stop`): with a
+/// 5-minute `Retry-After` twelve attempts would hold a Ctrl-C for an hour.
+/// The last error if none got through.
 async fn retry_post(
     session: &Session,
     rng: &mut Pcg64Mcg,
     path: &str,
     body: &Value,
     attempts: u32,
+    stop: &watch::Receiver<bool>,
 ) -> Result<Value, ClientError> {
+    let mut stop = stop.clone();
     let mut backoff = Backoff::new(
         Duration::from_millis(100),
         Duration::from_secs(5),
@@ -428,8 +444,14 @@ async fn retry_post(
     loop {
         match session.client.post(path, body).await {
             Err(e) if e.retryable() && backoff.attempts() + 1 < attempts => {
+                if *stop.borrow() {
+                    return Err(e);
+                }
                 let wait = backoff.next_delay_at_least(e.retry_after().unwrap_or_default());
-                tokio::time::sleep(wait).await;
+                tokio::select! {
+                    _ = tokio::time::sleep(wait) => {}
+                    _ = stop.changed() => return Err(e),
+                }
             }
             answer => return answer,
         }

@@ -287,7 +287,9 @@ impl FleetClient {
             .headers()
             .get(reqwest::header::RETRY_AFTER)
             .and_then(|v| v.to_str().ok())
-            .and_then(|v| parse_retry_after(v, SystemTime::now()));
+            // An HTTP date is the server's: measured from its clock, as
+            // the bike knows it (the Date header was just read).
+            .and_then(|v| parse_retry_after(v, SystemTime::from(self.server_now())));
         let body = res
             .bytes()
             .await

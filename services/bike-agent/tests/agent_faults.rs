@@ -724,3 +724,46 @@ async fn an_acknowledgement_answered_without_a_rental_is_asked_about() {
         "an unopened ride, not a ridden one"
     );
 }
+
+/// A shutdown while the unlock acknowledgement waits out a 5-minute
+/// `Retry-After`: the agent stops at once (it used to sit out every retry,
+/// up to an hour), the lock stays closed, and the rental is kept on disk to
+/// be asked about after the restart. The 60 s cap only keeps a broken agent
+/// from hanging the suite.
+#[tokio::test]
+async fn a_shutdown_is_not_held_up_by_a_long_retry_after() {
+    let commands = offered_once(unlock_command("r1", setpoint()));
+    let (base, log) = stub_with_headers(Arc::new(move |m, p, _| match (m, p) {
+        ("GET", p) if p.contains("/commands") => (200, vec![], commands()),
+        ("POST", p) if p.ends_with("/unlocked") => (
+            503,
+            vec![("Retry-After", "300".to_string())],
+            json!({"detail": "busy"}),
+        ),
+        _ => (404, vec![], json!({})),
+    }))
+    .await;
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("o.log");
+    let mut s = session(&base, Outbox::open(&path).unwrap());
+    let (tx, rx) = tokio::sync::watch::channel(false);
+    let watched = log.clone();
+    tokio::spawn(async move {
+        while count(&watched, |m, p| m == "POST" && p.ends_with("/unlocked")) == 0 {
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+        let _ = tx.send(true);
+    });
+    let ran =
+        tokio::time::timeout(Duration::from_secs(60), agent::run(&mut s, &config(), rx)).await;
+    assert!(ran.is_ok(), "the agent did not stop");
+    ran.unwrap().unwrap();
+    assert_eq!(
+        count(&log, |m, p| m == "POST" && p.ends_with("/unlocked")),
+        1
+    );
+    assert!(lock_reports(&log).is_empty());
+    drop(s);
+    let kept = bike_agent::unconfirmed::Unconfirmed::open(&path);
+    assert_eq!(kept.entries().len(), 1, "asked about after the restart");
+}
