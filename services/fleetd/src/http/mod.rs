@@ -50,6 +50,7 @@ pub fn router(state: AppState) -> Router {
             timeout,
         ))
         .layer(middleware::from_fn(problem_for_bare_errors))
+        .layer(middleware::from_fn(no_sniffing))
         .layer(middleware::from_fn_with_state(
             state.clone(),
             record_metrics,
@@ -59,6 +60,33 @@ pub fn router(state: AppState) -> Router {
         }))
         .layer(TraceLayer::new_for_http())
         .with_state(state)
+}
+
+/// The method as a metrics label, from a fixed set. The server accepts any
+/// token as a method, so the raw method was a label anyone could mint:
+/// `XYZ0001 /healthz`, `XYZ0002 …` each added series to `/metrics` for good.
+fn method_label(m: &axum::http::Method) -> &'static str {
+    use axum::http::Method;
+    match *m {
+        Method::GET => "GET",
+        Method::HEAD => "HEAD",
+        Method::POST => "POST",
+        Method::PUT => "PUT",
+        Method::PATCH => "PATCH",
+        Method::DELETE => "DELETE",
+        Method::OPTIONS => "OPTIONS",
+        _ => "other",
+    }
+}
+
+/// `X-Content-Type-Options: nosniff` on every answer: error bodies repeat
+/// what the client sent, and no browser may read one as HTML.
+async fn no_sniffing(req: Request, next: Next) -> Response {
+    let mut res = next.run(req).await;
+    res.headers_mut()
+        .entry(header::X_CONTENT_TYPE_OPTIONS)
+        .or_insert(axum::http::HeaderValue::from_static("nosniff"));
+    res
 }
 
 /// Any error response that is not problem+json yet (a timeout, a framework
@@ -80,7 +108,7 @@ async fn problem_for_bare_errors(req: Request, next: Next) -> Response {
 /// make the label set unbounded).
 async fn record_metrics(State(state): State<AppState>, req: Request, next: Next) -> Response {
     let started = Instant::now();
-    let method = req.method().as_str().to_owned();
+    let method = method_label(req.method());
     let route = req
         .extensions()
         .get::<MatchedPath>()
@@ -88,7 +116,7 @@ async fn record_metrics(State(state): State<AppState>, req: Request, next: Next)
         .unwrap_or_else(|| "unmatched".to_owned());
     let res = next.run(req).await;
     state.metrics.observe(
-        &method,
+        method,
         &route,
         res.status().as_u16(),
         started.elapsed().as_secs_f64(),

@@ -1231,3 +1231,32 @@ on_both!(
     a_registration_whose_token_fails_registers_nothing,
     registration_is_atomic
 );
+
+/// Made-up HTTP methods do not mint metrics series (each used to add lines
+/// to `/metrics` for good), and every answer says `nosniff`.
+async fn metrics_labels(db: Db) {
+    let s = Server::start(db).await;
+    for i in 0..5 {
+        let m = Method::from_bytes(format!("XYZ{i:04}").as_bytes()).unwrap();
+        let res = s
+            .http
+            .request(m, format!("{}/healthz", s.base))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(res.status(), StatusCode::METHOD_NOT_ALLOWED);
+        assert_eq!(res.headers()["x-content-type-options"], "nosniff");
+    }
+    let res = s
+        .http
+        .get(format!("{}/metrics", s.base))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(res.headers()["x-content-type-options"], "nosniff");
+    let text = res.text().await.unwrap();
+    assert!(!text.contains("XYZ"), "a made-up method became a label");
+    assert!(text.contains("method=\"other\""), "counted under other");
+    s.stop().await;
+}
+on_both!(made_up_methods_do_not_mint_metrics_series, metrics_labels);
