@@ -376,6 +376,18 @@ impl Store {
         if r.rows_affected() != 1 {
             return Err(StoreError::Conflict("rentals_state_transition"));
         }
+        if to == "active" {
+            // GBFS: a vehicle_id must not link a trip's start to its end. The
+            // bike leaves the feed now; it comes back under an id never shown
+            // before the trip, however the trip ends (a lock report rotates it
+            // again; a ride marked lost or force-closed by an operator does not).
+            sqlx::query("UPDATE bikes SET public_id = $1 WHERE id = $2")
+                .bind(crate::auth::new_id("v"))
+                .bind(&row.bike_id)
+                .execute(&mut *tx)
+                .await
+                .map_err(db)?;
+        }
         event(&mut tx, &row.bike_id, event_type, reason, now, id).await?;
         let row = self.rental_in(&mut tx, id, false).await?.expect("exists");
         tx.commit().await.map_err(db)?;

@@ -1260,3 +1260,28 @@ async fn metrics_labels(db: Db) {
     s.stop().await;
 }
 on_both!(made_up_methods_do_not_mint_metrics_series, metrics_labels);
+
+/// A ride that ends without a lock report (force-closed by an operator)
+/// brings the bike back into the public feed under a vehicle_id it did not
+/// have before the trip: the feed cannot link the trip's start to its end.
+async fn vehicle_id_rotates(db: Db) {
+    let s = Server::start(db).await;
+    let (bike, bike_tok) = s.bike("b-gbfs", 0.6).await;
+    let (_, rider_tok) = s.rider("gail").await;
+    let before = vehicle_ids(&s).await[0]["vehicle_id"].clone();
+    let id = s.ride(&rider_tok, &bike, &bike_tok).await;
+    assert!(vehicle_ids(&s).await.is_empty(), "hidden during the ride");
+    let (st, v) = s.act(&id, "close", &s.op).await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    let after = vehicle_ids(&s).await;
+    assert_eq!(after.len(), 1, "back in the feed");
+    assert_ne!(
+        after[0]["vehicle_id"], before,
+        "the same id links the trip's ends"
+    );
+    s.stop().await;
+}
+on_both!(
+    a_force_closed_ride_does_not_keep_its_vehicle_id,
+    vehicle_id_rotates
+);
