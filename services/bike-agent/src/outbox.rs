@@ -705,15 +705,22 @@ mod tests {
         let mut o = Outbox::open(dir.path().join("o.log")).unwrap();
         o.push("a", "lock_report", "/a", json!(1)).unwrap();
         drop(o);
-        let status = std::process::Command::new("sh")
+        // Output through pipes: the file-size limit would also refuse the
+        // child's writes to a stdout that is a regular file (CI's log).
+        let out = std::process::Command::new("sh")
             .arg("-c")
             .arg("trap '' XFSZ; ulimit -S -f 0 && exec \"$0\" \"$@\"")
             .arg(std::env::current_exe().unwrap())
             .args(["--exact", NAME, "--nocapture", "--test-threads=1"])
             .env(CHILD, dir.path())
-            .status()
+            .output()
             .unwrap();
-        assert!(status.success(), "the child failed");
+        assert!(
+            out.status.success(),
+            "the child failed: {}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
     }
 
     #[test]
