@@ -567,7 +567,7 @@ paths:
           - disabled
           - lost_contact
           - retired
-        description: "Derived state (lost_contact: its last ride lost contact and it has not reported since; not offered to riders)"
+        description: "Derived state (lost_contact: its last ride ended without a lock report, by lost contact or force-closed after the ride started, and it has not reported since; not offered to riders)"
       - name: soc_min
         in: query
         required: false

@@ -9,13 +9,29 @@ use super::{
     db,
 };
 
-/// A bike whose ride went `lost_contact` and that has not reported since:
-/// where it is and what charge it has are unknown, so it is not offered to
-/// riders (nearby, GBFS, reservations) until it reports (an idle report or the
-/// late lock report). The lost rental's `closed_at` is when it was marked lost;
-/// a report at that same instant or later counts as a sign of life.
-pub(crate) const UNACCOUNTED: &str = "EXISTS (SELECT 1 FROM rentals l WHERE l.bike_id = b.id
-        AND l.state = 'lost_contact' AND l.closed_at > b.last_reported)";
+/// The rentals whose ride ended without a lock report, as an SQL predicate on
+/// the alias `l`: lost contact, or closed by an operator after the ride had
+/// started (`force_closed` before the start had no ride, and the bike is
+/// still where it was reserved). A macro so that `concat!` can use it.
+macro_rules! ended_unreported {
+    () => {
+        "(l.state = 'lost_contact' OR (l.state = 'force_closed' AND l.started_at IS NOT NULL))"
+    };
+}
+
+/// A bike whose ride ended without a lock report ([`ended_unreported!`]) and
+/// that has not reported since: where it is and what charge it has are
+/// unknown (a force-closed bike is still with its rider, somewhere), so it is
+/// not offered to riders (nearby, GBFS, reservations) until it reports (an
+/// idle report or the late lock report). The rental's `closed_at` is when it
+/// was marked lost or closed; a report at that same instant or later counts
+/// as a sign of life. (Until session 10 only `lost_contact` counted: a ride an
+/// operator closed mid-way left its bike listed at the ride's start.)
+pub(crate) const UNACCOUNTED: &str = concat!(
+    "EXISTS (SELECT 1 FROM rentals l WHERE l.bike_id = b.id AND ",
+    ended_unreported!(),
+    " AND l.closed_at > b.last_reported)"
+);
 
 /// The states of an open rental, as the SQL list `(…)`. It is, to the letter, the
 /// predicate of the partial unique indexes `rentals_one_open_per_bike` and
@@ -34,8 +50,9 @@ pub(crate) const OPEN_RENTAL_STATES: &str = open_rental_states!();
 pub(crate) const BIKE_SELECT: &str = concat!(
     "SELECT b.id, b.bike_type, b.soc, b.lat, b.lon, b.status, b.fault, b.public_id,
         b.last_reported, b.created_at, r.state AS rental_state, r.id AS rental_id,
-        (SELECT MAX(l.closed_at) FROM rentals l WHERE l.bike_id = b.id AND l.state = 'lost_contact')
-            AS lost_contact_at
+        (SELECT MAX(l.closed_at) FROM rentals l WHERE l.bike_id = b.id AND ",
+    ended_unreported!(),
+    ") AS unreported_end_at
      FROM bikes b
      LEFT JOIN rentals r ON r.bike_id = b.id AND r.state IN ",
     open_rental_states!()
@@ -57,7 +74,8 @@ pub enum BikeStateFilter {
     InUse,
     /// Reporting a fault.
     Disabled,
-    /// Its ride went `lost_contact` and it has not reported since.
+    /// Its ride ended without a lock report (lost contact, or force-closed
+    /// mid-ride) and it has not reported since.
     LostContact,
     /// Retired.
     Retired,

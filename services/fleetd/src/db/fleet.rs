@@ -44,6 +44,21 @@ impl Store {
         Ok((sum.unwrap_or(0.0), n))
     }
 
+    /// The bikes in service: how many, their mean SoC (`None` without any)
+    /// and how many are below `low_soc`. One aggregate row, for `/metrics`:
+    /// the scrape used to read every bike with its open rental and its last
+    /// unreported ride ([`Store::bikes_in_service`]) to count them.
+    pub async fn soc_gauges(&self, low_soc: f64) -> StoreResult<(i64, Option<f64>, i64)> {
+        sqlx::query_as(
+            "SELECT COUNT(*), AVG(soc), COALESCE(SUM(CASE WHEN soc < $1 THEN 1 ELSE 0 END), 0)
+             FROM bikes WHERE status = 'in_service'",
+        )
+        .bind(low_soc)
+        .fetch_one(&self.read)
+        .await
+        .map_err(db)
+    }
+
     /// Number of rentals in each state.
     pub async fn rentals_by_state(&self) -> StoreResult<Vec<(String, i64)>> {
         sqlx::query_as("SELECT state, COUNT(*) FROM rentals GROUP BY state ORDER BY state")

@@ -71,15 +71,19 @@ pub struct BikeRow {
     pub rental_state: Option<String>,
     /// Id of the open rental, if any.
     pub rental_id: Option<String>,
-    /// When its latest `lost_contact` ride was marked lost, if it ever had one.
-    pub lost_contact_at: Option<i64>,
+    /// When its latest ride that ended without a lock report (lost contact,
+    /// force-closed mid-ride) was closed, if it ever had one.
+    pub unreported_end_at: Option<i64>,
 }
 
 impl BikeRow {
-    /// Its ride went `lost_contact` and it has not reported since (see
-    /// `db::bikes::UNACCOUNTED`): not offered to riders until it reports.
+    /// Its ride ended without a lock report and it has not reported since
+    /// (see `db::bikes::UNACCOUNTED`): not offered to riders until it reports.
     pub fn is_unaccounted(&self) -> bool {
-        self.rental_id.is_none() && self.lost_contact_at.is_some_and(|t| t > self.last_reported)
+        self.rental_id.is_none()
+            && self
+                .unreported_end_at
+                .is_some_and(|t| t > self.last_reported)
     }
 }
 

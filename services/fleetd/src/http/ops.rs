@@ -52,14 +52,8 @@ async fn metrics(State(s): State<AppState>) -> ApiResult<impl IntoResponse> {
     for (state, n) in s.store.rentals_by_state().await? {
         let _ = writeln!(out, "fleetd_rentals{{state=\"{state}\"}} {n}");
     }
-    let bikes = s.store.bikes_in_service().await?;
-    let n = bikes.len();
-    let mean = if n > 0 {
-        bikes.iter().map(|b| b.soc).sum::<f64>() / n as f64
-    } else {
-        0.0
-    };
-    let low = bikes.iter().filter(|b| b.soc < s.config.low_soc).count();
+    let (n, mean, low) = s.store.soc_gauges(s.config.low_soc).await?;
+    let mean = mean.unwrap_or(0.0);
     let _ = writeln!(
         out,
         "# HELP fleetd_bikes_in_service Bikes in service.\n# TYPE fleetd_bikes_in_service gauge\nfleetd_bikes_in_service {n}"

@@ -453,11 +453,18 @@ async fn lost_contact(db: Db) {
     let (_, bike3_tok) = s.bike("b3", 0.6).await;
     let (_, r2_tok) = s.rider("dave").await;
     let id3 = s.ride(&r2_tok, "b3", &bike3_tok).await;
+    s.advance(60.0).await;
     let (st, v) = s
         .post(&format!("/v1/rentals/{id3}/close"), Some(&s.op), json!({}))
         .await;
     assert_eq!(st, StatusCode::OK, "{v}");
     assert_eq!(v["state"], "force_closed");
+    // The ride was under way: the bike is still with its rider, somewhere, and
+    // is not offered where the ride began until it reports.
+    assert!(!nearby_ids(&s, &rider_tok).await.contains(&"b3".to_owned()));
+    let (_, v) = s.get("/v1/bikes/b3", Some(&s.op)).await;
+    assert_eq!(v["state"], "lost_contact", "{v}");
+    let gbfs_before = gbfs_count(&s).await;
     let (st, _) = s
         .post(
             &format!("/v1/rentals/{id3}/lock"),
@@ -466,6 +473,8 @@ async fn lost_contact(db: Db) {
         )
         .await;
     assert_eq!(st, StatusCode::OK);
+    assert!(nearby_ids(&s, &rider_tok).await.contains(&"b3".to_owned()));
+    assert_eq!(gbfs_count(&s).await, gbfs_before + 1, "b3 listed again");
     s.stop().await;
 }
 on_both!(
@@ -540,6 +549,9 @@ async fn tokens_and_roles(db: Db) {
     assert_eq!(st, StatusCode::NO_CONTENT);
     let (st, _) = s.get("/v1/riders/me/profile", Some(&rider_tok)).await;
     assert_eq!(st, StatusCode::UNAUTHORIZED);
+    // The fleet gauges count the bikes in service (b1 is retired).
+    s.bike("b-full", 0.6).await;
+    s.bike("b-low", 0.1).await;
     // Public endpoints need no token.
     for p in ["/healthz", "/readyz", "/gbfs/v3/gbfs.json", "/v1/clock"] {
         assert_eq!(s.get(p, None).await.0, StatusCode::OK, "{p}");
@@ -564,7 +576,19 @@ async fn tokens_and_roles(db: Db) {
         "{text}"
     );
     assert!(text.contains("fleetd_http_request_duration_seconds_bucket"));
-    assert!(text.contains("fleetd_fleet_soc_mean"));
+    let gauge = |name: &str| -> f64 {
+        let line = text
+            .lines()
+            .find(|l| l.starts_with(&format!("{name} ")))
+            .unwrap_or_else(|| panic!("no {name}: {text}"));
+        line[name.len() + 1..].parse().unwrap()
+    };
+    assert_eq!(gauge("fleetd_bikes_in_service"), 2.0);
+    assert!(
+        (gauge("fleetd_fleet_soc_mean") - 0.35).abs() < 1e-9,
+        "{text}"
+    );
+    assert_eq!(gauge("fleetd_bikes_low_soc"), 1.0, "LOW_SOC is 0.2");
     s.stop().await;
 }
 on_both!(tokens_roles_and_public_endpoints, tokens_and_roles);
@@ -670,6 +694,9 @@ async fn lock_after_force_close_before_start(db: Db) {
             .await;
         assert_eq!(st, StatusCode::OK, "{v}");
         assert_eq!(v["state"], "force_closed");
+        // No ride happened: the bike is where it was reserved, offered at once.
+        let (_, v) = s.get(&format!("/v1/bikes/{bike}"), Some(&s.op)).await;
+        assert_eq!(v["state"], "available", "unlock first: {unlock_first}: {v}");
         let before = s.dump().await;
         let (st, ct, v) = s
             .call_full(
