@@ -31,6 +31,7 @@
 //! | `GBFS_OPENING_HOURS` | `24/7` | OSM opening hours |
 //! | `GBFS_EMAIL` | `operator@example.org` | feed contact e-mail |
 //! | `GBFS_TTL_S` | `60` | `ttl` of the feeds |
+//! | `GBFS_CACHE_S` | `1` | longest time (real seconds) this process serves a rendered `vehicle_status` again; its own writes refresh it at once (0: every request reads the database) |
 //! | `DASHBOARD_REFRESH_S` | `10` | how often the dashboard reloads itself |
 //! | `PLAN_MAX_DISTANCE_M` | `5000` | longest ride `POST /v1/plans` and routed reservations with elevations plan (planner time grows with distance) |
 //! | `PLAN_CONCURRENCY` | `2` | plans computed at once per process; more get 503 with `Retry-After` |
@@ -67,6 +68,8 @@ pub struct GbfsConfig {
     pub email: String,
     /// `ttl`, seconds.
     pub ttl_s: u32,
+    /// `GBFS_CACHE_S` (`gbfs::cache`).
+    pub cache: Duration,
     /// Declared assisted range of a fully charged bike, m.
     pub vehicle_max_range_m: f64,
 }
@@ -303,6 +306,7 @@ impl Config {
                 opening_hours: s("GBFS_OPENING_HOURS", "24/7"),
                 email: s("GBFS_EMAIL", "operator@example.org"),
                 ttl_s: num("GBFS_TTL_S", s("GBFS_TTL_S", "60"))?,
+                cache: secs("GBFS_CACHE_S", "1")?,
                 vehicle_max_range_m: max_range,
             },
         })

@@ -29,6 +29,7 @@ pub mod metrics;
 
 use std::future::Future;
 use std::ops::Deref;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
 use axum::Router;
@@ -73,6 +74,26 @@ pub struct Inner {
     pub planner: Arc<tokio::sync::Semaphore>,
     /// (fleetd-clock time in ms when computed, stats, source).
     stats_cache: Mutex<Option<(i64, FleetStats, StatsSource)>>,
+    /// The rendered GBFS `vehicle_status` body (`gbfs::cache`).
+    pub vehicle_status: gbfs::cache::FeedCache,
+    /// Counts the requests and sweeps of this process that may have written
+    /// ([`Inner::note_write`]).
+    writes: AtomicU64,
+}
+
+impl Inner {
+    /// Note that something may have changed the fleet: a request with a
+    /// method other than GET, HEAD or OPTIONS has been answered, or a sweep
+    /// changed rentals. Caches of rendered fleet views compare
+    /// [`Inner::write_generation`] to know they are still true.
+    pub fn note_write(&self) {
+        self.writes.fetch_add(1, Ordering::SeqCst);
+    }
+
+    /// How many possible writes [`Inner::note_write`] has counted.
+    pub fn write_generation(&self) -> u64 {
+        self.writes.load(Ordering::SeqCst)
+    }
 }
 
 impl Deref for AppState {
@@ -131,6 +152,8 @@ impl AppState {
             public_url,
             planner,
             stats_cache: Mutex::new(None),
+            vehicle_status: gbfs::cache::FeedCache::default(),
+            writes: AtomicU64::new(0),
         }))
     }
 
@@ -173,7 +196,11 @@ impl AppState {
     pub async fn sweep(&self) -> Result<(usize, usize), db::StoreError> {
         let now = self.now_ms();
         let lost_before = now - self.config.lost_contact_after.as_millis() as i64;
-        self.store.sweep(now, lost_before).await
+        let swept = self.store.sweep(now, lost_before).await?;
+        if swept != (0, 0) {
+            self.note_write();
+        }
+        Ok(swept)
     }
 }
 

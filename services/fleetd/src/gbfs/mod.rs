@@ -5,7 +5,11 @@
 //! - `vehicle_id` is the bike's public id, a random id replaced after every trip
 //!   (riders' trips cannot be followed from the feed);
 //! - `is_disabled` means a fault, not low charge: a bike low on charge stays
-//!   rentable (it gives no assistance below its reserve and regenerates as usual).
+//!   rentable (it gives no assistance below its reserve and regenerates as usual);
+//! - `vehicle_status` is rendered at most once per write or `GBFS_CACHE_S`
+//!   ([`cache`]): it is public and reads the whole fleet.
+
+pub mod cache;
 
 use axum::Router;
 use axum::extract::State;
@@ -15,7 +19,7 @@ use axum::routing::get;
 use serde_json::{Value, json};
 
 use crate::AppState;
-use crate::clock::{from_ms, rfc3339};
+use crate::clock::from_ms;
 use crate::domain::setpoint;
 use crate::http::error::ApiResult;
 
@@ -31,16 +35,19 @@ pub fn router() -> Router<AppState> {
         .route("/gbfs/v3/vehicle_status.json", get(vehicle_status))
 }
 
-fn feed(s: &AppState, data: Value) -> impl IntoResponse + use<> {
-    let body = json!({
+fn envelope(s: &AppState, data: Value) -> Value {
+    json!({
         "last_updated": rfc3339_seconds(s),
         "ttl": s.config.gbfs.ttl_s,
         "version": VERSION,
         "data": data,
-    });
+    })
+}
+
+fn feed(s: &AppState, data: Value) -> impl IntoResponse + use<> {
     (
         [(header::CONTENT_TYPE, "application/json")],
-        body.to_string(),
+        envelope(s, data).to_string(),
     )
 }
 
@@ -99,11 +106,29 @@ async fn vehicle_types(State(s): State<AppState>) -> impl IntoResponse {
 }
 
 async fn vehicle_status(State(s): State<AppState>) -> ApiResult<impl IntoResponse> {
+    let body = s
+        .vehicle_status
+        .get_or_build(
+            || s.write_generation(),
+            s.config.gbfs.cache,
+            || render_vehicle_status(&s),
+        )
+        .await?;
+    Ok((
+        [(header::CONTENT_TYPE, "application/json")],
+        body.to_string(),
+    ))
+}
+
+/// The `vehicle_status` body as of now (`last_updated` is when it was read:
+/// a cached copy says how old it is).
+async fn render_vehicle_status(s: &AppState) -> ApiResult<String> {
     let bikes = s.store.bikes_in_service().await?;
     let vehicles: Vec<Value> = bikes
         .iter()
-        // A bike on a ride is not listed, nor one whose ride lost contact and
-        // that has not reported since: its position and charge are unknown.
+        // A bike on a ride is not listed, nor one whose ride ended without a
+        // lock report and that has not reported since: its position and
+        // charge are unknown.
         .filter(|b| b.rental_state.as_deref() != Some("active") && !b.is_unaccounted())
         .map(|b| {
             let mut v = json!({
@@ -122,6 +147,5 @@ async fn vehicle_status(State(s): State<AppState>) -> ApiResult<impl IntoRespons
             v
         })
         .collect();
-    let _ = rfc3339;
-    Ok(feed(&s, json!({"vehicles": vehicles})))
+    Ok(envelope(s, json!({"vehicles": vehicles})).to_string())
 }

@@ -55,6 +55,7 @@ pub fn router(state: AppState) -> Router {
             state.clone(),
             record_metrics,
         ))
+        .layer(middleware::from_fn_with_state(state.clone(), count_writes))
         .layer(CatchPanicLayer::custom(|_| {
             ApiError::Internal("a handler panicked".into()).into_response()
         }))
@@ -100,6 +101,20 @@ async fn problem_for_bare_errors(req: Request, next: Next) -> Response {
         .is_some_and(|v| v.as_bytes().starts_with(PROBLEM_JSON.as_bytes()));
     if (status.is_client_error() || status.is_server_error()) && !is_problem {
         return ApiError::from_status(status).into_response();
+    }
+    res
+}
+
+/// After every answered request that may have written (any method but GET,
+/// HEAD and OPTIONS, whatever its status: counting a refused one costs a
+/// rebuild, missing a write would serve a stale view), move the write
+/// generation that the rendered-feed caches compare (`gbfs::cache`).
+async fn count_writes(State(state): State<AppState>, req: Request, next: Next) -> Response {
+    use axum::http::Method;
+    let safe = matches!(*req.method(), Method::GET | Method::HEAD | Method::OPTIONS);
+    let res = next.run(req).await;
+    if !safe {
+        state.note_write();
     }
     res
 }

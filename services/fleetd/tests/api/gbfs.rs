@@ -174,3 +174,72 @@ async fn feeds_validate_against_the_official_schemas_and_follow_the_rules() {
     );
     s.stop().await;
 }
+
+/// `vehicle_status` reads the whole fleet, and it is public: a rendered body
+/// is served again until this process writes or `GBFS_CACHE_S` passes. The
+/// test changes the database behind fleetd's back (as another replica would)
+/// to see which answer is the cached one.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn vehicle_status_is_served_from_cache_until_a_write() {
+    use sqlx::Connection;
+    let s = Server::start_with(Db::Sqlite, |c| {
+        c.gbfs.cache = std::time::Duration::from_secs(3600)
+    })
+    .await;
+    s.bike("b1", 0.6).await;
+    let (_, first) = s.get("/gbfs/v3/vehicle_status.json", None).await;
+    assert_eq!(first["data"]["vehicles"][0]["current_fuel_percent"], 0.6);
+    let mut c = sqlx::SqliteConnection::connect(s.db_url().split('?').next().unwrap())
+        .await
+        .unwrap();
+    sqlx::query("UPDATE bikes SET soc = 0.05")
+        .execute(&mut c)
+        .await
+        .unwrap();
+    c.close().await.ok();
+    s.advance(30.0).await;
+    // The clock moved (a PUT): that counts as a write.
+    let (_, moved) = s.get("/gbfs/v3/vehicle_status.json", None).await;
+    assert_eq!(moved["data"]["vehicles"][0]["current_fuel_percent"], 0.05);
+    let mut c = sqlx::SqliteConnection::connect(s.db_url().split('?').next().unwrap())
+        .await
+        .unwrap();
+    sqlx::query("UPDATE bikes SET soc = 0.5")
+        .execute(&mut c)
+        .await
+        .unwrap();
+    c.close().await.ok();
+    for _ in 0..3 {
+        let (st, again) = s.get("/gbfs/v3/vehicle_status.json", None).await;
+        assert_eq!(st, StatusCode::OK);
+        assert_eq!(again, moved, "served from the cache, last_updated included");
+    }
+    // A write through this process shows at once.
+    s.bike("b2", 0.7).await;
+    let (_, fresh) = s.get("/gbfs/v3/vehicle_status.json", None).await;
+    assert_eq!(fresh["data"]["vehicles"].as_array().unwrap().len(), 2);
+    assert_eq!(fresh["data"]["vehicles"][0]["current_fuel_percent"], 0.5);
+    assert_valid("vehicle_status.json", &fresh);
+    s.stop().await;
+}
+
+/// With `GBFS_CACHE_S=0` every request reads the database.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn vehicle_status_cache_can_be_turned_off() {
+    use sqlx::Connection;
+    let s = Server::start_with(Db::Sqlite, |c| c.gbfs.cache = std::time::Duration::ZERO).await;
+    s.bike("b1", 0.6).await;
+    let (_, first) = s.get("/gbfs/v3/vehicle_status.json", None).await;
+    assert_eq!(first["data"]["vehicles"][0]["current_fuel_percent"], 0.6);
+    let mut c = sqlx::SqliteConnection::connect(s.db_url().split('?').next().unwrap())
+        .await
+        .unwrap();
+    sqlx::query("UPDATE bikes SET soc = 0.05")
+        .execute(&mut c)
+        .await
+        .unwrap();
+    c.close().await.ok();
+    let (_, now) = s.get("/gbfs/v3/vehicle_status.json", None).await;
+    assert_eq!(now["data"]["vehicles"][0]["current_fuel_percent"], 0.05);
+    s.stop().await;
+}
