@@ -88,8 +88,16 @@ const APP_JS: &str = r#"(() => {
   const refreshMs = 1000 * (Number(panel.dataset.refreshS) || 10);
   let timer = null;
   const m = location.hash.match(/^#token=([^&]+)$/);
+  let linkError = "";
   if (m) {
-    sessionStorage.setItem(KEY, decodeURIComponent(m[1]));
+    try {
+      sessionStorage.setItem(KEY, decodeURIComponent(m[1]));
+    } catch (e) {
+      // A malformed escape (#token=%E0) throws; the script used to stop
+      // here and leave a blank page. Ask for the token instead.
+      sessionStorage.removeItem(KEY);
+      linkError = "the token in the link is malformed; sign in";
+    }
     history.replaceState(null, "", location.pathname);
   }
   const signIn = (why) => {
@@ -101,7 +109,7 @@ const APP_JS: &str = r#"(() => {
   };
   async function load() {
     const token = sessionStorage.getItem(KEY);
-    if (!token) return signIn("");
+    if (!token) return signIn(linkError);
     let res;
     try {
       res = await fetch("/dashboard/panel", { headers: { Authorization: "Bearer " + token }, cache: "no-store" });

@@ -118,6 +118,20 @@ async fn the_dashboard_renders_a_seeded_fleet_in_a_browser() {
         "the form is shown: {dom}"
     );
     assert!(!dom.contains("id=\"mean-soc\""), "no data without a token");
+    // A link whose token is malformed (decodeURIComponent throws on `%E0`)
+    // asks for the token; it used to stop the script and leave a blank page.
+    let malformed = format!("{}/dashboard#token=%E0", s.base);
+    let dom = tokio::task::spawn_blocking(move || chromium_dom(&malformed))
+        .await
+        .unwrap();
+    assert!(
+        dom.contains("<form id=\"login\">"),
+        "the form is shown: {dom}"
+    );
+    assert_eq!(
+        text_of(&dom, "login-error"),
+        "the token in the link is malformed; sign in"
+    );
     let url = format!("{}/dashboard#token={}", s.base, s.op);
     if let Ok(png) = std::env::var("FLEETD_DASHBOARD_SCREENSHOT") {
         // For a person to look at: FLEETD_DASHBOARD_SCREENSHOT=/tmp/dash.png cargo test … dashboard
