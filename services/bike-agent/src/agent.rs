@@ -50,6 +50,13 @@ pub struct AgentConfig {
     /// by a server's 422s) would otherwise have the bike poll as fast as the
     /// network allows: the idle budget spent on the radio, the server hammered.
     pub min_poll_interval: Duration,
+    /// How long after a server's 422 shortened the long-poll window the agent
+    /// asks for twice the window again, up to `poll_wait_s` (10 min). A
+    /// server's limit can rise (a replica restarted with a longer
+    /// `LONG_POLL_MAX_S`, a proxy replaced); without this a bike that once met
+    /// a short limit polled at the shortest window for the rest of its life.
+    /// A limit that stays costs one refused poll per period.
+    pub poll_regrow_after: Duration,
 }
 
 impl Default for AgentConfig {
@@ -64,6 +71,7 @@ impl Default for AgentConfig {
             crash_after_queue: false,
             retry_attempts: 12,
             min_poll_interval: Duration::from_secs(1),
+            poll_regrow_after: Duration::from_secs(600),
         }
     }
 }
@@ -98,6 +106,8 @@ pub async fn run(
     // Left by an earlier run that could not ask the server in time.
     let mut unconfirmed = Unconfirmed::open(session.outbox.path());
     let mut poll_wait_s = cfg.poll_wait_s;
+    // When a 422 last shortened `poll_wait_s`, or it was last grown back.
+    let mut window_changed = Instant::now();
     while !*shutdown.borrow() {
         if !unconfirmed.is_empty() {
             reconcile(session, &mut rng, cfg, &mut unconfirmed, &shutdown).await;
@@ -154,6 +164,13 @@ pub async fn run(
         };
         match polled {
             Ok(cmds) => {
+                if poll_wait_s < cfg.poll_wait_s
+                    && window_changed.elapsed() >= cfg.poll_regrow_after
+                {
+                    poll_wait_s = (poll_wait_s * 2.0).max(1.0).min(cfg.poll_wait_s);
+                    window_changed = Instant::now();
+                    tracing::info!(wait_s = poll_wait_s, "long poll window grown back");
+                }
                 let mut taken = cmds.is_empty();
                 for cmd in &cmds {
                     taken |= handle_unlock(
@@ -195,6 +212,7 @@ pub async fn run(
                 // halve the window, down to a plain poll, rather than be refused
                 // forever and never see an unlock.
                 poll_wait_s = if wait_s > 1.0 { wait_s / 2.0 } else { 0.0 };
+                window_changed = Instant::now();
                 tracing::warn!(%detail, wait_s = poll_wait_s, "long poll refused; shortening it");
             }
             Err(e) => {
@@ -239,6 +257,13 @@ async fn handle_unlock(
         tracing::error!(rental = %cmd.rental_id, error = %e, "unusable set-point; staying locked");
         return Ok(false);
     }
+    // Remembered on disk from before the acknowledgement until the lock
+    // report is queued: an agent that dies in between (mid-ride, or with the
+    // acknowledgement unanswered) asks the server at its next start
+    // (`reconcile`) and closes a ride the server started, instead of leaving
+    // the rental open and the bike unlisted for `LOST_CONTACT_AFTER_S`.
+    unconfirmed.add(&cmd.rental_id, cmd.setpoint);
+    let settled = |u: &mut Unconfirmed| u.retain(|e| e.rental_id != cmd.rental_id);
     // Retried, across the reservation's expiry too: fleetd's answer decides
     // (after `expires_at` it refuses an acknowledgement that was not applied,
     // 410, and repeats the 200 of one that was). A bike that stopped at its
@@ -263,12 +288,12 @@ async fn handle_unlock(
             match answer.get("state").and_then(Value::as_str) {
                 Some(state) => {
                     tracing::warn!(rental = %cmd.rental_id, state, "acknowledged, but the rental is not active; staying locked");
+                    settled(unconfirmed);
                 }
                 None => {
                     // A 2xx without a rental in it (a proxy's page): the
                     // server may have started the ride; ask it (`reconcile`).
                     tracing::warn!(rental = %cmd.rental_id, "acknowledgement answered without a rental state; staying locked, will ask the server");
-                    unconfirmed.add(&cmd.rental_id, cmd.setpoint);
                 }
             }
             return Ok(false);
@@ -280,12 +305,12 @@ async fn handle_unlock(
             // No answer got through: the server may have started the ride.
             // The lock stays closed, and the bike asks once it can (`reconcile`).
             tracing::warn!(rental = %cmd.rental_id, error = %e, "unlock acknowledgement unanswered; staying locked, will ask the server");
-            unconfirmed.add(&cmd.rental_id, cmd.setpoint);
             return Ok(false);
         }
         Err(e) => {
             // Expired, cancelled or taken: the lock stays closed.
             tracing::warn!(rental = %cmd.rental_id, error = %e, "unlock not acknowledged; staying locked");
+            settled(unconfirmed);
             return Ok(false);
         }
     }
@@ -330,8 +355,12 @@ async fn handle_unlock(
         // off the network; send it from memory instead.
         tracing::error!(rental = %cmd.rental_id, error = %e, "lock report not queued; sending it without the outbox");
         send_unqueued(session, rng, cfg, &cmd.rental_id, &report, stop).await;
+        settled(unconfirmed);
         return Ok(true);
     }
+    // The outbox holds the report now (a restart before this line finds it
+    // queued there, and `reconcile` leaves a queued report as it is).
+    settled(unconfirmed);
     tracing::info!(rental = %cmd.rental_id, soc = report.soc, "locked; report queued");
     if cfg.crash_after_queue {
         tracing::error!("fault injection: exiting between lock and acknowledgement");
@@ -374,9 +403,12 @@ async fn send_unqueued(
     }
 }
 
-/// Rentals whose unlock acknowledgement never got an answer: ask the server
-/// how each one stands. A ride it started (the acknowledgement was applied,
-/// its answer lost) is closed by a lock report of an unopened ride, through
+/// Rentals whose unlock acknowledgement never got an answer, or whose ride
+/// the agent stopped in the middle of (a crash, a power loss: the list is
+/// written before the acknowledgement and cleared once the lock report is
+/// queued): ask the server how each one stands. A ride it started and has
+/// no report of is closed by a lock report of an unopened ride (no time, no
+/// distance: what the ride did was lost with the process), through
 /// the outbox, so the rider is not charged for a ride that never happened
 /// and the bike is not held "on a ride" until the server gives up on it
 /// (`LOST_CONTACT_AFTER_S`). Any other state needs nothing: an unlock still
@@ -398,7 +430,7 @@ async fn reconcile(
             // LOST_CONTACT_AFTER_S), or closed by an operator after it
             // started. All three take a (late) lock report.
             Ok(state) if matches!(state.as_str(), "active" | "lost_contact" | "force_closed") => {
-                tracing::warn!(rental = %entry.rental_id, %state, "the server started a ride the lock never opened for; closing it");
+                tracing::warn!(rental = %entry.rental_id, %state, "the server started a ride this bike has no report of (never opened, or cut short by a restart); closing it");
                 let ended_at = session
                     .client
                     .server_now()

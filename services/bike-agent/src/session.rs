@@ -13,7 +13,8 @@
 //! report already closed it, 422 invalid) is dropped from the outbox with an
 //! error log: resending cannot change the answer. Transient failures
 //! (unreachable, 5xx, 429) and authentication failures (401/403: an operator
-//! can fix the token) keep it queued.
+//! can fix the token or the rental) keep it queued; a 403 concerns one report
+//! only, and the ones behind it are still sent.
 
 use crate::client::{ClientError, FleetClient, LockReport, RideEnergy, lock_path};
 use crate::hal::SimulatedBike;
@@ -86,15 +87,28 @@ pub struct FlushStats {
 impl Session {
     /// Deliver queued messages oldest first; stop at the first transient
     /// failure (returned) so the caller can back off and retry.
+    ///
+    /// A 403 is about one message, not the link: fleetd answers it for a
+    /// rental of another bike, and an operator may put that right (so the
+    /// message is kept), but the reports queued behind it are delivered
+    /// first. Before, a 403 stopped the flush like a 401 does, and one such
+    /// report at the head of the queue held every later lock report for
+    /// good. The flush then ends with that 403, so the caller backs off
+    /// before asking again.
     pub async fn flush_outbox(&mut self) -> Result<FlushStats, ClientError> {
         let mut stats = FlushStats::default();
+        let mut held = None;
         for entry in self.outbox.pending() {
             match self.client.post(&entry.path, &entry.body).await {
                 Ok(_) => {
                     self.ack(&entry.key);
                     stats.delivered += 1;
                 }
-                Err(e) if e.retryable() || matches!(e.status(), Some(401 | 403)) => return Err(e),
+                Err(e) if e.status() == Some(403) => {
+                    tracing::warn!(key = %entry.key, error = %e, "lock report refused to this bike; kept, and the next ones sent");
+                    held.get_or_insert(e);
+                }
+                Err(e) if e.retryable() || e.status() == Some(401) => return Err(e),
                 Err(e) => {
                     tracing::error!(key = %entry.key, error = %e, "lock report refused for good; dropping it");
                     self.ack(&entry.key);
@@ -102,7 +116,18 @@ impl Session {
                 }
             }
         }
-        Ok(stats)
+        match held {
+            Some(e) => {
+                if stats.delivered > 0 {
+                    tracing::info!(
+                        delivered = stats.delivered,
+                        "outbox delivered the reports behind a refused one"
+                    );
+                }
+                Err(e)
+            }
+            None => Ok(stats),
+        }
     }
 
     fn ack(&mut self, key: &str) {

@@ -1,11 +1,14 @@
-//! Rentals whose unlock acknowledgement never got an answer, kept on disk
-//! beside the outbox (`<log>.unconfirmed`), so that a restart still asks the
-//! server about them ([`crate::agent`] closes a ride the server started but
-//! the lock never opened for).
+//! Rentals the server may have started and this bike holds no lock report
+//! of: from just before the unlock acknowledgement until the lock report is
+//! queued, and after that for an acknowledgement that never got an answer.
+//! Kept on disk beside the outbox (`<log>.unconfirmed`), so that a restart
+//! still asks the server about them ([`crate::agent`] closes a ride the
+//! server started but the lock never opened for, or that the agent stopped in
+//! the middle of).
 //!
 //! The file is a JSON array, rewritten whole (temporary file, fsync, rename,
-//! directory fsync) on every change; changes are rare (a server unreachable
-//! during an unlock). One agent owns it, as it owns the outbox whose lock
+//! directory fsync) on every change: twice per ride, and once more for a
+//! server unreachable during an unlock. One agent owns it, as it owns the outbox whose lock
 //! guards both. A file that cannot be read costs its entries, with a warning,
 //! not the start-up; a write that fails keeps the list in memory, so only a
 //! restart before the next successful write would forget it.

@@ -767,3 +767,197 @@ async fn a_shutdown_is_not_held_up_by_a_long_retry_after() {
     let kept = bike_agent::unconfirmed::Unconfirmed::open(&path);
     assert_eq!(kept.entries().len(), 1, "asked about after the restart");
 }
+
+/// A lock report the server refuses to this bike (403: fleetd's answer for a
+/// rental of another bike) is kept for an operator to sort out, but it no
+/// longer holds the reports queued behind it: before, the flush stopped at it
+/// every time, and no later ride of the bike was ever reported.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_report_refused_with_403_does_not_hold_the_ones_behind_it() {
+    let (base, log) = stub(Arc::new(|m, p, _| match (m, p) {
+        ("POST", "/v1/rentals/r1/lock") => (
+            403,
+            json!({"detail": "this rental belongs to another bike"}),
+        ),
+        ("POST", p) if p.ends_with("/lock") => (200, json!({"state": "completed"})),
+        _ => (404, json!({})),
+    }))
+    .await;
+    let dir = tempfile::tempdir().unwrap();
+    let mut outbox = Outbox::open(dir.path().join("o.log")).unwrap();
+    for r in ["r1", "r2", "r3"] {
+        outbox
+            .push(
+                &format!("lock:{r}"),
+                "lock_report",
+                &format!("/v1/rentals/{r}/lock"),
+                json!({}),
+            )
+            .unwrap();
+    }
+    let mut s = session(&base, outbox);
+    let e = s.flush_outbox().await.unwrap_err();
+    assert_eq!(e.status(), Some(403), "the caller backs off: {e}");
+    let sent: Vec<String> = log
+        .lock()
+        .unwrap()
+        .iter()
+        .map(|(_, p, _)| p.clone())
+        .collect();
+    assert_eq!(
+        sent,
+        [
+            "/v1/rentals/r1/lock",
+            "/v1/rentals/r2/lock",
+            "/v1/rentals/r3/lock"
+        ]
+    );
+    let left: Vec<String> = s.outbox.pending().into_iter().map(|e| e.key).collect();
+    assert_eq!(
+        left,
+        ["lock:r1"],
+        "the refused report is kept, the others delivered"
+    );
+}
+
+/// A server whose long-poll limit was short (3 s) and then rises: the agent
+/// that halved its window on the 422s asks for twice the window again every
+/// `poll_regrow_after` and ends back at its own 25 s. It used to stay at the
+/// short window for good.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_long_poll_window_shortened_by_a_server_grows_back_when_the_limit_rises() {
+    let started = std::time::Instant::now();
+    let (base, log) = stub(Arc::new(move |m, p, _| match (m, p) {
+        ("GET", p) if p.contains("/commands") => {
+            let wait: f64 = p.split("wait_s=").nth(1).unwrap().parse().unwrap();
+            let limit = if started.elapsed() < Duration::from_millis(500) {
+                3.0
+            } else {
+                25.0
+            };
+            if wait > limit {
+                (422, json!({"detail": "wait_s: too long"}))
+            } else {
+                (200, json!({"commands": []}))
+            }
+        }
+        _ => (404, json!({})),
+    }))
+    .await;
+    let dir = tempfile::tempdir().unwrap();
+    let mut s = session(&base, Outbox::open(dir.path().join("o.log")).unwrap());
+    let cfg = AgentConfig {
+        poll_wait_s: 25.0,
+        poll_regrow_after: Duration::from_millis(100),
+        ..config()
+    };
+    run_until_with(&mut s, &cfg, &log, |log| {
+        count(log, |_, p| p.ends_with("/commands?wait_s=25")) >= 2
+    })
+    .await
+    .unwrap();
+    let windows: Vec<String> = log
+        .lock()
+        .unwrap()
+        .iter()
+        .filter_map(|(_, p, _)| p.split("wait_s=").nth(1).map(str::to_owned))
+        .collect();
+    for w in ["12.5", "6.25", "3.125", "1.5625"] {
+        assert!(
+            windows.contains(&w.to_owned()),
+            "{w} not asked: {windows:?}"
+        );
+    }
+    assert_eq!(windows.last().unwrap(), "25", "{windows:?}");
+}
+
+/// An agent that dies in the middle of a ride (here: its future is dropped
+/// during a real-time ride, as a crash or a power loss would end it) left
+/// nothing on disk, so the rental stayed open until the server gave up on it
+/// (`LOST_CONTACT_AFTER_S`, 4 h) and the bike was unlisted all that time.
+/// The rental is now on disk from before the acknowledgement until the lock
+/// report is queued, and the next start closes the ride.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_ride_cut_short_by_a_crash_is_closed_at_the_next_start() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("o.log");
+    let commands = offered_once(unlock_command("r1", setpoint()));
+    let (base, log) = stub(Arc::new(move |m, p, _| match (m, p) {
+        ("GET", p) if p.contains("/commands") => (200, commands()),
+        ("POST", p) if p.ends_with("/unlocked") => (200, json!({"id": "r1", "state": "active"})),
+        _ => (404, json!({})),
+    }))
+    .await;
+    let mut s = session(&base, Outbox::open(&path).unwrap());
+    let cfg = AgentConfig {
+        realtime: true,
+        ..config()
+    };
+    let (_tx, rx) = tokio::sync::watch::channel(false);
+    let acked = {
+        let log = log.clone();
+        async move {
+            while count(&log, |m, p| m == "POST" && p.ends_with("/unlocked")) == 0 {
+                tokio::time::sleep(Duration::from_millis(10)).await;
+            }
+            // Well into the 20-minute ride (computed at once, then paced).
+            tokio::time::sleep(Duration::from_millis(300)).await;
+        }
+    };
+    tokio::select! {
+        r = agent::run(&mut s, &cfg, rx) => panic!("the ride ended early: {r:?}"),
+        _ = acked => {}
+    }
+    assert_eq!(count(&log, |m, p| m == "POST" && p.ends_with("/lock")), 0);
+    drop(s);
+
+    let (base, log) = stub(Arc::new(move |m, p, _| match (m, p) {
+        ("GET", p) if p.contains("/commands") => (200, json!({"commands": []})),
+        ("GET", "/v1/rentals/r1") => (200, json!({"id": "r1", "state": "active"})),
+        ("POST", "/v1/rentals/r1/lock") => (200, json!({"state": "completed"})),
+        _ => (404, json!({})),
+    }))
+    .await;
+    let mut s = session(&base, Outbox::open(&path).unwrap());
+    run_until(&mut s, &log, |log| {
+        count(log, |m, p| m == "POST" && p == "/v1/rentals/r1/lock") > 0
+    })
+    .await
+    .unwrap();
+    let report = lock_reports(&log)
+        .into_iter()
+        .next()
+        .expect("the ride was not closed after the restart");
+    assert_eq!(report["duration_s"], 0.0, "what the ride did died with it");
+    assert!(s.outbox.is_empty());
+    drop(s);
+    assert!(bike_agent::unconfirmed::Unconfirmed::open(&path).is_empty());
+}
+
+/// A ride that ends normally leaves nothing to ask about at the next start.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_finished_ride_leaves_nothing_to_reconcile() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("o.log");
+    let commands = offered_once(unlock_command("r1", setpoint()));
+    let (base, log) = stub(Arc::new(move |m, p, _| match (m, p) {
+        ("GET", p) if p.contains("/commands") => (200, commands()),
+        ("POST", p) if p.ends_with("/unlocked") => (200, json!({"id": "r1", "state": "active"})),
+        ("POST", "/v1/rentals/r1/lock") => (200, json!({"state": "completed"})),
+        _ => (404, json!({})),
+    }))
+    .await;
+    let mut s = session(&base, Outbox::open(&path).unwrap());
+    run_until(&mut s, &log, |log| {
+        count(log, |m, p| m == "POST" && p == "/v1/rentals/r1/lock") > 0
+    })
+    .await
+    .unwrap();
+    drop(s);
+    assert!(bike_agent::unconfirmed::Unconfirmed::open(&path).is_empty());
+    assert_eq!(
+        count(&log, |m, p| m == "GET" && p == "/v1/rentals/r1"),
+        0,
+        "nothing to ask about"
+    );
+}
