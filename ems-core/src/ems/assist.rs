@@ -17,6 +17,7 @@
 //! battery power positive discharges.
 
 use crate::controller::Sensors;
+use crate::error::{ParamError, check_range};
 use crate::math;
 use crate::params::BikeParams;
 use serde::{Deserialize, Serialize};
@@ -655,6 +656,63 @@ impl Default for CurveParams {
             ],
             cruise_current_a: [0.0, 0.0, -0.6, -1.0, -1.3, -1.6],
         }
+    }
+}
+
+impl CurveParams {
+    /// Check every field against what its curve can mean. Why these limits:
+    /// an efficiency is a fraction, and below 0.05 the start curve asks for
+    /// more than any hub motor gives; a share of the maximum-harvest current
+    /// above 2 harvests nothing net (k_e·ω/R is where the winding loss eats
+    /// it all); the cruise table must rise in speed for its interpolation to
+    /// mean anything, and regenerates (≤ 0 A) within a hub motor's 30 A.
+    /// The step path turns a NaN curve value into 0 A and clamps every
+    /// command to the driver's limits whatever these say; this is the error
+    /// a caller (`fleet-sim --curves`) gets instead of a silently flat curve.
+    pub fn validate(&self) -> Result<(), ParamError> {
+        check_range("curves.start_efficiency", self.start_efficiency, 0.05, 1.0)?;
+        check_range(
+            "curves.start_min_current_a",
+            self.start_min_current_a,
+            0.0,
+            30.0,
+        )?;
+        check_range("curves.braking_share", self.braking_share, 0.0, 2.0)?;
+        check_range(
+            "curves.regen_min_speed_mps",
+            self.regen_min_speed_mps,
+            0.0,
+            10.0,
+        )?;
+        check_range("curves.downhill_share", self.downhill_share, 0.0, 2.0)?;
+        check_range(
+            "curves.downhill_pedalling_share",
+            self.downhill_pedalling_share,
+            0.0,
+            1.0,
+        )?;
+        let (lo, hi) = self.cruise_accel_fade_mps2;
+        check_range("curves.cruise_accel_fade_mps2.0", lo, 0.0, 10.0)?;
+        check_range("curves.cruise_accel_fade_mps2.1", hi, 0.0, 10.0)?;
+        if lo >= hi {
+            return Err(ParamError::Inconsistent {
+                field: "curves.cruise_accel_fade_mps2",
+                reason: "the fade must start below where it ends",
+            });
+        }
+        let mut last = -1.0;
+        for (&v, &i) in self.cruise_speed_mps.iter().zip(&self.cruise_current_a) {
+            check_range("curves.cruise_speed_mps", v, 0.0, 30.0)?;
+            check_range("curves.cruise_current_a", i, -30.0, 0.0)?;
+            if v <= last {
+                return Err(ParamError::Inconsistent {
+                    field: "curves.cruise_speed_mps",
+                    reason: "the speeds must rise strictly",
+                });
+            }
+            last = v;
+        }
+        Ok(())
     }
 }
 
@@ -1378,5 +1436,46 @@ mod tests {
         }
         assert_eq!(out.classifier.manoeuvre, Manoeuvre::Downhill);
         assert_eq!(out.command_current_a, 0.0, "{out:?}");
+    }
+
+    /// Curve parameters are checked where they enter: the defaults pass, and
+    /// each kind of nonsense names its field.
+    #[test]
+    fn curve_parameters_are_validated() {
+        CurveParams::default().validate().unwrap();
+        let field = |c: CurveParams| match c.validate().unwrap_err() {
+            crate::ParamError::NotFinite { field, .. }
+            | crate::ParamError::OutOfRange { field, .. }
+            | crate::ParamError::Inconsistent { field, .. } => field,
+            #[allow(unreachable_patterns)]
+            e => panic!("{e}"),
+        };
+        let d = CurveParams::default();
+        let nan = CurveParams {
+            downhill_pedalling_share: f64::NAN,
+            ..d
+        };
+        assert_eq!(field(nan), "curves.downhill_pedalling_share");
+        let eff = CurveParams {
+            start_efficiency: 0.0,
+            ..d
+        };
+        assert_eq!(field(eff), "curves.start_efficiency");
+        let fade = CurveParams {
+            cruise_accel_fade_mps2: (0.4, 0.15),
+            ..d
+        };
+        assert_eq!(field(fade), "curves.cruise_accel_fade_mps2");
+        let mut speeds = d;
+        speeds.cruise_speed_mps.swap(2, 3);
+        assert_eq!(field(speeds), "curves.cruise_speed_mps");
+        let mut assisting = d;
+        assisting.cruise_current_a[4] = 2.0;
+        assert_eq!(field(assisting), "curves.cruise_current_a");
+        let braking = CurveParams {
+            braking_share: 3.0,
+            ..d
+        };
+        assert_eq!(field(braking), "curves.braking_share");
     }
 }

@@ -130,13 +130,18 @@ impl Ems {
     /// Ride with other nominal curves than the defaults (design studies, e.g.
     /// `fleet-sim effort --curves`); the set-point's power model keeps the curves it
     /// was computed with, so the SoC loop corrects any difference.
-    pub fn set_curve_params(&mut self, curves: CurveParams) {
+    ///
+    /// Curves that fail [`CurveParams::validate`] are refused and the EMS
+    /// keeps the ones it had.
+    pub fn set_curve_params(&mut self, curves: CurveParams) -> Result<(), ParamError> {
+        curves.validate()?;
         self.assist = Assist::new(
             self.params,
             ClassifierParams::default(),
             curves,
             EpacParams::default(),
         );
+        Ok(())
     }
 
     /// Freeze u at its initial value (open-loop manoeuvre assistance; for experiments).

@@ -194,7 +194,7 @@ pub fn run_ems_ride(cfg: &RideConfig, sp: &RideSetpoint, opts: RunOpts) -> Resul
     ems.set_power_loop_enabled(!opts.no_power_loop);
     ems.set_soc_feedback_enabled(!opts.no_soc_feedback);
     if let Some(c) = opts.curves {
-        ems.set_curve_params(c);
+        ems.set_curve_params(c).context("--curves")?;
     }
     let every = opts
         .record_every_s
@@ -915,7 +915,9 @@ pub struct EffortArgs {
 }
 
 fn parse_curves(s: &str) -> Result<CurveParams, String> {
-    serde_json::from_str(s).map_err(|e| format!("--curves: {e}"))
+    let c: CurveParams = serde_json::from_str(s).map_err(|e| format!("--curves: {e}"))?;
+    c.validate().map_err(|e| format!("--curves: {e}"))?;
+    Ok(c)
 }
 
 #[derive(Debug, Default, Clone)]
