@@ -157,8 +157,16 @@ paths:
   /v1/tokens:
     post:
       summary: Issue a token (printed once; only its hash is stored)
-      description: 'Roles: operator. 409: the bike or rider named is retired.'
+      description: 'Roles: operator. 409: the bike or rider named is retired. With an Idempotency-Key, a retry
+        with the same key and body (an answer lost in transit) answers 200 with a fresh token of the same role
+        and subject, and revokes the token the lost answer carried, so one live token results.'
       responses:
+        '200':
+          description: A fresh token for an earlier request with the same Idempotency-Key (whose token is revoked)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/IssuedToken'
         '201':
           description: Created
           content:
@@ -187,6 +195,16 @@ paths:
           application/json:
             schema:
               $ref: '#/components/schemas/NewToken'
+      parameters:
+      - name: Idempotency-Key
+        in: header
+        required: false
+        schema:
+          type: string
+          minLength: 1
+          maxLength: 128
+        description: A retry with the same key and body returns a fresh token of the same role and subject (200)
+          and revokes the earlier one; with a different body, 422.
       tags:
       - auth
   /v1/tokens/{id}:

@@ -1,4 +1,4 @@
-//! Registrations of bikes and riders that carry an `Idempotency-Key`.
+//! Registrations of bikes, riders and tokens that carry an `Idempotency-Key`.
 //!
 //! `POST /v1/bikes` and `POST /v1/riders` create a subject and its first
 //! token. Both are written in one transaction, so a failure leaves neither
@@ -13,6 +13,13 @@
 //!   revoked rather than left valid and unknown.
 //! - another request under the same key: refused (422), as for reservations.
 //! - a subject retired since: refused (409), as `POST /v1/tokens` refuses.
+//!
+//! `POST /v1/tokens` (kind `token`, migration 0008) works the same way: the
+//! "subject" is the first token issued under the key, and a replay answers a
+//! fresh token of the same role and subject, revoking the one whose answer
+//! was lost. A retried token request used to mint a second live token that
+//! nobody held the secret of. Its rider or bike is checked by the handler
+//! before the replay (the request is the same, so the same checks apply).
 
 use sqlx::AnyConnection;
 
@@ -26,6 +33,8 @@ pub enum Kind {
     Bike,
     /// `POST /v1/riders`.
     Rider,
+    /// `POST /v1/tokens`.
+    Token,
 }
 
 impl Kind {
@@ -33,21 +42,24 @@ impl Kind {
         match self {
             Self::Bike => "bike",
             Self::Rider => "rider",
+            Self::Token => "token",
         }
     }
 
-    /// Counts 1 when the subject `$1` is retired.
-    fn retired_sql(self) -> &'static str {
+    /// A query counting 1 when the subject `$1` is retired, and the conflict
+    /// that answers a replay then (`None` for tokens: the handler checks the
+    /// token's rider or bike first).
+    fn retired_check(self) -> Option<(&'static str, &'static str)> {
         match self {
-            Self::Bike => "SELECT COUNT(*) FROM bikes WHERE id = $1 AND status = 'retired'",
-            Self::Rider => "SELECT COUNT(*) FROM riders WHERE id = $1 AND retired_at IS NOT NULL",
-        }
-    }
-
-    fn retired_conflict(self) -> &'static str {
-        match self {
-            Self::Bike => "bike_retired",
-            Self::Rider => "rider_retired",
+            Self::Bike => Some((
+                "SELECT COUNT(*) FROM bikes WHERE id = $1 AND status = 'retired'",
+                "bike_retired",
+            )),
+            Self::Rider => Some((
+                "SELECT COUNT(*) FROM riders WHERE id = $1 AND retired_at IS NOT NULL",
+                "rider_retired",
+            )),
+            Self::Token => None,
         }
     }
 }
@@ -121,13 +133,15 @@ impl Store {
         if request_json != reg.request_json {
             return Err(StoreError::Conflict("idempotency_key_reused"));
         }
-        let (retired,): (i64,) = sqlx::query_as(kind.retired_sql())
-            .bind(&subject)
-            .fetch_one(&mut *tx)
-            .await
-            .map_err(db)?;
-        if retired > 0 {
-            return Err(StoreError::Conflict(kind.retired_conflict()));
+        if let Some((sql, conflict)) = kind.retired_check() {
+            let (retired,): (i64,) = sqlx::query_as(sql)
+                .bind(&subject)
+                .fetch_one(&mut *tx)
+                .await
+                .map_err(db)?;
+            if retired > 0 {
+                return Err(StoreError::Conflict(conflict));
+            }
         }
         let (out, token) = mint(&subject);
         sqlx::query("UPDATE api_tokens SET revoked_at = $1 WHERE id = $2 AND revoked_at IS NULL")
@@ -150,5 +164,21 @@ impl Store {
         // The earlier token was revoked: stop trusting cached copies now.
         self.tokens.clear();
         Ok(Some((subject, out)))
+    }
+
+    /// Store `token`, and with a key the registration that lets a retry
+    /// find it, in one transaction (`POST /v1/tokens`).
+    pub async fn create_token(
+        &self,
+        token: &NewToken,
+        reg: Option<&Registration<'_>>,
+        now: i64,
+    ) -> StoreResult<()> {
+        let mut tx = self.write.begin().await.map_err(db)?;
+        insert_token_on(&mut tx, token).await?;
+        if let Some(reg) = reg {
+            record(&mut tx, Kind::Token, reg, &token.id, &token.id, now).await?;
+        }
+        tx.commit().await.map_err(db)
     }
 }

@@ -75,12 +75,12 @@ async fn create(
     let request_json = serde_json::to_string(&b).map_err(|e| ApiError::Internal(e.to_string()))?;
     let reg = registration::under_key(key.as_deref(), &request_json);
     if let Some(reg) = &reg {
-        if let Some(found) = registration::replay(&s, Kind::Bike, reg).await? {
+        if let Some(found) = registration::replay(&s, Kind::Bike, reg, first_token).await? {
             return registered(&s, StatusCode::OK, found).await;
         }
     }
     let id = b.id.unwrap_or_else(|| new_id("bike"));
-    let (tok, row) = registration::first_token(Kind::Bike, &id);
+    let (tok, row) = first_token(&id);
     let created = s
         .store
         .create_bike(
@@ -98,7 +98,8 @@ async fn create(
     match created {
         Ok(_) => registered(&s, StatusCode::CREATED, (id, tok)).await,
         Err(e) => {
-            let found = registration::replay_after(&s, Kind::Bike, reg.as_ref(), e).await?;
+            let found =
+                registration::replay_after(&s, Kind::Bike, reg.as_ref(), e, first_token).await?;
             registered(&s, StatusCode::OK, found).await
         }
     }
@@ -423,4 +424,9 @@ async fn report(
         .await?
         .ok_or_else(|| ApiError::NotFound("no such bike".into()))?;
     Ok(AxumJson(views::Bike::from(&row)))
+}
+
+/// The first token of the bike `id`: the secret and the row.
+fn first_token(id: &str) -> (crate::auth::IssuedToken, crate::db::NewToken) {
+    crate::auth::mint(crate::auth::Role::Bike, None, Some(id), None)
 }

@@ -1,35 +1,29 @@
-//! What `POST /v1/bikes` and `POST /v1/riders` share: the first token and
-//! the replay of a registration retried with the same `Idempotency-Key`
-//! (`db/registrations.rs` says what a replay does and why).
+//! What `POST /v1/bikes`, `POST /v1/riders` and `POST /v1/tokens` share: the
+//! first token and the replay of a registration retried with the same
+//! `Idempotency-Key` (`db/registrations.rs` says what a replay does and why).
 
 use crate::AppState;
-use crate::auth::{IssuedToken, Role, mint};
-use crate::db::{Registration, RegistrationKind, StoreError};
+use crate::auth::IssuedToken;
+use crate::db::{NewToken, Registration, RegistrationKind, StoreError};
 
 use super::error::ApiResult;
-
-/// The first token of a new `kind` subject `id`: the secret and the row.
-pub fn first_token(kind: RegistrationKind, id: &str) -> (IssuedToken, crate::db::NewToken) {
-    match kind {
-        RegistrationKind::Bike => mint(Role::Bike, None, Some(id), None),
-        RegistrationKind::Rider => mint(Role::Rider, Some(id), None, None),
-    }
-}
 
 /// The registration `key` names, for `request_json` (None without a key).
 pub fn under_key<'a>(key: Option<&'a str>, request_json: &'a str) -> Option<Registration<'a>> {
     key.map(|key| Registration { key, request_json })
 }
 
-/// The registration made under `reg.key`, replayed with a fresh token: the
-/// subject's id and the token. None: no registration has this key.
+/// The registration made under `reg.key`, replayed with the fresh token
+/// `mint` makes for the subject's id: that id and the token. None: no
+/// registration has this key.
 pub async fn replay(
     s: &AppState,
     kind: RegistrationKind,
     reg: &Registration<'_>,
+    mint: impl FnOnce(&str) -> (IssuedToken, NewToken),
 ) -> ApiResult<Option<(String, IssuedToken)>> {
     Ok(s.store
-        .replay_registration(kind, reg, s.now_ms(), |subject| first_token(kind, subject))
+        .replay_registration(kind, reg, s.now_ms(), mint)
         .await?)
 }
 
@@ -41,13 +35,14 @@ pub async fn replay_after(
     kind: RegistrationKind,
     reg: Option<&Registration<'_>>,
     refused: StoreError,
+    mint: impl FnOnce(&str) -> (IssuedToken, NewToken),
 ) -> ApiResult<(String, IssuedToken)> {
     let duplicate = matches!(
         refused,
         StoreError::Conflict("bikes_pkey" | "riders_pkey" | "registrations_pkey")
     );
     if let (true, Some(reg)) = (duplicate, reg) {
-        if let Some(found) = replay(s, kind, reg).await? {
+        if let Some(found) = replay(s, kind, reg, mint).await? {
             return Ok(found);
         }
     }

@@ -64,12 +64,12 @@ async fn create(
     let request_json = serde_json::to_string(&b).map_err(|e| ApiError::Internal(e.to_string()))?;
     let reg = registration::under_key(key.as_deref(), &request_json);
     if let Some(reg) = &reg {
-        if let Some(found) = registration::replay(&s, Kind::Rider, reg).await? {
+        if let Some(found) = registration::replay(&s, Kind::Rider, reg, first_token).await? {
             return registered(&s, StatusCode::OK, found).await;
         }
     }
     let id = b.id.unwrap_or_else(|| new_id("rider"));
-    let (tok, row) = registration::first_token(Kind::Rider, &id);
+    let (tok, row) = first_token(&id);
     let created = s
         .store
         .create_rider(
@@ -84,7 +84,8 @@ async fn create(
     match created {
         Ok(_) => registered(&s, StatusCode::CREATED, (id, tok)).await,
         Err(e) => {
-            let found = registration::replay_after(&s, Kind::Rider, reg.as_ref(), e).await?;
+            let found =
+                registration::replay_after(&s, Kind::Rider, reg.as_ref(), e, first_token).await?;
             registered(&s, StatusCode::OK, found).await
         }
     }
@@ -243,4 +244,9 @@ async fn rentals(
 ) -> ApiResult<impl IntoResponse> {
     may_see(&auth, &id)?;
     Ok(AxumJson(history(&s, &id, p).await?))
+}
+
+/// The first token of the rider `id`: the secret and the row.
+fn first_token(id: &str) -> (crate::auth::IssuedToken, crate::db::NewToken) {
+    crate::auth::mint(crate::auth::Role::Rider, Some(id), None, None)
 }

@@ -5,13 +5,15 @@ use axum::extract::State;
 use axum::http::StatusCode;
 use axum::response::{IntoResponse, Json as AxumJson};
 use axum::routing::{delete, post};
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use serde_json::json;
 
 use super::error::{ApiError, ApiResult};
-use super::extract::{Auth, Json, Path};
+use super::extract::{Auth, IdempotencyKey, Json, Path};
+use super::registration;
 use crate::AppState;
-use crate::auth::{Role, create_token};
+use crate::auth::{IssuedToken, Role, mint};
+use crate::db::RegistrationKind as Kind;
 use crate::domain::check;
 
 /// Routes.
@@ -22,7 +24,7 @@ pub fn router() -> Router<AppState> {
 }
 
 /// Body of `POST /v1/tokens`.
-#[derive(Debug, Deserialize)]
+#[derive(Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct NewToken {
     /// `operator`, `rider` or `bike`.
@@ -38,9 +40,14 @@ pub struct NewToken {
     pub expires_in_s: Option<i64>,
 }
 
+/// Issue a token. With an `Idempotency-Key`, a retry of the same request is
+/// answered 200 with a fresh token of the same role and subject, and the
+/// token whose answer was lost is revoked (`db/registrations.rs`): a retry
+/// used to leave a second live token that nobody held the secret of.
 async fn create(
     State(s): State<AppState>,
     auth: Auth,
+    IdempotencyKey(key): IdempotencyKey,
     Json(b): Json<NewToken>,
 ) -> ApiResult<impl IntoResponse> {
     auth.operator()?;
@@ -86,18 +93,36 @@ async fn create(
             ));
         }
     }
-    let t = create_token(
-        &s.store,
-        role,
-        b.rider_id.as_deref(),
-        b.bike_id.as_deref(),
-        b.expires_in_s,
-    )
-    .await?;
-    Ok((
-        StatusCode::CREATED,
-        AxumJson(json!({"id": t.id, "token": t.token, "role": role.as_str()})),
-    ))
+    let request_json = serde_json::to_string(&b).map_err(|e| ApiError::Internal(e.to_string()))?;
+    let reg = registration::under_key(key.as_deref(), &request_json);
+    let new = || {
+        mint(
+            role,
+            b.rider_id.as_deref(),
+            b.bike_id.as_deref(),
+            b.expires_in_s,
+        )
+    };
+    let issued = |status: StatusCode, t: IssuedToken| {
+        (
+            status,
+            AxumJson(json!({"id": t.id, "token": t.token, "role": role.as_str()})),
+        )
+    };
+    if let Some(reg) = &reg {
+        if let Some((_, t)) = registration::replay(&s, Kind::Token, reg, |_| new()).await? {
+            return Ok(issued(StatusCode::OK, t));
+        }
+    }
+    let (t, row) = new();
+    match s.store.create_token(&row, reg.as_ref(), s.now_ms()).await {
+        Ok(()) => Ok(issued(StatusCode::CREATED, t)),
+        Err(e) => {
+            let (_, t) =
+                registration::replay_after(&s, Kind::Token, reg.as_ref(), e, |_| new()).await?;
+            Ok(issued(StatusCode::OK, t))
+        }
+    }
 }
 
 async fn revoke(

@@ -1199,6 +1199,75 @@ on_both!(
     registration_retries
 );
 
+/// `POST /v1/tokens` retried with the same Idempotency-Key: one live token
+/// (the lost answer's is revoked, a fresh one of the same role and subject is
+/// answered, 200); another body under the key is a 422 that issues nothing;
+/// without a key every request is a new token. A retry used to leave a
+/// second live token that nobody held the secret of.
+async fn token_retries(db: Db) {
+    let s = Server::start(db).await;
+    let (bike, _) = s.bike("b1", 0.6).await;
+    let issue = |key: &'static str, body: Value| {
+        let req = s
+            .http
+            .post(format!("{}/v1/tokens", s.base))
+            .bearer_auth(&s.op)
+            .header("idempotency-key", key)
+            .json(&body);
+        async move {
+            let res = req.send().await.unwrap();
+            let st = res.status();
+            (st, res.json::<Value>().await.unwrap())
+        }
+    };
+    async fn live(s: &Server) -> usize {
+        s.dump().await["api_tokens"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|t| t["revoked_at"].is_null())
+            .count()
+    }
+    let body = json!({"role": "bike", "bike_id": bike});
+    let (st, first) = issue("tok-1", body.clone()).await;
+    assert_eq!(st, StatusCode::CREATED, "{first}");
+    let live_after_first = live(&s).await;
+    let (st, again) = issue("tok-1", body.clone()).await;
+    assert_eq!(st, StatusCode::OK, "{again}");
+    assert_eq!(again["role"], "bike");
+    assert_ne!(again["token"], first["token"]);
+    assert_eq!(
+        live(&s).await,
+        live_after_first,
+        "still one live token from the key"
+    );
+    let commands = format!("/v1/bikes/{bike}/commands?wait_s=0");
+    let (st, _) = s.get(&commands, first["token"].as_str()).await;
+    assert_eq!(
+        st,
+        StatusCode::UNAUTHORIZED,
+        "the lost answer's token is revoked"
+    );
+    let (st, _) = s.get(&commands, again["token"].as_str()).await;
+    assert_eq!(st, StatusCode::OK, "the replayed token works");
+    // Another request under the key changes nothing.
+    let before = s.dump().await;
+    let (st, v) = issue("tok-1", json!({"role": "operator"})).await;
+    assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{v}");
+    assert_eq!(s.dump().await, before);
+    // Without a key each request is a token of its own.
+    let (st, _) = s.post("/v1/tokens", Some(&s.op), body.clone()).await;
+    assert_eq!(st, StatusCode::CREATED);
+    let (st, _) = s.post("/v1/tokens", Some(&s.op), body).await;
+    assert_eq!(st, StatusCode::CREATED);
+    assert_eq!(live(&s).await, live_after_first + 2);
+    s.stop().await;
+}
+on_both!(
+    a_token_request_retried_with_its_key_leaves_one_live_token,
+    token_retries
+);
+
 /// A registration whose token cannot be stored registers nothing: the bike
 /// and its token are one transaction. The test makes the database refuse
 /// every token with a trigger of its own.
