@@ -6,14 +6,23 @@ use crate::domain::fleet::RideAggregate;
 impl Store {
     /// Completed rides whose bike-reported end lies within `window_ms` of the
     /// latest bike-reported end (never the server clock), and the bikes in service.
+    ///
+    /// Rides shorter than ems-core's `MIN_PROFILED_RIDE_S` (30 s) are not
+    /// counted: a bike closes a ride the server started but its lock never
+    /// opened for, or one cut short by a restart, with a report of 0 s, and an
+    /// unlock followed by a lock within seconds is no ride either. None of
+    /// them takes part in the fleet's energy budget (nothing was ridden, or
+    /// what was is unknown), and each one counted lowered t̄_ride and raised
+    /// ν, so P̄_goal asked more of every real ride.
     pub async fn ride_aggregate(&self, window_ms: i64) -> StoreResult<RideAggregate> {
         let (rides, mean, first, last): (i64, Option<f64>, Option<i64>, Option<i64>) = sqlx::query_as(
             "SELECT COUNT(*), AVG(duration_s), MIN(ride_ended_at - CAST(duration_s * 1000 AS BIGINT)), MAX(ride_ended_at)
              FROM rentals
-             WHERE state = 'completed'
+             WHERE state = 'completed' AND duration_s >= $2
                AND ride_ended_at >= (SELECT MAX(ride_ended_at) FROM rentals WHERE state = 'completed') - $1",
         )
         .bind(window_ms)
+        .bind(ems_core::ems::profile::MIN_PROFILED_RIDE_S)
         .fetch_one(&self.read)
         .await
         .map_err(db)?;

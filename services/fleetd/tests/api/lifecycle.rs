@@ -806,6 +806,58 @@ on_both!(
     lock_report_from_the_future
 );
 
+/// A 0 s lock report (a bike closing a ride its lock never opened for, or one
+/// a restart cut short) completes its rental but is no ride for the fleet
+/// statistics: t̄_ride and ν are those of the real rides. Each such report
+/// used to pull t̄_ride down and ν up, and P̄_goal with them.
+async fn unridden_reports_are_not_statistics(db: Db) {
+    let s = Server::start_with(db, |c| {
+        c.stats_min_rentals = 2;
+        c.stats_cache = std::time::Duration::ZERO;
+    })
+    .await;
+    let stats = || async {
+        let (st, v) = s.get("/v1/fleet/summary", Some(&s.op)).await;
+        assert_eq!(st, StatusCode::OK, "{v}");
+        v["stats"].clone()
+    };
+    let mut fleet = Vec::new();
+    for i in 0..2 {
+        let (bike, bike_tok) = s.bike(&format!("b{i}"), 0.6).await;
+        let (_, rider_tok) = s.rider(&format!("r{i}")).await;
+        fleet.push((bike, bike_tok, rider_tok));
+    }
+    let ride = |i: usize, duration_s: f64, end: &'static str| {
+        let (s, (bike, bike_tok, rider_tok)) = (&s, &fleet[i]);
+        async move {
+            let id = s.ride(rider_tok, bike, bike_tok).await;
+            let mut report = lock_report(0.6, end);
+            report["duration_s"] = json!(duration_s);
+            let (st, v) = s
+                .post(&format!("/v1/rentals/{id}/lock"), Some(bike_tok), report)
+                .await;
+            assert_eq!(st, StatusCode::OK, "{v}");
+            assert_eq!(v["state"], "completed");
+        }
+    };
+    ride(0, 1200.0, "2026-06-01T08:20:00Z").await;
+    ride(1, 600.0, "2026-06-01T08:25:00Z").await;
+    let real = stats().await;
+    assert_eq!(real["source"], "measured");
+    assert_eq!(real["mean_ride_s"], 900.0);
+    // On the same bikes, inside the same span of time.
+    ride(0, 0.0, "2026-06-01T08:21:00Z").await;
+    ride(1, 5.0, "2026-06-01T08:22:00Z").await;
+    let after = stats().await;
+    assert_eq!(after["mean_ride_s"], 900.0, "{after}");
+    assert_eq!(after, real, "{after} against {real}");
+    s.stop().await;
+}
+on_both!(
+    a_lock_report_of_no_ride_is_not_counted_in_the_fleet_statistics,
+    unridden_reports_are_not_statistics
+);
+
 /// Nearby bikes across the antimeridian: a rider at 179.999° W sees a bike
 /// 200 m away at 179.999° E. The database pre-filter's longitude box used to
 /// run past ±180° and match nothing on the other side.
