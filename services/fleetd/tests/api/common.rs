@@ -256,6 +256,21 @@ impl Server {
         self.call(Method::POST, path, token, Some(body)).await
     }
 
+    /// POST JSON as the operator with an `Idempotency-Key`.
+    pub async fn post_keyed(&self, path: &str, key: &str, body: Value) -> (StatusCode, Value) {
+        let res = self
+            .http
+            .post(format!("{}{path}", self.base))
+            .bearer_auth(&self.op)
+            .header("idempotency-key", key)
+            .json(&body)
+            .send()
+            .await
+            .unwrap();
+        let st = res.status();
+        (st, res.json::<Value>().await.unwrap())
+    }
+
     /// Register a bike; returns (id, token).
     pub async fn bike(&self, id: &str, soc: f64) -> (String, String) {
         let (s, v) = self

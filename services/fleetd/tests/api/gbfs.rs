@@ -175,13 +175,23 @@ async fn feeds_validate_against_the_official_schemas_and_follow_the_rules() {
     s.stop().await;
 }
 
+/// Run `sql` on the test's SQLite database directly, as another replica
+/// (or an operator's script) would: this process does not see it happen.
+async fn behind_fleetds_back(s: &Server, sql: &str) {
+    use sqlx::Connection;
+    let mut c = sqlx::SqliteConnection::connect(s.db_url().split('?').next().unwrap())
+        .await
+        .unwrap();
+    sqlx::query(sql).execute(&mut c).await.unwrap();
+    c.close().await.ok();
+}
+
 /// `vehicle_status` reads the whole fleet, and it is public: a rendered body
 /// is served again until this process writes or `GBFS_CACHE_S` passes. The
 /// test changes the database behind fleetd's back (as another replica would)
 /// to see which answer is the cached one.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn vehicle_status_is_served_from_cache_until_a_write() {
-    use sqlx::Connection;
     let s = Server::start_with(Db::Sqlite, |c| {
         c.gbfs.cache = std::time::Duration::from_secs(3600)
     })
@@ -189,26 +199,12 @@ async fn vehicle_status_is_served_from_cache_until_a_write() {
     s.bike("b1", 0.6).await;
     let (_, first) = s.get("/gbfs/v3/vehicle_status.json", None).await;
     assert_eq!(first["data"]["vehicles"][0]["current_fuel_percent"], 0.6);
-    let mut c = sqlx::SqliteConnection::connect(s.db_url().split('?').next().unwrap())
-        .await
-        .unwrap();
-    sqlx::query("UPDATE bikes SET soc = 0.05")
-        .execute(&mut c)
-        .await
-        .unwrap();
-    c.close().await.ok();
+    behind_fleetds_back(&s, "UPDATE bikes SET soc = 0.05").await;
     s.advance(30.0).await;
     // The clock moved (a PUT): that counts as a write.
     let (_, moved) = s.get("/gbfs/v3/vehicle_status.json", None).await;
     assert_eq!(moved["data"]["vehicles"][0]["current_fuel_percent"], 0.05);
-    let mut c = sqlx::SqliteConnection::connect(s.db_url().split('?').next().unwrap())
-        .await
-        .unwrap();
-    sqlx::query("UPDATE bikes SET soc = 0.5")
-        .execute(&mut c)
-        .await
-        .unwrap();
-    c.close().await.ok();
+    behind_fleetds_back(&s, "UPDATE bikes SET soc = 0.5").await;
     for _ in 0..3 {
         let (st, again) = s.get("/gbfs/v3/vehicle_status.json", None).await;
         assert_eq!(st, StatusCode::OK);
@@ -226,19 +222,11 @@ async fn vehicle_status_is_served_from_cache_until_a_write() {
 /// With `GBFS_CACHE_S=0` every request reads the database.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn vehicle_status_cache_can_be_turned_off() {
-    use sqlx::Connection;
     let s = Server::start_with(Db::Sqlite, |c| c.gbfs.cache = std::time::Duration::ZERO).await;
     s.bike("b1", 0.6).await;
     let (_, first) = s.get("/gbfs/v3/vehicle_status.json", None).await;
     assert_eq!(first["data"]["vehicles"][0]["current_fuel_percent"], 0.6);
-    let mut c = sqlx::SqliteConnection::connect(s.db_url().split('?').next().unwrap())
-        .await
-        .unwrap();
-    sqlx::query("UPDATE bikes SET soc = 0.05")
-        .execute(&mut c)
-        .await
-        .unwrap();
-    c.close().await.ok();
+    behind_fleetds_back(&s, "UPDATE bikes SET soc = 0.05").await;
     let (_, now) = s.get("/gbfs/v3/vehicle_status.json", None).await;
     assert_eq!(now["data"]["vehicles"][0]["current_fuel_percent"], 0.05);
     s.stop().await;

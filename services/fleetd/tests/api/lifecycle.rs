@@ -1170,19 +1170,7 @@ on_both!(
 /// a subject retired since is a 409.
 async fn registration_retries(db: Db) {
     let s = Server::start(db).await;
-    let register = |path: &'static str, key: &'static str, body: Value| {
-        let req = s
-            .http
-            .post(format!("{}{path}", s.base))
-            .bearer_auth(&s.op)
-            .header("idempotency-key", key)
-            .json(&body);
-        async move {
-            let res = req.send().await.unwrap();
-            let st = res.status();
-            (st, res.json::<Value>().await.unwrap())
-        }
-    };
+    let register = |path, key, body| s.post_keyed(path, key, body);
     let bike_body = json!({"soc": 0.6, "lat": 45.07, "lon": 7.68});
     let (st, first) = register("/v1/bikes", "reg-b1", bike_body.clone()).await;
     assert_eq!(st, StatusCode::CREATED, "{first}");
@@ -1259,19 +1247,7 @@ on_both!(
 async fn token_retries(db: Db) {
     let s = Server::start(db).await;
     let (bike, _) = s.bike("b1", 0.6).await;
-    let issue = |key: &'static str, body: Value| {
-        let req = s
-            .http
-            .post(format!("{}/v1/tokens", s.base))
-            .bearer_auth(&s.op)
-            .header("idempotency-key", key)
-            .json(&body);
-        async move {
-            let res = req.send().await.unwrap();
-            let st = res.status();
-            (st, res.json::<Value>().await.unwrap())
-        }
-    };
+    let issue = |key, body| s.post_keyed("/v1/tokens", key, body);
     async fn live(s: &Server) -> usize {
         s.dump().await["api_tokens"]
             .as_array()
