@@ -14,8 +14,18 @@
 //!   behind fleetd's back) can leave stale: one second, well inside the
 //!   feed's own `ttl` of 60 s that clients cache for.
 //!
-//! Misses take turns (one rebuild at a time), and one that waited finds the
-//! body its predecessor built, so a burst of requests costs one read.
+//! Misses take turns (one rebuild at a time), and one that waited takes the
+//! body its predecessor built if that build began after the waiter arrived
+//! (its generation is at least the one the waiter saw): it then shows every
+//! write that was answered before the request came. So a burst of requests
+//! costs one read, and under a stream of writes the feed is read at most
+//! once per build time, never once per request. With the cache off
+//! (`GBFS_CACHE_S=0`) every request reads the database on its own, as before.
+//!
+//! What a generation cannot see: a write committed after its request was
+//! answered (on SQLite a lock report is committed by a batch writer, and a
+//! request that timed out is answered before its batch commits). Such a
+//! write shows once the body is older than `GBFS_CACHE_S`.
 
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -35,10 +45,12 @@ pub struct FeedCache {
 }
 
 impl FeedCache {
-    fn fresh(&self, generation: u64, max_age: Duration) -> Option<Arc<str>> {
+    /// The kept body if it was read at generation `since` or later and is
+    /// younger than `max_age`.
+    fn fresh(&self, since: u64, max_age: Duration) -> Option<Arc<str>> {
         let last = self.last.lock().unwrap_or_else(|e| e.into_inner());
         last.as_ref()
-            .filter(|b| b.generation == generation && b.at.elapsed() < max_age)
+            .filter(|b| b.generation >= since && b.at.elapsed() < max_age)
             .map(|b| b.body.clone())
     }
 
@@ -55,16 +67,20 @@ impl FeedCache {
         F: FnOnce() -> Fut,
         Fut: Future<Output = Result<String, E>>,
     {
-        if let Some(b) = self.fresh(generation(), max_age) {
+        if max_age.is_zero() {
+            return build().await.map(Arc::from);
+        }
+        let arrived = generation();
+        if let Some(b) = self.fresh(arrived, max_age) {
             return Ok(b);
         }
         let _turn = self.rebuild.lock().await;
+        if let Some(b) = self.fresh(arrived, max_age) {
+            return Ok(b);
+        }
         // Read before the build: a write that commits while the feed is being
         // read moves the generation past this one, and the next request rebuilds.
         let g = generation();
-        if let Some(b) = self.fresh(g, max_age) {
-            return Ok(b);
-        }
         let at = Instant::now();
         let body: Arc<str> = build().await?.into();
         *self.last.lock().unwrap_or_else(|e| e.into_inner()) = Some(Built {
@@ -112,6 +128,24 @@ mod tests {
             "age 0: off"
         );
         assert_eq!(&*get(&c, &g, Duration::ZERO, &builds).await, "body 4");
+    }
+
+    /// A request that waited for a rebuild takes its body if that build
+    /// began after the request arrived, even when a write came meanwhile: it
+    /// is fresh for that request. One that arrived after the write rebuilds.
+    #[tokio::test]
+    async fn a_waiter_takes_a_body_built_after_it_arrived() {
+        let (c, g, builds) = (FeedCache::default(), AtomicU64::new(5), AtomicUsize::new(0));
+        let hour = Duration::from_secs(3600);
+        assert_eq!(&*get(&c, &g, hour, &builds).await, "body 1");
+        // As if it had arrived at generation 4 and waited for the build at 5.
+        let waited = c
+            .get_or_build::<(), _, _>(|| 4, hour, || async { Ok("never".to_owned()) })
+            .await
+            .unwrap();
+        assert_eq!(&*waited, "body 1");
+        g.fetch_add(1, Ordering::SeqCst);
+        assert_eq!(&*get(&c, &g, hour, &builds).await, "body 2");
     }
 
     #[tokio::test]

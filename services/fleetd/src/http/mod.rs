@@ -109,14 +109,22 @@ async fn problem_for_bare_errors(req: Request, next: Next) -> Response {
 /// HEAD and OPTIONS, whatever its status: counting a refused one costs a
 /// rebuild, missing a write would serve a stale view), move the write
 /// generation that the rendered-feed caches compare (`gbfs::cache`).
+///
+/// The count is taken when the request's future ends, whichever way: an
+/// answer, a panic unwinding past this layer, or a client that went away and
+/// had the future dropped after its transaction committed.
 async fn count_writes(State(state): State<AppState>, req: Request, next: Next) -> Response {
     use axum::http::Method;
-    let safe = matches!(*req.method(), Method::GET | Method::HEAD | Method::OPTIONS);
-    let res = next.run(req).await;
-    if !safe {
-        state.note_write();
+    /// Notes a possible write when dropped.
+    struct OnDrop(AppState);
+    impl Drop for OnDrop {
+        fn drop(&mut self) {
+            self.0.note_write();
+        }
     }
-    res
+    let safe = matches!(*req.method(), Method::GET | Method::HEAD | Method::OPTIONS);
+    let _noted = (!safe).then(|| OnDrop(state));
+    next.run(req).await
 }
 
 /// Count requests and latencies by matched route (not raw path: ids would
