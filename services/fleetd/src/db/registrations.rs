@@ -45,23 +45,6 @@ impl Kind {
             Self::Token => "token",
         }
     }
-
-    /// A query counting 1 when the subject `$1` is retired, and the conflict
-    /// that answers a replay then (`None` for tokens: the handler checks the
-    /// token's rider or bike first).
-    fn retired_check(self) -> Option<(&'static str, &'static str)> {
-        match self {
-            Self::Bike => Some((
-                "SELECT COUNT(*) FROM bikes WHERE id = $1 AND status = 'retired'",
-                "bike_retired",
-            )),
-            Self::Rider => Some((
-                "SELECT COUNT(*) FROM riders WHERE id = $1 AND retired_at IS NOT NULL",
-                "rider_retired",
-            )),
-            Self::Token => None,
-        }
-    }
 }
 
 /// A registration's key and its request as sent (canonical JSON, before any
@@ -99,6 +82,40 @@ pub(super) async fn record(
     Ok(())
 }
 
+/// Refuse (409) a token of a retired rider or bike, inside the transaction
+/// that stores it: retiring revokes every token of its subject, and one
+/// stored after that would undo it. The handler checks first, for a clear
+/// answer; this closes the window between its check and the write. On
+/// PostgreSQL the subject's row is locked (`lock`), so a retirement at the
+/// same time commits either before (and is seen) or after (and revokes this
+/// token too); SQLite has one writer at a time.
+async fn refuse_retired(conn: &mut AnyConnection, token: &NewToken, lock: &str) -> StoreResult<()> {
+    if let Some(rider) = token.rider_id.as_deref() {
+        let found: Option<(Option<i64>,)> = sqlx::query_as(&format!(
+            "SELECT retired_at FROM riders WHERE id = $1{lock}"
+        ))
+        .bind(rider)
+        .fetch_optional(&mut *conn)
+        .await
+        .map_err(db)?;
+        if matches!(found, Some((Some(_),))) {
+            return Err(StoreError::Conflict("rider_retired"));
+        }
+    }
+    if let Some(bike) = token.bike_id.as_deref() {
+        let found: Option<(String,)> =
+            sqlx::query_as(&format!("SELECT status FROM bikes WHERE id = $1{lock}"))
+                .bind(bike)
+                .fetch_optional(&mut *conn)
+                .await
+                .map_err(db)?;
+        if found.is_some_and(|(status,)| status == "retired") {
+            return Err(StoreError::Conflict("bike_retired"));
+        }
+    }
+    Ok(())
+}
+
 impl Store {
     /// Replay the registration made with `reg.key`, if there is one: revoke
     /// the token its earlier answer carried, store the one `mint(subject_id)`
@@ -133,17 +150,8 @@ impl Store {
         if request_json != reg.request_json {
             return Err(StoreError::Conflict("idempotency_key_reused"));
         }
-        if let Some((sql, conflict)) = kind.retired_check() {
-            let (retired,): (i64,) = sqlx::query_as(sql)
-                .bind(&subject)
-                .fetch_one(&mut *tx)
-                .await
-                .map_err(db)?;
-            if retired > 0 {
-                return Err(StoreError::Conflict(conflict));
-            }
-        }
         let (out, token) = mint(&subject);
+        refuse_retired(&mut tx, &token, self.for_update()).await?;
         sqlx::query("UPDATE api_tokens SET revoked_at = $1 WHERE id = $2 AND revoked_at IS NULL")
             .bind(now)
             .bind(&old_token)
@@ -175,6 +183,7 @@ impl Store {
         now: i64,
     ) -> StoreResult<()> {
         let mut tx = self.write.begin().await.map_err(db)?;
+        refuse_retired(&mut tx, token, self.for_update()).await?;
         insert_token_on(&mut tx, token).await?;
         if let Some(reg) = reg {
             record(&mut tx, Kind::Token, reg, &token.id, &token.id, now).await?;
