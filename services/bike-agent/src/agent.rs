@@ -286,6 +286,14 @@ async fn handle_unlock(
         // be a ride without a rental, whose lock report is refused.
         Ok(answer) if answer.get("state").and_then(Value::as_str) != Some("active") => {
             match answer.get("state").and_then(Value::as_str) {
+                // Started, then closed without this bike's report (an
+                // operator force-closed it, or the server gave up on it while
+                // the acknowledgement was retried): the server waits for a
+                // lock report, and lists the bike nowhere until one comes.
+                // Kept for `reconcile`, which closes it as unopened.
+                Some(state @ ("force_closed" | "lost_contact")) => {
+                    tracing::warn!(rental = %cmd.rental_id, state, "acknowledged, but the rental was closed; staying locked, will close it as unopened");
+                }
                 Some(state) => {
                     tracing::warn!(rental = %cmd.rental_id, state, "acknowledged, but the rental is not active; staying locked");
                     settled(unconfirmed);
@@ -354,8 +362,11 @@ async fn handle_unlock(
         // here lost the report (it was only in memory) and took the bike
         // off the network; send it from memory instead.
         tracing::error!(rental = %cmd.rental_id, error = %e, "lock report not queued; sending it without the outbox");
-        send_unqueued(session, rng, cfg, &cmd.rental_id, &report, stop).await;
-        settled(unconfirmed);
+        if send_unqueued(session, rng, cfg, &cmd.rental_id, &report, stop).await {
+            settled(unconfirmed);
+        }
+        // Otherwise the report is lost, but the rental stays listed for
+        // `reconcile`, which closes it as unopened once it can.
         return Ok(true);
     }
     // The outbox holds the report now (a restart before this line finds it
@@ -374,7 +385,8 @@ async fn handle_unlock(
 
 /// Deliver a lock report the outbox could not hold, retrying transient
 /// failures as the acknowledgement does; it is lost only if the server stays
-/// unreachable for that long (or the agent stops meanwhile).
+/// unreachable for that long (or the agent stops meanwhile). Whether it got
+/// through.
 async fn send_unqueued(
     session: &Session,
     rng: &mut Pcg64Mcg,
@@ -382,7 +394,7 @@ async fn send_unqueued(
     rental_id: &str,
     report: &LockReport,
     stop: &watch::Receiver<bool>,
-) {
+) -> bool {
     let sent = match serde_json::to_value(report) {
         Ok(body) => {
             retry_post(
@@ -398,8 +410,14 @@ async fn send_unqueued(
         Err(e) => Err(ClientError::Decode(e.to_string())),
     };
     match sent {
-        Ok(_) => tracing::info!(rental = %rental_id, "lock report delivered without the outbox"),
-        Err(e) => tracing::error!(rental = %rental_id, error = %e, "lock report lost"),
+        Ok(_) => {
+            tracing::info!(rental = %rental_id, "lock report delivered without the outbox");
+            true
+        }
+        Err(e) => {
+            tracing::error!(rental = %rental_id, error = %e, "lock report lost");
+            false
+        }
     }
 }
 
@@ -436,10 +454,12 @@ async fn reconcile(
                     .server_now()
                     .to_rfc3339_opts(chrono::SecondsFormat::Millis, true);
                 let report = session.unopened_lock_report(&entry.setpoint, &ended_at);
-                if session.queue_lock(&entry.rental_id, &report).is_err() {
-                    send_unqueued(session, rng, cfg, &entry.rental_id, &report, stop).await;
+                let closed = session.queue_lock(&entry.rental_id, &report).is_ok()
+                    || send_unqueued(session, rng, cfg, &entry.rental_id, &report, stop).await;
+                // Neither queued nor delivered: asked about again later.
+                if closed {
+                    settled.push(entry.rental_id);
                 }
-                settled.push(entry.rental_id);
             }
             Ok(_) => settled.push(entry.rental_id),
             // Transient, or credentials an operator may yet fix (as the

@@ -961,3 +961,36 @@ async fn a_finished_ride_leaves_nothing_to_reconcile() {
         "nothing to ask about"
     );
 }
+
+/// The acknowledgement's answer says the ride was started and then closed
+/// without this bike's report (an operator force-closed it, or the server
+/// marked it lost while the acknowledgement was retried): the lock stays
+/// closed, and the bike closes the rental as unopened, since fleetd lists it
+/// nowhere until a report comes. It used to forget the rental, leaving the
+/// bike unlisted until its next idle report.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_acknowledged_unlock_of_a_ride_closed_meanwhile_is_closed_as_unopened() {
+    for state in ["force_closed", "lost_contact"] {
+        let commands = offered_once(unlock_command("r1", setpoint()));
+        let (base, log) = stub(Arc::new(move |m, p, _| match (m, p) {
+            ("GET", p) if p.contains("/commands") => (200, commands()),
+            ("POST", p) if p.ends_with("/unlocked") => (200, json!({"id": "r1", "state": state})),
+            ("GET", "/v1/rentals/r1") => (200, json!({"id": "r1", "state": state})),
+            ("POST", "/v1/rentals/r1/lock") => (200, json!({"state": "completed"})),
+            _ => (404, json!({})),
+        }))
+        .await;
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("o.log");
+        let mut s = session(&base, Outbox::open(&path).unwrap());
+        run_until(&mut s, &log, |log| {
+            count(log, |m, p| m == "POST" && p == "/v1/rentals/r1/lock") > 0
+        })
+        .await
+        .unwrap();
+        let report = lock_reports(&log).into_iter().next().unwrap();
+        assert_eq!(report["duration_s"], 0.0, "{state}: the lock never opened");
+        drop(s);
+        assert!(bike_agent::unconfirmed::Unconfirmed::open(&path).is_empty());
+    }
+}

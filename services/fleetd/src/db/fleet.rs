@@ -13,13 +13,16 @@ impl Store {
     /// unlock followed by a lock within seconds is no ride either. None of
     /// them takes part in the fleet's energy budget (nothing was ridden, or
     /// what was is unknown), and each one counted lowered t̄_ride and raised
-    /// ν, so P̄_goal asked more of every real ride.
+    /// ν, so P̄_goal asked more of every real ride. They do not anchor the
+    /// window either (a bike closing an unopened ride stamps it with the
+    /// server's present time, which may lie past every real ride's end).
     pub async fn ride_aggregate(&self, window_ms: i64) -> StoreResult<RideAggregate> {
         let (rides, mean, first, last): (i64, Option<f64>, Option<i64>, Option<i64>) = sqlx::query_as(
             "SELECT COUNT(*), AVG(duration_s), MIN(ride_ended_at - CAST(duration_s * 1000 AS BIGINT)), MAX(ride_ended_at)
              FROM rentals
              WHERE state = 'completed' AND duration_s >= $2
-               AND ride_ended_at >= (SELECT MAX(ride_ended_at) FROM rentals WHERE state = 'completed') - $1",
+               AND ride_ended_at >= (SELECT MAX(ride_ended_at) FROM rentals
+                                     WHERE state = 'completed' AND duration_s >= $2) - $1",
         )
         .bind(window_ms)
         .bind(ems_core::ems::profile::MIN_PROFILED_RIDE_S)
