@@ -10,6 +10,8 @@
 #   BIN_DIR=/tmp/fleetd-base scripts/load_fleetd.sh   # prebuilt fleetd + load (before/after runs)
 #   MODES=fleet BIKES=1000 COMPLETED=20000 scripts/load_fleetd.sh
 #       # fleet scale: stats aggregate and nearby query times, nearby req/s
+#   MODES=gbfs BIKES=1000 scripts/load_fleetd.sh sqlite
+#       # the public GBFS vehicle_status feed (GBFS_CACHE_S=0: without its cache)
 #
 # Traffic stays on 127.0.0.1; every run is bounded in time and requests.
 set -euo pipefail

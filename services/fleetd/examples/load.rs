@@ -12,7 +12,10 @@
 //!   queries whose cost grows with the fleet, straight on the store (the
 //!   fleet-statistics aggregate that a reservation runs whenever the stats
 //!   cache was invalidated, as fleet-sim does after every lock, and the
-//!   nearby-bikes box query), then drives `GET /v1/bikes/nearby` over HTTP.
+//!   nearby-bikes box query), then drives `GET /v1/bikes/nearby` over HTTP;
+//! - `gbfs`: seeds `--bikes` bikes as `fleet` does and drives the public
+//!   `GET /gbfs/v3/vehicle_status.json` (run fleetd with `GBFS_CACHE_S=0` to
+//!   see the feed's cost without its cache).
 //!
 //! Prints one JSON object on stdout: requests, errors, req/s, p50 and p99 (ms).
 //!
@@ -41,7 +44,7 @@ struct Args {
     /// The server's database (seeded directly).
     #[arg(long)]
     database_url: String,
-    /// `lock`, `reserve` or `fleet`.
+    /// `lock`, `reserve`, `fleet` or `gbfs`.
     #[arg(long)]
     mode: String,
     /// Simultaneous requests.
@@ -68,7 +71,8 @@ async fn main() -> anyhow::Result<()> {
         "lock" => true,
         "reserve" => false,
         "fleet" => return fleet(&a).await,
-        m => anyhow::bail!("--mode must be lock, reserve or fleet, got {m}"),
+        "gbfs" => return gbfs(&a).await,
+        m => anyhow::bail!("--mode must be lock, reserve, fleet or gbfs, got {m}"),
     };
     let prefix = format!("{}{}", a.mode, std::process::id());
     let store = Store::connect(&a.database_url).await?;
@@ -268,6 +272,24 @@ async fn fleet(a: &Args) -> anyhow::Result<()> {
     for (k, v) in driven {
         nearby.insert(format!("nearby_{k}"), v);
     }
+    println!("{out}");
+    Ok(())
+}
+
+/// `--mode gbfs`: the public vehicle_status feed over a seeded fleet.
+async fn gbfs(a: &Args) -> anyhow::Result<()> {
+    const WEEK_MS: i64 = 7 * 86_400_000;
+    let prefix = format!("gbfs{}", std::process::id());
+    let store = Store::connect(&a.database_url).await?;
+    let now = chrono::Utc::now().timestamp_millis();
+    store
+        .seed_fleet(&prefix, a.bikes, a.completed, now, WEEK_MS)
+        .await?;
+    store.close().await;
+    let url = format!("{}/gbfs/v3/vehicle_status.json", a.url);
+    let driven = drive(a, move |http, _| Some(http.get(&url))).await?;
+    let mut out = json!({"mode": "gbfs", "bikes": a.bikes});
+    out.as_object_mut().unwrap().extend(driven);
     println!("{out}");
     Ok(())
 }
