@@ -253,6 +253,11 @@ fn experiments_refuse_bad_sizes_with_a_clear_message() {
         ][..],
         &["rentals", "--bounds", "[1, 2]"][..],
         &["effort", "--bounds", "{}"][..],
+        // Parses, but the fade ends before it starts (CurveParams::validate).
+        &[
+            "effort",
+            r#"--curves={"start_efficiency":0.5,"start_min_current_a":4.0,"braking_share":1.0,"regen_min_speed_mps":1.5,"downhill_share":1.0,"downhill_pedalling_share":0.0,"cruise_accel_fade_mps2":[0.4,0.15],"cruise_speed_mps":[0.0,2.2,2.7,4.1,5.5,6.9],"cruise_current_a":[0.0,0.0,-0.6,-1.0,-1.3,-1.6]}"#,
+        ][..],
     ] {
         let out = fleet_sim(args);
         assert!(!out.status.success(), "{args:?} was accepted");
