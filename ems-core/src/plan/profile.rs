@@ -499,14 +499,24 @@ pub fn parse_gpx(text: &str) -> Result<Profile, ProfileError> {
             )));
         }
         let self_closing = head.trim_end().ends_with('/');
-        let body_end = if self_closing {
-            0
+        let body = if self_closing {
+            ""
         } else {
+            // A point's body ends at its `</tag>`, and that must come before the
+            // next point opens. Searching the whole rest for it made a document of
+            // unclosed points quadratic (200 kB of them: half a gigabyte scanned,
+            // on the thread that serves the request), and let a point without
+            // `<ele>` take the next point's elevation.
+            let after = &rest[head_end..];
+            let window = &after[..after.find(&open).unwrap_or(after.len())];
             let close = alloc::format!("</{tag}>");
-            rest.find(&close)
-                .ok_or_else(|| ProfileError::Gpx(alloc::format!("point {index}: no </{tag}>")))?
+            let end = window.find(&close).ok_or_else(|| {
+                ProfileError::Gpx(alloc::format!(
+                    "point {index}: no </{tag}> before the next point"
+                ))
+            })?;
+            &window[..end]
         };
-        let body = &rest[head_end..body_end.max(head_end)];
         let ele = body
             .find("<ele>")
             .and_then(|a| {
@@ -676,6 +686,37 @@ mod tests {
             <trkpt lat="45.001" lon="1"></trkpt></trkseg></trk></gpx>"#;
         let err = parse_gpx(gpx).unwrap_err();
         assert!(err.to_string().contains("no <ele>"), "{err}");
+    }
+
+    /// A point must close before the next one opens. An unclosed point used
+    /// to take its body (and its elevation) from as far as the next
+    /// `</trkpt>` anywhere in the text: a point without `<ele>` borrowed the
+    /// next point's, and a document of unclosed points was read in time
+    /// quadratic in its length (200 kB: half a gigabyte scanned) before it
+    /// was refused for having too few distinct points.
+    #[test]
+    fn a_point_must_close_before_the_next_one_opens() {
+        let borrowed = r#"<gpx><trk><trkseg><trkpt lat="45" lon="1">
+            <trkpt lat="45.001" lon="1"><ele>5</ele></trkpt></trkseg></trk></gpx>"#;
+        let err = parse_gpx(borrowed).unwrap_err().to_string();
+        assert!(
+            err.contains("point 0: no </trkpt> before the next point"),
+            "{err}"
+        );
+        let mut unclosed = "<gpx>".to_string();
+        for _ in 0..5_000 {
+            unclosed.push_str(r#"<trkpt lat="0" lon="0"><ele>0</ele>"#);
+        }
+        unclosed.push_str("</trkpt></gpx>");
+        let err = parse_gpx(&unclosed).unwrap_err().to_string();
+        assert!(
+            err.contains("point 0: no </trkpt>"),
+            "refused at the first point: {err}"
+        );
+        // The last point may close at the very end.
+        let last = r#"<gpx><trkpt lat="45" lon="1"><ele>1</ele></trkpt>
+            <trkpt lat="45.001" lon="1"><ele>2</ele>  </trkpt></gpx>"#;
+        assert_eq!(parse_gpx(last).unwrap().len(), 2);
     }
 
     #[test]
