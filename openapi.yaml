@@ -1096,8 +1096,8 @@ paths:
       description: 'ems-core''s planner (A* paper; the same input and output as `fleet-sim plan --json`): the motor
         voltage schedule that covers at least `min_avg_speed_kmh` x `duration_s` metres in `duration_s` seconds with the
         least net battery energy, that energy re-simulated at 100 Hz, and with `exact` the exact optimum and the best
-        constant voltage. Runs on the blocking pool; planner time grows with distance (about a second per km on the
-        development machine).
+        constant voltage. Runs on the blocking pool; A* time grows with the route''s length (about a second per km on
+        the development machine), the exact optimum''s with the duration.
 
 
         Status table: 200 the plan. 400 malformed JSON (NaN and Infinity are not JSON), unknown fields. 413 a body
@@ -1105,8 +1105,10 @@ paths:
         increasing, a non-finite elevation in GPX, fewer than 2 points, grade above 35 %, GPX without track points or
         elevations, neither or both of `points` and `gpx`, a duration outside (0, 10800] s, a non-positive speed, a
         profile shorter than the distance the time budget implies, a speed the bike cannot reach, a node budget
-        exhausted, or an implied distance over PLAN_MAX_DISTANCE_M. 503 (with Retry-After) when PLAN_CONCURRENCY
-        plans are already running in this process.
+        exhausted, an implied distance or a route (the profile''s length) over PLAN_MAX_DISTANCE_M, an altitude
+        outside -500..9000 m, or `exact` with a duration over PLAN_EXACT_MAX_DURATION_S. 503 (with Retry-After) when
+        PLAN_CONCURRENCY plans are already running in this process, or when the request took longer than
+        REQUEST_TIMEOUT_S.
 
 
         Roles: rider, operator (bikes: 403).'

@@ -34,6 +34,7 @@
 //! | `GBFS_CACHE_S` | `1` | longest time (real seconds) this process serves a rendered `vehicle_status` again; its own writes refresh it at once (0: every request reads the database) |
 //! | `DASHBOARD_REFRESH_S` | `10` | how often the dashboard reloads itself |
 //! | `PLAN_MAX_DISTANCE_M` | `5000` | longest ride `POST /v1/plans` and routed reservations with elevations plan (planner time grows with distance) |
+//! | `PLAN_EXACT_MAX_DURATION_S` | `600` | longest time budget `POST /v1/plans` computes the exact optimum for (`exact: true`; its cost grows with the duration, not the distance) |
 //! | `PLAN_CONCURRENCY` | `2` | plans computed at once per process; more get 503 with `Retry-After` |
 //! | `TOKEN_CACHE_TTL_S` | `5` | how long a process trusts a token it looked up (0: every request reads the database); a token revoked through another replica or the CLI stops working here within this time |
 
@@ -117,6 +118,8 @@ pub struct Config {
     pub dashboard_refresh_s: u32,
     /// `PLAN_MAX_DISTANCE_M`: the longest distance a plan may imply, m.
     pub plan_max_distance_m: f64,
+    /// `PLAN_EXACT_MAX_DURATION_S`.
+    pub plan_exact_max_duration: Duration,
     /// `PLAN_CONCURRENCY`: plans at once per process (≥ 1).
     pub plan_concurrency: usize,
     /// `TOKEN_CACHE_TTL_S`: the longest a looked-up token is trusted without reading the database.
@@ -297,6 +300,7 @@ impl Config {
                 }
                 m
             },
+            plan_exact_max_duration: secs("PLAN_EXACT_MAX_DURATION_S", "600")?,
             plan_concurrency: num::<usize>("PLAN_CONCURRENCY", s("PLAN_CONCURRENCY", "2"))?.max(1),
             gbfs: GbfsConfig {
                 system_id: s("GBFS_SYSTEM_ID", "sustain"),

@@ -6,8 +6,8 @@
 //! A plan is CPU work of up to seconds (the A* search; more with `exact`), so
 //! it runs on tokio's blocking pool, never on the threads that serve the
 //! lock reports, and it is bounded three ways: the body limit bounds the
-//! route text (413), [`crate::config::Config::plan_max_distance_m`] bounds the
-//! distance the time budget implies (422), and at most
+//! route text (413), [`check_bounds`] the distance the time budget implies,
+//! the route's length and the duration of an exact optimum (422), and at most
 //! `PLAN_CONCURRENCY` plans run at once per process (503 with `Retry-After`
 //! beyond that, rather than queueing work the client may have given up on).
 
@@ -27,16 +27,49 @@ pub fn router() -> Router<AppState> {
     Router::new().route("/v1/plans", post(create))
 }
 
-/// Refuse a request the planner must not start on: a distance over this
-/// server's bound. ems-core checks everything else (profile, speeds, budget)
-/// and explains it in its error.
-pub fn check_bounds(req: &PlanRequest, max_distance_m: f64) -> Result<(), ApiError> {
+/// Refuse a request the planner must not start on, because its work would
+/// not be bounded by this server's limits. ems-core checks everything else
+/// (profile, speeds, budget) and explains it in its error.
+///
+/// - the distance the time budget implies (`PLAN_MAX_DISTANCE_M`);
+/// - the route itself: the search runs on past that distance to the end of
+///   the route (the final position is free up to it), so a short ride on a
+///   100 km profile searched far beyond the bound;
+/// - with `exact`, the time budget (`PLAN_EXACT_MAX_DURATION_S`): the exact
+///   optimum's cost grows with the duration (a knot every 0.5 s, twenty
+///   outer iterations, two starts), not the distance, and 3 h of it at
+///   walking pace took minutes of a core that the request's timeout cannot
+///   take back from a blocking task.
+pub fn check_bounds(
+    req: &PlanRequest,
+    max_distance_m: f64,
+    max_exact_duration_s: f64,
+) -> Result<(), ApiError> {
     let implied_m = req.min_avg_speed_kmh / 3.6 * req.duration_s;
     if implied_m.is_finite() && implied_m > max_distance_m {
         return Err(ApiError::Unprocessable(format!(
             "the plan would cover {implied_m:.0} m ({} s at {} km/h); this server plans \
              routes of at most {max_distance_m:.0} m (PLAN_MAX_DISTANCE_M)",
             req.duration_s, req.min_avg_speed_kmh
+        )));
+    }
+    if req.exact && req.duration_s > max_exact_duration_s {
+        return Err(ApiError::Unprocessable(format!(
+            "exact: this server computes the exact optimum for rides of at most \
+             {max_exact_duration_s:.0} s (PLAN_EXACT_MAX_DURATION_S), not {} s",
+            req.duration_s
+        )));
+    }
+    // Parsing is linear in the text (bounded by the body limit); ems-core
+    // parses it again on the planner's thread.
+    let route_m = req
+        .profile()
+        .map_err(|e| ApiError::Unprocessable(e.to_string()))?
+        .length_m();
+    if route_m > max_distance_m {
+        return Err(ApiError::Unprocessable(format!(
+            "the route is {route_m:.0} m long; this server plans routes of at most \
+             {max_distance_m:.0} m (PLAN_MAX_DISTANCE_M): cut it where the ride ends"
         )));
     }
     Ok(())
@@ -53,7 +86,11 @@ async fn create(
             "riders and operators plan routes".into(),
         ));
     }
-    check_bounds(&req, s.config.plan_max_distance_m)?;
+    check_bounds(
+        &req,
+        s.config.plan_max_distance_m,
+        s.config.plan_exact_max_duration.as_secs_f64(),
+    )?;
     let permit = s.planner.clone().try_acquire_owned().map_err(|_| {
         ApiError::Unavailable("the planner is busy with other routes; retry in a second".into())
     })?;

@@ -121,6 +121,21 @@ async fn riders_and_operators_get_ems_core_plans_and_bad_routes_get_a_clear_422(
             StatusCode::UNPROCESSABLE_ENTITY,
             "PLAN_MAX_DISTANCE_M",
         ),
+        // The exact optimum costs with the duration (here 700 s over the 600 s
+        // default), whatever the distance: it took minutes of a core at 3 h.
+        (
+            json!({"points": points(), "duration_s": 700.0, "min_avg_speed_kmh": 0.5, "exact": true}),
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "PLAN_EXACT_MAX_DURATION_S",
+        ),
+        // The search runs to the route's end: a short ride on a long route
+        // is refused too.
+        (
+            json!({"points": [{"s_m": 0.0, "z_m": 0.0}, {"s_m": 1500.0, "z_m": 0.0}],
+                   "duration_s": 30.0, "min_avg_speed_kmh": 12.0}),
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "the route is 1500 m long",
+        ),
         (
             json!({"points": points(), "duration_s": 30.0, "min_avg_speed_kmh": 12.0, "speed": 3}),
             StatusCode::BAD_REQUEST,
