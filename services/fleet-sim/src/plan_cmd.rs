@@ -30,7 +30,7 @@ pub struct PlanArgs {
     /// Which bike: `paper` (A* paper, Tables 1–2) or `fleet`.
     #[arg(long, default_value = "paper", value_parser = parse_bike)]
     pub bike: BikeKind,
-    /// A* position step Δs between layers, m (default 10 m).
+    /// A* position step Δs between layers, m (default 10 m; 1 to 100 m).
     #[arg(long)]
     pub ds_m: Option<f64>,
     /// Print the plan as one JSON object on stdout.
@@ -41,6 +41,10 @@ pub struct PlanArgs {
     #[arg(long)]
     pub svg: Option<PathBuf>,
 }
+
+/// Range of `--ds-m`, m (see [`run`]).
+const MIN_DS_M: f64 = 1.0;
+const MAX_DS_M: f64 = 100.0;
 
 fn parse_bike(s: &str) -> Result<BikeKind, String> {
     match s {
@@ -72,8 +76,13 @@ pub fn run(args: PlanArgs) -> Result<()> {
     let model = plan::bike_model(args.bike);
     let mut settings = plan::default_settings(&model);
     if let Some(ds) = args.ds_m {
-        if !(ds.is_finite() && ds > 0.0) {
-            bail!("--ds-m must be a positive number of metres, got {ds}");
+        // The layers are allocated before any node budget applies: at 1 mm
+        // a 100 km route asked for 10^8 of them (gigabytes). The search's
+        // finest layers, the first steps from rest, are 1 m; finer spacing
+        // only multiplies the graph, and past 100 m an edge spans most of a
+        // climb's change of grade.
+        if !(ds.is_finite() && (MIN_DS_M..=MAX_DS_M).contains(&ds)) {
+            bail!("--ds-m must be {MIN_DS_M} to {MAX_DS_M} m, got {ds}");
         }
         settings.ds_m = ds;
     }

@@ -107,6 +107,22 @@ fn refuses_bad_input_with_a_clear_message() {
         ],
         "needs 250.0 m",
     );
+    // The layers are allocated before any budget: 1 mm on 100 km was gigabytes.
+    let far = write("far.csv", "0,0\n100000,0\n");
+    let p = far.to_str().unwrap();
+    refused(
+        &[
+            "--profile",
+            p,
+            "--duration-s",
+            "600",
+            "--min-avg-speed-kmh",
+            "15",
+            "--ds-m",
+            "0.001",
+        ],
+        "--ds-m must be 1 to 100 m",
+    );
     let long = write("long.csv", "0,0\n5000,0\n");
     let p = long.to_str().unwrap();
     refused(
