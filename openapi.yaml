@@ -1934,7 +1934,7 @@ components:
       description: Elevation points with strictly increasing s_m, or GPX text (not both), read by ems-core's profile
         reader (a GPX it cannot read, or a grade above 35 %, is a 422). With elevations the route shapes the set-point
         (its terrain energy against a flat road, see docs/FLEETD.md) and is bounded by PLAN_MAX_DISTANCE_M and 3 h (422
-        beyond).
+        beyond); distance_m may not run past the profile's end (more than 10 % + 50 m beyond its length is a 422).
     PlanRequest:
       type: object
       description: A route (`points` or `gpx`, not both) and a time budget with a minimum average speed.

@@ -162,7 +162,23 @@ impl Route {
         }
         // Parse what was given with ems-core's profile reader (the planner's
         // own): a route the planner cannot read is refused now, not at unlock.
-        self.profile()?;
+        if let Some(profile) = self.profile()? {
+            // The set-point's terrain term covers min(distance, profile): a
+            // distance past the profile's end was planned as flat, silently.
+            // The slack allows for a stated road length against the track's
+            // haversine length between sparse points.
+            let length_m = profile.length_m();
+            if self.distance_m > 1.1 * length_m + 50.0 {
+                return Err(Invalid::new(
+                    "route.distance_m",
+                    format!(
+                        "{:.0} m is longer than the route's elevation profile ({length_m:.0} m): \
+                         the terrain beyond its end is unknown",
+                        self.distance_m
+                    ),
+                ));
+            }
+        }
         Ok(())
     }
 }
@@ -458,6 +474,9 @@ mod tests {
         );
         assert_eq!(gpx.validate().unwrap_err().field, "route.gpx");
         gpx.gpx = Some(GOOD_GPX.into());
+        // 3 km stated on a 1.1 km track: the terrain past its end is unknown.
+        assert_eq!(gpx.validate().unwrap_err().field, "route.distance_m");
+        gpx.distance_m = 1150.0;
         gpx.validate().unwrap();
         assert!(gpx.profile().unwrap().unwrap().length_m() > 1000.0);
     }

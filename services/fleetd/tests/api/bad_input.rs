@@ -365,6 +365,18 @@ async fn table(db: Db) {
             422,
         ),
         case(
+            "distance past the elevation profile's end",
+            M::POST,
+            "/v1/reservations",
+            res,
+            Rider2,
+            Some(
+                json!({"bike_id": "b2", "route": {"distance_m": 3000.0, "expected_duration_s": 600.0,
+                          "elevation": [{"s_m": 0.0, "z_m": 1.0}, {"s_m": 1000.0, "z_m": 2.0}]}}),
+            ),
+            422,
+        ),
+        case(
             "elevation and gpx",
             M::POST,
             "/v1/reservations",
