@@ -1672,8 +1672,9 @@ components:
           type: string
           enum:
           - parallel
-          - series
           default: parallel
+          description: The drivetrain. Only parallel bikes (pedals and hub motor) have an EMS; series-hybrid bikes are
+            refused (422) until ems-core has theirs.
         soc: *id003
         lat:
           type: number

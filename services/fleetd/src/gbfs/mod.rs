@@ -87,7 +87,8 @@ async fn system_information(State(s): State<AppState>) -> impl IntoResponse {
 async fn vehicle_types(State(s): State<AppState>) -> impl IntoResponse {
     let g = &s.config.gbfs;
     let motor = &s.bike.motor;
-    let types: Vec<Value> = [("parallel", "shared e-bike"), ("series", "series-hybrid e-bike")]
+    // Only the types fleetd registers (see `POST /v1/bikes`: no series-hybrid yet).
+    let types: Vec<Value> = [("parallel", "shared e-bike")]
         .iter()
         .map(|(id, name)| {
             json!({

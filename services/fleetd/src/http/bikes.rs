@@ -65,10 +65,24 @@ async fn create(
         check::ident("id", id)?;
     }
     let bike_type = b.bike_type.clone().unwrap_or_else(|| "parallel".into());
-    if !matches!(bike_type.as_str(), "parallel" | "series") {
-        return Err(ApiError::Unprocessable(
-            "bike_type: must be parallel or series".into(),
-        ));
+    match bike_type.as_str() {
+        "parallel" => {}
+        // The schema keeps room for the series-hybrid bike (DESIGN.md,
+        // `ems-core::series`), but ems-core has no EMS for it yet: such a
+        // bike was registered and then handed the parallel bike's set-point,
+        // an EMS for a drivetrain it does not have.
+        "series" => {
+            return Err(ApiError::Unprocessable(
+                "bike_type: series-hybrid bikes cannot be registered yet: ems-core has no \
+                 energy management for them, only for parallel bikes"
+                    .into(),
+            ));
+        }
+        _ => {
+            return Err(ApiError::Unprocessable(
+                "bike_type: must be parallel".into(),
+            ));
+        }
     }
     check::soc("soc", b.soc)?;
     check::position(b.lat, b.lon)?;

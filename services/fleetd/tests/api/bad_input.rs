@@ -747,6 +747,17 @@ async fn table(db: Db) {
             Some(json!({"soc": 0.5, "lat": 1.0, "lon": 1.0, "bike_type": "tandem"})),
             422,
         ),
+        // No EMS for its drivetrain yet: it used to be registered and given
+        // the parallel bike's set-point.
+        case(
+            "series-hybrid bike",
+            M::POST,
+            "/v1/bikes",
+            "/v1/bikes",
+            Operator,
+            Some(json!({"soc": 0.5, "lat": 1.0, "lon": 1.0, "bike_type": "series"})),
+            422,
+        ),
         case(
             "duplicate bike id",
             M::POST,
