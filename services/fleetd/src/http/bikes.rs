@@ -88,35 +88,34 @@ async fn create(
     check::position(b.lat, b.lon)?;
     let request_json = serde_json::to_string(&b).map_err(|e| ApiError::Internal(e.to_string()))?;
     let reg = registration::under_key(key.as_deref(), &request_json);
-    if let Some(reg) = &reg {
-        if let Some(found) = registration::replay(&s, Kind::Bike, reg, first_token).await? {
-            return registered(&s, StatusCode::OK, found).await;
-        }
-    }
-    let id = b.id.unwrap_or_else(|| new_id("bike"));
-    let (tok, row) = first_token(&id);
-    let created = s
-        .store
-        .create_bike(
-            &id,
-            &bike_type,
-            b.soc,
-            b.lat,
-            b.lon,
-            &new_id("v"),
-            &row,
-            reg.as_ref(),
-            s.now_ms(),
-        )
-        .await;
-    match created {
-        Ok(_) => registered(&s, StatusCode::CREATED, (id, tok)).await,
-        Err(e) => {
-            let found =
-                registration::replay_after(&s, Kind::Bike, reg.as_ref(), e, first_token).await?;
-            registered(&s, StatusCode::OK, found).await
-        }
-    }
+    let id = b.id.clone().unwrap_or_else(|| new_id("bike"));
+    let (st, reg_ref, bike_type) = (&s, reg.as_ref(), &bike_type);
+    let (status, found) = registration::register(
+        &s,
+        Kind::Bike,
+        reg_ref,
+        id.clone(),
+        first_token,
+        |row| async move {
+            let public_id = new_id("v");
+            st.store
+                .create_bike(
+                    &id,
+                    bike_type,
+                    b.soc,
+                    b.lat,
+                    b.lon,
+                    &public_id,
+                    &row,
+                    reg_ref,
+                    st.now_ms(),
+                )
+                .await
+                .map(|_| ())
+        },
+    )
+    .await?;
+    registered(&s, status, found).await
 }
 
 /// The answer of a registration: the bike as it is now and its token.

@@ -63,32 +63,23 @@ async fn create(
     crate::domain::setpoint::rider_type(b.rider_type.as_deref())?;
     let request_json = serde_json::to_string(&b).map_err(|e| ApiError::Internal(e.to_string()))?;
     let reg = registration::under_key(key.as_deref(), &request_json);
-    if let Some(reg) = &reg {
-        if let Some(found) = registration::replay(&s, Kind::Rider, reg, first_token).await? {
-            return registered(&s, StatusCode::OK, found).await;
-        }
-    }
-    let id = b.id.unwrap_or_else(|| new_id("rider"));
-    let (tok, row) = first_token(&id);
-    let created = s
-        .store
-        .create_rider(
-            &id,
-            &name,
-            b.rider_type.as_deref(),
-            &row,
-            reg.as_ref(),
-            s.now_ms(),
-        )
-        .await;
-    match created {
-        Ok(_) => registered(&s, StatusCode::CREATED, (id, tok)).await,
-        Err(e) => {
-            let found =
-                registration::replay_after(&s, Kind::Rider, reg.as_ref(), e, first_token).await?;
-            registered(&s, StatusCode::OK, found).await
-        }
-    }
+    let id = b.id.clone().unwrap_or_else(|| new_id("rider"));
+    let (st, reg_ref, name, rider_type) = (&s, reg.as_ref(), &name, b.rider_type.as_deref());
+    let (status, found) = registration::register(
+        &s,
+        Kind::Rider,
+        reg_ref,
+        id.clone(),
+        first_token,
+        |row| async move {
+            st.store
+                .create_rider(&id, name, rider_type, &row, reg_ref, st.now_ms())
+                .await
+                .map(|_| ())
+        },
+    )
+    .await?;
+    registered(&s, status, found).await
 }
 
 /// The answer of a registration: the rider as they are now and their token.

@@ -109,20 +109,18 @@ async fn create(
             AxumJson(json!({"id": t.id, "token": t.token, "role": role.as_str()})),
         )
     };
-    if let Some(reg) = &reg {
-        if let Some((_, t)) = registration::replay(&s, Kind::Token, reg, |_| new()).await? {
-            return Ok(issued(StatusCode::OK, t));
-        }
-    }
-    let (t, row) = new();
-    match s.store.create_token(&row, reg.as_ref(), s.now_ms()).await {
-        Ok(()) => Ok(issued(StatusCode::CREATED, t)),
-        Err(e) => {
-            let (_, t) =
-                registration::replay_after(&s, Kind::Token, reg.as_ref(), e, |_| new()).await?;
-            Ok(issued(StatusCode::OK, t))
-        }
-    }
+    let (st, reg_ref) = (&s, reg.as_ref());
+    // A token's "subject" is itself: the id is the new token's, made by `new`.
+    let (status, (_, t)) = registration::register(
+        &s,
+        Kind::Token,
+        reg_ref,
+        String::new(),
+        |_| new(),
+        |row| async move { st.store.create_token(&row, reg_ref, st.now_ms()).await },
+    )
+    .await?;
+    Ok(issued(status, t))
 }
 
 async fn revoke(
