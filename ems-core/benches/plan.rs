@@ -10,7 +10,7 @@
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use ems_core::plan::exact::best_constant;
 use ems_core::plan::profile::validation_route;
-use ems_core::plan::{BikeModel, Search, default_settings, plan_profile};
+use ems_core::plan::{BikeModel, Cancel, Search, default_settings, plan_profile};
 
 const V_MPS: f64 = 15.0 / 3.6;
 
@@ -24,7 +24,9 @@ fn bench(c: &mut Criterion) {
     for &d in &[500.0, 1000.0, 2000.0, 5000.0, 10_000.0] {
         let route = validation_route(d + 50.0);
         g.bench_with_input(BenchmarkId::new("astar", d), &d, |b, &d| {
-            b.iter(|| plan_profile(&m, &route, d / V_MPS, 15.0, &settings, false).unwrap())
+            b.iter(|| {
+                plan_profile(&m, &route, d / V_MPS, 15.0, &settings, false, Cancel::NEVER).unwrap()
+            })
         });
     }
     for &d in &[1000.0, 10_000.0] {
@@ -34,7 +36,7 @@ fn bench(c: &mut Criterion) {
             b.iter(|| search.priced_heuristic(40.0))
         });
         g.bench_with_input(BenchmarkId::new("best_constant", d), &d, |b, &d| {
-            b.iter(|| best_constant(&m, &route, d / V_MPS, d))
+            b.iter(|| best_constant(&m, &route, d / V_MPS, d, Cancel::NEVER))
         });
     }
     g.finish();

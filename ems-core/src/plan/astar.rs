@@ -87,6 +87,7 @@ use super::exact::{DISTANCE_TOL_M, end_exactly_at, meet_distance};
 use super::heuristic::{BoundSettings, Heuristic};
 use super::model::{BikeModel, Control, Dynamics, SimResult, SimState};
 use super::profile::Profile;
+use super::{CANCEL_CHECK_NODES, Cancel};
 
 /// Which heuristic the search uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -204,6 +205,8 @@ pub enum SearchFailure {
     NoPath,
     /// The node budget ran out.
     Budget,
+    /// The [`Cancel`] flag was raised.
+    Cancelled,
 }
 
 /// One priced search's path.
@@ -489,6 +492,8 @@ pub struct Search<'a> {
     layers_m: Vec<f64>,
     /// Index of the layer at D.
     goal_layer: usize,
+    /// Raised by whoever asked for the plan to stop it ([`Search::with_cancel`]).
+    cancel: Cancel<'a>,
 }
 
 impl<'a> Search<'a> {
@@ -535,7 +540,15 @@ impl<'a> Search<'a> {
             dynamics: model.dynamics(),
             layers_m,
             goal_layer,
+            cancel: Cancel::NEVER,
         }
+    }
+
+    /// Stop the search when `cancel` is raised: [`Search::run`] and the priced
+    /// searches then end with [`SearchFailure::Cancelled`].
+    pub fn with_cancel(mut self, cancel: Cancel<'a>) -> Self {
+        self.cancel = cancel;
+        self
     }
 
     /// Number of position layers after the start (the last at D).
@@ -813,6 +826,9 @@ impl<'a> Search<'a> {
         }
         let mut expanded = 0usize;
         while let Some(e) = open.pop() {
+            if expanded % CANCEL_CHECK_NODES == 0 && self.cancel.is_set() {
+                return Err(SearchFailure::Cancelled);
+            }
             let n = nodes[e.idx as usize];
             if cells.get(key(n.layer, n.x2, n.u)) != Some(e.idx)
                 || (!e.stop && fvals[e.idx as usize] < e.f)
@@ -891,6 +907,9 @@ impl<'a> Search<'a> {
         let g_of = |n: &Node| n.e + lambda_w * n.t;
         let mut goal: Option<(f64, u32)> = None;
         for j in j0..nl {
+            if self.cancel.is_set() {
+                return Err(SearchFailure::Cancelled);
+            }
             let mut cells = CellTable::new();
             let mut next: Vec<u32> = Vec::new();
             for &i in &layer {
@@ -1030,6 +1049,10 @@ impl<'a> Search<'a> {
             };
             let p = match self.search_from(lambda, h, 0.0, 0.0, band) {
                 Ok(p) => p,
+                Err(SearchFailure::Cancelled) => {
+                    out.err = Some(SearchFailure::Cancelled);
+                    break;
+                }
                 Err(f) => {
                     // A failure at a high price (too fast to be feasible) is not the end
                     // of the search; at a low price it is.
@@ -1161,7 +1184,8 @@ impl<'a> Search<'a> {
                 self.duration_s,
                 self.target_m,
                 coarse,
-            );
+            )
+            .with_cancel(self.cancel);
             let c = cs.search_price(
                 lambda0,
                 None,
@@ -1232,6 +1256,10 @@ impl<'a> Search<'a> {
             fine.err = again.err;
         }
         fine.absorb_stats(&coarse_stats);
+        // A cancelled pass may have kept plans from before the stop: return none.
+        if self.cancel.is_set() {
+            return Err(SearchFailure::Cancelled);
+        }
         if fine.late.is_none() && fine.early.is_none() {
             return Err(fine.err.unwrap_or(SearchFailure::NoPath));
         }

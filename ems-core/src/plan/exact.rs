@@ -27,6 +27,7 @@
 use alloc::vec;
 use alloc::vec::Vec;
 
+use super::Cancel;
 use super::model::{BikeModel, Control, FINE_DT_S, SimResult, simulate};
 use super::profile::Profile;
 use crate::math;
@@ -210,20 +211,25 @@ fn shift_to_distance(
 
 /// The best constant voltage (paper Eq. 16): the smallest constant `u_c` whose fine
 /// simulation covers `target_m` in `duration_s` (energy grows with `u_c`, so the
-/// smallest feasible one is the best). `None` when `u_max` falls short.
+/// smallest feasible one is the best). `None` when `u_max` falls short, or when
+/// `cancel` was raised (looked at before each bisection step).
 pub fn best_constant(
     model: &BikeModel,
     profile: &Profile,
     duration_s: f64,
     target_m: f64,
+    cancel: Cancel<'_>,
 ) -> Option<(f64, SimResult)> {
     let umax = model.max_voltage_v;
     let dist = |u: f64| distance_m(model, profile, &Control::constant(u, duration_s), FINE_DT_S);
-    if dist(umax) < target_m {
+    if cancel.is_set() || dist(umax) < target_m {
         return None;
     }
     let (mut lo, mut hi) = (0.0, umax);
     for _ in 0..60 {
+        if cancel.is_set() {
+            return None;
+        }
         let mid = 0.5 * (lo + hi);
         if dist(mid) < target_m {
             lo = mid;
@@ -387,7 +393,8 @@ impl Direct<'_> {
 }
 
 /// Solve the exact reference problem from rest over `duration_s`, reaching `target_m`,
-/// starting the iterations from `initial` (e.g. the best constant voltage).
+/// starting the iterations from `initial` (e.g. the best constant voltage). `None`
+/// when `cancel` was raised (looked at before every inner iteration).
 pub fn solve_exact(
     model: &BikeModel,
     profile: &Profile,
@@ -395,6 +402,7 @@ pub fn solve_exact(
     target_m: f64,
     initial: &Control,
     settings: &ExactSettings,
+    cancel: Cancel<'_>,
 ) -> Option<ExactSolution> {
     let n_knots = (libm::ceil(duration_s / settings.knot_s) as usize).max(1) + 1;
     let knot_s = duration_s / (n_knots - 1) as f64;
@@ -437,6 +445,9 @@ pub fn solve_exact(
         let mut trial = vec![0.0; n_knots];
         let mut grad_new = vec![0.0; n_knots];
         for it in 0..settings.inner_iterations {
+            if cancel.is_set() {
+                return None;
+            }
             // Projected-gradient direction and stationarity measure.
             let mut pg = 0.0f64;
             for j in 0..n_knots {

@@ -28,6 +28,7 @@ pub mod profile;
 
 use alloc::string::String;
 use alloc::vec::Vec;
+use core::sync::atomic::{AtomicBool, Ordering};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -96,7 +97,44 @@ pub enum PlanError {
     /// A state of charge outside 0..=1.
     #[error("soc must be a number in 0..=1, got {0}")]
     Soc(f64),
+    /// Whoever asked stopped the plan ([`Cancel`]) before it finished.
+    #[error("the plan was cancelled before it finished")]
+    Cancelled,
 }
+
+/// A request to stop a plan, raised from another thread.
+///
+/// Why: a plan is up to seconds of CPU on a thread nothing can preempt (fleetd runs
+/// it on tokio's blocking pool, where a request timeout cannot reach it). fleetd
+/// raises the flag when the request that asked for the plan is gone (its timeout
+/// fired, or the client hung up), so the core and the planner permit come back
+/// within milliseconds instead of after the whole search. The planner looks at the
+/// flag between units of work: every [`CANCEL_CHECK_NODES`] node expansions of A*
+/// (and once per layer of its DP form), every bisection step of the best constant
+/// voltage and every iteration of the direct method. A cancelled plan ends with
+/// [`PlanError::Cancelled`] (or `SearchFailure::Cancelled`, `None` from the exact
+/// solvers), never with a partial result passed off as a plan.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Cancel<'a>(Option<&'a AtomicBool>);
+
+impl<'a> Cancel<'a> {
+    /// A plan nobody stops (the CLI, the benchmarks, the tests).
+    pub const NEVER: Cancel<'static> = Cancel(None);
+
+    /// Stop when `flag` is set (relaxed loads: the flag orders nothing else).
+    pub fn on(flag: &'a AtomicBool) -> Self {
+        Self(Some(flag))
+    }
+
+    /// Has the stop been asked for?
+    pub fn is_set(self) -> bool {
+        self.0.is_some_and(|f| f.load(Ordering::Relaxed))
+    }
+}
+
+/// A* looks at the [`Cancel`] flag once per this many node expansions (about a
+/// millisecond of search; one relaxed load each time).
+pub const CANCEL_CHECK_NODES: usize = 1024;
 
 /// Which bike the plan is for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -230,6 +268,7 @@ pub fn plan_profile(
     min_avg_speed_kmh: f64,
     settings: &AstarSettings,
     exact: bool,
+    cancel: Cancel<'_>,
 ) -> Result<PlanReport, PlanError> {
     model.validate().map_err(PlanError::Bike)?;
     if !(duration_s.is_finite() && duration_s > 0.0 && duration_s <= MAX_DURATION_S) {
@@ -264,10 +303,11 @@ pub fn plan_profile(
     {
         return Err(infeasible(full_m));
     }
-    let search = Search::new(model, profile, duration_s, target_m, *settings);
+    let search = Search::new(model, profile, duration_s, target_m, *settings).with_cancel(cancel);
     let found = search.run().map_err(|f| match f {
         SearchFailure::Budget => PlanError::Budget(settings.max_nodes),
         SearchFailure::NoPath => infeasible(full_m),
+        SearchFailure::Cancelled => PlanError::Cancelled,
     })?;
     let (control, sim) = (found.control, found.sim);
     let distance_m = sim.end.x1_rad * model.wheel_radius_m;
@@ -291,9 +331,17 @@ pub fn plan_profile(
         constant_voltage_v: None,
         exact_control: None,
     };
+    // The exact solvers say "no solution" when cancelled: tell the two apart.
+    let failed = || {
+        if cancel.is_set() {
+            PlanError::Cancelled
+        } else {
+            infeasible(full_m)
+        }
+    };
     if exact {
-        let (u_c, c_sim) =
-            exact::best_constant(model, profile, duration_s, target_m).ok_or(infeasible(full_m))?;
+        let (u_c, c_sim) = exact::best_constant(model, profile, duration_s, target_m, cancel)
+            .ok_or_else(failed)?;
         report.constant_energy_wh = Some(c_sim.end.energy_j / J_PER_WH);
         report.constant_voltage_v = Some(u_c);
         // The direct method is a local method: start it from the best constant voltage
@@ -307,18 +355,23 @@ pub fn plan_profile(
             target_m,
             &Control::constant(u_c, duration_s),
             &settings,
+            cancel,
         );
         let a_star = Control {
             t_s: report.control.t_s.clone(),
             voltage_v: report.control.voltage_v.clone(),
         };
-        let from_astar =
-            exact::solve_exact(model, profile, duration_s, target_m, &a_star, &settings);
+        let from_astar = exact::solve_exact(
+            model, profile, duration_s, target_m, &a_star, &settings, cancel,
+        );
+        if cancel.is_set() {
+            return Err(PlanError::Cancelled);
+        }
         let sol = [from_constant, from_astar]
             .into_iter()
             .flatten()
             .min_by(|a, b| a.sim.end.energy_j.total_cmp(&b.sim.end.energy_j))
-            .ok_or(infeasible(full_m))?;
+            .ok_or_else(failed)?;
         report.exact_energy_wh = Some(sol.sim.end.energy_j / J_PER_WH);
         report.exact_control = Some(ControlReport {
             t_s: sol.control.t_s,
@@ -329,16 +382,26 @@ pub fn plan_profile(
 }
 
 /// Plan a request: the entry point of fleetd's `POST /v1/plans` and of the CLI.
-pub fn plan(req: &PlanRequest) -> Result<PlanReport, PlanError> {
-    let profile = req.profile()?;
+pub fn plan(req: &PlanRequest, cancel: Cancel<'_>) -> Result<PlanReport, PlanError> {
+    plan_on(req, &req.profile()?, cancel)
+}
+
+/// [`plan`] on the request's route, already parsed by the caller (fleetd parses it
+/// first to bound its length, and need not parse it twice).
+pub fn plan_on(
+    req: &PlanRequest,
+    profile: &Profile,
+    cancel: Cancel<'_>,
+) -> Result<PlanReport, PlanError> {
     let model = bike_model(req.bike);
     let mut r = plan_profile(
         &model,
-        &profile,
+        profile,
         req.duration_s,
         req.min_avg_speed_kmh,
         &default_settings(&model),
         req.exact,
+        cancel,
     )?;
     r.bike = req.bike;
     Ok(r)

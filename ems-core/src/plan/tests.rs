@@ -20,7 +20,7 @@ fn ride(d_m: f64) -> (Profile, f64) {
 fn exact_optimum_saves_at_least_ten_percent_against_the_best_constant_voltage() {
     let m = BikeModel::paper();
     let (route, t) = ride(500.0);
-    let (uc, c) = best_constant(&m, &route, t, 500.0).unwrap();
+    let (uc, c) = best_constant(&m, &route, t, 500.0, Cancel::NEVER).unwrap();
     let sol = solve_exact(
         &m,
         &route,
@@ -28,6 +28,7 @@ fn exact_optimum_saves_at_least_ten_percent_against_the_best_constant_voltage() 
         500.0,
         &Control::constant(uc, t),
         &ExactSettings::default(),
+        Cancel::NEVER,
     )
     .unwrap();
     // Both controls cover exactly the distance the average speed implies.
@@ -51,7 +52,7 @@ fn heuristics_never_exceed_the_cost_to_go_of_the_exact_optimum() {
             validation_route(d + 50.0)
         };
         let t = d / (V_KMH / 3.6);
-        let (uc, _) = best_constant(&m, &route, t, d).unwrap();
+        let (uc, _) = best_constant(&m, &route, t, d, Cancel::NEVER).unwrap();
         let sol = solve_exact(
             &m,
             &route,
@@ -59,6 +60,7 @@ fn heuristics_never_exceed_the_cost_to_go_of_the_exact_optimum() {
             d,
             &Control::constant(uc, t),
             &ExactSettings::default(),
+            Cancel::NEVER,
         )
         .unwrap();
         let total = sol.sim.end.energy_j;
@@ -148,7 +150,7 @@ fn astar_is_within_tolerance_of_the_exact_optimum_on_a_short_ride() {
     let route = validation_route(d + 30.0);
     let t = d / (V_KMH / 3.6);
     let s = default_settings(&m);
-    let r = plan_profile(&m, &route, t, V_KMH, &s, true).unwrap();
+    let r = plan_profile(&m, &route, t, V_KMH, &s, true, Cancel::NEVER).unwrap();
     let exact = r.exact_energy_wh.unwrap();
     assert!((r.distance_m - d).abs() < 1e-3, "{}", r.distance_m);
     let tol = (0.01 * exact.abs()).max(0.05);
@@ -180,21 +182,25 @@ fn pts(s: &[f64]) -> Vec<ElevationPoint> {
 
 #[test]
 fn refuses_a_profile_shorter_than_the_time_budget_implies() {
-    let err = plan(&request(pts(&[0.0, 100.0]), 60.0, 15.0)).unwrap_err();
+    let err = plan(&request(pts(&[0.0, 100.0]), 60.0, 15.0), Cancel::NEVER).unwrap_err();
     assert!(matches!(err, PlanError::ProfileTooShort { .. }), "{err}");
     assert!(err.to_string().contains("needs 250.0 m"), "{err}");
 }
 
 #[test]
 fn refuses_non_increasing_and_nan_points() {
-    let err = plan(&request(pts(&[0.0, 50.0, 40.0, 500.0]), 60.0, 15.0)).unwrap_err();
+    let err = plan(
+        &request(pts(&[0.0, 50.0, 40.0, 500.0]), 60.0, 15.0),
+        Cancel::NEVER,
+    )
+    .unwrap_err();
     assert!(
         matches!(err, PlanError::Profile(ProfileError::NotIncreasing { .. })),
         "{err}"
     );
     let mut p = pts(&[0.0, 500.0]);
     p[1].z_m = f64::NAN;
-    let err = plan(&request(p, 60.0, 15.0)).unwrap_err();
+    let err = plan(&request(p, 60.0, 15.0), Cancel::NEVER).unwrap_err();
     assert!(
         matches!(err, PlanError::Profile(ProfileError::NotFinite { .. })),
         "{err}"
@@ -203,11 +209,11 @@ fn refuses_non_increasing_and_nan_points() {
 
 #[test]
 fn refuses_an_infeasible_speed_and_bad_numbers() {
-    let err = plan(&request(pts(&[0.0, 5000.0]), 60.0, 80.0)).unwrap_err();
+    let err = plan(&request(pts(&[0.0, 5000.0]), 60.0, 80.0), Cancel::NEVER).unwrap_err();
     assert!(matches!(err, PlanError::Infeasible { .. }), "{err}");
-    let err = plan(&request(pts(&[0.0, 5000.0]), f64::NAN, 15.0)).unwrap_err();
+    let err = plan(&request(pts(&[0.0, 5000.0]), f64::NAN, 15.0), Cancel::NEVER).unwrap_err();
     assert!(matches!(err, PlanError::Duration(_)), "{err}");
-    let err = plan(&request(pts(&[0.0, 5000.0]), 60.0, -1.0)).unwrap_err();
+    let err = plan(&request(pts(&[0.0, 5000.0]), 60.0, -1.0), Cancel::NEVER).unwrap_err();
     assert!(matches!(err, PlanError::Speed(_)), "{err}");
 }
 
@@ -215,13 +221,19 @@ fn refuses_an_infeasible_speed_and_bad_numbers() {
 fn refuses_both_or_neither_route_input_and_oversized_gpx() {
     let mut r = request(pts(&[0.0, 500.0]), 60.0, 15.0);
     r.gpx = Some("<gpx></gpx>".to_string());
-    assert_eq!(plan(&r).unwrap_err(), PlanError::RouteInput("both"));
+    assert_eq!(
+        plan(&r, Cancel::NEVER).unwrap_err(),
+        PlanError::RouteInput("both")
+    );
     r.points = None;
     r.gpx = None;
-    assert_eq!(plan(&r).unwrap_err(), PlanError::RouteInput("neither"));
+    assert_eq!(
+        plan(&r, Cancel::NEVER).unwrap_err(),
+        PlanError::RouteInput("neither")
+    );
     r.gpx = Some("<gpx>".to_string() + &" ".repeat(profile::MAX_TEXT_BYTES));
     assert!(matches!(
-        plan(&r).unwrap_err(),
+        plan(&r, Cancel::NEVER).unwrap_err(),
         PlanError::Profile(ProfileError::TooLarge { .. })
     ));
 }
@@ -263,7 +275,7 @@ fn flat_ride_of_the_fleet_bike_plans() {
     let route = Profile::new(vec![0.0, 200.0], vec![0.0, 0.0]).unwrap();
     let mut s = default_settings(&m);
     s.ds_m = 20.0;
-    let r = plan_profile(&m, &route, 40.0, 15.0, &s, false).unwrap();
+    let r = plan_profile(&m, &route, 40.0, 15.0, &s, false, Cancel::NEVER).unwrap();
     assert!((r.distance_m - 40.0 * 15.0 / 3.6).abs() < 1e-3);
     assert!(r.energy_wh > 0.0);
 }
@@ -299,9 +311,9 @@ fn validation_table() {
             ..base
         };
         let t0 = std::time::Instant::now();
-        let r = plan_profile(&m, &route, t, V_KMH, &a_settings, false).unwrap();
+        let r = plan_profile(&m, &route, t, V_KMH, &a_settings, false, Cancel::NEVER).unwrap();
         let astar_s = t0.elapsed().as_secs_f64();
-        let (uc, c) = best_constant(&m, &route, t, d).unwrap();
+        let (uc, c) = best_constant(&m, &route, t, d, Cancel::NEVER).unwrap();
         let env = |k: &str, v: usize| {
             std::env::var(k)
                 .ok()
@@ -315,13 +327,22 @@ fn validation_table() {
             ..base
         };
         let t0 = std::time::Instant::now();
-        let from_c = solve_exact(&m, &route, t, d, &Control::constant(uc, t), &settings).unwrap();
+        let from_c = solve_exact(
+            &m,
+            &route,
+            t,
+            d,
+            &Control::constant(uc, t),
+            &settings,
+            Cancel::NEVER,
+        )
+        .unwrap();
         let exact_s = t0.elapsed().as_secs_f64();
         let a_star = Control {
             t_s: r.control.t_s.clone(),
             voltage_v: r.control.voltage_v.clone(),
         };
-        let from_a = solve_exact(&m, &route, t, d, &a_star, &settings).unwrap();
+        let from_a = solve_exact(&m, &route, t, d, &a_star, &settings, Cancel::NEVER).unwrap();
         let best = if from_a.sim.end.energy_j < from_c.sim.end.energy_j {
             &from_a
         } else {
@@ -411,7 +432,7 @@ fn explore() {
             );
             continue;
         }
-        match plan_profile(&m, &route, t, V_KMH, &s, false) {
+        match plan_profile(&m, &route, t, V_KMH, &s, false, Cancel::NEVER) {
             Ok(r) => std::println!(
                 "d {d} {:.4} ({:+.2} %, {:+.4} Wh) exp {} gen {} h0 {:.4} graph {:.4} dist {:.4} {:?}",
                 r.energy_wh,
@@ -554,7 +575,16 @@ fn plots() {
     let m = BikeModel::paper();
     for &d in &[250.0, 500.0, 1000.0, 2000.0] {
         let (route, t) = ride(d);
-        let r = plan_profile(&m, &route, t, V_KMH, &default_settings(&m), true).unwrap();
+        let r = plan_profile(
+            &m,
+            &route,
+            t,
+            V_KMH,
+            &default_settings(&m),
+            true,
+            Cancel::NEVER,
+        )
+        .unwrap();
         let as_control = |c: &ControlReport| Control {
             t_s: c.t_s.clone(),
             voltage_v: c.voltage_v.clone(),
@@ -605,4 +635,75 @@ fn plots() {
         let svg = plot_svg(&title, t, &volts, &speeds);
         std::fs::write(std::format!("../docs/img/plan-{d:.0}m.svg"), svg).unwrap();
     }
+}
+
+/// A raised [`Cancel`] stops every stage of the planner (A*, its DP form, the best
+/// constant voltage, the direct method, the whole plan) with a cancellation, never
+/// with a result; a flag that is not raised changes nothing.
+#[test]
+fn a_raised_cancel_flag_stops_every_stage_of_the_planner() {
+    let m = BikeModel::paper();
+    let (route, t) = ride(300.0);
+    let raised = AtomicBool::new(true);
+    let stop = Cancel::on(&raised);
+    let search = || Search::new(&m, &route, t, 300.0, default_settings(&m));
+    assert_eq!(
+        search().with_cancel(stop).run().unwrap_err(),
+        SearchFailure::Cancelled
+    );
+    assert_eq!(
+        search()
+            .with_cancel(stop)
+            .run_priced_dp(50.0, 0.0, 0.0)
+            .unwrap_err(),
+        SearchFailure::Cancelled
+    );
+    assert!(best_constant(&m, &route, t, 300.0, stop).is_none());
+    let (uc, _) = best_constant(&m, &route, t, 300.0, Cancel::NEVER).unwrap();
+    let settings = ExactSettings::default();
+    let start = Control::constant(uc, t);
+    assert!(solve_exact(&m, &route, t, 300.0, &start, &settings, stop).is_none());
+    let s = default_settings(&m);
+    assert_eq!(
+        plan_profile(&m, &route, t, V_KMH, &s, true, stop).unwrap_err(),
+        PlanError::Cancelled
+    );
+    let lowered = AtomicBool::new(false);
+    assert_eq!(
+        plan_profile(&m, &route, t, V_KMH, &s, true, Cancel::on(&lowered)).unwrap(),
+        plan_profile(&m, &route, t, V_KMH, &s, true, Cancel::NEVER).unwrap(),
+        "a flag nobody raises is not looked at in any way that changes the plan"
+    );
+}
+
+/// The flag raised from another thread while A* runs (the way fleetd raises it)
+/// stops the search part-way: one priced search over 1.5 km, which has no check but
+/// the one inside its loop, ends cancelled although the same search runs to a path
+/// when nobody raises the flag. The flag goes up after 20 ms of a search of
+/// half a million nodes (seconds).
+#[test]
+fn a_cancel_raised_from_another_thread_stops_a_running_search() {
+    let m = BikeModel::paper();
+    let (route, t) = ride(1500.0);
+    // Without its heuristic A* is Dijkstra's search: many more nodes, the same checks.
+    let settings = AstarSettings {
+        heuristic: HeuristicKind::Zero,
+        ..default_settings(&m)
+    };
+    let search = Search::new(&m, &route, t, 1500.0, settings);
+    let whole = search.run_priced(50.0).unwrap();
+    assert!(
+        whole.nodes_expanded > 200 * CANCEL_CHECK_NODES,
+        "{} nodes: too short a search to stop part-way",
+        whole.nodes_expanded
+    );
+    let raised = AtomicBool::new(false);
+    let search = search.with_cancel(Cancel::on(&raised));
+    let r = std::thread::scope(|scope| {
+        let planner = scope.spawn(|| search.run_priced(50.0));
+        std::thread::sleep(std::time::Duration::from_millis(20));
+        raised.store(true, core::sync::atomic::Ordering::Relaxed);
+        planner.join().unwrap()
+    });
+    assert_eq!(r.unwrap_err(), SearchFailure::Cancelled);
 }

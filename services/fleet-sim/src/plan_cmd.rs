@@ -102,6 +102,7 @@ pub fn run(args: PlanArgs) -> Result<()> {
         args.min_avg_speed_kmh,
         &settings,
         args.exact,
+        plan::Cancel::NEVER,
     )?;
     report.bike = args.bike;
     let elapsed_ms = t0.elapsed().as_secs_f64() * 1e3;

@@ -5,6 +5,7 @@
 use std::collections::BTreeMap;
 use std::fmt::Write;
 use std::sync::Mutex;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 /// Latency bucket bounds, s.
 const BUCKETS_S: [f64; 12] = [
@@ -23,6 +24,9 @@ struct Series {
 pub struct Metrics {
     requests: Mutex<BTreeMap<(String, String, u16), u64>>,
     latency: Mutex<BTreeMap<(String, String), Series>>,
+    /// Plans whose request was gone before they finished (timed out or hung
+    /// up): each one was stopped part-way ([`crate::http::planner`]).
+    plans_abandoned: AtomicU64,
 }
 
 impl Metrics {
@@ -47,8 +51,22 @@ impl Metrics {
         }
     }
 
+    /// Count a plan whose request was gone before it finished.
+    pub fn plan_abandoned(&self) {
+        self.plans_abandoned.fetch_add(1, Ordering::Relaxed);
+    }
+
     /// The request metrics in Prometheus text format.
     pub fn render(&self, out: &mut String) {
+        out.push_str(
+            "# HELP fleetd_plans_abandoned_total Plans stopped part-way because their request \
+             timed out or its client hung up.\n# TYPE fleetd_plans_abandoned_total counter\n",
+        );
+        let _ = writeln!(
+            out,
+            "fleetd_plans_abandoned_total {}",
+            self.plans_abandoned.load(Ordering::Relaxed)
+        );
         out.push_str(
             "# HELP fleetd_http_requests_total HTTP requests by method, route and status.\n",
         );

@@ -16,7 +16,7 @@ use ems_core::ems::profile::{PROFILE_GAMMA, Profile};
 use ems_core::ems::setpoint::{PlannedRoute, RideSetpoint, SetpointInput, compute_setpoint};
 use ems_core::fleet::{BikeCorrection, CorrectedGoal, FleetStats};
 use ems_core::params::BikeParams;
-use ems_core::plan::{BikeModel, exact};
+use ems_core::plan::{BikeModel, Cancel, exact};
 use ems_core::rider::RiderType;
 use serde::{Deserialize, Serialize};
 
@@ -87,7 +87,14 @@ pub struct RouteTerrain {
 ///
 /// A route without elevations (distance and duration only) has no terrain term:
 /// it sets the expected duration and nothing else.
-pub fn route_terrain(route: &Route, bike: &BikeParams) -> Result<RouteTerrain, Invalid> {
+///
+/// `cancel` stops the bisections (the request is gone); the answer is then an
+/// `Invalid` that says so, which nobody reads.
+pub fn route_terrain(
+    route: &Route,
+    bike: &BikeParams,
+    cancel: Cancel<'_>,
+) -> Result<RouteTerrain, Invalid> {
     let duration_s = route.expected_duration_s;
     let Some(profile) = route.profile()? else {
         return Ok(RouteTerrain {
@@ -101,6 +108,9 @@ pub fn route_terrain(route: &Route, bike: &BikeParams) -> Result<RouteTerrain, I
     let flat = ems_core::plan::Profile::new(vec![0.0, length_m], vec![0.0, 0.0])
         .map_err(|e| Invalid::new("route", e.to_string()))?;
     let too_fast = || {
+        if cancel.is_set() {
+            return Invalid::new("route", "the plan was cancelled before it finished");
+        }
         Invalid::new(
             "route.expected_duration_s",
             format!(
@@ -109,10 +119,10 @@ pub fn route_terrain(route: &Route, bike: &BikeParams) -> Result<RouteTerrain, I
             ),
         )
     };
-    let (_, on_route) =
-        exact::best_constant(&model, &profile, duration_s, target_m).ok_or_else(too_fast)?;
+    let (_, on_route) = exact::best_constant(&model, &profile, duration_s, target_m, cancel)
+        .ok_or_else(too_fast)?;
     let (_, on_flat) =
-        exact::best_constant(&model, &flat, duration_s, target_m).ok_or_else(too_fast)?;
+        exact::best_constant(&model, &flat, duration_s, target_m, cancel).ok_or_else(too_fast)?;
     Ok(RouteTerrain {
         duration_s,
         terrain_energy_j: on_route.end.energy_j - on_flat.end.energy_j,
@@ -271,16 +281,19 @@ mod tests {
         let flat = route_terrain(
             &route(&[(0.0, 100.0), (500.0, 100.0), (1000.0, 100.0)]),
             &bike,
+            Cancel::NEVER,
         )
         .unwrap();
         let hilly = route_terrain(
             &route(&[(0.0, 100.0), (500.0, 120.0), (1000.0, 140.0)]),
             &bike,
+            Cancel::NEVER,
         )
         .unwrap();
         let down = route_terrain(
             &route(&[(0.0, 140.0), (500.0, 120.0), (1000.0, 100.0)]),
             &bike,
+            Cancel::NEVER,
         )
         .unwrap();
         assert_eq!(
@@ -333,12 +346,17 @@ mod tests {
         let mut r = route(&[(0.0, 100.0), (5000.0, 100.0)]);
         r.expected_duration_s = 60.0; // 300 km/h
         assert_eq!(
-            route_terrain(&r, &bike).unwrap_err().field,
+            route_terrain(&r, &bike, Cancel::NEVER).unwrap_err().field,
             "route.expected_duration_s"
         );
         // Without elevations only the duration matters.
         r.elevation = None;
-        assert_eq!(route_terrain(&r, &bike).unwrap().terrain_energy_j, 0.0);
+        assert_eq!(
+            route_terrain(&r, &bike, Cancel::NEVER)
+                .unwrap()
+                .terrain_energy_j,
+            0.0
+        );
     }
 
     #[test]

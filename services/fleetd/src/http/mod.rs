@@ -7,6 +7,7 @@ pub mod error;
 pub mod extract;
 pub mod fleet;
 pub mod ops;
+pub mod planner;
 pub mod plans;
 pub mod registration;
 pub mod rentals;

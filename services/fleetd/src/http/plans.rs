@@ -3,22 +3,22 @@
 //! `duration_s`, `min_avg_speed_kmh`, optional `exact` and `bike`) and
 //! ems-core's [`PlanReport`] as the answer.
 //!
-//! A plan is CPU work of up to seconds (the A* search; more with `exact`), so
-//! it runs on tokio's blocking pool, never on the threads that serve the
-//! lock reports, and it is bounded three ways: the body limit bounds the
-//! route text (413), [`check_bounds`] the distance the time budget implies,
-//! the route's length and the duration of an exact optimum (422), and at most
-//! `PLAN_CONCURRENCY` plans run at once per process (503 with `Retry-After`
-//! beyond that, rather than queueing work the client may have given up on).
+//! A plan is CPU work of up to seconds (the A* search; more with `exact`): it
+//! runs in the planner pool ([`planner::run`]: blocking threads, at most
+//! `PLAN_CONCURRENCY` at once, stopped when the request is gone), and it is
+//! bounded before it starts: the body limit bounds the route text (413) and
+//! [`check_bounds`] the distance the time budget implies, the route's length
+//! and the duration of an exact optimum (422).
 
 use axum::Router;
 use axum::extract::State;
 use axum::response::{IntoResponse, Json as AxumJson, Response};
 use axum::routing::post;
-use ems_core::plan::{PlanReport, PlanRequest};
+use ems_core::plan::{PlanError, PlanReport, PlanRequest, Profile};
 
 use super::error::{ApiError, ApiResult};
 use super::extract::{Auth, Json};
+use super::planner;
 use crate::AppState;
 use crate::auth::Principal;
 
@@ -38,13 +38,15 @@ pub fn router() -> Router<AppState> {
 /// - with `exact`, the time budget (`PLAN_EXACT_MAX_DURATION_S`): the exact
 ///   optimum's cost grows with the duration (a knot every 0.5 s, twenty
 ///   outer iterations, two starts), not the distance, and 3 h of it at
-///   walking pace took minutes of a core that the request's timeout cannot
-///   take back from a blocking task.
+///   walking pace took minutes of a core (a request that times out now stops
+///   its plan, but the bound keeps one request from holding a permit that long).
+///
+/// Returns the parsed route, which the planner then uses as it is.
 pub fn check_bounds(
     req: &PlanRequest,
     max_distance_m: f64,
     max_exact_duration_s: f64,
-) -> Result<(), ApiError> {
+) -> Result<Profile, ApiError> {
     let implied_m = req.min_avg_speed_kmh / 3.6 * req.duration_s;
     if implied_m.is_finite() && implied_m > max_distance_m {
         return Err(ApiError::Unprocessable(format!(
@@ -60,19 +62,18 @@ pub fn check_bounds(
             req.duration_s
         )));
     }
-    // Parsing is linear in the text (bounded by the body limit); ems-core
-    // parses it again on the planner's thread.
-    let route_m = req
+    // Parsing is linear in the text (bounded by the body limit).
+    let profile = req
         .profile()
-        .map_err(|e| ApiError::Unprocessable(e.to_string()))?
-        .length_m();
+        .map_err(|e| ApiError::Unprocessable(e.to_string()))?;
+    let route_m = profile.length_m();
     if route_m > max_distance_m {
         return Err(ApiError::Unprocessable(format!(
             "the route is {route_m:.0} m long; this server plans routes of at most \
              {max_distance_m:.0} m (PLAN_MAX_DISTANCE_M): cut it where the ride ends"
         )));
     }
-    Ok(())
+    Ok(profile)
 }
 
 async fn create(
@@ -86,20 +87,19 @@ async fn create(
             "riders and operators plan routes".into(),
         ));
     }
-    check_bounds(
+    let profile = check_bounds(
         &req,
         s.config.plan_max_distance_m,
         s.config.plan_exact_max_duration.as_secs_f64(),
     )?;
-    let permit = s.planner.clone().try_acquire_owned().map_err(|_| {
-        ApiError::Unavailable("the planner is busy with other routes; retry in a second".into())
-    })?;
-    let report = tokio::task::spawn_blocking(move || {
-        let _permit = permit;
-        ems_core::plan::plan(&req)
+    let report = planner::run(&s, move |cancel| {
+        ems_core::plan::plan_on(&req, &profile, cancel)
     })
-    .await
-    .map_err(|e| ApiError::Internal(format!("the planner task failed: {e}")))?
-    .map_err(|e| ApiError::Unprocessable(e.to_string()))?;
+    .await?
+    .map_err(|e| match e {
+        // Only a dropped request cancels, and then nobody reads this.
+        PlanError::Cancelled => ApiError::Unavailable(e.to_string()),
+        e => ApiError::Unprocessable(e.to_string()),
+    })?;
     Ok(AxumJson::<PlanReport>(report).into_response())
 }

@@ -10,6 +10,7 @@ use ems_core::ems::profile::Profile;
 
 use super::error::{ApiError, ApiResult};
 use super::extract::{Auth, IdempotencyKey, Json, Path};
+use super::planner;
 use super::views;
 use crate::AppState;
 use crate::auth::{Principal, new_id};
@@ -91,28 +92,25 @@ async fn reserve(
                 )));
             }
             if !hilly {
-                Some(setpoint::route_terrain(&route, &s.bike)?)
+                Some(setpoint::route_terrain(
+                    &route,
+                    &s.bike,
+                    ems_core::plan::Cancel::NEVER,
+                )?)
             } else {
                 // Planning costs up to seconds of CPU: do it only for a bike that
-                // exists, and within the planner's permits (PLAN_CONCURRENCY, shared
-                // with POST /v1/plans), so routed reservations cannot take every
-                // core. The transaction below checks the bike again.
+                // exists, and in the planner pool (its permits are shared with
+                // POST /v1/plans), so routed reservations cannot take every core.
+                // The transaction below checks the bike again.
                 if s.store.bike(&req.bike_id).await?.is_none() {
                     return Err(ApiError::NotFound("no such bike".into()));
                 }
-                let Ok(permit) = s.planner.clone().try_acquire_owned() else {
-                    return Err(ApiError::Unavailable(
-                        "the planner is busy with other routes; retry in a second".into(),
-                    ));
-                };
                 let bike = s.bike;
                 Some(
-                    tokio::task::spawn_blocking(move || {
-                        let _permit = permit;
-                        setpoint::route_terrain(&route, &bike)
+                    planner::run(&s, move |cancel| {
+                        setpoint::route_terrain(&route, &bike, cancel)
                     })
-                    .await
-                    .map_err(|e| ApiError::Internal(format!("route task failed: {e}")))??,
+                    .await??,
                 )
             }
         }

@@ -39,7 +39,11 @@ async fn riders_and_operators_get_ems_core_plans_and_bad_routes_get_a_clear_422(
                       "bike": "fleet", "exact": true});
     let (st, v) = s.post("/v1/plans", Some(&rider_tok), body.clone()).await;
     assert_eq!(st, StatusCode::OK, "{v}");
-    let direct = ems_core::plan::plan(&serde_json::from_value(body).unwrap()).unwrap();
+    let direct = ems_core::plan::plan(
+        &serde_json::from_value(body).unwrap(),
+        ems_core::plan::Cancel::NEVER,
+    )
+    .unwrap();
     assert_eq!(
         v,
         serde_json::to_value(&direct).unwrap(),
@@ -272,5 +276,64 @@ async fn a_retried_routed_reservation_is_replayed_without_planning() {
     assert_eq!(again["setpoint"], first["setpoint"]);
     assert_eq!(s.dump().await, before, "a replay writes nothing");
     drop(held);
+    s.stop().await;
+}
+
+/// A plan whose request timed out is stopped, and gives its planner permit back:
+/// the planner runs on a blocking thread the timeout cannot reach, so fleetd
+/// raises ems-core's cancel flag when the request is dropped, and counts the
+/// plan as abandoned in `/metrics`. (That the planner stops at the flag within
+/// a thousand nodes is ems-core's test; uncancelled, this plan, 3 h at walking
+/// pace with the exact optimum, is about 20 s of a core.)
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_plan_whose_request_timed_out_is_stopped_and_frees_the_planner() {
+    let s = Server::start_with(Db::Sqlite, |c| {
+        c.plan_concurrency = 1;
+        c.plan_max_distance_m = 20_000.0;
+        c.plan_exact_max_duration = std::time::Duration::from_secs(3 * 3600);
+        c.long_poll_max = std::time::Duration::from_millis(500);
+        c.request_timeout = std::time::Duration::from_secs(1);
+    })
+    .await;
+    let (_, rider_tok) = s.rider("tess").await;
+    let long = json!({"points": [{"s_m": 0.0, "z_m": 100.0}, {"s_m": 5000.0, "z_m": 140.0},
+                                 {"s_m": 10000.0, "z_m": 100.0}],
+                      "duration_s": 10_800.0, "min_avg_speed_kmh": 3.3, "exact": true});
+    let (st, v) = s.post("/v1/plans", Some(&rider_tok), long).await;
+    assert_eq!(
+        st,
+        StatusCode::SERVICE_UNAVAILABLE,
+        "the request timed out: {v}"
+    );
+    // Whenever the plan ends (a safety net of 5 min, not a speed requirement),
+    // it must have ended abandoned.
+    for _ in 0..6000 {
+        if s.state.planner.available_permits() == 1 {
+            break;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+    }
+    assert_eq!(
+        s.state.planner.available_permits(),
+        1,
+        "the plan never ended"
+    );
+    let metrics = s
+        .http
+        .get(format!("{}/metrics", s.base))
+        .send()
+        .await
+        .unwrap()
+        .text()
+        .await
+        .unwrap();
+    assert!(
+        metrics.contains("fleetd_plans_abandoned_total 1\n"),
+        "the plan was not stopped by its request's end:\n{metrics}"
+    );
+    // The planner is free for the next rider.
+    let body = json!({"points": points(), "duration_s": 30.0, "min_avg_speed_kmh": 12.0});
+    let (st, v) = s.post("/v1/plans", Some(&rider_tok), body).await;
+    assert_eq!(st, StatusCode::OK, "{v}");
     s.stop().await;
 }
