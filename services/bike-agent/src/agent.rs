@@ -10,7 +10,7 @@
 
 use crate::backoff::Backoff;
 use crate::client::{ClientError, IdleReport, LockReport, UnlockCommand, lock_path, unlocked_path};
-use crate::session::{Assist, Session, SessionError};
+use crate::session::{Assist, Session, SessionError, lock_key};
 use crate::unconfirmed::Unconfirmed;
 use ems_core::ride::RideConfig;
 use ems_core::rider::RiderType;
@@ -101,7 +101,9 @@ pub async fn run(
     let mut next_outbox_try = Instant::now();
     let mut next_idle_try = Instant::now();
     let mut last_idle = Instant::now();
-    let mut last_report = Instant::now() - cfg.idle_report_every;
+    // None: the first idle report is due at once. (An instant one period
+    // back panicked for a period longer than the time since boot.)
+    let mut last_report: Option<Instant> = None;
     let mut ridden = VecDeque::new();
     // Left by an earlier run that could not ask the server in time.
     let mut unconfirmed = Unconfirmed::open(session.outbox.path());
@@ -131,7 +133,9 @@ pub async fn run(
         // Idle drain by wall time.
         session.bike.idle(last_idle.elapsed().as_secs_f64());
         last_idle = Instant::now();
-        if last_report.elapsed() >= cfg.idle_report_every && Instant::now() >= next_idle_try {
+        if last_report.is_none_or(|t| t.elapsed() >= cfg.idle_report_every)
+            && Instant::now() >= next_idle_try
+        {
             let report = IdleReport {
                 soc: session.bike.soc(),
                 lat: session.lat,
@@ -140,7 +144,7 @@ pub async fn run(
             };
             match session.client.idle_report(&report).await {
                 Ok(()) => {
-                    last_report = Instant::now();
+                    last_report = Some(Instant::now());
                     idle_backoff.reset();
                 }
                 Err(e) => {
@@ -152,10 +156,15 @@ pub async fn run(
                 }
             }
         }
+        // A report waits in the outbox: the poll ends in time for its next
+        // try (but lasts 2 s at least). Cut to 2 s for as long as a report was
+        // held (a 403, a server failing on it), it polled 12 times as often
+        // as the 25 s window while the outbox tried once a minute.
         let wait_s = if session.outbox.is_empty() {
             poll_wait_s
         } else {
-            poll_wait_s.min(2.0)
+            let until_retry = next_outbox_try.saturating_duration_since(Instant::now());
+            poll_wait_s.min(until_retry.as_secs_f64().max(2.0))
         };
         let poll_started = Instant::now();
         let polled = tokio::select! {
@@ -239,7 +248,10 @@ const RIDDEN_KEPT: usize = 16;
 /// the rider at an open bike with no EMS and the rental without a lock report.
 /// A command for a rental in `ridden` (a stale read listing it again; fleetd
 /// answers a repeated acknowledgement with 200) is ignored: the lock must not
-/// open again for a ride that is over.
+/// open again for a ride that is over. So is one whose lock report is still
+/// queued: `ridden` is empty after a restart, and a ride `reconcile` closed
+/// is in no `ridden`; riding it again, the bike found its report already
+/// queued and threw away the one of the ride it had just made.
 async fn handle_unlock(
     session: &mut Session,
     cfg: &AgentConfig,
@@ -249,7 +261,7 @@ async fn handle_unlock(
     cmd: &UnlockCommand,
     stop: &watch::Receiver<bool>,
 ) -> Result<bool, SessionError> {
-    if ridden.contains(&cmd.rental_id) {
+    if ridden.contains(&cmd.rental_id) || session.outbox.contains(&lock_key(&cmd.rental_id)) {
         tracing::warn!(rental = %cmd.rental_id, "unlock command for a rental already ridden; ignored");
         return Ok(false);
     }
@@ -290,7 +302,8 @@ async fn handle_unlock(
                 // operator force-closed it, or the server gave up on it while
                 // the acknowledgement was retried): the server waits for a
                 // lock report, and lists the bike nowhere until one comes.
-                // Kept for `reconcile`, which closes it as unopened.
+                // Kept for `reconcile`, which closes it as unopened (if the
+                // ride had started).
                 Some(state @ ("force_closed" | "lost_contact")) => {
                     tracing::warn!(rental = %cmd.rental_id, state, "acknowledged, but the rental was closed; staying locked, will close it as unopened");
                 }
@@ -309,7 +322,7 @@ async fn handle_unlock(
         Ok(_) => {}
         // Unanswered, or answered with a body that is not JSON (a truncated
         // or foreign answer): the acknowledgement may have been applied.
-        Err(e) if e.retryable() || matches!(e, ClientError::Decode(_)) => {
+        Err(e) if e.retryable() => {
             // No answer got through: the server may have started the ride.
             // The lock stays closed, and the bike asks once it can (`reconcile`).
             tracing::warn!(rental = %cmd.rental_id, error = %e, "unlock acknowledgement unanswered; staying locked, will ask the server");
@@ -340,15 +353,24 @@ async fn handle_unlock(
     let started = Instant::now();
     let outcome = session.ride(&cmd.setpoint, ride_cfg, cfg.assist)?;
     if cfg.realtime {
-        let remaining =
-            Duration::from_secs_f64(outcome.ride.duration_s).saturating_sub(started.elapsed());
-        tokio::time::sleep(remaining).await;
+        let remaining = Duration::try_from_secs_f64(outcome.ride.duration_s)
+            .unwrap_or_default()
+            .saturating_sub(started.elapsed());
+        // A shutdown ends the ride: its report is queued at once. Sleeping
+        // through it held a Ctrl-C for up to the whole ride, until a
+        // supervisor killed the agent and the ride was lost.
+        let mut stop = stop.clone();
+        tokio::select! {
+            _ = tokio::time::sleep(remaining) => {}
+            _ = stop.wait_for(|stopped| *stopped) => {}
+        }
     }
     // Move the bike by the ride's distance in a random direction (≈111 km per degree).
     let bearing: f64 = rng.random_range(0.0..std::f64::consts::TAU);
     let d_deg = outcome.ride.distance_m / 111_000.0 * 0.5;
-    session.lat += d_deg * bearing.cos();
-    session.lon += d_deg * bearing.sin() / session.lat.to_radians().cos().max(0.1);
+    if d_deg.is_finite() {
+        (session.lat, session.lon) = moved(session.lat, session.lon, d_deg, bearing);
+    }
     // In the server's time: a bike clock that is wrong would have the report
     // refused, or counted in the wrong window of the fleet statistics.
     let ended_at = session
@@ -377,10 +399,29 @@ async fn handle_unlock(
         tracing::error!("fault injection: exiting between lock and acknowledgement");
         std::process::exit(3);
     }
+    if *stop.borrow() {
+        // Durable already: delivered at the next start, not at the cost of
+        // holding up the shutdown for a server that may not answer.
+        return Ok(true);
+    }
     if let Err(e) = session.flush_outbox().await {
         tracing::warn!(error = %e, "lock report not delivered yet; it stays in the outbox");
     }
     Ok(true)
+}
+
+/// `(lat, lon)` moved `d_deg` degrees towards `bearing` (radians from north),
+/// kept in WGS84 range: across a pole down the other side, across the
+/// antimeridian into [-180, 180). fleetd refuses (422) a report out of range,
+/// and a refused lock report is dropped for good.
+fn moved(lat: f64, lon: f64, d_deg: f64, bearing: f64) -> (f64, f64) {
+    let mut lat = lat + d_deg * bearing.cos();
+    let mut lon = lon + d_deg * bearing.sin() / lat.to_radians().cos().max(0.1);
+    if lat.abs() > 90.0 {
+        lat = 180f64.copysign(lat) - lat;
+        lon += 180.0;
+    }
+    (lat, (lon + 180.0).rem_euclid(360.0) - 180.0)
 }
 
 /// Deliver a lock report the outbox could not hold, retrying transient
@@ -446,9 +487,14 @@ async fn reconcile(
             // A ride the server started and has not closed with a report:
             // still on, marked lost (the bike was offline for longer than
             // LOST_CONTACT_AFTER_S), or closed by an operator after it
-            // started. All three take a (late) lock report.
-            Ok(state) if matches!(state.as_str(), "active" | "lost_contact" | "force_closed") => {
-                tracing::warn!(rental = %entry.rental_id, %state, "the server started a ride this bike has no report of (never opened, or cut short by a restart); closing it");
+            // started. All three take a (late) lock report. One an operator
+            // closed before it started has no ride: fleetd refuses a report
+            // for it (409), as it would every time it was sent again.
+            Ok(r)
+                if matches!(r.state.as_str(), "active" | "lost_contact")
+                    || (r.state == "force_closed" && r.started) =>
+            {
+                tracing::warn!(rental = %entry.rental_id, state = %r.state, "the server started a ride this bike has no report of (never opened, or cut short by a restart); closing it");
                 let ended_at = session
                     .client
                     .server_now()
@@ -462,8 +508,9 @@ async fn reconcile(
                 }
             }
             Ok(_) => settled.push(entry.rental_id),
-            // Transient, or credentials an operator may yet fix (as the
-            // outbox keeps its reports on 401/403): asked again later.
+            // Transient (a captive portal's page among them), or credentials
+            // an operator may yet fix (as the outbox keeps its reports on
+            // 401/403): asked again later.
             Err(e) if e.retryable() || matches!(e.status(), Some(401 | 403)) => {}
             Err(e) => {
                 tracing::warn!(rental = %entry.rental_id, error = %e, "could not ask for a rental; forgetting it");
@@ -507,5 +554,24 @@ async fn retry_post(
             }
             answer => return answer,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::moved;
+    use std::f64::consts::{FRAC_PI_2, PI};
+
+    #[test]
+    fn a_ride_across_the_antimeridian_or_a_pole_stays_in_wgs84_range() {
+        // East across 180°: on the other side, at -179.99.
+        let (lat, lon) = moved(0.0, 179.99, 0.02, FRAC_PI_2);
+        assert!(lat.abs() < 1e-9 && (lon + 179.99).abs() < 1e-9);
+        // North across the pole: 0.01° down the other side, half-way round.
+        let (lat, lon) = moved(89.99, 10.0, 0.02, 0.0);
+        assert!((lat - 89.99).abs() < 1e-9 && (lon + 170.0).abs() < 1e-9);
+        // South across the pole, near the antimeridian.
+        let (lat, lon) = moved(-89.99, -170.0, 0.02, PI);
+        assert!((lat + 89.99).abs() < 1e-9 && (lon - 10.0).abs() < 1e-9);
     }
 }

@@ -9,7 +9,8 @@
 //! - `POST /v1/bikes/{id}/reports` reports SoC, position and faults while idle.
 //!
 //! Errors say whether a retry can help ([`ClientError::retryable`]): the
-//! network and 5xx/429 answers are transient, other 4xx answers are not.
+//! network, 5xx/429 answers and 2xx answers that are not the API's are
+//! transient, other 4xx answers are not.
 //! A `Retry-After` on an error answer is kept ([`ClientError::retry_after`])
 //! so that the callers' backoff waits at least that long.
 
@@ -26,6 +27,11 @@ use thiserror::Error;
 /// cap decides again. Five minutes is longer than any overload fleetd signals
 /// (it asks for 1 s) and short against a reservation's lifetime.
 pub const RETRY_AFTER_MAX: Duration = Duration::from_secs(300);
+
+/// The longest long-poll window the bike asks for, s. A longer one is asked
+/// as this: its timeout would not fit in a `Duration` (and no server holds a
+/// poll for an hour anyway).
+pub const POLL_WAIT_MAX_S: f64 = 3600.0;
 
 /// What went wrong talking to the server.
 #[derive(Debug, Error)]
@@ -44,20 +50,27 @@ pub enum ClientError {
         /// capped at [`RETRY_AFTER_MAX`].
         retry_after: Option<Duration>,
     },
-    /// The answer could not be decoded.
+    /// A 2xx answer that is not the API's (not JSON, or missing what it must
+    /// carry): a captive portal's page, a proxy's, a truncated body.
     #[error("unexpected answer: {0}")]
     Decode(String),
 }
 
 impl ClientError {
     /// Whether trying again later can succeed.
+    ///
+    /// An answer that cannot be decoded is transient: it did not come from
+    /// fleetd (a captive portal answers `200 text/html` to everything), so
+    /// the server may never have seen the request. Taken for a refusal, it
+    /// had the outbox drop every queued lock report in one flush, and the
+    /// agent forget the rentals it had to ask about. Every request the bike
+    /// makes is idempotent, so sending it again is safe.
     pub fn retryable(&self) -> bool {
         match self {
-            ClientError::Unreachable(_) => true,
+            ClientError::Unreachable(_) | ClientError::Decode(_) => true,
             ClientError::Status { status, .. } => {
                 *status >= 500 || *status == 429 || *status == 408
             }
-            ClientError::Decode(_) => false,
         }
     }
 
@@ -117,6 +130,17 @@ pub struct LockReport {
     pub ended_at: String,
     /// Energy summary.
     pub energy: RideEnergy,
+}
+
+/// How a rental stands, as far as the bike needs to know.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RentalState {
+    /// fleetd's state (`active`, `force_closed`, …).
+    pub state: String,
+    /// Whether the ride started (fleetd has its `started_at`): an operator
+    /// may force-close a rental before its ride began, and fleetd refuses a
+    /// lock report for that one (409 `rental_never_started`).
+    pub started: bool,
 }
 
 /// An idle report.
@@ -318,26 +342,36 @@ impl FleetClient {
             .await
     }
 
-    /// The state of a rental of this bike (`GET /v1/rentals/{id}`).
-    pub async fn rental_state(&self, rental_id: &str) -> Result<String, ClientError> {
+    /// How a rental of this bike stands (`GET /v1/rentals/{id}`).
+    pub async fn rental_state(&self, rental_id: &str) -> Result<RentalState, ClientError> {
         let url = format!("{}/v1/rentals/{rental_id}", self.base_url);
         let v = self
             .send(self.http.get(url), Duration::from_secs(20))
             .await?;
-        v.get("state")
+        let state = v
+            .get("state")
             .and_then(Value::as_str)
             .map(String::from)
-            .ok_or_else(|| ClientError::Decode("no `state` in the rental".into()))
+            .ok_or_else(|| ClientError::Decode("no `state` in the rental".into()))?;
+        let started = v.get("started_at").and_then(Value::as_str).is_some();
+        Ok(RentalState { state, started })
     }
 
     /// Long-poll for commands for up to `wait_s` seconds; unknown command
     /// types are skipped (a newer server may send more).
     pub async fn commands(&self, wait_s: f64) -> Result<Vec<UnlockCommand>, ClientError> {
+        // Bounded (NaN and negative windows are 0): the timeout of a longer
+        // window does not fit in a `Duration`, and building it panicked.
+        let wait_s = if wait_s >= 0.0 {
+            wait_s.min(POLL_WAIT_MAX_S)
+        } else {
+            0.0
+        };
         let url = format!(
             "{}/v1/bikes/{}/commands?wait_s={}",
             self.base_url, self.bike_id, wait_s
         );
-        let timeout = Duration::from_secs_f64(wait_s.max(0.0) + 15.0);
+        let timeout = Duration::from_secs_f64(wait_s + 15.0);
         let v = self.send(self.http.get(url), timeout).await?;
         let list = v
             .get("commands")
@@ -445,6 +479,7 @@ mod tests {
     #[test]
     fn transient_errors_are_retryable_and_refusals_are_not() {
         assert!(ClientError::Unreachable("refused".into()).retryable());
+        assert!(ClientError::Decode("a captive portal's page".into()).retryable());
         for (status, retry) in [
             (500, true),
             (503, true),

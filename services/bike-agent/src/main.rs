@@ -6,7 +6,7 @@
 
 use anyhow::{Context, Result};
 use bike_agent::agent::{self, AgentConfig};
-use bike_agent::client::FleetClient;
+use bike_agent::client::{FleetClient, POLL_WAIT_MAX_S};
 use bike_agent::hal::SimulatedBike;
 use bike_agent::outbox::Outbox;
 use bike_agent::session::{Assist, Session};
@@ -75,9 +75,10 @@ async fn main() -> Result<()> {
         (0.0..=1.0).contains(&args.soc),
         "--soc must be a fraction in 0..1"
     );
+    // Bounded: a window of 1e20 s has a timeout no `Duration` holds.
     anyhow::ensure!(
-        args.poll_wait_s.is_finite() && args.poll_wait_s >= 0.0,
-        "--poll-wait-s must be >= 0"
+        (0.0..=POLL_WAIT_MAX_S).contains(&args.poll_wait_s),
+        "--poll-wait-s must be in 0..{POLL_WAIT_MAX_S} s"
     );
     // Every idle and lock report carries the position: a bad one would have
     // every report refused (422) and dropped.

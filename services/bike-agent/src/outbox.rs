@@ -33,7 +33,7 @@
 //! changes nothing the second time.
 
 use serde::{Deserialize, Serialize};
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::fs::{File, OpenOptions};
 use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
@@ -124,8 +124,16 @@ pub struct Outbox {
     records: usize,
     durability: Durability,
     /// An append failed: the log may end in part of a record (a short write
-    /// on a full disk) that the next append would glue onto.
+    /// on a full disk) that the next append would glue onto. Or a compaction
+    /// failed after its rename: `file` may be the old log, unlinked.
     torn: bool,
+    /// Failed deliveries in a row, by key, since this process opened the
+    /// outbox (not on disk: after a restart every message has a fresh start).
+    failures: HashMap<String, u32>,
+    /// Test hook: the reopen after a compaction's rename fails, as it does
+    /// when the process is out of file descriptors.
+    #[cfg(test)]
+    fail_reopen: bool,
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> OutboxError + '_ {
@@ -282,6 +290,9 @@ impl Outbox {
             records,
             durability,
             torn: false,
+            failures: HashMap::new(),
+            #[cfg(test)]
+            fail_reopen: false,
         };
         keep_unreadable(&outbox.path, &unreadable);
         // A torn tail would glue onto the next append; compacting rewrites it
@@ -302,7 +313,7 @@ impl Outbox {
         path: &str,
         body: serde_json::Value,
     ) -> Result<bool, OutboxError> {
-        if self.pending.values().any(|e| e.key == key) {
+        if self.contains(key) {
             return Ok(false);
         }
         let entry = OutboxEntry {
@@ -320,7 +331,7 @@ impl Outbox {
 
     /// The server acknowledged `key`: retire it (no-op if it is not queued).
     pub fn ack(&mut self, key: &str) -> Result<(), OutboxError> {
-        if !self.pending.values().any(|e| e.key == key) {
+        if !self.contains(key) {
             return Ok(());
         }
         // Not fsynced: a lost ack only resends an idempotent message. For the
@@ -333,11 +344,25 @@ impl Outbox {
             Fsync::No,
         );
         self.pending.retain(|_, e| e.key != key);
+        self.failures.remove(key);
         written?;
         if self.records - self.pending.len() > COMPACT_AFTER_RETIRED {
             self.compact()?;
         }
         Ok(())
+    }
+
+    /// Whether a message is queued under `key`.
+    pub fn contains(&self, key: &str) -> bool {
+        self.pending.values().any(|e| e.key == key)
+    }
+
+    /// Count a failed delivery of `key`; how many failed in a row since it
+    /// was queued (or the outbox opened). Forgotten when it is acknowledged.
+    pub fn delivery_failed(&mut self, key: &str) -> u32 {
+        let n = self.failures.entry(key.to_string()).or_default();
+        *n = n.saturating_add(1);
+        *n
     }
 
     /// Queued messages, oldest first.
@@ -366,7 +391,6 @@ impl Outbox {
             // record, this one would be unreadable on replay, and lost
             // although it was fsynced and reported queued.
             self.compact()?;
-            self.torn = false;
         }
         let mut line = serde_json::to_vec(record)?;
         line.push(b'\n');
@@ -400,9 +424,15 @@ impl Outbox {
             }
         }
         std::fs::rename(&tmp, &self.path).map_err(io(&self.path))?;
-        // Append to the new file before anything else can fail: were the
-        // directory's fsync below to fail with the old handle kept, every later
-        // append would go to the unlinked old log and be lost on reopen.
+        // Until this compaction is done, the next append compacts first: if
+        // the reopen fails, `file` is still the old log, which the rename
+        // unlinked, and appends to it would return Ok and vanish on reopen; if
+        // the directory's fsync fails, a power cut may bring the old log back.
+        self.torn = true;
+        #[cfg(test)]
+        if self.fail_reopen {
+            return Err(io(&self.path)(std::io::Error::other("test: no reopen")));
+        }
         self.file = OpenOptions::new()
             .append(true)
             .open(&self.path)
@@ -411,6 +441,7 @@ impl Outbox {
         if self.durability == Durability::PowerCut {
             sync_dir_of(&self.path).map_err(io(&self.path))?;
         }
+        self.torn = false;
         Ok(())
     }
 }
@@ -615,14 +646,14 @@ mod tests {
             assert!(o.push("c", "lock_report", "/c", json!(3)).unwrap());
             return;
         }
-        if std::process::Command::new("prlimit")
+        // Fails rather than skips: a skipped test reads as a passed one.
+        let prlimit = std::process::Command::new("prlimit")
             .arg("--version")
-            .output()
-            .is_err()
-        {
-            eprintln!("skipped: no prlimit(1)");
-            return;
-        }
+            .output();
+        assert!(
+            prlimit.is_ok_and(|o| o.status.success()),
+            "this test needs prlimit(1), from util-linux"
+        );
         let dir = tempfile::tempdir().unwrap();
         let mut child = std::process::Command::new("sh")
             .arg("-c")
@@ -721,6 +752,30 @@ mod tests {
             String::from_utf8_lossy(&out.stdout),
             String::from_utf8_lossy(&out.stderr)
         );
+    }
+
+    /// A compaction (here the one an ack triggers) whose reopen fails after
+    /// the rename left `file` on the old log, unlinked: the next push
+    /// returned Ok and was gone on reopen. It now compacts again first.
+    #[test]
+    fn an_append_after_a_compaction_that_failed_half_way_is_kept() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("o.log");
+        let mut o = Outbox::open(&path).unwrap();
+        o.push("a", "lock_report", "/a", json!(1)).unwrap();
+        o.fail_reopen = true;
+        let compaction_failed = (0..2 * COMPACT_AFTER_RETIRED).any(|k| {
+            let key = format!("k{k}");
+            o.push(&key, "lock_report", "/k", json!(k)).unwrap();
+            o.ack(&key).is_err()
+        });
+        assert!(compaction_failed, "no compaction was triggered");
+        o.fail_reopen = false;
+        assert!(o.push("b", "lock_report", "/b", json!(2)).unwrap());
+        drop(o);
+        let o = Outbox::open(&path).unwrap();
+        let keys: Vec<_> = o.pending().into_iter().map(|e| e.key).collect();
+        assert_eq!(keys, ["a", "b"], "b was fsynced and reported queued");
     }
 
     #[test]

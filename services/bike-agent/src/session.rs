@@ -12,9 +12,10 @@
 //! A report the server refuses for good (404 unknown rental, 409 a different
 //! report already closed it, 422 invalid) is dropped from the outbox with an
 //! error log: resending cannot change the answer. Transient failures
-//! (unreachable, 5xx, 429) and authentication failures (401/403: an operator
-//! can fix the token or the rental) keep it queued; a 403 concerns one report
-//! only, and the ones behind it are still sent.
+//! (unreachable, 5xx, 429, a 2xx that is not fleetd's) and authentication
+//! failures (401/403: an operator can fix the token or the rental) keep it
+//! queued; a 403 concerns one report only, and the ones behind it are still
+//! sent, as they are behind a report the server keeps failing on (5xx).
 
 use crate::client::{ClientError, FleetClient, LockReport, RideEnergy, lock_path};
 use crate::hal::SimulatedBike;
@@ -84,6 +85,15 @@ pub struct FlushStats {
     pub dropped: usize,
 }
 
+/// Consecutive 5xx answers to one report after which a flush passes over it
+/// to the reports behind it.
+pub const SKIP_AFTER_FAILURES: u32 = 3;
+
+/// The outbox key of a rental's lock report.
+pub fn lock_key(rental_id: &str) -> String {
+    format!("lock:{rental_id}")
+}
+
 impl Session {
     /// Deliver queued messages oldest first; stop at the first transient
     /// failure (returned) so the caller can back off and retry.
@@ -95,6 +105,12 @@ impl Session {
     /// report at the head of the queue held every later lock report for
     /// good. The flush then ends with that 403, so the caller backs off
     /// before asking again.
+    ///
+    /// A report answered with a 5xx [`SKIP_AFTER_FAILURES`] times in a row
+    /// is passed over the same way (and kept): a server that answers the
+    /// others is failing on that one report (a bug its data trips), and it
+    /// held every ride after it. Until then a 5xx stops the flush, as an
+    /// overloaded server would have it.
     pub async fn flush_outbox(&mut self) -> Result<FlushStats, ClientError> {
         let mut stats = FlushStats::default();
         let mut held = None;
@@ -106,6 +122,14 @@ impl Session {
                 }
                 Err(e) if e.status() == Some(403) => {
                     tracing::warn!(key = %entry.key, error = %e, "lock report refused to this bike; kept, and the next ones sent");
+                    held.get_or_insert(e);
+                }
+                Err(e) if e.status().is_some_and(|s| s >= 500) => {
+                    let failures = self.outbox.delivery_failed(&entry.key);
+                    if failures < SKIP_AFTER_FAILURES {
+                        return Err(e);
+                    }
+                    tracing::warn!(key = %entry.key, error = %e, failures, "lock report keeps failing; kept, and the next ones sent");
                     held.get_or_insert(e);
                 }
                 Err(e) if e.retryable() || e.status() == Some(401) => return Err(e),
@@ -121,7 +145,7 @@ impl Session {
                 if stats.delivered > 0 {
                     tracing::info!(
                         delivered = stats.delivered,
-                        "outbox delivered the reports behind a refused one"
+                        "outbox delivered the reports behind a held one"
                     );
                 }
                 Err(e)
@@ -207,7 +231,7 @@ impl Session {
     ) -> Result<bool, SessionError> {
         let body = serde_json::to_value(report).map_err(OutboxError::from)?;
         Ok(self.outbox.push(
-            &format!("lock:{rental_id}"),
+            &lock_key(rental_id),
             "lock_report",
             &lock_path(rental_id),
             body,

@@ -6,7 +6,8 @@ use bike_agent::agent::{self, AgentConfig};
 use bike_agent::client::FleetClient;
 use bike_agent::hal::SimulatedBike;
 use bike_agent::outbox::Outbox;
-use bike_agent::session::{Session, SessionError};
+use bike_agent::session::{SKIP_AFTER_FAILURES, Session, SessionError};
+use bike_agent::unconfirmed::Unconfirmed;
 use ems_core::ems::profile::Profile;
 use ems_core::ems::{SetpointInput, compute_setpoint};
 
@@ -33,7 +34,9 @@ async fn stub(handler: Handler) -> (String, Log) {
     .await
 }
 
-/// [`stub`] whose answers may carry headers.
+/// [`stub`] whose answers may carry headers. An answer that names its own
+/// `Content-Type` and is a JSON string is sent as that string's bytes (a
+/// captive portal's `text/html` page, say); every other answer as JSON.
 async fn stub_with_headers(handler: HeaderHandler) -> (String, Log) {
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let base = format!("http://{}", listener.local_addr().unwrap());
@@ -81,13 +84,19 @@ async fn stub_with_headers(handler: HeaderHandler) -> (String, Log) {
                     serde_json::from_slice(&buf[head_end..head_end + len]).unwrap_or(Value::Null);
                 let (status, headers, answer) = handler(&method, &path, &body);
                 seen.lock().unwrap().push((method, path, body));
-                let answer = answer.to_string();
+                let raw = headers
+                    .iter()
+                    .any(|(k, _)| k.eq_ignore_ascii_case("content-type"));
+                let (answer, json_type) = match answer {
+                    Value::String(page) if raw => (page, ""),
+                    answer => (answer.to_string(), "Content-Type: application/json\r\n"),
+                };
                 let headers: String = headers
                     .iter()
                     .map(|(k, v)| format!("{k}: {v}\r\n"))
                     .collect();
                 let res = format!(
-                    "HTTP/1.1 {status} X\r\nContent-Type: application/json\r\nContent-Length: {}\r\n{headers}Connection: close\r\n\r\n{answer}",
+                    "HTTP/1.1 {status} X\r\n{json_type}Content-Length: {}\r\n{headers}Connection: close\r\n\r\n{answer}",
                     answer.len()
                 );
                 let _ = sock.write_all(res.as_bytes()).await;
@@ -518,16 +527,21 @@ async fn a_bike_clock_three_days_behind_reports_the_ride_end_in_the_servers_time
     );
 }
 
+/// Rental r1 as fleetd shows it in `state`, its ride started.
+fn started(state: &str) -> Value {
+    json!({ "id": "r1", "state": state, "started_at": "2030-01-01T00:00:00.000Z" })
+}
+
 /// An agent whose every unlock acknowledgement goes unanswered (503), asked
-/// afterwards how the rental stands: the server says `state`. Returns the
+/// afterwards how the rental stands: the server shows `rental`. Returns the
 /// log once the agent has sent a lock report or polled three more times
 /// after asking.
-async fn unanswered_acknowledgement(state: &'static str) -> Log {
+async fn unanswered_acknowledgement(rental: Value) -> Log {
     let commands = offered_once(unlock_command("r1", setpoint()));
     let (base, log) = stub(Arc::new(move |m, p, _| match (m, p) {
         ("GET", p) if p.contains("/commands") => (200, commands()),
         ("POST", p) if p.ends_with("/unlocked") => (503, json!({"detail": "overloaded"})),
-        ("GET", "/v1/rentals/r1") => (200, json!({ "id": "r1", "state": state })),
+        ("GET", "/v1/rentals/r1") => (200, rental.clone()),
         ("POST", p) if p.ends_with("/lock") => (200, json!({"state": "completed"})),
         _ => (404, json!({})),
     }))
@@ -550,7 +564,7 @@ async fn unanswered_acknowledgement(state: &'static str) -> Log {
 
 #[tokio::test]
 async fn a_ride_the_server_started_but_the_lock_never_opened_for_is_closed_as_unopened() {
-    let log = unanswered_acknowledgement("active").await;
+    let log = unanswered_acknowledgement(started("active")).await;
     let acks = count(&log, |m, p| m == "POST" && p.ends_with("/unlocked"));
     assert_eq!(acks, 2, "the configured attempts");
     let reports = lock_reports(&log);
@@ -562,7 +576,20 @@ async fn a_ride_the_server_started_but_the_lock_never_opened_for_is_closed_as_un
 
 #[tokio::test]
 async fn an_unanswered_acknowledgement_of_a_rental_that_did_not_start_sends_nothing() {
-    let log = unanswered_acknowledgement("expired").await;
+    let expired = json!({ "id": "r1", "state": "expired", "started_at": null });
+    let log = unanswered_acknowledgement(expired).await;
+    assert_eq!(count(&log, |m, p| m == "GET" && p == "/v1/rentals/r1"), 1);
+    assert_eq!(count(&log, |m, p| m == "POST" && p.ends_with("/lock")), 0);
+}
+
+/// An operator force-closed the rental before its ride began (fleetd shows
+/// no `started_at`): there was no ride, and fleetd refuses a lock report for
+/// it (409 `rental_never_started`), so none is sent and the rental is
+/// settled (asked once). The bike used to send one, refused every time.
+#[tokio::test]
+async fn an_unanswered_acknowledgement_of_a_rental_closed_before_it_started_sends_nothing() {
+    let closed = json!({ "id": "r1", "state": "force_closed", "started_at": null });
+    let log = unanswered_acknowledgement(closed).await;
     assert_eq!(count(&log, |m, p| m == "GET" && p == "/v1/rentals/r1"), 1);
     assert_eq!(count(&log, |m, p| m == "POST" && p.ends_with("/lock")), 0);
 }
@@ -595,7 +622,7 @@ async fn an_unanswered_acknowledgement_is_still_reconciled_after_a_restart() {
     // closes it as unopened.
     let (base, log) = stub(Arc::new(move |m, p, _| match (m, p) {
         ("GET", p) if p.contains("/commands") => (200, json!({"commands": []})),
-        ("GET", "/v1/rentals/r1") => (200, json!({"id": "r1", "state": "active"})),
+        ("GET", "/v1/rentals/r1") => (200, started("active")),
         ("POST", "/v1/rentals/r1/lock") => (200, json!({"state": "completed"})),
         _ => (404, json!({})),
     }))
@@ -689,40 +716,51 @@ async fn an_empty_instant_answer_is_not_polled_again_at_once() {
 #[tokio::test]
 async fn an_unanswered_acknowledgement_of_a_ride_since_lost_or_closed_is_closed_as_unopened() {
     for state in ["lost_contact", "force_closed"] {
-        let log = unanswered_acknowledgement(state).await;
+        let log = unanswered_acknowledgement(started(state)).await;
         let locks = lock_reports(&log);
         assert_eq!(locks.len(), 1, "{state}");
         assert_eq!(locks[0]["duration_s"], 0.0, "{state}");
     }
 }
 
-/// A 200 to the acknowledgement that carries no rental (a proxy's page):
-/// the lock stays closed, and the bike asks the server how the rental
-/// stands; it was started, so the unopened ride is closed.
+/// A 200 to the acknowledgement that carries no rental: JSON without one,
+/// or a proxy's HTML page (not JSON at all). The lock stays closed, and the
+/// bike asks the server how the rental stands; it was started, so the
+/// unopened ride is closed.
 #[tokio::test]
 async fn an_acknowledgement_answered_without_a_rental_is_asked_about() {
-    let commands = offered_once(unlock_command("r1", setpoint()));
-    let (base, log) = stub(Arc::new(move |m, p, _| match (m, p) {
-        ("GET", p) if p.contains("/commands") => (200, commands()),
-        ("POST", p) if p.ends_with("/unlocked") => (200, json!("<html>gateway</html>")),
-        ("GET", "/v1/rentals/r1") => (200, json!({ "id": "r1", "state": "active" })),
-        ("POST", p) if p.ends_with("/lock") => (200, json!({"state": "completed"})),
-        _ => (404, json!({})),
-    }))
-    .await;
-    let dir = tempfile::tempdir().unwrap();
-    let mut s = session(&base, Outbox::open(dir.path().join("o.log")).unwrap());
-    run_until(&mut s, &log, |log| {
-        count(log, |m, p| m == "POST" && p.ends_with("/lock")) > 0
-    })
-    .await
-    .unwrap();
-    let locks = lock_reports(&log);
-    assert_eq!(locks.len(), 1);
-    assert_eq!(
-        locks[0]["duration_s"], 0.0,
-        "an unopened ride, not a ridden one"
-    );
+    let html = vec![("Content-Type", "text/html".to_string())];
+    for (headers, page) in [
+        (vec![], json!("<html>gateway</html>")),
+        (html, json!("<html>")),
+    ] {
+        let commands = offered_once(unlock_command("r1", setpoint()));
+        let (base, log) = stub_with_headers(Arc::new(move |m, p, _| match (m, p) {
+            ("GET", p) if p.contains("/commands") => (200, vec![], commands()),
+            ("POST", p) if p.ends_with("/unlocked") => (200, headers.clone(), page.clone()),
+            ("GET", "/v1/rentals/r1") => (200, vec![], started("active")),
+            ("POST", p) if p.ends_with("/lock") => (200, vec![], json!({"state": "completed"})),
+            _ => (404, vec![], json!({})),
+        }))
+        .await;
+        let dir = tempfile::tempdir().unwrap();
+        let mut s = session(&base, Outbox::open(dir.path().join("o.log")).unwrap());
+        let cfg = AgentConfig {
+            retry_attempts: 2,
+            ..config()
+        };
+        run_until_with(&mut s, &cfg, &log, |log| {
+            count(log, |m, p| m == "POST" && p.ends_with("/lock")) > 0
+        })
+        .await
+        .unwrap();
+        let locks = lock_reports(&log);
+        assert_eq!(locks.len(), 1);
+        assert_eq!(
+            locks[0]["duration_s"], 0.0,
+            "an unopened ride, not a ridden one"
+        );
+    }
 }
 
 /// A shutdown while the unlock acknowledgement waits out a 5-minute
@@ -913,7 +951,7 @@ async fn a_ride_cut_short_by_a_crash_is_closed_at_the_next_start() {
 
     let (base, log) = stub(Arc::new(move |m, p, _| match (m, p) {
         ("GET", p) if p.contains("/commands") => (200, json!({"commands": []})),
-        ("GET", "/v1/rentals/r1") => (200, json!({"id": "r1", "state": "active"})),
+        ("GET", "/v1/rentals/r1") => (200, started("active")),
         ("POST", "/v1/rentals/r1/lock") => (200, json!({"state": "completed"})),
         _ => (404, json!({})),
     }))
@@ -975,7 +1013,7 @@ async fn an_acknowledged_unlock_of_a_ride_closed_meanwhile_is_closed_as_unopened
         let (base, log) = stub(Arc::new(move |m, p, _| match (m, p) {
             ("GET", p) if p.contains("/commands") => (200, commands()),
             ("POST", p) if p.ends_with("/unlocked") => (200, json!({"id": "r1", "state": state})),
-            ("GET", "/v1/rentals/r1") => (200, json!({"id": "r1", "state": state})),
+            ("GET", "/v1/rentals/r1") => (200, started(state)),
             ("POST", "/v1/rentals/r1/lock") => (200, json!({"state": "completed"})),
             _ => (404, json!({})),
         }))
@@ -993,4 +1031,292 @@ async fn an_acknowledged_unlock_of_a_ride_closed_meanwhile_is_closed_as_unopened
         drop(s);
         assert!(bike_agent::unconfirmed::Unconfirmed::open(&path).is_empty());
     }
+}
+
+/// The waits of the command polls the stub saw, in order.
+fn poll_windows(log: &Log) -> Vec<f64> {
+    log.lock()
+        .unwrap()
+        .iter()
+        .filter_map(|(_, p, _)| p.split("wait_s=").nth(1)?.parse().ok())
+        .collect()
+}
+
+/// A captive portal answers `200 text/html` to everything. The queued lock
+/// report stays queued, and the rental the bike has to ask about stays
+/// listed: both used to be taken for a refusal, the report dropped and the
+/// rental forgotten.
+#[tokio::test]
+async fn a_captive_portals_page_neither_drops_a_queued_report_nor_forgets_a_rental() {
+    let page = || {
+        let html = vec![("Content-Type", "text/html".to_string())];
+        (200, html, json!("<html><form>Log in</form></html>"))
+    };
+    let (base, log) = stub_with_headers(Arc::new(move |m, p, _| match (m, p) {
+        ("GET", p) if p.contains("/commands") => (200, vec![], json!({"commands": []})),
+        ("POST", "/v1/rentals/r1/lock") | ("GET", "/v1/rentals/r2") => page(),
+        _ => (404, vec![], json!({})),
+    }))
+    .await;
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("o.log");
+    let mut outbox = Outbox::open(&path).unwrap();
+    outbox
+        .push("lock:r1", "lock_report", "/v1/rentals/r1/lock", json!({}))
+        .unwrap();
+    Unconfirmed::open(&path).add("r2", serde_json::from_value(setpoint()).unwrap());
+    let mut s = session(&base, outbox);
+    let asked = polls_after_first("GET", "/v1/rentals/r2", 3);
+    run_until(&mut s, &log, move |log| {
+        asked(log) && count(log, |m, p| m == "POST" && p.ends_with("/lock")) > 0
+    })
+    .await
+    .unwrap();
+    assert!(s.outbox.contains("lock:r1"), "the report was dropped");
+    drop(s);
+    let kept = Unconfirmed::open(&path);
+    assert_eq!(kept.entries().len(), 1, "the rental was forgotten");
+}
+
+/// An unlock offered again for a rental whose lock report is still queued
+/// (a restart emptied the memory of rides; or `reconcile` closed the ride and
+/// the server has not got that report yet) is not acknowledged: the ride is
+/// over. It was ridden again, and its report thrown away as already queued.
+#[tokio::test]
+async fn an_unlock_offered_again_while_its_report_is_queued_is_not_ridden_again() {
+    let sp = setpoint();
+    let (base, log) = stub(Arc::new(move |m, p, _| match (m, p) {
+        ("GET", p) if p.contains("/commands") => {
+            (200, json!({"commands": [unlock_command("r1", sp.clone())]}))
+        }
+        ("POST", p) if p.ends_with("/unlocked") => (200, json!({"state": "active"})),
+        ("POST", p) if p.ends_with("/lock") => (503, json!({"detail": "busy"})),
+        _ => (404, json!({})),
+    }))
+    .await;
+    let dir = tempfile::tempdir().unwrap();
+    let mut outbox = Outbox::open(dir.path().join("o.log")).unwrap();
+    let report = json!({"distance_m": 1234.0});
+    outbox
+        .push(
+            "lock:r1",
+            "lock_report",
+            "/v1/rentals/r1/lock",
+            report.clone(),
+        )
+        .unwrap();
+    let mut s = session(&base, outbox);
+    run_until(&mut s, &log, |log| {
+        count(log, |_, p| p.contains("/commands")) >= 3
+    })
+    .await
+    .unwrap();
+    let acks = count(&log, |m, p| m == "POST" && p.ends_with("/unlocked"));
+    assert_eq!(acks, 0, "a ride that is over was acknowledged again");
+    assert_eq!(s.outbox.pending()[0].body, report);
+}
+
+/// A report held in the outbox no longer cuts every long poll to 2 s: the
+/// poll ends in time for the outbox's next try, so with that a minute away
+/// (a 403 with `Retry-After: 60`) it lasts the agent's 25 s window, and with
+/// it 5 s away (a 503 with `Retry-After: 5`) it lasts at most those 5 s.
+#[tokio::test]
+async fn a_held_report_shortens_the_long_poll_only_until_its_next_try() {
+    for (status, retry_after, longest) in [(403, "60", 25.0), (503, "5", 5.0)] {
+        let (base, log) = stub_with_headers(Arc::new(move |m, p, _| match (m, p) {
+            ("GET", p) if p.contains("/commands") => (200, vec![], json!({"commands": []})),
+            ("POST", p) if p.ends_with("/lock") => (
+                status,
+                vec![("Retry-After", retry_after.to_string())],
+                json!({"detail": "not now"}),
+            ),
+            _ => (404, vec![], json!({})),
+        }))
+        .await;
+        let dir = tempfile::tempdir().unwrap();
+        let mut outbox = Outbox::open(dir.path().join("o.log")).unwrap();
+        outbox
+            .push("lock:r1", "lock_report", "/v1/rentals/r1/lock", json!({}))
+            .unwrap();
+        let mut s = session(&base, outbox);
+        let cfg = AgentConfig {
+            poll_wait_s: 25.0,
+            ..config()
+        };
+        run_until_with(&mut s, &cfg, &log, |log| {
+            count(log, |_, p| p.contains("/commands")) >= 3
+        })
+        .await
+        .unwrap();
+        let windows = poll_windows(&log);
+        assert!(
+            windows.iter().all(|w| (2.0..=longest).contains(w)),
+            "{status}: {windows:?}"
+        );
+        if status == 403 {
+            assert!(windows.iter().all(|w| *w == 25.0), "{windows:?}");
+        }
+    }
+}
+
+/// A report the server answers 500 every time (a bug its data trips) is
+/// passed over after [`SKIP_AFTER_FAILURES`] tries in a row, and kept; the
+/// report queued behind it, which the server takes, is delivered. It used to
+/// wait behind the failing one for good.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_report_the_server_keeps_failing_on_does_not_hold_the_ones_behind_it() {
+    let (base, log) = stub(Arc::new(|m, p, _| match (m, p) {
+        ("POST", "/v1/rentals/r1/lock") => (500, json!({"detail": "internal error"})),
+        ("POST", p) if p.ends_with("/lock") => (200, json!({"state": "completed"})),
+        _ => (404, json!({})),
+    }))
+    .await;
+    let dir = tempfile::tempdir().unwrap();
+    let mut outbox = Outbox::open(dir.path().join("o.log")).unwrap();
+    for r in ["r1", "r2"] {
+        let path = format!("/v1/rentals/{r}/lock");
+        outbox
+            .push(&format!("lock:{r}"), "lock_report", &path, json!({}))
+            .unwrap();
+    }
+    let mut s = session(&base, outbox);
+    for _ in 0..SKIP_AFTER_FAILURES {
+        let e = s.flush_outbox().await.unwrap_err();
+        assert_eq!(e.status(), Some(500), "the caller backs off: {e}");
+    }
+    let sent: Vec<String> = log
+        .lock()
+        .unwrap()
+        .iter()
+        .map(|(_, p, _)| p.clone())
+        .collect();
+    let mut expected = vec!["/v1/rentals/r1/lock"; SKIP_AFTER_FAILURES as usize];
+    expected.push("/v1/rentals/r2/lock");
+    assert_eq!(sent, expected);
+    let left: Vec<String> = s.outbox.pending().into_iter().map(|e| e.key).collect();
+    assert_eq!(
+        left,
+        ["lock:r1"],
+        "the failing report is kept, r2 delivered"
+    );
+}
+
+/// Rides that start a few metres from the antimeridian and the North Pole:
+/// every lock report's position is in WGS84 range (fleetd refuses one that is
+/// not, and a refused report is dropped for good). The position used to run
+/// past ±180° and 90°.
+#[tokio::test]
+async fn rides_across_the_antimeridian_and_a_pole_report_positions_in_range() {
+    let rides = 4;
+    let offered = Mutex::new(0);
+    let sp = setpoint();
+    let (base, log) = stub(Arc::new(move |m, p, _| match (m, p) {
+        ("GET", p) if p.contains("/commands") => {
+            let mut n = offered.lock().unwrap();
+            *n += 1;
+            let cmds = if *n <= rides {
+                vec![unlock_command(&format!("r{n}"), sp.clone())]
+            } else {
+                vec![]
+            };
+            (200, json!({ "commands": cmds }))
+        }
+        ("POST", p) if p.ends_with("/unlocked") => (200, json!({"state": "active"})),
+        ("POST", p) if p.ends_with("/lock") => (200, json!({"state": "completed"})),
+        _ => (404, json!({})),
+    }))
+    .await;
+    let dir = tempfile::tempdir().unwrap();
+    let mut s = session(&base, Outbox::open(dir.path().join("o.log")).unwrap());
+    // The first ride goes west (seed 1): across -180°, then across 90°.
+    (s.lat, s.lon) = (89.999, -179.999);
+    run_until(&mut s, &log, move |log| {
+        count(log, |m, p| m == "POST" && p.ends_with("/lock")) >= rides
+    })
+    .await
+    .unwrap();
+    let positions: Vec<(f64, f64)> = log
+        .lock()
+        .unwrap()
+        .iter()
+        .filter(|(m, p, _)| m == "POST" && p.ends_with("/lock"))
+        .map(|(_, _, b)| (b["lat"].as_f64().unwrap(), b["lon"].as_f64().unwrap()))
+        .collect();
+    assert_eq!(positions.len(), rides);
+    assert!(
+        positions
+            .iter()
+            .all(|(lat, lon)| lat.abs() <= 90.0 && lon.abs() <= 180.0),
+        "{positions:?}"
+    );
+}
+
+/// An idle-report period longer than the time since the machine booted (the
+/// monotonic clock's age) does not panic: the first report is still sent at
+/// once, and the next not before the period.
+#[tokio::test]
+async fn an_idle_report_period_longer_than_the_uptime_does_not_panic() {
+    let (base, log) = stub(Arc::new(|m, p, _| match (m, p) {
+        ("GET", p) if p.contains("/commands") => (200, json!({"commands": []})),
+        ("POST", p) if p.ends_with("/reports") => (200, json!({})),
+        _ => (404, json!({})),
+    }))
+    .await;
+    let dir = tempfile::tempdir().unwrap();
+    let mut s = session(&base, Outbox::open(dir.path().join("o.log")).unwrap());
+    let cfg = AgentConfig {
+        idle_report_every: Duration::MAX,
+        ..config()
+    };
+    run_until_with(&mut s, &cfg, &log, |log| {
+        count(log, |_, p| p.contains("/commands")) >= 3
+    })
+    .await
+    .unwrap();
+    assert_eq!(count(&log, |_, p| p.ends_with("/reports")), 1);
+}
+
+/// A shutdown in the middle of a `--realtime` ride ends the ride: its report
+/// is queued at once and the agent stops. It used to sleep out the rest of
+/// the ride (20 minutes here) with the shutdown ignored. The 60 s cap only
+/// keeps a broken agent from hanging the suite.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_shutdown_in_the_middle_of_a_realtime_ride_queues_its_report_at_once() {
+    let commands = offered_once(unlock_command("r1", setpoint()));
+    let (base, log) = stub(Arc::new(move |m, p, _| match (m, p) {
+        ("GET", p) if p.contains("/commands") => (200, commands()),
+        ("POST", p) if p.ends_with("/unlocked") => (200, json!({"id": "r1", "state": "active"})),
+        ("POST", p) if p.ends_with("/lock") => (503, json!({"detail": "busy"})),
+        _ => (404, json!({})),
+    }))
+    .await;
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("o.log");
+    let mut s = session(&base, Outbox::open(&path).unwrap());
+    let cfg = AgentConfig {
+        realtime: true,
+        ..config()
+    };
+    let (tx, rx) = tokio::sync::watch::channel(false);
+    let watched = log.clone();
+    tokio::spawn(async move {
+        while count(&watched, |m, p| m == "POST" && p.ends_with("/unlocked")) == 0 {
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+        // Well into the 20-minute ride (computed at once, then paced).
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        let _ = tx.send(true);
+    });
+    let ran = tokio::time::timeout(Duration::from_secs(60), agent::run(&mut s, &cfg, rx)).await;
+    assert!(ran.is_ok(), "the agent did not stop");
+    ran.unwrap().unwrap();
+    let queued = s.outbox.pending();
+    assert_eq!(queued.len(), 1, "the ride's report was not queued");
+    assert_eq!(queued[0].key, "lock:r1");
+    assert!(
+        queued[0].body["distance_m"].as_f64().unwrap() > 0.0,
+        "a ridden ride"
+    );
+    drop(s);
+    assert!(Unconfirmed::open(&path).is_empty());
 }

@@ -38,6 +38,8 @@ fn bad_start_up_values_are_refused_with_a_message_that_names_them() {
         (&["--lat", "95"][..], "--lat"),
         (&["--lon", "NaN"][..], "--lon"),
         (&["--poll-wait-s=-1"][..], "--poll-wait-s"),
+        // Its timeout would not fit in a Duration: it panicked at the first poll.
+        (&["--poll-wait-s", "1e20"][..], "--poll-wait-s"),
     ] {
         let (ok, err) = run(args);
         assert!(!ok, "{args:?} was accepted");
