@@ -77,8 +77,10 @@ fn classifier_truth_table() {
         // Downhill below −1.25°, pedalling or not.
         (6.0, 0.0, deg(-2.0), Manoeuvre::Downhill),
         (6.0, engaged_cadence(6.0), deg(-2.0), Manoeuvre::Downhill),
-        // Braking: back-pedalling on flat.
+        // Braking: back-pedalling on flat, and on a climb (ours: the rider wants
+        // to slow down; uphill help would push against that).
         (5.0, -20.0, 0.0, Manoeuvre::Braking),
+        (4.0, -20.0, deg(3.0), Manoeuvre::Braking),
         // Freewheeling on flat: the wheel outruns the cranks.
         (5.0, engaged_cadence(5.0) * 0.5, 0.0, Manoeuvre::Coast),
         (5.0, 0.0, 0.0, Manoeuvre::Coast),

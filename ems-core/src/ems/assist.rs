@@ -86,8 +86,9 @@ impl Manoeuvre {
 /// comfort considerations"; the paper gives no numbers, these are ours).
 ///
 /// - u1 (cruise regeneration scale) ∈ [−1, 3]: at 3 the nominal cruise curve
-///   (−1.2 A at 18 km/h) takes about 50 W from a rider who needs ~47 W to
-///   hold 18 km/h on flat, the most we would ask anyone. Below 0 the curve turns
+///   (−1.18 A at 18 km/h: k_e·I·ω = 1.2 × 1.18 × 14.3 rad/s ≈ 20 W at u1 = 1)
+///   takes about 60 W from a rider who needs ~47 W to hold 18 km/h on flat,
+///   the most we would ask anyone. Below 0 the curve turns
 ///   into gentle cruise *assistance* (at −1, +1.2 A at 18 km/h, ≈ 20 W at the
 ///   wheel), under every EPAC rule of assistance. Why (the paper keeps u1 ≥ 0
 ///   implicitly): braking and downhill regeneration are not scaled by any u, so
@@ -515,6 +516,12 @@ impl Classifier {
     }
 
     /// Classify one step of conditioned sensors.
+    ///
+    /// The paper names braking for back-pedalling on flat and is silent on
+    /// back-pedalling on a climb; we classify it as braking too (our choice):
+    /// a rider back-pedals to slow down whatever the slope, and uphill
+    /// compensation (Eq. 6) would push the bike against that wish. On a
+    /// descent the downhill map already regenerates, up to the braking curve.
     pub fn step(
         &mut self,
         speed_mps: f64,
@@ -645,7 +652,8 @@ impl Default for CurveParams {
             downhill_pedalling_share: 0.0,
             cruise_accel_fade_mps2: (0.15, 0.4),
             // Zero below 8 km/h (uncomfortable cadence, high transmission friction), then
-            // rising: about +35 % of the 47 W needed to hold 18 km/h on flat at u1 = 1.
+            // rising: at u1 = 1 about 20 W at 18 km/h (−1.18 A), +43 % on the 47 W
+            // needed to hold that speed on flat.
             cruise_speed_mps: [
                 0.0,
                 8.0 / 3.6,

@@ -60,8 +60,9 @@ pub struct SetpointInput {
 
 impl SetpointInput {
     /// A set-point request for `profile` at `soc` on the defaults: the
-    /// default fleet statistics (ν = 3, 20-minute rides, 0.3 W idle), no
-    /// per-bike correction, the default bike and no planned route. What a
+    /// default fleet statistics (ν = 3, 20-minute rides, 0.3 W idle), the
+    /// default per-bike correction (K = 0.25 towards SoC 0.6, see
+    /// [`BikeCorrection`]), the default bike and no planned route. What a
     /// new fleet asks for before it has statistics of its own; override a
     /// field with struct update syntax.
     pub fn new(profile: Profile, soc: f64) -> Self {

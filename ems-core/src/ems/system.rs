@@ -57,7 +57,8 @@ pub struct EmsSummary {
     pub soc_end: f64,
     /// SoC₀ at the end, fraction.
     pub soc_ref_end: f64,
-    /// ψ_j of this ride (Eq. 15); `None` if the ride had no duration.
+    /// ψ_j of this ride (Eq. 15); `None` for a ride shorter than
+    /// [`MIN_PROFILED_RIDE_S`](crate::ems::profile::MIN_PROFILED_RIDE_S).
     pub psi_j: Option<Profile>,
     /// Battery energy net of the riding load per manoeuvre, Wh (cruise, braking,
     /// start, downhill, uphill, coast; positive discharging).
