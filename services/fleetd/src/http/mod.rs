@@ -52,6 +52,7 @@ pub fn router(state: AppState) -> Router {
         ))
         .layer(middleware::from_fn(problem_for_bare_errors))
         .layer(middleware::from_fn(no_sniffing))
+        .layer(middleware::from_fn_with_state(state.clone(), date_by_clock))
         .layer(middleware::from_fn_with_state(
             state.clone(),
             record_metrics,
@@ -88,6 +89,25 @@ async fn no_sniffing(req: Request, next: Next) -> Response {
     res.headers_mut()
         .entry(header::X_CONTENT_TYPE_OPTIONS)
         .or_insert(axum::http::HeaderValue::from_static("nosniff"));
+    res
+}
+
+/// `Date` by fleetd's own clock, not the machine's (which hyper would add):
+/// bikes learn the server's time from this header and stamp their lock
+/// reports with it (`ended_at`), which fleetd checks against its clock. Under
+/// `CLOCK=manual` the two differ, and a real bike's report was refused (422)
+/// and dropped as being from the future or too old. With the system clock
+/// nothing changes but who writes the header.
+async fn date_by_clock(State(state): State<AppState>, req: Request, next: Next) -> Response {
+    let mut res = next.run(req).await;
+    let date = state
+        .clock
+        .now()
+        .format("%a, %d %b %Y %H:%M:%S GMT")
+        .to_string();
+    if let Ok(v) = axum::http::HeaderValue::from_str(&date) {
+        res.headers_mut().insert(header::DATE, v);
+    }
     res
 }
 

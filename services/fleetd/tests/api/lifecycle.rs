@@ -1409,3 +1409,37 @@ on_both!(
     a_force_closed_ride_does_not_keep_its_vehicle_id,
     vehicle_id_rotates
 );
+
+/// The `Date` header is fleetd's clock, not the machine's: bikes stamp their
+/// lock reports by it, and fleetd checks `ended_at` against its own clock. On
+/// a manual clock (simulated time, as here) the machine's date got a real
+/// bike's report refused as from the future.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_date_header_is_fleetds_clock() {
+    let s = Server::start(Db::Sqlite).await;
+    let date = |res: &reqwest::Response| {
+        let v = res.headers()[reqwest::header::DATE]
+            .to_str()
+            .unwrap()
+            .to_owned();
+        chrono::DateTime::parse_from_rfc2822(&v).unwrap().to_utc()
+    };
+    let res = s
+        .http
+        .get(format!("{}/healthz", s.base))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(date(&res), super::common::t0());
+    s.clock.advance(chrono::Duration::days(3)).unwrap();
+    // Errors carry it too.
+    let res = s
+        .http
+        .get(format!("{}/v1/nothing", s.base))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(res.status(), StatusCode::NOT_FOUND);
+    assert_eq!(date(&res), super::common::t0() + chrono::Duration::days(3));
+    s.stop().await;
+}
