@@ -218,15 +218,19 @@ async fn fleet(a: &Args) -> anyhow::Result<()> {
         .await?;
     let token = format!("sus_{prefix}rider");
     store
-        .insert_token(&fleetd::db::NewToken {
-            id: format!("tok_{prefix}"),
-            hash: hash_token(&token),
-            role: "rider",
-            rider_id: Some(format!("{prefix}rider")),
-            bike_id: None,
-            created_at: now,
-            expires_at: None,
-        })
+        .create_token(
+            &fleetd::db::NewToken {
+                id: format!("tok_{prefix}"),
+                hash: hash_token(&token),
+                role: "rider",
+                rider_id: Some(format!("{prefix}rider")),
+                bike_id: None,
+                created_at: now,
+                expires_at: None,
+            },
+            None,
+            now,
+        )
         .await?;
     eprintln!(
         "seeded {} bikes and {} completed rentals in {:.1} s",

@@ -101,7 +101,11 @@ pub fn mint(
     (IssuedToken { id, token }, row)
 }
 
-/// Create and store a token for `role` and its subject; `expires_in` in real seconds.
+/// Create and store a token for `role` and its subject; `expires_in` in real
+/// seconds (`fleetd token create`, the tests' operators). Through the same
+/// store call as `POST /v1/tokens`: a retired bike or rider gets none (409
+/// `bike_retired` / `rider_retired`), where the CLI used to mint one that
+/// worked, so a retired bike could report again.
 pub async fn create_token(
     store: &Store,
     role: Role,
@@ -110,7 +114,9 @@ pub async fn create_token(
     expires_in_s: Option<i64>,
 ) -> StoreResult<IssuedToken> {
     let (issued, row) = mint(role, rider_id, bike_id, expires_in_s);
-    store.insert_token(&row).await?;
+    store
+        .create_token(&row, None, Utc::now().timestamp_millis())
+        .await?;
     Ok(issued)
 }
 

@@ -31,7 +31,7 @@
 //! | `GBFS_OPENING_HOURS` | `24/7` | OSM opening hours |
 //! | `GBFS_EMAIL` | `operator@example.org` | feed contact e-mail |
 //! | `GBFS_TTL_S` | `60` | `ttl` of the feeds |
-//! | `GBFS_CACHE_S` | `1` | longest time (real seconds) this process serves a rendered `vehicle_status` again; its own writes refresh it at once (0: every request reads the database) |
+//! | `GBFS_CACHE_S` | `1` | longest time (real seconds) this process serves a rendered `vehicle_status`, or the fleet gauges of `/metrics`, again; its own writes refresh them at once (0: every request reads the database) |
 //! | `DASHBOARD_REFRESH_S` | `10` | how often the dashboard reloads itself |
 //! | `PLAN_MAX_DISTANCE_M` | `5000` | longest ride `POST /v1/plans` and routed reservations with elevations plan (planner time grows with distance) |
 //! | `PLAN_EXACT_MAX_DURATION_S` | `600` | longest time budget `POST /v1/plans` computes the exact optimum for (`exact: true`; its cost grows with the duration, not the distance) |

@@ -76,6 +76,8 @@ pub struct Inner {
     stats_cache: Mutex<Option<(i64, FleetStats, StatsSource)>>,
     /// The rendered GBFS `vehicle_status` body (`gbfs::cache`).
     pub vehicle_status: gbfs::cache::FeedCache,
+    /// The fleet gauges of `/metrics`, rendered the same way (`http::ops`).
+    pub fleet_gauges: gbfs::cache::FeedCache,
     /// Counts the requests and sweeps of this process that may have written
     /// ([`Inner::note_write`]).
     writes: AtomicU64,
@@ -153,6 +155,7 @@ impl AppState {
             planner,
             stats_cache: Mutex::new(None),
             vehicle_status: gbfs::cache::FeedCache::default(),
+            fleet_gauges: gbfs::cache::FeedCache::default(),
             writes: AtomicU64::new(0),
         }))
     }

@@ -128,7 +128,7 @@ async fn main() -> anyhow::Result<()> {
                     };
                     let t = create_token(&store, role, rider.as_deref(), bike.as_deref(), expires)
                         .await
-                        .context("storing the token (does the rider or bike exist?)")?;
+                        .context("storing the token (does the rider or bike exist, and is it in service?)")?;
                     eprintln!("created token {} ({})", t.id, role.as_str());
                     println!("{}", t.token);
                 }

@@ -122,12 +122,6 @@ pub(super) async fn insert_token_on(conn: &mut AnyConnection, t: &NewToken) -> S
 }
 
 impl Store {
-    /// Store a new token's hash.
-    pub async fn insert_token(&self, t: &NewToken) -> StoreResult<()> {
-        let mut conn = self.write.acquire().await.map_err(db)?;
-        insert_token_on(&mut conn, t).await
-    }
-
     /// The token with this hash, if any (revoked and expired ones included:
     /// the caller decides, so it can say why a token is refused).
     pub async fn find_token(&self, hash: &str) -> StoreResult<Option<TokenRow>> {

@@ -29,8 +29,17 @@ pub fn position(lat: f64, lon: f64) -> Result<(f64, f64), Invalid> {
     ))
 }
 
-/// An identifier a client may choose: 1–64 of `[A-Za-z0-9_.-]`.
+/// An identifier a client may choose: 1–64 of `[A-Za-z0-9_.-]`, but not
+/// `.` or `..`: an id is a path segment (`/v1/bikes/{id}/commands`), and
+/// HTTP clients resolve those two away (`/v1/bikes/../commands` is sent as
+/// `/v1/commands`), so such a bike or rider could never be reached.
 pub fn ident(field: &str, v: &str) -> Result<(), Invalid> {
+    if v == "." || v == ".." {
+        return Err(Invalid::new(
+            field,
+            "may not be `.` or `..` (a path segment clients resolve away)",
+        ));
+    }
     let ok = !v.is_empty()
         && v.len() <= 64
         && v.bytes()

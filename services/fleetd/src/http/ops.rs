@@ -44,10 +44,39 @@ fn unready(e: crate::db::StoreError) -> ApiError {
     ApiError::Unavailable("the database does not answer; the cause is in the server log".into())
 }
 
-/// Prometheus text format.
+/// Prometheus text format: this process's request counters, live, and the
+/// fleet gauges read from the database.
+///
+/// The endpoint is public (scrapers carry no token), and the gauges are two
+/// aggregates over every rental and bike: a client polling in a loop put
+/// them on the database once per request, as GBFS did before its cache. So
+/// they are rendered through the same cache as GBFS `vehicle_status`
+/// ([`crate::gbfs::cache`]): again only after a write through this process
+/// or `GBFS_CACHE_S` (1 s), far inside any scrape interval.
 async fn metrics(State(s): State<AppState>) -> ApiResult<impl IntoResponse> {
     let mut out = String::new();
     s.metrics.render(&mut out);
+    let gauges = s
+        .fleet_gauges
+        .get_or_build(
+            || s.write_generation(),
+            s.config.gbfs.cache,
+            || fleet_gauges(&s),
+        )
+        .await?;
+    out.push_str(&gauges);
+    Ok((
+        [(
+            header::CONTENT_TYPE,
+            "text/plain; version=0.0.4; charset=utf-8",
+        )],
+        out,
+    ))
+}
+
+/// The gauges of `/metrics` that come from the database.
+async fn fleet_gauges(s: &AppState) -> Result<String, ApiError> {
+    let mut out = String::new();
     out.push_str("# HELP fleetd_rentals Rentals by state.\n# TYPE fleetd_rentals gauge\n");
     for (state, n) in s.store.rentals_by_state().await? {
         let _ = writeln!(out, "fleetd_rentals{{state=\"{state}\"}} {n}");
@@ -66,13 +95,7 @@ async fn metrics(State(s): State<AppState>) -> ApiResult<impl IntoResponse> {
         out,
         "# HELP fleetd_bikes_low_soc Bikes below LOW_SOC.\n# TYPE fleetd_bikes_low_soc gauge\nfleetd_bikes_low_soc {low}"
     );
-    Ok((
-        [(
-            header::CONTENT_TYPE,
-            "text/plain; version=0.0.4; charset=utf-8",
-        )],
-        out,
-    ))
+    Ok(out)
 }
 
 /// The clock fleetd runs on (public: simulators and operators compare clocks).

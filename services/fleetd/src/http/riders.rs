@@ -57,6 +57,15 @@ async fn create(
     auth.operator()?;
     if let Some(id) = &b.id {
         check::ident("id", id)?;
+        // `/v1/riders/me/…` is the caller's own: a rider named `me` could
+        // never be read by an operator.
+        if id == "me" {
+            return Err(crate::domain::Invalid::new(
+                "id",
+                "`me` is reserved: /v1/riders/me is the caller",
+            )
+            .into());
+        }
     }
     let name = b.name.clone().unwrap_or_default();
     check::text("name", &name, 200)?;

@@ -147,15 +147,19 @@ async fn table(db: Db) {
     let past = chrono::Utc::now().timestamp_millis() - 1000;
     s.state
         .store
-        .insert_token(&fleetd::db::NewToken {
-            id: "tok_expired".into(),
-            hash: fleetd::auth::hash_token(&expired_tok),
-            role: "operator",
-            rider_id: None,
-            bike_id: None,
-            created_at: past - 1000,
-            expires_at: Some(past),
-        })
+        .create_token(
+            &fleetd::db::NewToken {
+                id: "tok_expired".into(),
+                hash: fleetd::auth::hash_token(&expired_tok),
+                role: "operator",
+                rider_id: None,
+                bike_id: None,
+                created_at: past - 1000,
+                expires_at: Some(past),
+            },
+            None,
+            past - 1000,
+        )
         .await
         .unwrap();
 
@@ -964,6 +968,24 @@ async fn table(db: Db) {
             Operator,
             None,
             400,
+        ),
+        case(
+            "a rider named me (/v1/riders/me is the caller)",
+            M::POST,
+            "/v1/riders",
+            "/v1/riders",
+            Operator,
+            Some(json!({"id": "me"})),
+            422,
+        ),
+        case(
+            "a bike named .. (clients resolve the path segment away)",
+            M::POST,
+            "/v1/bikes",
+            "/v1/bikes",
+            Operator,
+            Some(json!({"id": "..", "soc": 0.5, "lat": 1.0, "lon": 1.0})),
+            422,
         ),
         case(
             "register a rider twice",

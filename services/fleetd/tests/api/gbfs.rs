@@ -231,3 +231,46 @@ async fn vehicle_status_cache_can_be_turned_off() {
     assert_eq!(now["data"]["vehicles"][0]["current_fuel_percent"], 0.05);
     s.stop().await;
 }
+
+/// `/metrics` is public too, and its fleet gauges are aggregates over the
+/// whole fleet: they go through the same cache (request counters stay live).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn metrics_gauges_are_served_from_cache_until_a_write() {
+    let s = Server::start_with(Db::Sqlite, |c| {
+        c.gbfs.cache = std::time::Duration::from_secs(3600)
+    })
+    .await;
+    s.bike("b1", 0.6).await;
+    let scrape = || async {
+        let text = s
+            .http
+            .get(format!("{}/metrics", s.base))
+            .send()
+            .await
+            .unwrap()
+            .text()
+            .await
+            .unwrap();
+        let value = |name: &str| -> Option<String> {
+            text.lines()
+                .find_map(|l| l.strip_prefix(name).map(|v| v.trim().to_owned()))
+        };
+        (
+            value("fleetd_fleet_soc_mean ").expect("the gauge is there"),
+            // (None on the first scrape: a request is counted once answered.)
+            value("fleetd_http_requests_total{method=\"GET\",route=\"/metrics\",status=\"200\"}"),
+        )
+    };
+    let (soc, _) = scrape().await;
+    assert_eq!(soc, "0.6");
+    behind_fleetds_back(&s, "UPDATE bikes SET soc = 0.05").await;
+    let (soc, n1) = scrape().await;
+    assert_eq!(soc, "0.6", "served from the cache");
+    let (_, n2) = scrape().await;
+    assert_ne!(n1, n2, "the request counters are live");
+    // A write through this process shows at once.
+    s.bike("b2", 0.25).await;
+    let (soc, _) = scrape().await;
+    assert_eq!(soc, "0.15");
+    s.stop().await;
+}
