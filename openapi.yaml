@@ -965,7 +965,8 @@ paths:
     post:
       summary: 'The bike acknowledges the unlock: the ride starts now'
       description: 'Idempotent: a repeated acknowledgement of a ride that started is a 200. 409 when the rider has
-        not asked to unlock. 410 after the rental''s `expires_at`, whether or not the expiry sweep has run yet (the
+        not asked to unlock, and when an operator closed the rental before the ride started (the bike must keep its
+        lock closed: no rental covers a ride). 410 after the rental''s `expires_at`, whether or not the expiry sweep has run yet (the
         rental is expired by this request); the bike must then keep its lock closed.
 
 
@@ -1052,7 +1053,9 @@ paths:
     post:
       summary: 'Lock report: closes the rental and updates the rider''s ψ in one transaction'
       description: 'The same report again returns the first answer and changes nothing; a different report for a completed
-        rental is 409. Accepted for active, lost_contact and force_closed rentals.
+        rental is 409. Accepted for active, lost_contact and force_closed rentals. A late report (lost_contact,
+        force_closed) completes its rental but leaves the bike''s SoC, position and vehicle id alone when the bike
+        has another open rental or has reported since the ride ended.
 
 
         Roles: its bike.'
@@ -1188,7 +1191,14 @@ paths:
   /v1/events:
     get:
       summary: Append-only vehicle event log (MDS-like)
-      description: 'Roles: operator.'
+      description: 'Page on with each page''s next_after (the id of its last event): no event is skipped or served
+        twice. On SQLite the events come in id order. On PostgreSQL ids are handed out before commit, so the feed
+        serves only events of transactions older than every transaction still running in the database, in
+        (transaction, id) order (ids may then not increase); an event whose transaction is still open comes in a
+        later page.
+
+
+        Roles: operator.'
       responses:
         '200':
           description: OK
@@ -1213,7 +1223,7 @@ paths:
         schema:
           type: integer
           minimum: 0
-        description: 'Cursor: events after this id'
+        description: 'Cursor: the previous page''s next_after (0 or absent: from the start)'
       - name: limit
         in: query
         required: false

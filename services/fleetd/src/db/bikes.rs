@@ -63,6 +63,38 @@ const RIDER_SELECT: &str = "SELECT r.id, r.name, r.rider_type, r.created_at, r.r
         p.psi, p.ride_count, p.version, p.updated_at
      FROM riders r LEFT JOIN profiles p ON p.rider_id = r.id";
 
+/// The PostgreSQL event feed ([`Store::events`]): the events after the
+/// cursor's position (xid, id), of transactions older than the horizon.
+///
+/// The horizon is the oldest transaction running in the statement's snapshot
+/// (its `pg_snapshot_xip`; the snapshot's `xmax` if none runs), leaving out
+/// those `pg_stat_activity` shows running in another database: they cannot
+/// write this database's events, and a long one elsewhere in the cluster
+/// would otherwise hold the feed back. `pg_stat_activity` is read after the
+/// snapshot was taken, so a transaction it shows running elsewhere was
+/// running at the snapshot too (xids are never reused meanwhile;
+/// `backend_xid` is the low 32 bits of the xid8). A transaction it does not
+/// show (ended since, prepared, or of a role whose sessions fleetd's role may
+/// not see) counts as this database's: the feed then waits, it never skips.
+///
+/// The cursor's xid is its event's, or (a cursor no event has, made by hand)
+/// the nearest event's before it; '0' before the first.
+const EVENTS_FEED_POSTGRES: &str = "WITH s AS (SELECT pg_current_snapshot() AS snap),
+     h AS (SELECT COALESCE(
+               (SELECT MIN(x) FROM s, pg_snapshot_xip(s.snap) AS x
+                WHERE NOT EXISTS (
+                    SELECT 1 FROM pg_stat_activity a
+                    WHERE a.backend_xid IS NOT NULL
+                      AND a.datname IS DISTINCT FROM current_database()
+                      AND a.backend_xid::text::bigint = x::text::bigint % 4294967296)),
+               (SELECT pg_snapshot_xmax(snap) FROM s)) AS horizon)
+SELECT id, bike_id, event_type, reason, at, rental_id, battery_level, lat, lon FROM events, h
+WHERE (xid, id) > (COALESCE((SELECT c.xid FROM events c WHERE c.id <= $1
+                             ORDER BY c.id DESC LIMIT 1), '0'::xid8), $1)
+  AND xid < h.horizon
+  AND ($2 = '' OR bike_id = $2) AND ($3 = '' OR event_type = $3)
+ORDER BY xid, id LIMIT $4";
+
 /// Filter of the bike list.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum BikeStateFilter {
@@ -396,18 +428,17 @@ impl Store {
 
     /// Retire a bike: it leaves service and its credentials are revoked.
     /// `Ok(false)`: unknown or already retired. A bike on an open rental cannot be retired.
+    ///
+    /// The bike row is updated (and so locked) first and the open rentals
+    /// looked for after: a reservation locks the same row before it reads the
+    /// bike's status (`reserve_tx`), so on PostgreSQL one of the two waits for
+    /// the other. Checking first, as before, let a reservation commit between
+    /// the check and the update, and under READ COMMITTED both went through:
+    /// an open rental on a retired bike. Now the check runs after any
+    /// reservation in flight has committed and sees its rental; the refusal
+    /// rolls the update back.
     pub async fn retire_bike(&self, id: &str, now: i64) -> StoreResult<bool> {
         let mut tx = self.write.begin().await.map_err(db)?;
-        let open: Option<(String,)> = sqlx::query_as(&format!(
-            "SELECT id FROM rentals WHERE bike_id = $1 AND state IN {OPEN_RENTAL_STATES}"
-        ))
-        .bind(id)
-        .fetch_optional(&mut *tx)
-        .await
-        .map_err(db)?;
-        if open.is_some() {
-            return Err(super::StoreError::Conflict("bike_has_open_rental"));
-        }
         let r = sqlx::query(
             "UPDATE bikes SET status = 'retired' WHERE id = $1 AND status = 'in_service'",
         )
@@ -417,6 +448,17 @@ impl Store {
         .map_err(db)?;
         if r.rows_affected() == 0 {
             return Ok(false);
+        }
+        let open: Option<(String,)> = sqlx::query_as(&format!(
+            "SELECT id FROM rentals WHERE bike_id = $1 AND state IN {OPEN_RENTAL_STATES}"
+        ))
+        .bind(id)
+        .fetch_optional(&mut *tx)
+        .await
+        .map_err(db)?;
+        if open.is_some() {
+            // Dropping the transaction rolls the update back.
+            return Err(super::StoreError::Conflict("bike_has_open_rental"));
         }
         sqlx::query(
             "UPDATE api_tokens SET revoked_at = $1 WHERE bike_id = $2 AND revoked_at IS NULL",
@@ -533,20 +575,74 @@ impl Store {
         Ok(rows)
     }
 
-    /// SoC samples of all bikes since `from`, ordered by bike then time (at most `limit`).
-    pub async fn reports_since(&self, from: i64, limit: i64) -> StoreResult<Vec<ReportRow>> {
-        sqlx::query_as::<_, ReportRow>(
-            "SELECT bike_id, at, soc, lat, lon, source FROM bike_reports WHERE at >= $1
-             ORDER BY bike_id, at, id LIMIT $2",
-        )
-        .bind(from)
-        .bind(limit)
-        .fetch_all(&self.read)
-        .await
-        .map_err(db)
+    /// Every SoC sample of all bikes since `from`, ordered by bike then time,
+    /// read `page_rows` rows per query.
+    ///
+    /// All of them: this was one query with `LIMIT`, ordered by bike, and a
+    /// window holding more samples than the limit silently lost every sample
+    /// of the bikes that sort last (2 000 bikes reporting every 15 minutes
+    /// pass 200 000 within a day), so the summary's idle drain and the
+    /// dashboard's mean SoC left them out. The pages follow the time index
+    /// (`bike_reports_by_time`) with the cursor (at, id), so each query reads
+    /// only its own rows; the rows are then put in bike order here. Samples
+    /// written while the pages are read may or may not be included.
+    pub async fn reports_since(&self, from: i64, page_rows: i64) -> StoreResult<Vec<ReportRow>> {
+        #[derive(sqlx::FromRow)]
+        struct Paged {
+            id: i64,
+            #[sqlx(flatten)]
+            row: ReportRow,
+        }
+        let page_rows = page_rows.max(1);
+        let mut all: Vec<Paged> = Vec::new();
+        let (mut at, mut id) = (from, i64::MIN);
+        loop {
+            let page = sqlx::query_as::<_, Paged>(
+                "SELECT id, bike_id, at, soc, lat, lon, source FROM bike_reports
+                 WHERE at >= $1 AND (at > $1 OR id > $2)
+                 ORDER BY at, id LIMIT $3",
+            )
+            .bind(at)
+            .bind(id)
+            .bind(page_rows)
+            .fetch_all(&self.read)
+            .await
+            .map_err(db)?;
+            let full = page.len() as i64 == page_rows;
+            if let Some(last) = page.last() {
+                (at, id) = (last.row.at, last.id);
+            }
+            all.extend(page);
+            if !full {
+                break;
+            }
+        }
+        all.sort_by(|a, b| {
+            (a.row.bike_id.as_str(), a.row.at, a.id).cmp(&(b.row.bike_id.as_str(), b.row.at, b.id))
+        });
+        Ok(all.into_iter().map(|p| p.row).collect())
     }
 
-    /// Events after the cursor `after_id`, oldest first, optionally of one bike or type.
+    /// Events after the cursor `after_id` (the last event of the previous
+    /// page, 0 for the start), oldest first, optionally of one bike or type.
+    ///
+    /// A consumer that pages on with the last id it got must never pass an
+    /// event that commits later. SQLite commits one writer at a time, so ids
+    /// commit in order and the feed is in id order. PostgreSQL hands out
+    /// BIGSERIAL ids at insert: a transaction holding id 10 can commit after
+    /// one holding 11, and a page `id > 11` never showed 10. So there the feed
+    /// serves only events whose transaction (`xid`, migration 0009) is older
+    /// than every transaction still running (`pg_snapshot_xmin`): that set is
+    /// final, no later commit adds to it. It is served in (xid, id) order,
+    /// and the cursor stands for the position (xid of event `after_id`,
+    /// `after_id`). Id order with the same filter is not enough: a
+    /// transaction that took its xid early (its first write) but its event id
+    /// late passes the filter while one with a lower event id and a later xid
+    /// is still running. An event of a transaction still running, and every
+    /// event after it, is served by a later page once it ended; a transaction
+    /// left open therefore holds the feed back (not the writes) until it ends.
+    /// Transactions of other databases of the cluster do not: see
+    /// [`EVENTS_FEED_POSTGRES`].
     pub async fn events(
         &self,
         after_id: i64,
@@ -554,18 +650,22 @@ impl Store {
         event_type: Option<&str>,
         limit: i64,
     ) -> StoreResult<Vec<EventRow>> {
-        sqlx::query_as::<_, EventRow>(
-            "SELECT id, bike_id, event_type, reason, at, rental_id, battery_level, lat, lon FROM events
-             WHERE id > $1 AND ($2 = '' OR bike_id = $2) AND ($3 = '' OR event_type = $3)
-             ORDER BY id LIMIT $4",
-        )
-        .bind(after_id)
-        .bind(bike_id.unwrap_or(""))
-        .bind(event_type.unwrap_or(""))
-        .bind(limit)
-        .fetch_all(&self.read)
-        .await
-        .map_err(db)
+        let sql = match self.backend {
+            super::Backend::Sqlite => {
+                "SELECT id, bike_id, event_type, reason, at, rental_id, battery_level, lat, lon FROM events
+                 WHERE id > $1 AND ($2 = '' OR bike_id = $2) AND ($3 = '' OR event_type = $3)
+                 ORDER BY id LIMIT $4"
+            }
+            super::Backend::Postgres => EVENTS_FEED_POSTGRES,
+        };
+        sqlx::query_as::<_, EventRow>(sql)
+            .bind(after_id)
+            .bind(bike_id.unwrap_or(""))
+            .bind(event_type.unwrap_or(""))
+            .bind(limit)
+            .fetch_all(&self.read)
+            .await
+            .map_err(db)
     }
 }
 

@@ -318,7 +318,16 @@ impl Store {
         ];
         let mut out = serde_json::Map::new();
         for (t, key) in tables {
-            let rows = sqlx::query(&format!("SELECT * FROM {t} ORDER BY {key}"))
+            // sqlx's Any driver cannot decode PostgreSQL's xid8: the events'
+            // transaction id (migration 0009) is dumped as text.
+            let cols = match (self.backend, t) {
+                (Backend::Postgres, "events") => {
+                    "id, bike_id, event_type, reason, at, rental_id, battery_level, lat, lon, \
+                     xid::text AS xid"
+                }
+                _ => "*",
+            };
+            let rows = sqlx::query(&format!("SELECT {cols} FROM {t} ORDER BY {key}"))
                 .fetch_all(&self.read)
                 .await
                 .map_err(db)?;

@@ -9,7 +9,7 @@ use std::sync::LazyLock;
 
 use sqlx::FromRow;
 
-use super::bikes::{bind_events, events_insert_sql, insert_event};
+use super::bikes::{OPEN_RENTAL_STATES, bind_events, events_insert_sql, insert_event};
 use super::{NewEvent, RentalRow, Store, StoreError, StoreResult, db};
 
 const RENTAL_COLS: &str = "id, bike_id, rider_id, state, reserved_at, expires_at, unlock_requested_at, started_at,
@@ -25,10 +25,19 @@ struct LockRead {
     psi: Option<String>,
     profile_version: Option<i64>,
     bike_soc: f64,
+    /// The bike row as read, for [`bike_part_applies`] and the guard of
+    /// [`BIKE_AT_LOCK`].
+    bike_last_reported: i64,
+    bike_public_id: String,
+    /// Open rentals of the bike other than this one (a new ride after this
+    /// one was closed without its report).
+    bike_other_open: i64,
 }
 
 /// The lock report's one read: the rental joined with its rider's type and
-/// profile and its bike's old SoC. No row lock on either backend: SQLite
+/// profile, its bike's old SoC, last report and public id, and whether the
+/// bike has another open rental (through the partial index
+/// `rentals_one_open_per_bike`, whose predicate this is). No row lock on either backend: SQLite
 /// serialises writers, and on PostgreSQL the writes are guarded by what was
 /// read (the rental's state, the profile's version), see [`Store::lock_apply`].
 static LOCK_READ: LazyLock<String> = LazyLock::new(|| {
@@ -38,7 +47,10 @@ static LOCK_READ: LazyLock<String> = LazyLock::new(|| {
         .collect::<Vec<_>>()
         .join(", ");
     format!(
-        "SELECT {cols}, d.rider_type, p.psi, p.version AS profile_version, b.soc AS bike_soc
+        "SELECT {cols}, d.rider_type, p.psi, p.version AS profile_version, b.soc AS bike_soc,
+                b.last_reported AS bike_last_reported, b.public_id AS bike_public_id,
+                (SELECT COUNT(*) FROM rentals o WHERE o.bike_id = r.bike_id
+                   AND o.state IN {OPEN_RENTAL_STATES} AND o.id <> r.id) AS bike_other_open
          FROM rentals r JOIN riders d ON d.id = r.rider_id JOIN bikes b ON b.id = r.bike_id
          LEFT JOIN profiles p ON p.rider_id = r.rider_id
          WHERE r.id = $1"
@@ -229,11 +241,17 @@ impl Store {
         setpoint: impl FnOnce(f64, Option<&str>, Option<&str>) -> Result<String, crate::domain::Invalid>,
     ) -> StoreResult<RentalRow> {
         let mut tx = self.write.begin().await.map_err(db)?;
-        self.expire_stale(&mut tx, r.bike_id, r.rider_id, r.now)
-            .await?;
+        // The bike's row is locked (PostgreSQL) before its status is read, and
+        // before any rental row is touched (the lock order of every
+        // transaction here: bike, then rentals). Unlocked, a retirement
+        // committed between this read and the insert went unseen under READ
+        // COMMITTED and the new rental landed on a retired bike; locked, a
+        // retirement in flight (`retire_bike` updates the bike row first) is
+        // waited for and its status read. SQLite's one writer orders the two.
         let bike: Option<(f64, String, Option<String>, Option<String>)> = sqlx::query_as(&format!(
-            "SELECT b.soc, b.status, b.fault, CASE WHEN {} THEN 'lost' END FROM bikes b WHERE b.id = $1",
-            super::bikes::UNACCOUNTED
+            "SELECT b.soc, b.status, b.fault, CASE WHEN {} THEN 'lost' END FROM bikes b WHERE b.id = $1{}",
+            super::bikes::UNACCOUNTED,
+            self.for_update()
         ))
         .bind(r.bike_id)
         .fetch_optional(&mut *tx)
@@ -251,6 +269,8 @@ impl Store {
         if fault.is_some() {
             return Err(StoreError::Conflict("bike_disabled"));
         }
+        self.expire_stale(&mut tx, r.bike_id, r.rider_id, r.now)
+            .await?;
         let rider: Option<(Option<i64>, Option<String>, Option<String>)> = sqlx::query_as(
             "SELECT r.retired_at, p.psi, r.rider_type FROM riders r LEFT JOIN profiles p ON p.rider_id = r.id WHERE r.id = $1",
         )
@@ -318,6 +338,22 @@ impl Store {
             -> StoreResult<Option<(&'static str, &'static str, Option<&'static str>)>>,
     ) -> StoreResult<RentalRow> {
         let mut tx = self.write.begin().await.map_err(db)?;
+        if self.backend == super::Backend::Postgres {
+            // Lock order: the bike, then its rental, as `idle_report` and
+            // `reserve_tx` take them. A move to `active` writes the bike row
+            // (its public id) after locking the rental; taking the rental first
+            // while an idle report held the bike and waited for the rental was
+            // a deadlock (one of the two aborted with a 503). A rental's bike
+            // never changes, so the join needs no lock of its own on the rental.
+            sqlx::query(
+                "SELECT b.id FROM bikes b JOIN rentals r ON r.bike_id = b.id WHERE r.id = $1
+                 FOR UPDATE OF b",
+            )
+            .bind(id)
+            .execute(&mut *tx)
+            .await
+            .map_err(db)?;
+        }
         let Some(row) = self.rental_in(&mut tx, id, true).await? else {
             return Err(StoreError::NotFound("rental"));
         };
@@ -427,10 +463,19 @@ impl Store {
     /// the answer must not depend on the sweep's timing, and the bike opens its
     /// lock only on a successful acknowledgement. A repeated acknowledgement of
     /// a ride that started is still a 200.
+    ///
+    /// A rental an operator closed while it was still `unlocking` (its
+    /// `started_at` is NULL) never had a ride: the acknowledgement is a 409
+    /// (`rental_closed_before_ride`), not the idempotent 200 a force-closed
+    /// ride gets, because a 200 would make the bike open its lock for a ride
+    /// no rental covers while the bike is listed as free.
     pub async fn ack_unlocked(&self, id: &str, now: i64) -> StoreResult<RentalRow> {
         self.transition(id, now, |row| match row.state.as_str() {
             "unlocking" if row.expires_at <= now => Err(StoreError::Gone),
             "unlocking" => Ok(Some(("active", "trip_start", None))),
+            "force_closed" if row.started_at.is_none() => {
+                Err(StoreError::Conflict("rental_closed_before_ride"))
+            }
             "active" | "completed" | "lost_contact" | "force_closed" => Ok(None),
             "reserved" => Err(StoreError::Conflict("unlock_not_requested")),
             "expired" => Err(StoreError::Gone),
@@ -678,8 +723,9 @@ pub struct LockRequest {
 /// (numbered, so each statement picks its own): $1 rider, $2 new ψ, $3 now,
 /// $4 profile version read, $5 report, $6 ride end, $7 duration, $8 distance,
 /// $9 SoC, $10 charged Wh, $11 assist Wh, $12 answer, $13 rental, $14 its
-/// state read, $15 lat, $16 lon, $17 new public id, $18 bike; events follow.
-const LOCK_PARAMS: usize = 18;
+/// state read, $15 lat, $16 lon, $17 new public id, $18 bike, $19 and $20 the
+/// bike's `last_reported` and `public_id` as read; events follow.
+const LOCK_PARAMS: usize = 20;
 
 /// The profile EMA, written only if the row still has the version read.
 const PROFILE_UPSERT: &str = "INSERT INTO profiles (rider_id, psi, ride_count, version, updated_at) VALUES ($1, $2, 1, 1, $3)
@@ -694,11 +740,43 @@ const RENTAL_CLOSE: &str =
          assist_wh = $11, lock_response_json = $12
      WHERE id = $13 AND state = $14";
 
-/// The bike where and as it was locked, with its next public id.
-const BIKE_AT_LOCK: &str = "UPDATE bikes SET soc = $9, lat = $15, lon = $16, last_reported = $3, public_id = $17 WHERE id = $18";
+/// The bike where and as it was locked, with its next public id; only if
+/// [`bike_part_applies`] said so at the read, and only if the bike row is
+/// still as read then (PostgreSQL reads and writes in two round trips, with
+/// no lock between them): a ride start rotates `public_id` and an idle
+/// report moves `last_reported`, and either means the bike has news newer
+/// than this report. Under READ COMMITTED the guard is checked again on the
+/// row's latest version, so a change committed meanwhile is seen.
+const BIKE_AT_LOCK: &str =
+    "UPDATE bikes SET soc = $9, lat = $15, lon = $16, last_reported = $3, public_id = $17
+     WHERE id = $18 AND last_reported = $19 AND public_id = $20";
 
-/// The SoC sample of the lock.
+/// The SoC sample of the lock, written with the bike update (SQLite: in the
+/// same transaction, where the guard cannot fail).
 const SAMPLE_AT_LOCK: &str = "INSERT INTO bike_reports (bike_id, at, soc, lat, lon, source) VALUES ($18, $3, $9, $15, $16, 'lock')";
+
+/// [`SAMPLE_AT_LOCK`] inside the PostgreSQL statement: only if the bike
+/// update `b` (`RETURNING 1`) hit its row.
+const SAMPLE_AT_LOCK_IF_BIKE: &str = "INSERT INTO bike_reports (bike_id, at, soc, lat, lon, source)
+     SELECT $18, $3, $9, $15, $16, 'lock' WHERE EXISTS (SELECT 1 FROM b)";
+
+/// Whether a lock report may write the bike row (SoC, position, public id)
+/// and its SoC sample, from the lock read.
+///
+/// A report for a rental closed without it (`lost_contact`, or force-closed
+/// mid-ride) can arrive long after the ride: meanwhile the bike may have sent
+/// idle reports, become rentable and be on a new ride. Its rental is still
+/// completed (the rider's ψ and the receipt want it), but its SoC and
+/// position are older than what the bike row holds, and written over a new
+/// ride they moved the bike back to where the old ride ended. So the bike
+/// part applies only when the bike has no other open rental and, for a late
+/// report, the ride ended no earlier than the bike's last report. A report of
+/// an `active` rental is the bike's latest news by construction (idle reports
+/// are refused during a ride), whatever the bike's clock says.
+fn bike_part_applies(found: &LockRead, ended_at: i64) -> bool {
+    found.bike_other_open == 0
+        && (found.rental.state == "active" || found.bike_last_reported <= ended_at)
+}
 
 /// A lock report waiting for the SQLite writer, with where its answer goes.
 pub(super) type QueuedLock = (
@@ -901,10 +979,11 @@ impl Store {
     /// connection: the profile upsert guarded by the row version read there
     /// (0 = there was none, so only the insert may happen; otherwise another
     /// report of this rider got in between: `profile_version`, retry from the
-    /// read), the rental close carrying its stored answer, the bike update, the
-    /// SoC sample and every event. The answer is rendered from the row as it
-    /// will be, so nothing is read back. SQLite runs them as five statements
-    /// in one call; PostgreSQL as one statement of data-modifying CTEs.
+    /// read), the rental close carrying its stored answer, the bike update and
+    /// the SoC sample (only where [`bike_part_applies`]) and every event. The
+    /// answer is rendered from the row as it will be, so nothing is read
+    /// back. SQLite runs them as statements in one call; PostgreSQL as one
+    /// statement of data-modifying CTEs.
     async fn lock_apply(
         &self,
         conn: &mut AnyConnection,
@@ -943,7 +1022,13 @@ impl Store {
         if row.state == "lost_contact" {
             events.push(at("comms_restored", None, None, None));
         }
-        if let Some(kind) = req.rules.battery_event(found.bike_soc, w.soc) {
+        let bike_part = bike_part_applies(found, w.ended_at);
+        // A battery event reports the bike's SoC crossing a level: a report
+        // that leaves the bike's SoC alone crosses none.
+        if let Some(kind) = bike_part
+            .then(|| req.rules.battery_event(found.bike_soc, w.soc))
+            .flatten()
+        {
             events.push(at(kind, None, Some(w.soc), here));
         }
         let version = found.profile_version.unwrap_or(0);
@@ -966,7 +1051,9 @@ impl Store {
                 .bind(w.lat)
                 .bind(w.lon)
                 .bind(&w.new_public_id)
-                .bind(&row.bike_id);
+                .bind(&row.bike_id)
+                .bind(found.bike_last_reported)
+                .bind(&found.bike_public_id);
             bind_events(q, &events)
         };
         let events_sql = events_insert_sql(&events, LOCK_PARAMS);
@@ -974,29 +1061,48 @@ impl Store {
             super::Backend::Postgres => {
                 // Every part runs; the final SELECT raises (and so undoes the
                 // whole statement) unless both guarded writes hit their row.
+                // The bike update is not among the guarded writes: when it
+                // finds the row changed since the read, the bike has newer
+                // news and the rest of the report still applies.
+                let bike = if bike_part {
+                    format!("b AS ({BIKE_AT_LOCK} RETURNING 1), s AS ({SAMPLE_AT_LOCK_IF_BIKE}), ")
+                } else {
+                    String::new()
+                };
+                // `k` locks the bike before the rental close `r` locks the
+                // rental (r's one-time filter runs it first): the lock order
+                // of every transaction on a bike and its rental, so a lock
+                // report and a transition of the same rental (a force-close,
+                // a repeated acknowledgement) cannot deadlock.
                 let sql = format!(
-                    "WITH p AS ({PROFILE_UPSERT} RETURNING 1), r AS ({RENTAL_CLOSE} RETURNING 1),
-                          b AS ({BIKE_AT_LOCK}), s AS ({SAMPLE_AT_LOCK}), e AS ({events_sql})
+                    "WITH k AS (SELECT 1 FROM bikes WHERE id = $18 FOR UPDATE),
+                          p AS ({PROFILE_UPSERT} RETURNING 1),
+                          r AS ({RENTAL_CLOSE} AND EXISTS (SELECT 1 FROM k) RETURNING 1),
+                          {bike}e AS ({events_sql})
                      SELECT CASE WHEN (SELECT COUNT(*) FROM p) = 1 AND (SELECT COUNT(*) FROM r) = 1
                                  THEN 1 ELSE fleetd_refuse('lock_raced') END"
                 );
                 bind(&sql).execute(&mut *conn).await.map_err(db)?;
             }
             super::Backend::Sqlite => {
-                // One call for the five statements; SQLite sums their changes.
-                // The bike update and the sample change one row each and the
+                // One call for the statements; SQLite sums their changes.
+                // The bike update and the sample (when the bike part
+                // applies) change one row each and the
                 // events one row each, so anything short of that total is the
                 // profile guard or the rental close refusing (inside the
                 // caller's transaction, which then goes no further).
-                let sql = format!(
-                    "{PROFILE_UPSERT}; {RENTAL_CLOSE}; {BIKE_AT_LOCK}; {SAMPLE_AT_LOCK}; {events_sql}"
-                );
+                let (bike, bike_rows) = if bike_part {
+                    (format!("{BIKE_AT_LOCK}; {SAMPLE_AT_LOCK}; "), 2)
+                } else {
+                    (String::new(), 0)
+                };
+                let sql = format!("{PROFILE_UPSERT}; {RENTAL_CLOSE}; {bike}{events_sql}");
                 let changed = bind(&sql)
                     .execute(&mut *conn)
                     .await
                     .map_err(db)?
                     .rows_affected();
-                if changed != 4 + events.len() as u64 {
+                if changed != 2 + bike_rows + events.len() as u64 {
                     return Err(StoreError::Conflict("lock_raced"));
                 }
             }

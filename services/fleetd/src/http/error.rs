@@ -174,6 +174,10 @@ impl From<StoreError> for ApiError {
                     Self::Conflict("the rider has not asked to unlock".into())
                 }
                 "rental_closed" => Self::Conflict("the rental is closed".into()),
+                "rental_closed_before_ride" => Self::Conflict(
+                    "an operator closed the rental before the ride started: keep the lock closed"
+                        .into(),
+                ),
                 "rental_started" => {
                     Self::Conflict("the ride has started; it ends with the lock".into())
                 }

@@ -391,3 +391,444 @@ async fn a_clock_move_the_database_refuses_does_not_move_the_clock() {
     assert_eq!((moved(&after) - moved(&before)).num_seconds(), 60);
     s.stop().await;
 }
+
+/// Poll `pg_stat_activity` of the server's database until a backend waits for
+/// a lock, or `task` ends first (a regression then fails instead of hanging);
+/// whether one waited.
+async fn a_backend_waits_for_a_lock<T>(s: &Server, task: &tokio::task::JoinHandle<T>) -> bool {
+    use sqlx::Connection;
+    let mut watcher = sqlx::PgConnection::connect(s.db_url()).await.unwrap();
+    let mut waiting = 0;
+    for _ in 0..6000 {
+        waiting = sqlx::query_scalar::<_, i64>(
+            "SELECT COUNT(*) FROM pg_stat_activity
+             WHERE datname = current_database() AND wait_event_type = 'Lock'",
+        )
+        .fetch_one(&mut watcher)
+        .await
+        .unwrap();
+        if waiting > 0 || task.is_finished() {
+            break;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(10)).await;
+    }
+    watcher.close().await.ok();
+    waiting > 0
+}
+
+/// Send `method path` with a JSON body as `token` in a task of its own; its
+/// status and body.
+fn send(
+    s: &Server,
+    method: reqwest::Method,
+    path: &str,
+    token: &str,
+    body: Option<serde_json::Value>,
+) -> tokio::task::JoinHandle<(StatusCode, String)> {
+    let (http, url, token) = (
+        s.http.clone(),
+        format!("{}{path}", s.base),
+        token.to_owned(),
+    );
+    tokio::spawn(async move {
+        let mut req = http.request(method, url).bearer_auth(token);
+        if let Some(body) = body {
+            req = req.json(&body);
+        }
+        let res = req.send().await.unwrap();
+        (res.status(), res.text().await.unwrap())
+    })
+}
+
+/// A reservation that arrives while the bike's retirement is being written
+/// waits for it and is refused: the retirement in flight is played by this
+/// test's transaction (it updates the bike row first, as `retire_bike` does)
+/// and commits once the reservation's transaction waits for that row. Before,
+/// the reservation read the bike's status without a lock, saw it in service
+/// and inserted its rental: an open rental on a retired bike. PostgreSQL only
+/// (SQLite's one writer orders the two).
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn a_reservation_racing_a_retirement_waits_for_it_and_is_refused() {
+    use sqlx::Connection;
+    let s = Server::start(Db::Postgres).await;
+    let (bike, _) = s.bike("retiring", 0.6).await;
+    let (_, rider) = s.rider("r").await;
+    let mut retire = sqlx::PgConnection::connect(s.db_url()).await.unwrap();
+    let mut tx = sqlx::Connection::begin(&mut retire).await.unwrap();
+    sqlx::query("UPDATE bikes SET status = 'retired' WHERE id = $1")
+        .bind(&bike)
+        .execute(&mut *tx)
+        .await
+        .unwrap();
+    let reserve = send(
+        &s,
+        reqwest::Method::POST,
+        "/v1/reservations",
+        &rider,
+        Some(json!({"bike_id": bike})),
+    );
+    let waited = a_backend_waits_for_a_lock(&s, &reserve).await;
+    tx.commit().await.unwrap();
+    let (status, body) = reserve.await.unwrap();
+    assert!(
+        waited,
+        "the reservation did not wait for the retirement in flight: {status} {body}"
+    );
+    assert_eq!(status, StatusCode::CONFLICT, "{body}");
+    assert!(body.contains("retired"), "{body}");
+    let dump = s.dump().await;
+    assert_eq!(dump["rentals"], json!([]), "a rental on a retired bike");
+    retire.close().await.ok();
+    s.stop().await;
+}
+
+/// A retirement that arrives while a reservation of the bike is being written
+/// waits for it and is refused (409, nothing changed): the reservation in
+/// flight is played by this test's transaction (it locks the bike row and
+/// inserts the rental, as `reserve_tx` does) and commits once the
+/// retirement's transaction waits for that row. Before, the retirement looked
+/// for open rentals first, found none (the rental was not committed yet), then
+/// retired the bike: an open rental on a retired bike. PostgreSQL only.
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn a_retirement_racing_a_reservation_waits_for_it_and_is_refused() {
+    use sqlx::Connection;
+    let s = Server::start(Db::Postgres).await;
+    let (bike, _) = s.bike("reserved", 0.6).await;
+    let (rider, _) = s.rider("r").await;
+    let mut reserve = sqlx::PgConnection::connect(s.db_url()).await.unwrap();
+    let mut tx = sqlx::Connection::begin(&mut reserve).await.unwrap();
+    sqlx::query("SELECT id FROM bikes WHERE id = $1 FOR UPDATE")
+        .bind(&bike)
+        .execute(&mut *tx)
+        .await
+        .unwrap();
+    let now_ms = super::common::t0().timestamp_millis();
+    sqlx::query(
+        "INSERT INTO rentals (id, bike_id, rider_id, state, reserved_at, expires_at,
+                              request_json, setpoint_json, soc_start)
+         VALUES ('rent-1', $1, $2, 'reserved', $3, $4, '{}', '{}', 0.6)",
+    )
+    .bind(&bike)
+    .bind(&rider)
+    .bind(now_ms)
+    .bind(now_ms + 900_000)
+    .execute(&mut *tx)
+    .await
+    .unwrap();
+    let retire = send(
+        &s,
+        reqwest::Method::DELETE,
+        &format!("/v1/bikes/{bike}"),
+        &s.op,
+        None,
+    );
+    let waited = a_backend_waits_for_a_lock(&s, &retire).await;
+    tx.commit().await.unwrap();
+    let (status, body) = retire.await.unwrap();
+    assert!(
+        waited,
+        "the retirement did not wait for the reservation in flight: {status} {body}"
+    );
+    let after = s.dump().await;
+    assert_eq!(status, StatusCode::CONFLICT, "{body}");
+    assert!(body.contains("open rental"), "{body}");
+    let b = after["bikes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|b| b["id"] == bike.as_str())
+        .cloned()
+        .unwrap();
+    assert_eq!(b["status"], "in_service", "retired with an open rental");
+    assert!(
+        after["api_tokens"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|t| t["revoked_at"].is_null()),
+        "a refused retirement revoked tokens"
+    );
+    reserve.close().await.ok();
+    s.stop().await;
+}
+
+/// The unlock acknowledgement and the idle report take the bike's and the
+/// rental's row locks in one order (the bike first), so the two cannot
+/// deadlock. The idle report is played by this test's transaction: it locks
+/// the bike, waits until the acknowledgement's transaction waits for the
+/// bike, then locks the `unlocking` rental (the idle report's second lock),
+/// which must be free. Before, the acknowledgement locked the rental first and
+/// then waited for the bike: PostgreSQL found a deadlock and aborted one of
+/// the two (a 503 for the bike). PostgreSQL only.
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn an_unlock_acknowledgement_and_an_idle_report_lock_the_bike_first() {
+    use sqlx::Connection;
+    let s = Server::start(Db::Postgres).await;
+    let (bike, bike_tok) = s.bike("ordered", 0.6).await;
+    let (_, rider) = s.rider("r").await;
+    let id = s.reserve(&rider, &bike).await["id"]
+        .as_str()
+        .unwrap()
+        .to_owned();
+    let (st, v) = s.act(&id, "unlock", &rider).await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+
+    let mut idle = sqlx::PgConnection::connect(s.db_url()).await.unwrap();
+    let mut tx = sqlx::Connection::begin(&mut idle).await.unwrap();
+    sqlx::query("SELECT id FROM bikes WHERE id = $1 FOR UPDATE")
+        .bind(&bike)
+        .execute(&mut *tx)
+        .await
+        .unwrap();
+    let ack = send(
+        &s,
+        reqwest::Method::POST,
+        &format!("/v1/rentals/{id}/unlocked"),
+        &bike_tok,
+        Some(json!({})),
+    );
+    assert!(
+        a_backend_waits_for_a_lock(&s, &ack).await,
+        "the acknowledgement did not wait for the bike"
+    );
+    let second = sqlx::query(
+        "SELECT state FROM rentals WHERE bike_id = $1 AND state IN ('unlocking', 'active') FOR UPDATE",
+    )
+    .bind(&bike)
+    .execute(&mut *tx)
+    .await;
+    assert!(
+        second.is_ok(),
+        "the idle report's rental lock: {second:?} (the acknowledgement held the rental)"
+    );
+    tx.commit().await.unwrap();
+    let (status, body) = ack.await.unwrap();
+    assert_eq!(status, StatusCode::OK, "{body}");
+    assert!(body.contains("\"active\""), "{body}");
+    idle.close().await.ok();
+    s.stop().await;
+}
+
+/// The event feed never skips an event whose transaction commits after a
+/// later id's. Two raw connections insert events and commit out of order, and
+/// a consumer pages on with each page's `next_after` between the commits and
+/// after: it sees every event, once. First, `A` writes (it has its
+/// transaction id) before `B` inserts an event, then `A` inserts its own
+/// (a higher event id) and commits while `B` is still open; then `B` inserts
+/// an event, `C` inserts one and commits first. Paging by id alone, the
+/// consumer passed `B`'s ids and never saw them. PostgreSQL only: SQLite
+/// commits one writer at a time, in id order.
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn the_event_feed_misses_no_event_that_commits_out_of_order() {
+    use sqlx::Connection;
+    let s = Server::start(Db::Postgres).await;
+    let (bike, _) = s.bike("feed", 0.6).await;
+    let mut seen: Vec<i64> = Vec::new();
+    let mut cursor = 0i64;
+    let page = |cursor: i64| {
+        let s = &s;
+        async move {
+            let (st, v) = s
+                .get(&format!("/v1/events?after={cursor}&limit=2"), Some(&s.op))
+                .await;
+            assert_eq!(st, StatusCode::OK, "{v}");
+            v
+        }
+    };
+    // Page until a page comes back empty.
+    macro_rules! drain {
+        () => {
+            loop {
+                let v = page(cursor).await;
+                let ids: Vec<i64> = v["events"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|e| e["id"].as_i64().unwrap())
+                    .collect();
+                cursor = v["next_after"].as_i64().unwrap();
+                if ids.is_empty() {
+                    break;
+                }
+                seen.extend(ids);
+            }
+        };
+    }
+    drain!();
+    let insert =
+        "INSERT INTO events (bike_id, event_type, at) VALUES ($1, 'battery_low', 0) RETURNING id";
+    let connect = || sqlx::PgConnection::connect(s.db_url());
+    let (mut a, mut b, mut c) = (
+        connect().await.unwrap(),
+        connect().await.unwrap(),
+        connect().await.unwrap(),
+    );
+    let mut ta = sqlx::Connection::begin(&mut a).await.unwrap();
+    sqlx::query("UPDATE bikes SET soc = soc WHERE id = $1")
+        .bind(&bike)
+        .execute(&mut *ta)
+        .await
+        .unwrap();
+    let mut tb = sqlx::Connection::begin(&mut b).await.unwrap();
+    let b1: i64 = sqlx::query_scalar(insert)
+        .bind(&bike)
+        .fetch_one(&mut *tb)
+        .await
+        .unwrap();
+    let a1: i64 = sqlx::query_scalar(insert)
+        .bind(&bike)
+        .fetch_one(&mut *ta)
+        .await
+        .unwrap();
+    assert!(b1 < a1);
+    ta.commit().await.unwrap();
+    drain!();
+    let b2: i64 = sqlx::query_scalar(insert)
+        .bind(&bike)
+        .fetch_one(&mut *tb)
+        .await
+        .unwrap();
+    let mut tc = sqlx::Connection::begin(&mut c).await.unwrap();
+    let c1: i64 = sqlx::query_scalar(insert)
+        .bind(&bike)
+        .fetch_one(&mut *tc)
+        .await
+        .unwrap();
+    tc.commit().await.unwrap();
+    drain!();
+    assert!(!seen.contains(&b1) && !seen.contains(&b2), "{seen:?}");
+    tb.commit().await.unwrap();
+    drain!();
+    let mut want: Vec<i64> = sqlx::query_scalar("SELECT id FROM events ORDER BY id")
+        .fetch_all(&mut a)
+        .await
+        .unwrap();
+    assert!([a1, b1, b2, c1].iter().all(|id| want.contains(id)));
+    let mut got = seen.clone();
+    got.sort_unstable();
+    want.sort_unstable();
+    assert_eq!(got, want, "served in this order: {seen:?}");
+    for conn in [a, b, c] {
+        conn.close().await.ok();
+    }
+    s.stop().await;
+}
+
+/// A late lock report whose bike sends news between the report's read and its
+/// writes (PostgreSQL reads and writes in two round trips, with no lock held
+/// between them) still completes its rental but leaves the bike as the news
+/// left it. The idle report in flight is played by this test's transaction:
+/// it updates the bike row and commits once the lock report's statement waits
+/// for that row; the statement then finds the row changed since its read.
+/// PostgreSQL only (SQLite reads and writes in one transaction of its one writer).
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn a_late_lock_report_yields_to_an_idle_report_written_meanwhile() {
+    use sqlx::Connection;
+    let s = Server::start_with(Db::Postgres, |c| {
+        c.lost_contact_after = std::time::Duration::from_secs(3600)
+    })
+    .await;
+    let (bike, bike_tok) = s.bike("late", 0.6).await;
+    let (_, rider) = s.rider("r").await;
+    let id = s.ride(&rider, &bike, &bike_tok).await;
+    s.advance(3601.0).await;
+    let (_, v) = s.get(&format!("/v1/rentals/{id}"), Some(&s.op)).await;
+    assert_eq!(v["state"], "lost_contact");
+
+    let mut idle = sqlx::PgConnection::connect(s.db_url()).await.unwrap();
+    let mut tx = sqlx::Connection::begin(&mut idle).await.unwrap();
+    let now_ms = super::common::t0().timestamp_millis() + 3_601_000;
+    sqlx::query(
+        "UPDATE bikes SET soc = 0.33, lat = 45.1, lon = 7.7, last_reported = $1 WHERE id = $2",
+    )
+    .bind(now_ms)
+    .bind(&bike)
+    .execute(&mut *tx)
+    .await
+    .unwrap();
+    let lock = send_lock(
+        &s,
+        &id,
+        &bike_tok,
+        &lock_report(0.5, "2026-06-01T08:30:00Z"),
+    );
+    let waited = a_backend_waits_for_a_lock(&s, &lock).await;
+    tx.commit().await.unwrap();
+    let (status, body) = lock.await.unwrap();
+    assert!(
+        waited,
+        "the lock report did not wait for the bike: {status} {body}"
+    );
+    assert_eq!(status, StatusCode::OK, "{body}");
+    let after = s.dump().await;
+    let b = after["bikes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|b| b["id"] == bike.as_str())
+        .cloned()
+        .unwrap();
+    assert_eq!(
+        (b["soc"].clone(), b["lat"].clone()),
+        (json!(0.33), json!(45.1)),
+        "{b}"
+    );
+    assert!(
+        !after["bike_reports"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|r| r["source"] == "lock"),
+        "a lock sample was written for a bike update that did not happen"
+    );
+    let (_, v) = s.get(&format!("/v1/rentals/{id}"), Some(&s.op)).await;
+    assert_eq!(v["state"], "completed", "{v}");
+    idle.close().await.ok();
+    s.stop().await;
+}
+
+/// A lock report takes the bike's row lock before its rental's too, like
+/// every rental transition (a force-close, a repeated acknowledgement), so
+/// the two cannot deadlock. The transition in flight is played by this
+/// test's transaction: it locks the bike, waits until the lock report waits
+/// for the bike, then locks the rental, which must be free. PostgreSQL only.
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn a_lock_report_and_a_rental_transition_lock_the_bike_first() {
+    use sqlx::Connection;
+    let s = Server::start(Db::Postgres).await;
+    let (bike, bike_tok) = s.bike("ordered", 0.6).await;
+    let (_, rider) = s.rider("r").await;
+    let id = s.ride(&rider, &bike, &bike_tok).await;
+
+    let mut close = sqlx::PgConnection::connect(s.db_url()).await.unwrap();
+    let mut tx = sqlx::Connection::begin(&mut close).await.unwrap();
+    sqlx::query("SELECT id FROM bikes WHERE id = $1 FOR UPDATE")
+        .bind(&bike)
+        .execute(&mut *tx)
+        .await
+        .unwrap();
+    let lock = send_lock(
+        &s,
+        &id,
+        &bike_tok,
+        &lock_report(0.5, "2026-06-01T08:20:00Z"),
+    );
+    assert!(
+        a_backend_waits_for_a_lock(&s, &lock).await,
+        "the lock report did not wait for the bike"
+    );
+    let second = sqlx::query("SELECT id FROM rentals WHERE id = $1 FOR UPDATE")
+        .bind(&id)
+        .execute(&mut *tx)
+        .await;
+    assert!(
+        second.is_ok(),
+        "the transition's rental lock: {second:?} (the lock report held the rental)"
+    );
+    tx.commit().await.unwrap();
+    let (status, body) = lock.await.unwrap();
+    assert_eq!(status, StatusCode::OK, "{body}");
+    assert!(body.contains("\"completed\""), "{body}");
+    close.close().await.ok();
+    s.stop().await;
+}

@@ -1443,3 +1443,222 @@ async fn the_date_header_is_fleetds_clock() {
     assert_eq!(date(&res), super::common::t0() + chrono::Duration::days(3));
     s.stop().await;
 }
+
+/// An operator closes a rental while it is `unlocking` (the unlock command may
+/// already be on its way to the bike): its acknowledgement is a 409 with a
+/// detail saying the lock stays closed, and changes nothing: no `trip_start`,
+/// the rental stays `force_closed` and the bike free. (It was the idempotent
+/// 200 of a force-closed ride, and the bike opened its lock for a ride no
+/// rental covered.) A force-closed ride that did start still gets its 200.
+async fn ack_after_force_close_before_start(db: Db) {
+    let s = Server::start(db).await;
+    let (bike, bike_tok) = s.bike("b1", 0.6).await;
+    let (_, rider_tok) = s.rider("gil").await;
+    let id = s.reserve(&rider_tok, &bike).await["id"]
+        .as_str()
+        .unwrap()
+        .to_owned();
+    let (st, v) = s.act(&id, "unlock", &rider_tok).await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    let (st, v) = s.act(&id, "close", &s.op).await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    assert_eq!(v["state"], "force_closed");
+    let before = s.dump().await;
+    let (st, ct, v) = s
+        .call_full(
+            Method::POST,
+            &format!("/v1/rentals/{id}/unlocked"),
+            Some(&bike_tok),
+            Some(json!({})),
+        )
+        .await;
+    assert_eq!(st, StatusCode::CONFLICT, "{v}");
+    assert_eq!(ct, "application/problem+json");
+    let detail = v["detail"].as_str().unwrap();
+    assert!(
+        detail.contains("before the ride started") && detail.contains("keep the lock closed"),
+        "{v}"
+    );
+    let after = s.dump().await;
+    assert_eq!(after, before, "a refused acknowledgement changed state");
+    assert!(
+        !after["events"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|e| e["event_type"] == "trip_start"),
+        "{after}"
+    );
+    let (_, v) = s.get(&format!("/v1/bikes/{bike}"), Some(&s.op)).await;
+    assert_eq!(v["state"], "available", "{v}");
+
+    // A ride that started and was then force-closed: a repeated
+    // acknowledgement is still the harmless 200.
+    let id2 = s.ride(&rider_tok, &bike, &bike_tok).await;
+    let (st, v) = s.act(&id2, "close", &s.op).await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    let (st, v) = s.act(&id2, "unlocked", &bike_tok).await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    assert_eq!(v["state"], "force_closed");
+    s.stop().await;
+}
+on_both!(
+    an_acknowledgement_of_a_rental_closed_while_unlocking_is_a_409,
+    ack_after_force_close_before_start
+);
+
+/// A late lock report (its rental closed mid-ride by an operator, or marked
+/// lost) still completes its rental, but leaves the bike row alone when the
+/// bike has news since: here the bike sent an idle report and went on a new
+/// ride before the old report arrived. Before, the report wrote its old SoC,
+/// position and a fresh public id over the bike on its new ride (and a lock
+/// SoC sample at the current time). A second bike, lost and then reporting
+/// idle without a new ride, keeps its newer idle report too.
+async fn late_lock_report_after_a_new_ride(db: Db) {
+    let s = Server::start_with(db, |c| {
+        c.lost_contact_after = std::time::Duration::from_secs(3600)
+    })
+    .await;
+    let (bike, bike_tok) = s.bike("b1", 0.6).await;
+    let (_, first_tok) = s.rider("hal").await;
+    let (_, second_tok) = s.rider("ida").await;
+    let old = s.ride(&first_tok, &bike, &bike_tok).await;
+    s.advance(600.0).await;
+    let (st, v) = s.act(&old, "close", &s.op).await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    s.advance(120.0).await;
+    let (st, v) = s
+        .post(
+            &format!("/v1/bikes/{bike}/reports"),
+            Some(&bike_tok),
+            json!({"soc": 0.55, "lat": 45.08, "lon": 7.69}),
+        )
+        .await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    assert_eq!(v["state"], "available", "{v}");
+    let new = s.ride(&second_tok, &bike, &bike_tok).await;
+    s.advance(60.0).await;
+    let bike_row = |d: &Value, id: &str| {
+        d["bikes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|b| b["id"] == id)
+            .cloned()
+            .unwrap()
+    };
+    let before = s.dump().await;
+    let (st, v) = s
+        .post(
+            &format!("/v1/rentals/{old}/lock"),
+            Some(&bike_tok),
+            lock_report(0.6, "2026-06-01T08:09:00Z"),
+        )
+        .await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    assert_eq!(
+        v["state"], "completed",
+        "the late report completes its rental"
+    );
+    let after = s.dump().await;
+    assert_eq!(
+        bike_row(&after, &bike),
+        bike_row(&before, &bike),
+        "the late report wrote over the bike on its new ride"
+    );
+    assert_eq!(after["bike_reports"], before["bike_reports"]);
+    let (_, v) = s.get(&format!("/v1/rentals/{new}"), Some(&s.op)).await;
+    assert_eq!(v["state"], "active", "{v}");
+    let (_, p) = s.get("/v1/riders/me/profile", Some(&first_tok)).await;
+    assert_eq!(
+        p["ride_count"], 1,
+        "the late report still updates the profile"
+    );
+
+    // Lost on a ride, then an idle report, no new ride: the idle report is
+    // newer than the ride's end, and stays.
+    let (b2, b2_tok) = s.bike("b2", 0.6).await;
+    let (_, third_tok) = s.rider("jo").await;
+    let lost = s.ride(&third_tok, &b2, &b2_tok).await;
+    s.advance(3601.0).await;
+    let (_, v) = s.get(&format!("/v1/rentals/{lost}"), Some(&s.op)).await;
+    assert_eq!(v["state"], "lost_contact");
+    let (st, v) = s
+        .post(
+            &format!("/v1/bikes/{b2}/reports"),
+            Some(&b2_tok),
+            json!({"soc": 0.4, "lat": 45.09, "lon": 7.7}),
+        )
+        .await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    let before = s.dump().await;
+    let (st, v) = s
+        .post(
+            &format!("/v1/rentals/{lost}/lock"),
+            Some(&b2_tok),
+            lock_report(0.5, "2026-06-01T08:33:00Z"),
+        )
+        .await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    let after = s.dump().await;
+    assert_eq!(bike_row(&after, &b2), bike_row(&before, &b2));
+    assert_eq!(after["bike_reports"], before["bike_reports"]);
+    s.stop().await;
+}
+on_both!(
+    a_late_lock_report_leaves_a_bike_with_newer_news_alone,
+    late_lock_report_after_a_new_ride
+);
+
+/// The SoC samples of a window (the summary's idle drain, the dashboard's
+/// mean SoC) are all read, however many there are: they come in pages, and
+/// the page size here is lowered to 3 so that ten samples of two bikes span
+/// four pages (several samples share a time, across page boundaries). The
+/// read was one query ordered by bike with a `LIMIT` (200 000 in the
+/// callers), and a window holding more lost every sample of the bikes that
+/// sort last: here bike `z` would have been missing.
+async fn soc_samples_are_not_truncated(db: Db) {
+    let s = Server::start(db).await;
+    let (a, a_tok) = s.bike("a", 0.9).await;
+    let (z, z_tok) = s.bike("z", 0.9).await;
+    for step in 0..4 {
+        if step % 2 == 0 {
+            s.advance(60.0).await;
+        }
+        for (bike, tok) in [(&a, &a_tok), (&z, &z_tok)] {
+            let (st, v) = s
+                .post(
+                    &format!("/v1/bikes/{bike}/reports"),
+                    Some(tok),
+                    json!({"soc": 0.8 - 0.05 * step as f64, "lat": 45.07, "lon": 7.68}),
+                )
+                .await;
+            assert_eq!(st, StatusCode::OK, "{v}");
+        }
+    }
+    let from = super::common::t0().timestamp_millis();
+    let all = s.state.store.reports_since(from, 3).await.unwrap();
+    let bikes: Vec<&str> = all.iter().map(|r| r.bike_id.as_str()).collect();
+    assert_eq!(bikes, [["a"; 5], ["z"; 5]].concat(), "{all:?}");
+    for pair in all.windows(2) {
+        if pair[0].bike_id == pair[1].bike_id {
+            assert!(pair[0].at <= pair[1].at, "{all:?}");
+        }
+    }
+    let socs = |b: &str| -> Vec<f64> {
+        all.iter()
+            .filter(|r| r.bike_id == b)
+            .map(|r| (r.soc * 100.0).round() / 100.0)
+            .collect()
+    };
+    assert_eq!(socs("a"), [0.9, 0.8, 0.75, 0.7, 0.65]);
+    assert_eq!(socs("z"), socs("a"));
+    // One page or many: the same rows.
+    let one = s.state.store.reports_since(from, 1000).await.unwrap();
+    assert_eq!(format!("{one:?}"), format!("{all:?}"));
+    s.stop().await;
+}
+on_both!(
+    soc_samples_of_a_window_are_read_in_full_whatever_their_number,
+    soc_samples_are_not_truncated
+);
