@@ -1018,6 +1018,19 @@ async fn no_tokens_for_the_retired(db: Db) {
         assert_eq!(st, StatusCode::CONFLICT, "{body}: {v}");
         assert!(v["detail"].as_str().unwrap().contains("retired"), "{v}");
     }
+    // Nor through the CLI's path (`fleetd token create`, auth::create_token).
+    use fleetd::auth::{Role, create_token};
+    let by_cli = [
+        create_token(&s.state.store, Role::Bike, None, Some(&bike), None).await,
+        create_token(&s.state.store, Role::Rider, Some(&rider), None, None).await,
+    ];
+    for r in by_cli {
+        assert!(
+            matches!(r, Err(fleetd::db::StoreError::Conflict(c)) if c.ends_with("_retired")),
+            "the CLI minted a token for a retired subject: {:?}",
+            r.map(|t| t.id)
+        );
+    }
     assert_eq!(s.dump().await, before, "no token was stored");
     s.stop().await;
 }
