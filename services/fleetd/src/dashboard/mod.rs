@@ -155,6 +155,9 @@ fn esc(s: &str) -> String {
         .replace('"', "&quot;")
 }
 
+/// Rows of the open-rental and lost-contact lists (newest first).
+const LIST_ROWS: i64 = 50;
+
 fn pct(x: f64) -> String {
     format!("{:.1} %", x * 100.0)
 }
@@ -178,11 +181,20 @@ async fn panel(State(s): State<AppState>, auth: Auth) -> ApiResult<impl IntoResp
         .collect();
     samples.sort_by_key(|x| x.at_ms);
     let series = mean_soc_series(&samples, from, now, 48);
-    let open = s
-        .store
-        .rentals_in_states(&["reserved", "unlocking", "active"], 50)
-        .await?;
-    let lost = s.store.rentals_in_states(&["lost_contact"], 50).await?;
+    const OPEN: [&str; 3] = ["reserved", "unlocking", "active"];
+    const LOST: [&str; 1] = ["lost_contact"];
+    let open = s.store.rentals_in_states(&OPEN, LIST_ROWS).await?;
+    let lost = s.store.rentals_in_states(&LOST, LIST_ROWS).await?;
+    // The cards count every rental in those states (the summary's counts by
+    // state), not the rows of the lists below, which stop at LIST_ROWS: a
+    // fleet with 500 open rentals showed 50.
+    let count = |states: &[&str]| -> u64 {
+        states
+            .iter()
+            .filter_map(|st| sum.rentals.get(*st).and_then(|v| v.as_u64()))
+            .sum()
+    };
+    let (open_n, lost_n) = (count(&OPEN), count(&LOST));
 
     let mut h = String::new();
     let refresh = s.config.dashboard_refresh_s.max(1);
@@ -203,8 +215,6 @@ async fn panel(State(s): State<AppState>, auth: Auth) -> ApiResult<impl IntoResp
         median = sum.soc.median.map(pct).unwrap_or_else(|| "–".into()),
         low = pct(sum.low_soc),
         below = sum.bikes_below_low_soc,
-        open_n = open.len(),
-        lost_n = lost.len(),
     );
 
     // SoC histogram.
@@ -298,13 +308,18 @@ async fn panel(State(s): State<AppState>, auth: Auth) -> ApiResult<impl IntoResp
         );
     }
     h.push_str("</table>");
-    for (title, id, rows) in [
-        ("open rentals", "open-rentals", &open),
-        ("lost contacts", "lost-contacts", &lost),
+    for (title, id, rows, n) in [
+        ("open rentals", "open-rentals", &open, open_n),
+        ("lost contacts", "lost-contacts", &lost, lost_n),
     ] {
+        let shown = if (rows.len() as u64) < n {
+            format!(" <small>(the newest {} of {n})</small>", rows.len())
+        } else {
+            String::new()
+        };
         let _ = write!(
             h,
-            r##"<h2>{title}</h2><table id="{id}"><tr><th>rental</th><th>bike</th><th>rider</th><th>state</th><th>since</th></tr>"##
+            r##"<h2>{title}{shown}</h2><table id="{id}"><tr><th>rental</th><th>bike</th><th>rider</th><th>state</th><th>since</th></tr>"##
         );
         for r in rows.iter() {
             let since = r.started_at.unwrap_or(r.reserved_at);

@@ -193,3 +193,35 @@ async fn the_dashboard_renders_a_seeded_fleet_in_a_browser() {
     assert!(text_of(&dom, "series-points").ends_with("points"));
     s.stop().await;
 }
+
+/// The cards count every open rental, not the rows of the list below them
+/// (which stops at 50): 53 open reservations show as 53, and the list says
+/// it shows the newest 50 of them. The panel is server-rendered HTML, read
+/// here over HTTP without a browser.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_panel_counts_every_open_rental_beyond_its_list() {
+    let s = Server::start(Db::Sqlite).await;
+    for i in 0..53 {
+        let (bike, _) = s.bike(&format!("bike{i}"), 0.6).await;
+        let (_, rider) = s.rider(&format!("rider{i}")).await;
+        s.reserve(&rider, &bike).await;
+    }
+    let html = s
+        .http
+        .get(format!("{}/dashboard/panel", s.base))
+        .bearer_auth(&s.op)
+        .send()
+        .await
+        .unwrap()
+        .text()
+        .await
+        .unwrap();
+    assert_eq!(text_of(&html, "open-rentals-count"), "53");
+    assert_eq!(text_of(&html, "lost-contacts-count"), "0");
+    assert!(html.contains("(the newest 50 of 53)"), "{html}");
+    assert_eq!(
+        section(&html, "open-rentals").matches("<tr>").count(),
+        1 + 50
+    );
+    s.stop().await;
+}
