@@ -86,7 +86,11 @@ paths:
   /metrics:
     get:
       summary: Prometheus metrics (text format 0.0.4)
-      description: 'Roles: public.'
+      description: 'Request counters of this process, and fleet gauges read from the database at most once per write
+        through this process or GBFS_CACHE_S. 503 when the database does not answer.
+
+
+        Roles: public.'
       responses:
         '200':
           description: OK
@@ -94,6 +98,8 @@ paths:
             text/plain:
               schema:
                 type: string
+        '503':
+          $ref: '#/components/responses/P503'
       security: []
       tags:
       - operations
@@ -144,6 +150,8 @@ paths:
           $ref: '#/components/responses/P415'
         '422':
           $ref: '#/components/responses/P422'
+        '503':
+          $ref: '#/components/responses/P503'
       security:
       - bearer: []
       requestBody:
@@ -996,7 +1004,8 @@ paths:
   /v1/rentals/{id}/cancel:
     post:
       summary: Cancel a reservation
-      description: 'Idempotent. 409 once the ride has started.
+      description: 'Idempotent. 409 once the ride has started; 410 past the reservation''s deadline, which expires it
+        (whether or not the sweep has run).
 
 
         Roles: its rider, operator.'
@@ -1055,7 +1064,8 @@ paths:
       description: 'The same report again returns the first answer and changes nothing; a different report for a completed
         rental is 409. Accepted for active, lost_contact and force_closed rentals. A late report (lost_contact,
         force_closed) completes its rental but leaves the bike''s SoC, position and vehicle id alone when the bike
-        has another open rental or has reported since the ride ended.
+        has another open rental or has reported since the ride ended. 503 (with Retry-After) when another report of
+        the same rider or rental got in between (`profile_version`, `lock_raced`): send it again.
 
 
         Roles: its bike.'
@@ -1082,6 +1092,8 @@ paths:
           $ref: '#/components/responses/P415'
         '422':
           $ref: '#/components/responses/P422'
+        '503':
+          $ref: '#/components/responses/P503'
       security:
       - bearer: []
       requestBody:
@@ -1111,7 +1123,7 @@ paths:
         exhausted, an implied distance or a route (the profile''s length) over PLAN_MAX_DISTANCE_M, an altitude
         outside -500..9000 m, or `exact` with a duration over PLAN_EXACT_MAX_DURATION_S. 503 (with Retry-After) when
         PLAN_CONCURRENCY plans are already running in this process, or when the request took longer than
-        REQUEST_TIMEOUT_S.
+        REQUEST_TIMEOUT_S (the plan is then stopped, and counted in /metrics as fleetd_plans_abandoned_total).
 
 
         Roles: rider, operator (bikes: 403).'
@@ -1495,9 +1507,11 @@ components:
         advance_s:
           type: number
           minimum: 0
-      required:
-      - now
-      - advance_s
+      oneOf:
+      - required:
+        - now
+      - required:
+        - advance_s
       additionalProperties: false
       description: Exactly one of now and advance_s.
     NewToken:
@@ -1535,10 +1549,12 @@ components:
       additionalProperties: false
     NewRider:
       type: object
+      description: Every field is optional; the id is generated when absent.
       properties:
         id:
           type: string
           pattern: ^[A-Za-z0-9_.-]{1,64}$
+          description: Not `.`, `..` (path segments clients resolve away) or `me` (/v1/riders/me is the caller).
         name:
           type: string
           maxLength: 200
@@ -1550,10 +1566,6 @@ components:
           - athletic
           default: fit
           description: Selects ems-core's default profile until the rider's first ride.
-      required:
-      - id
-      - name
-      - rider_type
       additionalProperties: false
     Rider:
       type: object
@@ -1678,6 +1690,7 @@ components:
         id:
           type: string
           pattern: ^[A-Za-z0-9_.-]{1,64}$
+          description: Not `.` or `..` (path segments clients resolve away).
         bike_type:
           type: string
           enum:
@@ -1904,6 +1917,8 @@ components:
           type:
           - string
           - 'null'
+          pattern: ^[A-Za-z0-9_.-]{1,64}$
+          description: A fault code (e.g. E1), or null when the bike is fine.
       required:
       - soc
       - lat

@@ -104,7 +104,8 @@ pub enum BikeStateFilter {
     Reserved,
     /// On a ride.
     InUse,
-    /// Reporting a fault.
+    /// Reporting a fault, with no open rental (a reserved bike that reports
+    /// one is still `reserved`, as `views::bike_state` shows it).
     Disabled,
     /// Its ride ended without a lock report (lost contact, or force-closed
     /// mid-ride) and it has not reported since.
@@ -121,7 +122,9 @@ impl BikeStateFilter {
             ),
             Self::Reserved => "r.state IN ('reserved', 'unlocking')".into(),
             Self::InUse => "r.state = 'active'".into(),
-            Self::Disabled => "b.status = 'in_service' AND b.fault IS NOT NULL".into(),
+            Self::Disabled => {
+                "b.status = 'in_service' AND b.fault IS NOT NULL AND r.id IS NULL".into()
+            }
             Self::LostContact => format!(
                 "b.status = 'in_service' AND b.fault IS NULL AND r.id IS NULL AND {UNACCOUNTED}"
             ),

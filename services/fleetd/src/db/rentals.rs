@@ -484,9 +484,12 @@ impl Store {
         .await
     }
 
-    /// Cancel a reservation (rider or operator).
+    /// Cancel a reservation (rider or operator). Past `expires_at` it is a 410
+    /// that expires the rental, as unlock and the acknowledgement are: the
+    /// answer and the state must not depend on whether the sweep ran yet.
     pub async fn cancel(&self, id: &str, now: i64, reason: &'static str) -> StoreResult<RentalRow> {
         self.transition(id, now, |row| match row.state.as_str() {
+            "reserved" | "unlocking" if row.expires_at <= now => Err(StoreError::Gone),
             "reserved" | "unlocking" => Ok(Some(("cancelled", "reservation_cancel", Some(reason)))),
             "cancelled" => Ok(None),
             "expired" => Err(StoreError::Gone),

@@ -1675,3 +1675,77 @@ on_both!(
     soc_samples_of_a_window_are_read_in_full_whatever_their_number,
     soc_samples_are_not_truncated
 );
+
+/// `GET /v1/bikes?state=S` lists exactly the bikes whose `state` is S: a
+/// reserved bike that reports a fault is `reserved` (its rental comes
+/// first), so it is under `reserved` and not also under `disabled`.
+async fn bike_list_filters(db: Db) {
+    let s = Server::start(db).await;
+    let (b1, b1_tok) = s.bike("b1", 0.6).await;
+    let (b2, b2_tok) = s.bike("b2", 0.6).await;
+    s.bike("b3", 0.6).await;
+    let (_, rider) = s.rider("fay").await;
+    s.reserve(&rider, &b1).await;
+    for (bike, tok) in [(&b1, &b1_tok), (&b2, &b2_tok)] {
+        let (st, v) = s
+            .post(
+                &format!("/v1/bikes/{bike}/reports"),
+                Some(tok),
+                json!({"soc": 0.6, "lat": 45.07, "lon": 7.68, "fault": "E1"}),
+            )
+            .await;
+        assert_eq!(st, StatusCode::OK, "{v}");
+    }
+    let mut seen = Vec::new();
+    for state in [
+        "available",
+        "reserved",
+        "in_use",
+        "disabled",
+        "lost_contact",
+        "retired",
+    ] {
+        let (st, v) = s
+            .get(&format!("/v1/bikes?state={state}"), Some(&s.op))
+            .await;
+        assert_eq!(st, StatusCode::OK, "{v}");
+        for b in v["bikes"].as_array().unwrap() {
+            assert_eq!(b["state"], state, "listed under {state}: {b}");
+            seen.push(b["id"].as_str().unwrap().to_owned());
+        }
+    }
+    seen.sort();
+    assert_eq!(
+        seen,
+        ["b1", "b2", "b3"],
+        "every bike under exactly one state"
+    );
+    s.stop().await;
+}
+on_both!(
+    the_bike_list_filter_agrees_with_each_bikes_state,
+    bike_list_filters
+);
+
+/// Cancelling a reservation past its deadline is a 410 that expires it,
+/// whether or not the sweep has run (the clock is moved here in-process,
+/// which runs no sweep), as an unlock is.
+async fn cancel_after_deadline(db: Db) {
+    let s = Server::start(db).await;
+    let (bike, _) = s.bike("b1", 0.6).await;
+    let (_, rider) = s.rider("gus").await;
+    let id = s.reserve(&rider, &bike).await["id"]
+        .as_str()
+        .unwrap()
+        .to_owned();
+    s.clock.advance(chrono::Duration::minutes(16)).unwrap();
+    let (st, v) = s.act(&id, "cancel", &rider).await;
+    assert_eq!(st, StatusCode::GONE, "{v}");
+    let (_, v) = s.get(&format!("/v1/rentals/{id}"), Some(&rider)).await;
+    assert_eq!(v["state"], "expired", "{v}");
+    s.stop().await;
+}
+on_both!(
+    a_cancel_past_the_deadline_is_a_410_that_expires_the_reservation,
+    cancel_after_deadline
+);

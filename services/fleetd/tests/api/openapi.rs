@@ -380,3 +380,63 @@ async fn answers_match_the_documented_schemas() {
     }
     s.stop().await;
 }
+
+/// Whether `value` is valid for the component schema `name`.
+fn valid(spec: &Value, name: &str, value: &Value) -> bool {
+    let root =
+        json!({"$ref": format!("#/components/schemas/{name}"), "components": spec["components"]});
+    jsonschema::options()
+        .with_draft(jsonschema::Draft::Draft202012)
+        .build(&root)
+        .unwrap_or_else(|e| panic!("{name}: bad schema: {e}"))
+        .is_valid(value)
+}
+
+/// Request bodies the server takes are valid by the spec, and the ones it
+/// refuses for their shape are not: a client generated from the spec could
+/// not send `PUT /v1/clock` at all when both of its fields were required.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn request_bodies_the_server_takes_are_valid_by_the_spec() {
+    let spec = spec();
+    let s = Server::start(Db::Sqlite).await;
+    let taken = [
+        ("PUT", "/v1/clock", "SetClock", json!({"advance_s": 60.0})),
+        (
+            "PUT",
+            "/v1/clock",
+            "SetClock",
+            json!({"now": "2026-06-02T00:00:00Z"}),
+        ),
+        ("POST", "/v1/riders", "NewRider", json!({})),
+        ("POST", "/v1/riders", "NewRider", json!({"name": "Ida"})),
+    ];
+    for (m, p, schema, body) in taken {
+        let (st, v) = s
+            .call(m.parse().unwrap(), p, Some(&s.op), Some(body.clone()))
+            .await;
+        assert!(st.is_success(), "{m} {p} {body}: {st} {v}");
+        assert!(
+            valid(&spec, schema, &body),
+            "{schema} refuses {body}, which the server takes"
+        );
+    }
+    for body in [
+        json!({}),
+        json!({"advance_s": 1.0, "now": "2026-06-03T00:00:00Z"}),
+    ] {
+        let (st, _) = s
+            .call(
+                reqwest::Method::PUT,
+                "/v1/clock",
+                Some(&s.op),
+                Some(body.clone()),
+            )
+            .await;
+        assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{body}");
+        assert!(
+            !valid(&spec, "SetClock", &body),
+            "SetClock takes {body}, which the server refuses"
+        );
+    }
+    s.stop().await;
+}
