@@ -252,6 +252,11 @@ impl BikeModel {
 
     /// Integrate over `[0, dt_s]` with `n_sub` equal RK4 sub-steps, voltage ramping
     /// from `u0_v` to `u1_v` (one edge of the A* graph, one segment of Eq. 20).
+    ///
+    /// `#[inline]`: the 100 Hz re-simulation calls this once per step, and when
+    /// LLVM kept it out of line (it did after an unrelated change elsewhere in
+    /// the crate) the re-simulations took 12 % more instructions.
+    #[inline]
     pub fn advance(
         &self,
         profile: &Profile,
