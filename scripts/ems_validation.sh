@@ -10,6 +10,12 @@
 #   scripts/ems_validation.sh                  # everything (about 12 min on 2 cores)
 #   OUT=/tmp/e scripts/ems_validation.sh main  # only the experiments, not the studies
 #   scripts/ems_validation.sh studies|design   # only the two studies / the curve design study
+#
+# Exits non-zero if any experiment fails or leaves no JSON (each job's own
+# status is waited for: a bare `wait` is always 0), or if the argument is not
+# one of all, main, studies, design (it used to run nothing and pass). The
+# binary is $CARGO_TARGET_DIR's (default target/), or $BIN_DIR/fleet-sim if
+# BIN_DIR is set (prebuilt, no build).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -17,10 +23,19 @@ OUT="${OUT:-target/ems-validation}"
 PLOTS="${PLOTS:-docs/ems}"
 PAR="${PAR:-2}"
 WHAT="${1:-all}"
+case "$WHAT" in
+  all|main|studies|design) ;;
+  *) echo "unknown selection '$WHAT' (all, main, studies or design)" >&2; exit 2 ;;
+esac
+[ "$#" -le 1 ] || { echo "one selection at most, got: $*" >&2; exit 2; }
 mkdir -p "$OUT" "$PLOTS"
 
-cargo build --release -p fleet-sim >&2
-BIN=target/release/fleet-sim
+if [ -n "${BIN_DIR:-}" ]; then
+  BIN="$BIN_DIR/fleet-sim"
+else
+  cargo build --release -p fleet-sim >&2
+  BIN="${CARGO_TARGET_DIR:-target}/release/fleet-sim"
+fi
 
 # The authority study's bounds on u ([u1, u2, u3, u4 m/s]): the comfort bounds
 # (ControlBounds::default) widened on the charging side (u1 up to 5, starts and
@@ -68,14 +83,35 @@ if [ "$WHAT" = all ] || [ "$WHAT" = design ]; then
   add design-s1-u1pos-cruise-x2 effort --trips 60 --seed 1 --curves '{"start_efficiency":0.6,"start_min_current_a":2.0,"braking_share":1.0,"regen_min_speed_mps":1.5,"downhill_share":1.0,"downhill_pedalling_share":1.0,"cruise_accel_fade_mps2":[0.15,0.4],"cruise_speed_mps":[0.0,2.2222222222222223,2.7777777777777777,4.166666666666667,5.555555555555555,6.944444444444445],"cruise_current_a":[0.0,0.0,-1.2,-2.0,-2.6,-3.2]}' --bounds "$U1POS" --json
 fi
 
-i=0
+failed=0
+pids=()
+names=()
+# Wait for each job by its pid (its own exit status), then check it wrote one
+# JSON document: `jq` on an empty file exits 0, so the size is tested first.
+collect() {
+  local k n
+  for k in "${!pids[@]}"; do
+    n="${names[$k]}"
+    if ! wait "${pids[$k]}"; then
+      echo "$n failed (see $OUT/$n.log)" >&2
+      failed=1
+    elif ! test -s "$OUT/$n.json" || ! jq -e . "$OUT/$n.json" > /dev/null; then
+      echo "$n wrote no JSON report (see $OUT/$n.log)" >&2
+      failed=1
+    fi
+  done
+  pids=()
+  names=()
+}
 for job in "${jobs_list[@]}"; do
   read -r name args <<< "$job"
   # Word splitting is the point: no argument holds a space (the JSON neither).
   # shellcheck disable=SC2086
   "$BIN" $args > "$OUT/$name.json" 2> "$OUT/$name.log" &
-  i=$((i + 1))
-  if [ $((i % PAR)) -eq 0 ]; then wait; fi
+  pids+=("$!")
+  names+=("$name")
+  if [ "${#pids[@]}" -ge "$PAR" ]; then collect; fi
 done
-wait
+collect
 echo "results in $OUT" >&2
+exit "$failed"

@@ -10,6 +10,11 @@
 #
 #   scripts/fleet_validation.sh                 # all five runs
 #   BIKES=20 DAYS=3 OUT=/tmp/v scripts/fleet_validation.sh ems no-correction
+#
+# Exits non-zero if any run fails or leaves no report (a bare `wait` and a
+# `jq` on an empty file would both have said 0), or names an unknown run.
+# The binary is $CARGO_TARGET_DIR's (default target/), or $BIN_DIR/fleet-sim
+# if BIN_DIR is set (prebuilt, no build).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -22,8 +27,12 @@ read -r -a RUNS <<< "${RUNS[*]}"
 PAR="${PAR:-1}"
 mkdir -p "$OUT"
 
-cargo build --release -p fleet-sim >&2
-BIN=target/release/fleet-sim
+if [ -n "${BIN_DIR:-}" ]; then
+  BIN="$BIN_DIR/fleet-sim"
+else
+  cargo build --release -p fleet-sim >&2
+  BIN="${CARGO_TARGET_DIR:-target}/release/fleet-sim"
+fi
 
 flags() {
   case "$1" in
@@ -43,17 +52,41 @@ run() {
     --out "$OUT/$name" --json > "$OUT/$name.json"
 }
 
-i=0
+# Unknown names are refused before anything runs (`flags` exits 2).
+for name in "${RUNS[@]}"; do flags "$name" > /dev/null; done
+
+# Each run's own exit status: `wait` with no pid is always 0.
+failed=0
+pids=()
+names=()
+collect() {
+  local k
+  for k in "${!pids[@]}"; do
+    if ! wait "${pids[$k]}"; then
+      echo "run ${names[$k]} failed" >&2
+      failed=1
+    fi
+  done
+  pids=()
+  names=()
+}
 for name in "${RUNS[@]}"; do
-  flags "$name" > /dev/null
   run "$name" &
-  i=$((i + 1))
-  if [ $((i % PAR)) -eq 0 ]; then wait; fi
+  pids+=("$!")
+  names+=("$name")
+  if [ "${#pids[@]}" -ge "$PAR" ]; then collect; fi
 done
-wait
+collect
 
 for name in "${RUNS[@]}"; do
-  jq -c --arg run "$name" '{run: $run, rides, lock_reports_applied, rentals_completed,
+  # jq reads an empty file as no input and exits 0: a run that wrote nothing
+  # must not pass for one that reported.
+  if ! test -s "$OUT/$name.json"; then
+    echo "run $name left no report in $OUT/$name.json" >&2
+    failed=1
+    continue
+  fi
+  jq -e -c --arg run "$name" '{run: $run, rides, lock_reports_applied, rentals_completed,
       rides_per_bike_per_day: (.rides_per_bike_per_day*100|round/100),
       mean_start: .fleet_mean_soc_start, mean_end: (.fleet_mean_soc_end*1000|round/1000),
       soc_min: (.soc_min*1000|round/1000),
@@ -61,5 +94,6 @@ for name in "${RUNS[@]}"; do
       below_20_end: .bikes_below_20pct, ever_below_20: .bikes_ever_below_20pct,
       final_std: (.final_soc_std*1000|round/1000), final_p5: (.final_soc_p5*1000|round/1000),
       final_p95: (.final_soc_p95*1000|round/1000), errors, server_5xx, wall_s: (.wall_s|round)}' \
-    "$OUT/$name.json"
+    "$OUT/$name.json" || { echo "run $name: unreadable report" >&2; failed=1; }
 done
+exit "$failed"

@@ -39,11 +39,33 @@ else
   LOAD="target/$dir/examples/load"
 fi
 TMP="$(mktemp -d)"
-# Stop a fleetd left running if the script is cut short (a closed pipe, Ctrl-C).
-trap 'jobs -p | xargs -r kill 2>/dev/null; rm -rf "$TMP"' EXIT
+# The PostgreSQL database of the run, once created (dropped on exit, however
+# the script ends: a failed run under `set -e` used to leave it behind).
+PG_DB=""
+cleanup() {
+  # Stop a fleetd left running if the script is cut short (a closed pipe, Ctrl-C).
+  jobs -p | xargs -r kill 2>/dev/null || true
+  wait 2>/dev/null || true
+  if [ -n "$PG_DB" ]; then
+    psql -q "$PG_ADMIN" -c "DROP DATABASE IF EXISTS $PG_DB WITH (FORCE)" || true
+  fi
+  rm -rf "$TMP"
+}
+trap cleanup EXIT
+
+# Whether something listens on 127.0.0.1:$1 (bash's /dev/tcp: no extra tool).
+port_taken() {
+  (exec 3<>"/dev/tcp/127.0.0.1/$1") 2>/dev/null
+}
 
 run() {
   local backend="$1" url="$2"
+  # A server already on the port would answer /readyz in place of ours, and
+  # ours, failing to bind, might not have exited yet when it is checked below.
+  if port_taken "$PORT"; then
+    echo "port $PORT is taken: stop what listens there or set PORT" >&2
+    exit 1
+  fi
   DATABASE_URL="$url" "$BIN" migrate
   DATABASE_URL="$url" BIND="127.0.0.1:$PORT" LOG_FORMAT=json RUST_LOG=warn "$BIN" serve 2>"$TMP/fleetd.log" &
   local pid=$!
@@ -70,8 +92,10 @@ for b in "${BACKENDS[@]}"; do
     postgres)
       db="fleetd_load_$$"
       psql -q "$PG_ADMIN" -c "CREATE DATABASE $db"
+      PG_DB="$db"
       run postgres "${PG_ADMIN%/*}/$db"
       psql -q "$PG_ADMIN" -c "DROP DATABASE $db WITH (FORCE)"
+      PG_DB=""
       ;;
     *) echo "unknown backend $b (sqlite or postgres)" >&2; exit 2 ;;
   esac

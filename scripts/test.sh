@@ -16,5 +16,17 @@ export DATABASE_URL_PG="${DATABASE_URL_PG:-postgres://postgres@127.0.0.1:5432/te
 if command -v pg_isready >/dev/null 2>&1 && ! pg_isready -q -h 127.0.0.1 -p 5432; then
   pg_ctlcluster --skip-systemctl-redirect "$(ls /etc/postgresql | head -n1)" main start || true
 fi
+# The storage tests connect to that database and create their own inside it;
+# they fail if it is missing, so create it (through the `postgres` maintenance
+# database of the same server) on a fresh cluster.
+pg_db="${DATABASE_URL_PG##*/}"
+pg_db="${pg_db%%\?*}"
+pg_admin="${DATABASE_URL_PG%/*}/postgres"
+if command -v psql >/dev/null 2>&1 && [[ "$pg_db" =~ ^[A-Za-z_][A-Za-z0-9_]*$ ]]; then
+  if [ "$(psql -qtAX "$pg_admin" -c "SELECT 1 FROM pg_database WHERE datname = '$pg_db'" 2>/dev/null)" != 1 ]; then
+    echo "creating the PostgreSQL database $pg_db" >&2
+    psql -qX "$pg_admin" -c "CREATE DATABASE \"$pg_db\"" >&2 || true
+  fi
+fi
 
 cargo test --workspace "$@"

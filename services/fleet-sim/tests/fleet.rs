@@ -156,3 +156,51 @@ fn a_fleet_larger_than_the_hard_open_file_limit_is_refused_with_the_numbers() {
         "{err}"
     );
 }
+
+/// Three riders share ten bikes' demand (ten wishes a day each), so many a
+/// wish falls while its rider is still on the ride before. fleetd allows one
+/// open rental per rider; those wishes used to be sent, refused with 409 and
+/// counted as reservation conflicts and unserved riders. Now they wait for
+/// the lock. The in-process loop is sequential, so no two riders ever race
+/// for one bike: any conflict left would be such a wish.
+#[test]
+fn a_rider_on_a_ride_is_neither_a_reservation_conflict_nor_unserved_for_it() {
+    let v = fleet(&[
+        "--bikes", "10", "--days", "2", "--riders", "3", "--seed", "6",
+    ]);
+    assert_eq!(v["reservation_conflicts"].as_u64(), Some(0), "{v}");
+    assert!(v["requests_deferred"].as_u64().unwrap() > 0, "{v}");
+    assert_eq!(v["rider_busy"].as_u64(), Some(0), "{v}");
+    assert_eq!(v["errors"].as_u64(), Some(0), "{v}");
+    let rides = v["rides"].as_u64().unwrap();
+    assert_eq!(v["lock_reports_applied"].as_u64(), Some(rides), "{v}");
+}
+
+/// Every wish to ride drawn from the demand ends one way: a ride, unserved
+/// (no bike near), abandoned (fleetd unreachable six times) or made too late
+/// (retried or put off past the run's end). Three riders sharing 300 bikes'
+/// demand are on a ride most of the day, so wishes are put off behind each
+/// ride and some past midnight; those used to vanish from the counts.
+#[test]
+fn every_wish_to_ride_is_accounted_for_including_those_put_off_past_the_end() {
+    let v = fleet(&[
+        "--bikes",
+        "300",
+        "--days",
+        "1",
+        "--riders",
+        "3",
+        "--rides-per-day",
+        "1",
+        "--seed",
+        "1",
+    ]);
+    let n = |k: &str| v[k].as_u64().unwrap_or_else(|| panic!("{k}: {v}"));
+    assert!(n("requests_after_end") > 0, "{v}");
+    assert_eq!(n("errors"), 0, "{v}");
+    assert_eq!(
+        n("requests_drawn"),
+        n("rides") + n("unserved_requests") + n("requests_abandoned") + n("requests_after_end"),
+        "{v}"
+    );
+}

@@ -41,6 +41,10 @@ struct Fleetd {
     port: u16,
     db_url: String,
     env: Vec<(String, String)>,
+    /// 5xx answers of the processes killed so far: fleetd's metrics start
+    /// from zero at each start, so the run's own count (read at its end)
+    /// covers only the last one.
+    earlier_5xx: u64,
 }
 
 impl Fleetd {
@@ -60,6 +64,7 @@ impl Fleetd {
                 .iter()
                 .map(|(k, v)| (k.to_string(), v.to_string()))
                 .collect(),
+            earlier_5xx: 0,
         };
         f.wait_ready();
         (f, token)
@@ -101,14 +106,27 @@ impl Fleetd {
         }
     }
 
-    /// SIGKILL, then start again on the same database and port.
+    /// SIGKILL, then start again on the same database and port. The 5xx
+    /// count is read just before (a 5xx in the instant between is missed).
     fn kill_and_restart(&mut self) {
+        self.earlier_5xx += self.server_5xx().expect("fleetd's metrics before the kill");
         self.child.kill().unwrap();
         self.child.wait().unwrap();
         // Let the simulation find it gone before it comes back.
         std::thread::sleep(Duration::from_millis(500));
         self.child = Self::spawn(&self.db_url, self.port, &self.env);
         self.wait_ready();
+    }
+
+    /// 5xx answers since this process started (read as fleet-sim reads it).
+    fn server_5xx(&self) -> Option<u64> {
+        let body = http_get(self.port, "/metrics")?;
+        Some(
+            body.lines()
+                .filter(|l| l.starts_with("fleetd_http_requests_total") && l.contains("status=\"5"))
+                .filter_map(|l| l.rsplit(' ').next()?.parse::<u64>().ok())
+                .sum(),
+        )
     }
 
     fn completed_rentals(&self) -> Option<u64> {
@@ -236,6 +254,8 @@ fn fleetd_killed_three_times_loses_no_report_and_applies_none_twice() {
         faulty["link"]
     );
     assert_exactly_once(&faulty);
+    // No 5xx from the killed processes either (the run counts the last one's).
+    assert_eq!(f.earlier_5xx, 0, "5xx answers before the last restart");
     // The simulation saw fleetd go away and came back each time.
     let link = &faulty["link"];
     assert!(link["retries_real_time"].as_u64().unwrap() >= 3, "{link}");
@@ -288,4 +308,83 @@ fn an_hour_without_fleetd_queues_lock_reports_and_retries_riders() {
     assert!((33.0..34.0).contains(&drained), "{o}");
     // And every report was applied exactly once.
     assert_exactly_once(&v);
+}
+
+/// fleetd killed and never started again: the run ends with an error that
+/// says so. It used to retry every request and flush in simulated time, each
+/// try spending its real-time budget, and after the last day its bikes'
+/// flushes were rescheduled without end, so it never finished. (No deadline
+/// here: if the run does not end, neither does the test.)
+#[test]
+fn fleetd_killed_for_good_ends_the_run_with_an_error_not_never() {
+    let dir = tempfile::tempdir().unwrap();
+    let (mut f, token) = Fleetd::start(dir.path(), &[PINNED_STATS]);
+    let url = f.url();
+    let sim = sim_command(&[
+        "--bikes",
+        "12",
+        "--days",
+        "2",
+        "--seed",
+        "11",
+        "--retry-for-s",
+        "0.2",
+        "--hard-retry-for-s",
+        "2",
+        "--server",
+        &url,
+        "--operator-token",
+        &token,
+    ])
+    .spawn()
+    .unwrap();
+    while f.completed_rentals().unwrap_or(0) < 10 {
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    f.child.kill().unwrap();
+    f.child.wait().unwrap();
+    let out = sim.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "the run passed without fleetd");
+    assert!(out.stdout.is_empty(), "no report without fleetd's counts");
+    assert!(err.contains("unreachable"), "{err}");
+}
+
+/// fleetd unreachable from 19:00 to past the run's end: the bikes keep their
+/// lock reports and try for two simulated hours after the end, then stop;
+/// the report says how many are still queued (not delivered, not lost).
+/// The final counts go through the relay after the outage is ended (it used
+/// to be dropped, and with every connection cut they found nothing there).
+#[test]
+fn flushes_stop_after_the_grace_period_and_the_report_says_what_is_pending() {
+    let v = finish(
+        sim_command(&[
+            "--bikes",
+            "20",
+            "--days",
+            "1",
+            "--seed",
+            "4",
+            "--outage-at-h",
+            "19",
+            "--outage-h",
+            "14",
+            "--retry-for-s",
+            "0.05",
+        ])
+        .spawn()
+        .unwrap(),
+    );
+    let rides = v["rides"].as_u64().unwrap();
+    let pending = v["lock_reports_pending"].as_u64().unwrap();
+    assert!(pending > 0, "{v}");
+    assert!(v["flushes_abandoned"].as_u64().unwrap() > 0, "{v}");
+    assert_eq!(v["outage"]["drained_at_h"], Value::Null, "{v}");
+    // Every ride's report is either applied (once) or still queued.
+    assert_eq!(
+        v["lock_reports_applied"].as_u64().unwrap() + pending,
+        rides,
+        "{v}"
+    );
+    assert_eq!(v["lock_reports_dropped"].as_u64(), Some(0), "{v}");
 }

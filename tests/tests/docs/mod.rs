@@ -35,20 +35,36 @@ fn quick_start_has_exactly_two_commands() {
     );
 }
 
+/// Whether the shell script `script` runs `cmd`: a whole line of it, not
+/// commented out. A substring search passed for `# cargo fmt ...` (a check
+/// switched off) and for a line that only mentions the command.
+fn runs_line(script: &str, cmd: &str) -> bool {
+    script.lines().any(|l| l.trim() == cmd)
+}
+
+#[test]
+fn a_commented_out_or_mentioned_command_is_not_run() {
+    let cmd = "cargo fmt --all -- --check";
+    assert!(runs_line("set -e\n  cargo fmt --all -- --check\n", cmd));
+    assert!(!runs_line("# cargo fmt --all -- --check\n", cmd));
+    assert!(!runs_line(
+        "echo skipping cargo fmt --all -- --check\n",
+        cmd
+    ));
+    assert!(!runs_line("cargo fmt --all -- --check || true\n", cmd));
+}
+
 #[test]
 fn ci_runs_the_readme_test_command() {
     let test_cmd = quick_start_commands().pop().unwrap();
     let ci = repo_file(".ci/run");
-    assert!(
-        ci.lines().any(|l| l.trim() == test_cmd),
-        "{test_cmd} not in .ci/run"
-    );
+    assert!(runs_line(&ci, &test_cmd), "{test_cmd} not in .ci/run");
     for check in [
         "cargo fmt --all -- --check",
         "cargo clippy --workspace --all-targets -- -D warnings",
         "cargo build -p ems-core --no-default-features",
     ] {
-        assert!(ci.contains(check), "{check} not in .ci/run");
+        assert!(runs_line(&ci, check), "{check} not run by .ci/run");
     }
 }
 

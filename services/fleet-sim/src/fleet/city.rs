@@ -93,8 +93,30 @@ pub struct Request {
     pub to: Place,
 }
 
-/// A Poisson draw (Knuth's method; means here are a few units).
+/// Largest mean drawn by Knuth's method in one piece: e^-mean must stay a
+/// normal f64 (above about e^-708), or the product of uniforms it is
+/// compared with underflows to zero first and the draw stops near 745
+/// whatever the mean.
+const POISSON_PIECE: f64 = 500.0;
+
+/// A Poisson draw (Knuth's method). A mean above [`POISSON_PIECE`] (a few
+/// riders sharing a large fleet's demand, `--riders`) is drawn as a sum of
+/// draws of at most that mean each: a sum of independent Poisson variables
+/// is Poisson with the summed mean. Means up to it draw exactly as before.
+/// (`rand_distr`, which has a Poisson sampler, is not a dependency.)
 fn poisson(mean: f64, rng: &mut Pcg64Mcg) -> u32 {
+    let mut left = mean;
+    let mut total = 0u32;
+    while left > 0.0 {
+        let piece = left.min(POISSON_PIECE);
+        left -= piece;
+        total = total.saturating_add(knuth_poisson(piece, rng));
+    }
+    total
+}
+
+/// Knuth's Poisson draw, for a mean of at most [`POISSON_PIECE`].
+fn knuth_poisson(mean: f64, rng: &mut Pcg64Mcg) -> u32 {
     let l = (-mean).exp();
     let (mut k, mut p) = (0u32, 1.0);
     loop {
@@ -168,6 +190,28 @@ mod tests {
             .sum();
         let per_day = n as f64 / 10.0;
         assert!((per_day - 600.0).abs() < 30.0, "{per_day}");
+    }
+
+    #[test]
+    fn a_poisson_draw_of_a_large_mean_has_that_mean() {
+        // Knuth's method alone stops near 745 for any mean above it.
+        let mut rng = Pcg64Mcg::seed_from_u64(2);
+        for mean in [800.0, 3000.0] {
+            let n = 200;
+            let sum: u64 = (0..n).map(|_| poisson(mean, &mut rng) as u64).sum();
+            let m = sum as f64 / n as f64;
+            // The sample mean's standard deviation is sqrt(mean / n) (< 4).
+            assert!((m - mean).abs() < 20.0, "mean {mean}: drew {m}");
+        }
+    }
+
+    #[test]
+    fn a_small_mean_draws_as_before() {
+        let mut a = Pcg64Mcg::seed_from_u64(5);
+        let mut b = a.clone();
+        for _ in 0..100 {
+            assert_eq!(poisson(2.5, &mut a), knuth_poisson(2.5, &mut b));
+        }
     }
 
     #[test]

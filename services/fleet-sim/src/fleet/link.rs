@@ -46,11 +46,18 @@ pub fn rfc3339(t_s: f64) -> String {
 pub trait Transient: std::fmt::Display {
     /// True for "unreachable", 5xx, 429 and 408.
     fn transient(&self) -> bool;
+    /// True when nothing answered at all (connection refused, reset, timed
+    /// out): what a stopped fleetd gives, unlike a 5xx, which a fleetd that
+    /// runs but fails on one request gives.
+    fn no_answer(&self) -> bool;
 }
 
 impl Transient for HttpError {
     fn transient(&self) -> bool {
         self.status == 0 || self.status >= 500 || self.status == 429 || self.status == 408
+    }
+    fn no_answer(&self) -> bool {
+        self.status == 0
     }
 }
 
@@ -58,7 +65,22 @@ impl Transient for ClientError {
     fn transient(&self) -> bool {
         self.retryable()
     }
+    fn no_answer(&self) -> bool {
+        matches!(self, ClientError::Unreachable(_))
+    }
 }
+
+/// Calls in a row, outside a simulated outage, that found no fleetd for
+/// their whole real-time budget before the run stops with an error.
+///
+/// The event loop answers an unreachable fleetd by moving simulated time on
+/// (riders ask again later, bikes flush later), which is right for a blip or
+/// a restart, but a fleetd that is gone for good turned every later event
+/// into one more budget spent waiting: the run went on for hours of real
+/// time, and after its last day its bikes' flushes were rescheduled forever.
+/// A restart takes a second or so, within one call's budget, so ten budgets
+/// in a row without an answer mean fleetd is not coming back.
+pub const MAX_UNREACHABLE_CALLS: u32 = 10;
 
 /// Why a call did not succeed.
 #[derive(Debug)]
@@ -69,6 +91,8 @@ pub enum CallError<E> {
     Refused(E),
     /// Moving fleetd's clock was refused (a bug or a misconfigured fleetd).
     Clock(HttpError),
+    /// [`MAX_UNREACHABLE_CALLS`] calls in a row found no fleetd: the run stops.
+    Down(String),
 }
 
 impl<E: std::fmt::Display> std::fmt::Display for CallError<E> {
@@ -77,6 +101,11 @@ impl<E: std::fmt::Display> std::fmt::Display for CallError<E> {
             CallError::Unreachable(e) => write!(f, "fleetd unreachable: {e}"),
             CallError::Refused(e) => write!(f, "{e}"),
             CallError::Clock(e) => write!(f, "moving fleetd's clock: {e}"),
+            CallError::Down(e) => write!(
+                f,
+                "fleetd unreachable for {MAX_UNREACHABLE_CALLS} calls in a row, each \
+                 retried for its whole budget; giving up (last error: {e})"
+            ),
         }
     }
 }
@@ -108,6 +137,8 @@ pub struct Link {
     synced_s: Option<f64>,
     jitter_seed: u64,
     outage: Option<(f64, f64, Proxy)>,
+    /// Calls given up in a row with no answer at all, outside the outage.
+    unreachable_streak: u32,
     /// Counters.
     pub stats: LinkStats,
 }
@@ -127,6 +158,7 @@ impl Link {
             synced_s: None,
             jitter_seed: seed,
             outage,
+            unreachable_streak: 0,
             stats: LinkStats::default(),
         }
     }
@@ -145,9 +177,18 @@ impl Link {
     }
 
     /// The outage is over for good (the final queries).
+    ///
+    /// The relay stays: every client's base URL is the relay's, and dropping
+    /// the last handle stops its listener. The final queries then reached
+    /// fleetd only over connections still pooled from before, so after an
+    /// outage that ran past the run's end (every connection cut) they found
+    /// nothing listening and the run failed.
     pub fn end_outage(&mut self) {
-        if let Some((_, _, proxy)) = self.outage.take() {
+        if let Some((start, end, proxy)) = &mut self.outage {
             proxy.set_down(false);
+            // An empty window: `advance` and `in_outage` see no outage from here.
+            *start = f64::INFINITY;
+            *end = f64::INFINITY;
         }
     }
 
@@ -197,13 +238,22 @@ impl Link {
             self.jitter_seed,
         );
         loop {
-            let failure = match self.sync_clock().await {
-                Err(e) if e.transient() => e.to_string(),
-                Err(e) => return Err(CallError::Clock(e)),
+            let (failure, no_answer) = match self.sync_clock().await {
+                Err(e) if e.transient() => (e.to_string(), e.no_answer()),
+                Err(e) => {
+                    self.unreachable_streak = 0;
+                    return Err(CallError::Clock(e));
+                }
                 Ok(()) => match op().await {
-                    Ok(v) => return Ok(v),
-                    Err(e) if e.transient() => e.to_string(),
-                    Err(e) => return Err(CallError::Refused(e)),
+                    Ok(v) => {
+                        self.unreachable_streak = 0;
+                        return Ok(v);
+                    }
+                    Err(e) if e.transient() => (e.to_string(), e.no_answer()),
+                    Err(e) => {
+                        self.unreachable_streak = 0;
+                        return Err(CallError::Refused(e));
+                    }
                 },
             };
             // fleetd may have restarted: its clock is unknown from here on.
@@ -211,6 +261,16 @@ impl Link {
             let wait = backoff.next_delay();
             if started.elapsed() + wait > budget {
                 self.stats.calls_given_up += 1;
+                // The injected outage ends at a known simulated time; and a
+                // fleetd that answers (5xx) is there: neither is "gone".
+                if no_answer && !self.in_outage() {
+                    self.unreachable_streak += 1;
+                    if self.unreachable_streak >= MAX_UNREACHABLE_CALLS {
+                        return Err(CallError::Down(failure));
+                    }
+                } else {
+                    self.unreachable_streak = 0;
+                }
                 return Err(CallError::Unreachable(failure));
             }
             self.stats.retries_real_time += 1;

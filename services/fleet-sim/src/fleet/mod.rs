@@ -101,6 +101,11 @@ pub struct FleetArgs {
     /// fleetd as unreachable and retries later in simulated time.
     #[arg(long, hide = true, default_value_t = 30.0)]
     pub retry_for_s: f64,
+    /// Real seconds a call that must succeed (registration, the steps of a
+    /// ride under way, the final counts) is retried before the run fails.
+    /// Tests that take fleetd away for good shorten it.
+    #[arg(long, hide = true, default_value_t = link::HARD_BUDGET.as_secs_f64())]
+    pub hard_retry_for_s: f64,
     /// fsync the simulated bikes' outboxes as a real bike does. Off by
     /// default: the outboxes live in a temporary directory of this process,
     /// whose crash is the only "power cut" they can meet, and an fsync per
@@ -150,7 +155,10 @@ pub fn run(args: &FleetArgs) -> Result<()> {
         },
         threads: args.threads.unwrap_or_else(|| cores.default_workers()),
         cores,
-        retry_for: std::time::Duration::from_secs_f64(args.retry_for_s),
+        retry_for: std::time::Duration::try_from_secs_f64(args.retry_for_s)
+            .context("--retry-for-s must be a number of seconds")?,
+        hard_retry_for: std::time::Duration::try_from_secs_f64(args.hard_retry_for_s)
+            .context("--hard-retry-for-s must be a number of seconds")?,
         outage_s: match (args.outage_at_h, args.outage_h) {
             (Some(at), Some(h)) => Some((at * 3600.0, (at + h) * 3600.0)),
             _ => None,
@@ -326,6 +334,17 @@ async fn run_async(cfg: &FleetConfig, args: &FleetArgs) -> Result<serde_json::Va
         "wall_s": started.elapsed().as_secs_f64(),
         "rides_per_second": outcome.rides as f64 / run_s.max(1e-9),
     });
+    // Apart from the literal above: one more field in it and `json!` passes
+    // the compiler's default recursion limit.
+    for (key, n) in [
+        ("requests_drawn", outcome.requests_drawn),
+        ("requests_deferred", outcome.requests_deferred),
+        ("rider_busy", outcome.rider_busy),
+        ("requests_after_end", outcome.requests_after_end),
+        ("flushes_abandoned", outcome.flushes_abandoned),
+    ] {
+        report[key] = json!(n);
+    }
     if let Some((a, b)) = cfg.outage_s {
         report["outage"] = json!({
             "start_h": a / 3600.0,

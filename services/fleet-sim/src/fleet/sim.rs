@@ -24,14 +24,24 @@
 //! retries with backoff, fleetd's clock kept on ours). A rider whose request
 //! finds fleetd unreachable tries again minutes later in simulated time (up
 //! to [`MAX_REQUEST_ATTEMPTS`] attempts); a bike whose lock report cannot be
-//! delivered keeps it in its outbox and flushes again later.
+//! delivered keeps it in its outbox and flushes again later, until
+//! [`FLUSH_GRACE_S`] after the run's last day (what is still queued then is
+//! reported as `lock_reports_pending`). A fleetd that stays unreachable ends
+//! the run with an error ([`super::link::MAX_UNREACHABLE_CALLS`]).
+//!
+//! Riders: a rider has at most one rental open, as fleetd enforces (it
+//! answers 409 to a second). Each rider's wishes to ride are drawn
+//! independently over the day, so one can fall while the rider is still on
+//! the ride before; that wish waits and is made just after the ride's lock
+//! ([`RiderRides`]), instead of being sent, refused and counted as a
+//! reservation conflict and an unserved request.
 
 use super::api::{Api, HttpError};
 use super::city::{Place, Request, RiderHabits, day_requests, make_riders, ride_duration_s};
 use super::cores::Cores;
-use super::link::{CallError, HARD_BUDGET, Link, LinkStats, rfc3339};
+use super::link::{CallError, Link, LinkStats, rfc3339};
 use super::outage::Proxy;
-use super::physics::{Done, Job, Pool};
+use super::physics::{Done, Job, Pool, Ridden};
 use anyhow::{Context, Result, anyhow};
 use bike_agent::backoff::Backoff;
 use bike_agent::client::{FleetClient, IdleReport};
@@ -53,6 +63,17 @@ use tokio::sync::oneshot;
 
 /// Attempts a rider makes to ride before giving up on a wish.
 pub const MAX_REQUEST_ATTEMPTS: u32 = 6;
+
+/// Simulated seconds after the run's last day during which bikes still try
+/// to deliver their lock reports. Rides under way at the end lock within 45
+/// minutes (the longest trip) and deliver at once if fleetd answers; a
+/// fleetd that stays unreachable or keeps failing on a report used to have
+/// the flushes rescheduled without end, so the run never finished.
+pub const FLUSH_GRACE_S: f64 = 2.0 * 3600.0;
+
+/// Simulated seconds after a ride's lock at which a wish to ride that fell
+/// during the ride is made (the rider has arrived and asks again).
+pub const DEFER_AFTER_LOCK_S: f64 = 60.0;
 
 /// Settings of one fleet run.
 #[derive(Debug, Clone)]
@@ -86,6 +107,10 @@ pub struct FleetConfig {
     /// How long (real time) a call is retried before the simulation treats
     /// fleetd as unreachable and moves simulated time on.
     pub retry_for: Duration,
+    /// How long (real time) a call that must succeed is retried before the
+    /// run fails (registration, a ride in progress, the final counts; default
+    /// [`super::link::HARD_BUDGET`]).
+    pub hard_retry_for: Duration,
     /// A network outage over `[start_s, end_s)` of simulated time.
     pub outage_s: Option<(f64, f64)>,
 }
@@ -112,6 +137,19 @@ pub struct FleetOutcome {
     pub unserved: u64,
     /// Reservations refused because another rider took the bike first.
     pub reservation_conflicts: u64,
+    /// Wishes to ride drawn from the demand (each counted once, however
+    /// often it is retried or put off).
+    pub requests_drawn: u64,
+    /// Times a wish to ride fell while its rider was on a ride and was put
+    /// off to just after the lock (not a conflict, not unserved; a wish put
+    /// off again behind the next ride counts again).
+    pub requests_deferred: u64,
+    /// Reservations fleetd refused because it still had the rider's last
+    /// rental open (its lock report not delivered yet): asked again later.
+    pub rider_busy: u64,
+    /// Wishes to ride retried or deferred to after the run's end, so never
+    /// made (neither served nor unserved).
+    pub requests_after_end: u64,
     /// Requests that failed for another reason (should be 0).
     pub errors: u64,
     /// Ride requests tried again later in simulated time (fleetd unreachable).
@@ -120,6 +158,9 @@ pub struct FleetOutcome {
     pub requests_abandoned: u64,
     /// Outbox flushes tried again later in simulated time.
     pub flush_retries: u64,
+    /// Flushes not tried again because the next try would fall more than
+    /// [`FLUSH_GRACE_S`] after the run's end (their reports stay pending).
+    pub flushes_abandoned: u64,
     /// Lock reports fleetd refused for good (dropped from the outbox; should be 0).
     pub lock_reports_dropped: u64,
     /// Idle reports that could not be delivered (not retried: the next one follows).
@@ -152,6 +193,7 @@ enum Kind {
     },
     Lock {
         bike: usize,
+        rider: usize,
         rental: String,
         setpoint: Box<RideSetpoint>,
         outcome: Box<RideOutcome>,
@@ -199,6 +241,7 @@ struct InFlight {
     seq: u64,
     t_start_s: f64,
     bike: usize,
+    rider: usize,
     rental: String,
     setpoint: Box<RideSetpoint>,
     to: Place,
@@ -249,6 +292,65 @@ struct SimRider {
     id: String,
     token: String,
     habits: RiderHabits,
+    rides: RiderRides,
+}
+
+/// A rider's open ride, as the simulation knows it, and the wishes to ride
+/// that came while it was under way.
+///
+/// fleetd allows one open rental per rider. A wish made during the rider's
+/// own ride used to be sent anyway: fleetd answered 409, the simulation took
+/// it for another rider having taken the bike, tried two more bikes (409
+/// again) and counted the rider unserved, though no bike was missing.
+#[derive(Debug, Default)]
+struct RiderRides {
+    on_ride: bool,
+    waiting: Vec<(Request, u32)>,
+}
+
+impl RiderRides {
+    /// A wish to ride (its attempt number): returned to be made now, or kept
+    /// (`None`) if the rider is on a ride.
+    fn wish(&mut self, req: Request, attempt: u32) -> Option<(Request, u32)> {
+        if self.on_ride {
+            self.waiting.push((req, attempt));
+            None
+        } else {
+            Some((req, attempt))
+        }
+    }
+
+    /// The rider's ride started.
+    fn started(&mut self) {
+        self.on_ride = true;
+    }
+
+    /// The ride locked at `t_s`: the wishes kept meanwhile, each with the
+    /// simulated time it is made again (in the order they came).
+    fn locked(&mut self, t_s: f64) -> Vec<(f64, Request, u32)> {
+        self.on_ride = false;
+        self.waiting
+            .drain(..)
+            .map(|(req, attempt)| (t_s + DEFER_AFTER_LOCK_S, req, attempt))
+            .collect()
+    }
+}
+
+/// Whether a 409 to a reservation is fleetd's "one open rental per rider"
+/// (the rider's last rental is still open there), not another rider's
+/// reservation of the bike. fleetd's problem+json carries no code, so its
+/// `detail` (fleetd's `http/error.rs`) is what tells the two apart.
+fn rider_has_open_rental(e: &HttpError) -> bool {
+    e.status == 409 && e.detail.contains("rider already has an open rental")
+}
+
+/// Why a wish to ride is made again later.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Again {
+    /// fleetd was unreachable.
+    Unreachable,
+    /// fleetd still had the rider's previous rental open.
+    RiderBusy,
 }
 
 /// The run.
@@ -305,19 +407,27 @@ impl<'a> FleetSim<'a> {
         let mut link = Link::new(api.clone(), operator, cfg.seed, outage);
         let http = FleetClient::http_client();
         let mut rng = Pcg64Mcg::seed_from_u64(cfg.seed);
+        // Idempotency keys (registrations, reservations) must not collide
+        // with an earlier run's on the same (external) fleetd; they never
+        // reach the results.
+        let run_id = format!(
+            "sim{:x}{:x}",
+            std::process::id(),
+            std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_nanos())
+                .unwrap_or(0)
+        );
         let mut bikes = Vec::with_capacity(cfg.bikes);
         let mut bike_index = HashMap::new();
         for b in 0..cfg.bikes {
             let id = format!("sim-bike-{b:05}");
             let place = Place::random(&mut rng);
             let body = json!({"id": id, "soc": cfg.soc_start, "lat": place.lat, "lon": place.lon});
-            link.call(HARD_BUDGET, async || {
-                api.post(operator, "/v1/bikes", &body).await
-            })
-            .await
-            .with_context(|| format!("registering {id}"))?;
-            let body = json!({"role": "bike", "bike_id": id});
-            let token = token(&mut link, &api, operator, &body).await?;
+            let key = format!("{run_id}-bike-{b}");
+            let token = register(&mut link, cfg.hard_retry_for, "/v1/bikes", &body, &key)
+                .await
+                .with_context(|| format!("registering {id}"))?;
             let outbox = Outbox::open_with(outbox_dir.join(format!("{id}.outbox")), cfg.outbox)?;
             let session = Session {
                 client: FleetClient::with_http(http.clone(), base_url, &id, &token),
@@ -346,17 +456,15 @@ impl<'a> FleetSim<'a> {
         for (i, h) in habits.into_iter().enumerate() {
             let id = format!("sim-rider-{i:05}");
             let body = json!({"id": id, "rider_type": h.kind.name()});
-            link.call(HARD_BUDGET, async || {
-                api.post(operator, "/v1/riders", &body).await
-            })
-            .await
-            .with_context(|| format!("registering {id}"))?;
-            let body = json!({"role": "rider", "rider_id": id});
-            let token = token(&mut link, &api, operator, &body).await?;
+            let key = format!("{run_id}-rider-{i}");
+            let token = register(&mut link, cfg.hard_retry_for, "/v1/riders", &body, &key)
+                .await
+                .with_context(|| format!("registering {id}"))?;
             riders.push(SimRider {
                 id,
                 token,
                 habits: h,
+                rides: RiderRides::default(),
             });
         }
         let progress = indicatif::ProgressBar::new(cfg.days as u64 * 24);
@@ -365,16 +473,6 @@ impl<'a> FleetSim<'a> {
                 "{bar:40} simulated hour {pos}/{len} {msg} ({elapsed})",
             )
             .expect("a valid template"),
-        );
-        // Reservation idempotency keys must not collide with an earlier run's
-        // on the same (external) fleetd; they never reach the results.
-        let run_id = format!(
-            "sim{:x}{:x}",
-            std::process::id(),
-            std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .map(|d| d.as_nanos())
-                .unwrap_or(0)
         );
         Ok(Self {
             cfg,
@@ -425,7 +523,11 @@ impl<'a> FleetSim<'a> {
             let waiting = std::time::Instant::now();
             let done = r.result.await;
             self.out.physics_wait_s += waiting.elapsed().as_secs_f64();
-            let (bike_state, outcome) = done
+            let Ridden {
+                bike: bike_state,
+                outcome,
+                soc_min,
+            } = done
                 .map_err(|_| anyhow!("a physics worker died"))?
                 .map_err(|e| anyhow!("ride of {}: {e}", self.bikes[r.bike].id))?;
             let t_end = r.t_start_s + outcome.ride.duration_s;
@@ -436,14 +538,15 @@ impl<'a> FleetSim<'a> {
             );
             let b = &mut self.bikes[r.bike];
             b.session.bike = bike_state;
-            b.min_soc = b
-                .min_soc
-                .min(outcome.ride.soc_start.min(outcome.ride.soc_end));
+            // The ride's lowest charge, not only its ends' (a climb can dip
+            // below both): `soc_min` and "ever below 5 %" count it.
+            b.min_soc = b.min_soc.min(soc_min);
             self.queue.push(Reverse(Event {
                 t_s: t_end,
                 seq: r.seq,
                 kind: Kind::Lock {
                     bike: r.bike,
+                    rider: r.rider,
                     rental: r.rental,
                     setpoint: r.setpoint,
                     outcome: Box::new(outcome),
@@ -455,7 +558,7 @@ impl<'a> FleetSim<'a> {
 
     /// Run every day; returns what was measured.
     pub async fn run(&mut self) -> Result<FleetOutcome> {
-        let end_s = self.cfg.days as f64 * 86_400.0;
+        let end_s = self.end_s();
         self.push(0.0, Kind::Day(0));
         self.push(0.0, Kind::Sample);
         let every = self.cfg.idle_report_h * 3600.0;
@@ -471,8 +574,15 @@ impl<'a> FleetSim<'a> {
             };
             if ev.t_s > end_s {
                 // Rides under way at the end still lock (their reports count).
-                if !matches!(ev.kind, Kind::Lock { .. } | Kind::Flush { .. }) {
-                    continue;
+                match ev.kind {
+                    Kind::Lock { .. } | Kind::Flush { .. } => {}
+                    // A wish retried or deferred past the end is never made:
+                    // counted, so every wish is accounted for.
+                    Kind::Request { .. } => {
+                        self.out.requests_after_end += 1;
+                        continue;
+                    }
+                    _ => continue,
                 }
             }
             self.link.advance(ev.t_s);
@@ -485,6 +595,7 @@ impl<'a> FleetSim<'a> {
                     let habits: Vec<RiderHabits> =
                         self.riders.iter().map(|r| r.habits.clone()).collect();
                     for r in day_requests(&habits, d, &mut rng) {
+                        self.out.requests_drawn += 1;
                         self.push(r.t_s, Kind::Request { req: r, attempt: 0 });
                     }
                     if d + 1 < self.cfg.days {
@@ -507,23 +618,32 @@ impl<'a> FleetSim<'a> {
                         self.push(t + 3600.0, Kind::Sample);
                     }
                 }
-                Kind::Request { req, attempt } => self.serve(ev.t_s, req, attempt).await?,
+                Kind::Request { req, attempt } => {
+                    match self.riders[req.rider].rides.wish(req, attempt) {
+                        Some((req, attempt)) => self.serve(ev.t_s, req, attempt).await?,
+                        None => self.out.requests_deferred += 1,
+                    }
+                }
                 Kind::Lock {
                     bike,
+                    rider,
                     rental,
                     setpoint,
                     outcome,
                     to,
                 } => {
+                    for (t, req, attempt) in self.riders[rider].rides.locked(ev.t_s) {
+                        self.push(t, Kind::Request { req, attempt });
+                    }
                     let b = &mut self.bikes[bike];
                     b.session.lat = to.lat;
                     b.session.lon = to.lon;
                     let report = b.session.lock_report(&setpoint, &outcome, &rfc3339(ev.t_s));
-                    if b.session.queue_lock(&rental, &report)? {
-                        self.pending_reports += 1;
-                    }
+                    let queued_before = b.session.outbox.len();
+                    b.session.queue_lock(&rental, &report)?;
                     b.busy = false;
                     b.last_t_s = ev.t_s;
+                    self.outbox_changed(bike, queued_before);
                     self.out.rides += 1;
                     if !self.bikes[bike].flush_scheduled {
                         self.flush(bike, ev.t_s).await?;
@@ -594,26 +714,40 @@ impl<'a> FleetSim<'a> {
                 tracing::warn!(bike = %self.bikes[bike].id, error = %e, "idle report refused");
                 self.out.errors += 1;
             }
-            Err(e @ CallError::Clock(_)) => return Err(e.into()),
+            Err(e @ (CallError::Clock(_) | CallError::Down(_))) => return Err(e.into()),
         }
         Ok(())
     }
 
+    /// Bike `bike`'s outbox held `before` reports and may hold another
+    /// number now: keep the fleet's count of queued reports on the outboxes.
+    ///
+    /// The count follows the outbox itself, not a flush's statistics: a flush
+    /// that delivered some reports and then failed (a held report behind
+    /// them, or fleetd gone mid-flush and the call retried) returns an error
+    /// or the last try's statistics only, so counting deliveries from them
+    /// missed some and could leave the outage's `drained_at_h` unset.
+    fn outbox_changed(&mut self, bike: usize, before: usize) {
+        let now = self.bikes[bike].session.outbox.len();
+        self.pending_reports = (self.pending_reports + now as u64).saturating_sub(before as u64);
+    }
+
     /// Deliver a bike's outbox; while fleetd is unreachable try again later
-    /// in simulated time, with backoff.
+    /// in simulated time, with backoff, until [`FLUSH_GRACE_S`] after the
+    /// run's end.
     async fn flush(&mut self, bike: usize, t_s: f64) -> Result<()> {
+        let before = self.bikes[bike].session.outbox.len();
         let session = &mut self.bikes[bike].session;
         let res = self
             .link
             .call(self.cfg.retry_for, async || session.flush_outbox().await)
             .await;
+        self.outbox_changed(bike, before);
+        let end_s = self.end_s();
         match res {
             Ok(stats) => {
                 let b = &mut self.bikes[bike];
                 b.flush_attempts = 0;
-                self.pending_reports = self
-                    .pending_reports
-                    .saturating_sub((stats.delivered + stats.dropped) as u64);
                 self.out.lock_reports_dropped += stats.dropped as u64;
                 Ok(())
             }
@@ -626,6 +760,13 @@ impl<'a> FleetSim<'a> {
                     self.cfg.seed ^ (bike as u64).wrapping_mul(0x9e37_79b9),
                     b.flush_attempts,
                 );
+                if t_s + delay > end_s + FLUSH_GRACE_S {
+                    // The run and its grace period are over: what is still
+                    // queued stays in the outbox and is reported as pending.
+                    tracing::warn!(bike = %b.id, pending = b.session.outbox.len(), "lock reports not delivered by the end of the grace period");
+                    self.out.flushes_abandoned += 1;
+                    return Ok(());
+                }
                 b.flush_attempts += 1;
                 b.flush_scheduled = true;
                 self.out.flush_retries += 1;
@@ -636,9 +777,14 @@ impl<'a> FleetSim<'a> {
         }
     }
 
-    /// fleetd was unreachable for this request: the rider asks again later.
-    fn retry_request(&mut self, t_s: f64, req: Request, attempt: u32) {
-        if self.link.in_outage() {
+    /// End of the run's last day, simulated seconds.
+    fn end_s(&self) -> f64 {
+        self.cfg.days as f64 * 86_400.0
+    }
+
+    /// This request could not be made now (`why`): the rider asks again later.
+    fn retry_request(&mut self, t_s: f64, req: Request, attempt: u32, why: Again) {
+        if why == Again::Unreachable && self.link.in_outage() {
             self.out.outage.requests_failed += 1;
         }
         if attempt + 1 >= MAX_REQUEST_ATTEMPTS {
@@ -651,7 +797,10 @@ impl<'a> FleetSim<'a> {
             self.cfg.seed ^ (req.rider as u64).wrapping_mul(0x2545_f491) ^ req.t_s.to_bits(),
             attempt,
         );
-        self.out.request_retries += 1;
+        match why {
+            Again::Unreachable => self.out.request_retries += 1,
+            Again::RiderBusy => self.out.rider_busy += 1,
+        }
         self.push(
             t_s + delay,
             Kind::Request {
@@ -681,7 +830,7 @@ impl<'a> FleetSim<'a> {
             {
                 Ok(v) => v,
                 Err(CallError::Unreachable(_)) => {
-                    self.retry_request(t_s, r, attempt);
+                    self.retry_request(t_s, r, attempt, Again::Unreachable);
                     return Ok(());
                 }
                 Err(CallError::Refused(e)) => {
@@ -725,12 +874,18 @@ impl<'a> FleetSim<'a> {
                     .await
                 {
                     Ok(v) => v,
+                    Err(CallError::Refused(e)) if rider_has_open_rental(&e) => {
+                        // Not the bike: the rider's last rental is still open
+                        // at fleetd. Any bike would be refused; ask later.
+                        self.retry_request(t_s, r, attempt, Again::RiderBusy);
+                        return Ok(());
+                    }
                     Err(CallError::Refused(HttpError { status: 409, .. })) => {
                         self.out.reservation_conflicts += 1;
                         continue;
                     }
                     Err(CallError::Unreachable(_)) => {
-                        self.retry_request(t_s, r, attempt);
+                        self.retry_request(t_s, r, attempt, Again::Unreachable);
                         return Ok(());
                     }
                     Err(CallError::Refused(e)) => {
@@ -758,7 +913,7 @@ impl<'a> FleetSim<'a> {
                     let path = format!("/v1/rentals/{rental_id}/cancel");
                     match self
                         .link
-                        .call(HARD_BUDGET, async || {
+                        .call(self.cfg.hard_retry_for, async || {
                             api.post(&token, &path, &json!({})).await
                         })
                         .await
@@ -780,12 +935,12 @@ impl<'a> FleetSim<'a> {
             return Ok(());
         };
         // From here the rider stands at the reserved bike: calls are retried
-        // until fleetd answers (or the run gives up after HARD_BUDGET).
+        // until fleetd answers (or the run gives up after `hard_retry_for`).
         let api = &self.api;
         let path = format!("/v1/rentals/{rental_id}/unlock");
         let unlocked = self
             .link
-            .call(HARD_BUDGET, async || {
+            .call(self.cfg.hard_retry_for, async || {
                 api.post(&token, &path, &json!({})).await
             })
             .await;
@@ -809,7 +964,7 @@ impl<'a> FleetSim<'a> {
         let client = &self.bikes[b].session.client;
         let cmds = self
             .link
-            .call(HARD_BUDGET, async || client.commands(0.0).await)
+            .call(self.cfg.hard_retry_for, async || client.commands(0.0).await)
             .await
             .map_err(|e| anyhow!("command poll: {e}"))?;
         let Some(cmd) = cmds.into_iter().find(|c| c.rental_id == rental_id) else {
@@ -820,7 +975,9 @@ impl<'a> FleetSim<'a> {
         };
         let started = self
             .link
-            .call(HARD_BUDGET, async || client.ack_unlocked(&rental_id).await)
+            .call(self.cfg.hard_retry_for, async || {
+                client.ack_unlocked(&rental_id).await
+            })
             .await;
         if let Err(e) = started {
             return Err(anyhow!("unlock ack: {e}"));
@@ -841,6 +998,7 @@ impl<'a> FleetSim<'a> {
             ride,
             assist: self.cfg.assist,
         });
+        self.riders[r.rider].rides.started();
         let seq = self.next_seq();
         self.in_flight.push(Reverse(InFlight {
             // A ride ends once its trip is over and the bike stands still; a
@@ -849,6 +1007,7 @@ impl<'a> FleetSim<'a> {
             seq,
             t_start_s: t_s,
             bike: b,
+            rider: r.rider,
             rental: rental_id,
             setpoint,
             to: r.to,
@@ -868,14 +1027,18 @@ impl<'a> FleetSim<'a> {
             let path = format!("/v1/riders/{}/profile", r.id);
             let v = self
                 .link
-                .call(HARD_BUDGET, async || api.get(&operator, &path).await)
+                .call(self.cfg.hard_retry_for, async || {
+                    api.get(&operator, &path).await
+                })
                 .await
                 .map_err(|e| anyhow!("{e}"))?;
             applied += v.get("ride_count").and_then(Value::as_u64).unwrap_or(0);
         }
         let metrics = self
             .link
-            .call(HARD_BUDGET, async || api.get(&operator, "/metrics").await)
+            .call(self.cfg.hard_retry_for, async || {
+                api.get(&operator, "/metrics").await
+            })
             .await
             .map(|v| v.as_str().unwrap_or_default().to_string())
             .unwrap_or_default();
@@ -913,17 +1076,35 @@ pub struct ServerCounts {
     pub server_5xx: u64,
 }
 
-async fn token(link: &mut Link, api: &Api, operator: &str, body: &Value) -> Result<String> {
+/// Register a bike or a rider (`POST path` with `body`) under the
+/// `Idempotency-Key` `key`; its token.
+///
+/// The call is retried when an answer is lost (fleetd restarting, say).
+/// Without a key the retry met "a bike with this id exists" (409) and the run
+/// failed although the bike was there; with one, fleetd answers the retry as
+/// the first request (200, the same subject) with a fresh token, revoking the
+/// token of the answer that was lost. The registration's answer carries the
+/// subject's first token, so no separate `POST /v1/tokens` is made (its
+/// retries left a live token nobody held).
+async fn register(
+    link: &mut Link,
+    budget: Duration,
+    path: &str,
+    body: &Value,
+    key: &str,
+) -> Result<String> {
+    let api = link.api.clone();
+    let operator = link.operator().to_string();
     let v = link
-        .call(HARD_BUDGET, async || {
-            api.post(operator, "/v1/tokens", body).await
+        .call(budget, async || {
+            api.post_idempotent(&operator, path, body, key).await
         })
         .await
-        .map_err(|e| anyhow!("issuing a token: {e}"))?;
+        .map_err(|e| anyhow!("{e}"))?;
     v.get("token")
         .and_then(Value::as_str)
         .map(String::from)
-        .ok_or_else(|| anyhow!("token answer without `token`: {v}"))
+        .ok_or_else(|| anyhow!("registration answer without `token`: {v}"))
 }
 
 /// Whether an RFC 3339 time in an answer is simulated time `t_s`.
@@ -950,4 +1131,144 @@ fn sim_backoff(base_s: f64, cap_s: f64, seed: u64, attempt: u32) -> f64 {
     }
     // Never zero: the retry must come after the failure.
     d.as_secs_f64().max(1.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fleet::server::Server;
+
+    fn request(rider: usize, t_s: f64) -> Request {
+        let at = Place {
+            lat: 45.47,
+            lon: 9.19,
+        };
+        Request {
+            t_s,
+            rider,
+            from: at,
+            to: at,
+        }
+    }
+
+    #[test]
+    fn a_wish_made_during_the_riders_own_ride_waits_for_its_lock() {
+        let mut r = RiderRides::default();
+        assert!(r.wish(request(0, 100.0), 0).is_some(), "free: made now");
+        r.started();
+        assert!(r.wish(request(0, 400.0), 0).is_none(), "on a ride: kept");
+        assert!(r.wish(request(0, 500.0), 2).is_none());
+        let again = r.locked(1_000.0);
+        let times: Vec<(f64, f64, u32)> = again.iter().map(|(t, q, a)| (*t, q.t_s, *a)).collect();
+        assert_eq!(
+            times,
+            [
+                (1_000.0 + DEFER_AFTER_LOCK_S, 400.0, 0),
+                (1_000.0 + DEFER_AFTER_LOCK_S, 500.0, 2)
+            ]
+        );
+        assert!(r.locked(2_000.0).is_empty(), "each wish is made again once");
+        assert!(r.wish(request(0, 2_100.0), 0).is_some(), "free again");
+    }
+
+    fn block_on<F: std::future::Future>(f: F) -> F::Output {
+        tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap()
+            .block_on(f)
+    }
+
+    fn bike_body(id: &str) -> Value {
+        json!({"id": id, "soc": 0.6, "lat": 45.47, "lon": 9.19})
+    }
+
+    /// A registration whose answer was lost is sent again with the same key:
+    /// fleetd answers it as the first (the same bike, a working token)
+    /// instead of "a bike with this id exists", which failed the run.
+    #[test]
+    fn a_registration_sent_again_is_the_same_registration() {
+        block_on(async {
+            let server = Server::in_process(&[]).await.unwrap();
+            let api = Api::new(&server.base_url);
+            let mut link = Link::new(api.clone(), &server.operator_token, 1, None);
+            let budget = Duration::from_secs(10);
+            let body = bike_body("sim-bike-00000");
+            let first = register(&mut link, budget, "/v1/bikes", &body, "run1-bike-0")
+                .await
+                .unwrap();
+            let again = register(&mut link, budget, "/v1/bikes", &body, "run1-bike-0")
+                .await
+                .unwrap();
+            assert_ne!(first, again, "a fresh token for the retry");
+            let bikes = api.get(&server.operator_token, "/v1/bikes").await.unwrap();
+            let n = bikes
+                .as_array()
+                .or_else(|| bikes.get("bikes").and_then(Value::as_array))
+                .map(Vec::len);
+            assert_eq!(n, Some(1), "{bikes}");
+            let body = json!({"id": "sim-rider-00000", "rider_type": "fit"});
+            register(&mut link, budget, "/v1/riders", &body, "run1-rider-0")
+                .await
+                .unwrap();
+            let token = register(&mut link, budget, "/v1/riders", &body, "run1-rider-0")
+                .await
+                .unwrap();
+            // The retry's token is the rider's: it reserves.
+            api.post_idempotent(
+                &token,
+                "/v1/reservations",
+                &json!({"bike_id": "sim-bike-00000"}),
+                "k1",
+            )
+            .await
+            .unwrap();
+            drop(link);
+            server.shutdown().await.unwrap();
+        });
+    }
+
+    /// fleetd's two 409s to a reservation, told apart as the simulation does
+    /// (the wording is fleetd's, so a real fleetd is asked).
+    #[test]
+    fn the_riders_open_rental_is_told_from_a_taken_bike() {
+        block_on(async {
+            let server = Server::in_process(&[]).await.unwrap();
+            let api = Api::new(&server.base_url);
+            let mut link = Link::new(api.clone(), &server.operator_token, 1, None);
+            let budget = Duration::from_secs(10);
+            for (i, id) in ["b0", "b1"].iter().enumerate() {
+                register(
+                    &mut link,
+                    budget,
+                    "/v1/bikes",
+                    &bike_body(id),
+                    &format!("b{i}"),
+                )
+                .await
+                .unwrap();
+            }
+            let mut riders = vec![];
+            for i in 0..2 {
+                let body = json!({"id": format!("r{i}"), "rider_type": "fit"});
+                riders.push(
+                    register(&mut link, budget, "/v1/riders", &body, &format!("r{i}"))
+                        .await
+                        .unwrap(),
+                );
+            }
+            let reserve = async |token: &str, bike: &str, key: &str| {
+                api.post_idempotent(token, "/v1/reservations", &json!({"bike_id": bike}), key)
+                    .await
+            };
+            reserve(&riders[0], "b0", "k0").await.unwrap();
+            let busy = reserve(&riders[0], "b1", "k1").await.unwrap_err();
+            assert!(rider_has_open_rental(&busy), "{busy}");
+            let taken = reserve(&riders[1], "b0", "k2").await.unwrap_err();
+            assert_eq!(taken.status, 409, "{taken}");
+            assert!(!rider_has_open_rental(&taken), "{taken}");
+            drop(link);
+            server.shutdown().await.unwrap();
+        });
+    }
 }
