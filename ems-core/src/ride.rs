@@ -104,6 +104,15 @@ pub struct RideSummary {
     pub soc_start: f64,
     /// SoC at lock.
     pub soc_end: f64,
+    /// Lowest SoC of the ride, at any plant step, unlock and lock included.
+    ///
+    /// A climb can drain the battery below both ends of a ride that a later
+    /// descent charges back, and what a fleet must know (did a bike run
+    /// empty, how low did it go) is about the battery during the ride, not
+    /// its value at the two ends. It is kept here, at the plant rate, so that
+    /// every caller (bike-agent, fleet-sim) reads the same number instead of
+    /// sampling it again from outside the loop.
+    pub soc_min: f64,
     /// ξ of CS Eq. (4) with SoF as printed in Eq. (1).
     pub sof_index: f64,
     /// ξ with the consistent SoF (MVC_ω in numerator and denominator).
@@ -118,6 +127,58 @@ pub struct RideSummary {
     pub motor_limited_steps: u64,
     /// Steps in which the battery was empty or full.
     pub battery_saturated_steps: u64,
+}
+
+/// What the rider is asked to follow during one step: the trip's speed
+/// reference, its derivative (the rider's feed-forward) and the road slope.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Reference {
+    /// Speed the rider wants, m/s.
+    pub speed_mps: f64,
+    /// Its rate of change, m/s².
+    pub accel_mps2: f64,
+    /// Road slope, rad (positive uphill).
+    pub slope_rad: f64,
+}
+
+/// One step of a rider on a bike: the cyclist answers the reference with the
+/// speed and motor torque of the step before (what a rider feels), then the
+/// plant integrates pedals, brake, motor current and slope over `dt`.
+///
+/// This coupling is the whole ride model between the trip and the
+/// controller; [`RideSim`] and every hand-made scenario (a stop, a cruise at
+/// a set speed) go through it, so none of them wires rider and plant its own
+/// way.
+pub fn ride_step(
+    rider: &mut Cyclist,
+    plant: &mut Plant,
+    reference: Reference,
+    command: MotorCommand,
+    dt: f64,
+) -> (CyclistOutput, PlantOutput) {
+    let rider_out = rider.step(
+        &CyclistInput {
+            speed_ref_mps: reference.speed_mps,
+            accel_ref_mps2: reference.accel_mps2,
+            slope_rad: reference.slope_rad,
+            speed_mps: plant.speed_mps(),
+            motor_torque_nm: plant.last().motor_torque_nm,
+        },
+        &plant.vehicle,
+        dt,
+    );
+    let out = plant.step(
+        &PlantInput {
+            pedal_torque_nm: rider_out.pedal_torque_nm,
+            brake_demand_nm: rider_out.brake_demand_nm,
+            motor_current_a: command.current_a,
+            slope_rad: reference.slope_rad,
+            cadence_rpm: rider_out.cadence_rpm,
+            riding: true,
+        },
+        dt,
+    );
+    (rider_out, out)
 }
 
 /// Simulate one ride with `controller` on the motor; `observer` sees every step.
@@ -184,6 +245,7 @@ impl RideSim {
             sample,
             sum: RideSummary {
                 soc_start: cfg.soc_start,
+                soc_min: cfg.soc_start,
                 ..RideSummary::default()
             },
             torque: RunningStats::default(),
@@ -231,26 +293,15 @@ impl RideSim {
         let sample = self.sample;
         let accel_ff = (next.profile_mps - sample.profile_mps) / dt;
         let sensors = self.plant.sensors();
-        let rider_out = self.rider.step(
-            &CyclistInput {
-                speed_ref_mps: sample.speed_ref_mps,
-                accel_ref_mps2: accel_ff,
+        let (rider_out, out) = ride_step(
+            &mut self.rider,
+            &mut self.plant,
+            Reference {
+                speed_mps: sample.speed_ref_mps,
+                accel_mps2: accel_ff,
                 slope_rad: sample.slope_rad,
-                speed_mps: self.plant.speed_mps(),
-                motor_torque_nm: self.plant.last().motor_torque_nm,
             },
-            &self.plant.vehicle,
-            dt,
-        );
-        let out = self.plant.step(
-            &PlantInput {
-                pedal_torque_nm: rider_out.pedal_torque_nm,
-                brake_demand_nm: rider_out.brake_demand_nm,
-                motor_current_a: command.current_a,
-                slope_rad: sample.slope_rad,
-                cadence_rpm: rider_out.cadence_rpm,
-                riding: true,
-            },
+            command,
             dt,
         );
         let sum = &mut self.sum;
@@ -274,6 +325,7 @@ impl RideSim {
         if out.flags.battery_empty || out.flags.battery_full {
             sum.battery_saturated_steps += 1;
         }
+        sum.soc_min = sum.soc_min.min(self.plant.soc());
         self.torque.push(rider_out.crank_torque_nm);
         self.speed_err.push(sample.speed_ref_mps - out.speed_mps);
         self.xi += xi_integrand(rider_out.fatigue.sof) * dt;
@@ -383,6 +435,32 @@ mod tests {
                 s.speed_error_rms_mps
             );
         }
+    }
+
+    /// Full assistance for the first half, regeneration for the second: the
+    /// battery dips below both ends of the ride and `soc_min` sees the dip.
+    #[test]
+    fn soc_min_sees_a_dip_inside_the_ride() {
+        struct DipThenRecover(f64);
+        impl MotorController for DipThenRecover {
+            fn step(&mut self, _s: &Sensors, dt: f64) -> MotorCommand {
+                self.0 += dt;
+                MotorCommand {
+                    current_a: if self.0 < 600.0 { 15.0 } else { -8.0 },
+                }
+            }
+        }
+        let mut cfg = RideConfig::new(RiderType::Athletic, 1200.0, 3);
+        cfg.soc_start = 0.5;
+        let s = simulate_ride(&cfg, &mut DipThenRecover(0.0), |_| {}).unwrap();
+        assert!(s.soc_end > s.soc_min + 0.005, "no recovery: {s:?}");
+        assert!(
+            s.soc_min < s.soc_start.min(s.soc_end) - 0.005,
+            "the dip is missed: {s:?}"
+        );
+        // A muscular ride only drains the loads: its minimum is its end.
+        let m = ride(RiderType::Fit, 7, 100.0);
+        assert_eq!(m.soc_min, m.soc_end);
     }
 
     #[test]

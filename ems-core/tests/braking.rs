@@ -4,8 +4,9 @@
 
 use ems_core::controller::{MotorCommand, MotorController, NoAssist, Sensors};
 use ems_core::params::BikeParams;
-use ems_core::plant::{Plant, PlantInput};
-use ems_core::rider::{Cyclist, CyclistInput, RiderParams, RiderType};
+use ems_core::plant::Plant;
+use ems_core::ride::{Reference, ride_step};
+use ems_core::rider::{Cyclist, RiderParams, RiderType};
 
 /// A minimal regenerative brake: full regeneration current while the rider
 /// back-pedals (negative cadence). Stands in for the EMS braking manoeuvre.
@@ -34,25 +35,11 @@ fn stop_from_20_kmh(decel: f64, controller: &mut dyn MotorController) -> Stop {
     let v0 = 20.0 / 3.6;
     // Bring the bike to speed with the pedals.
     for _ in 0..3000 {
-        let r = rider.step(
-            &CyclistInput {
-                speed_ref_mps: v0,
-                speed_mps: plant.speed_mps(),
-                ..Default::default()
-            },
-            &plant.vehicle,
-            dt,
-        );
-        plant.step(
-            &PlantInput {
-                pedal_torque_nm: r.pedal_torque_nm,
-                brake_demand_nm: r.brake_demand_nm,
-                cadence_rpm: r.cadence_rpm,
-                riding: true,
-                ..Default::default()
-            },
-            dt,
-        );
+        let cruise = Reference {
+            speed_mps: v0,
+            ..Default::default()
+        };
+        ride_step(&mut rider, &mut plant, cruise, MotorCommand::default(), dt);
     }
     assert!(
         (plant.speed_mps() - v0).abs() < 0.05,
@@ -72,30 +59,14 @@ fn stop_from_20_kmh(decel: f64, controller: &mut dyn MotorController) -> Stop {
         let v_ref = (v0 - decel * t).max(0.0);
         let a_ref = if v_ref > 0.0 { -decel } else { 0.0 };
         let cmd = controller.step(&plant.sensors(), dt);
-        let r = rider.step(
-            &CyclistInput {
-                speed_ref_mps: v_ref,
-                accel_ref_mps2: a_ref,
-                speed_mps: plant.speed_mps(),
-                motor_torque_nm: plant.last().motor_torque_nm,
-                ..Default::default()
-            },
-            &plant.vehicle,
-            dt,
-        );
+        let stop = Reference {
+            speed_mps: v_ref,
+            accel_mps2: a_ref,
+            slope_rad: 0.0,
+        };
+        let (r, o) = ride_step(&mut rider, &mut plant, stop, cmd, dt);
         assert_eq!(r.pedal_torque_nm, 0.0, "nobody pedals while stopping");
         out.back_pedalled |= r.back_pedalling;
-        let o = plant.step(
-            &PlantInput {
-                pedal_torque_nm: r.pedal_torque_nm,
-                brake_demand_nm: r.brake_demand_nm,
-                motor_current_a: cmd.current_a,
-                cadence_rpm: r.cadence_rpm,
-                riding: true,
-                ..Default::default()
-            },
-            dt,
-        );
         let omega = o.distance_m / dt / 0.35;
         out.distance_m += o.distance_m;
         out.friction_j -= o.friction_brake_nm * omega * dt;

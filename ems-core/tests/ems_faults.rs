@@ -2,26 +2,16 @@
 //! samples, garbage everywhere) never produce a motor command outside the
 //! driver's limits, an assisting command above the rules, or a NaN.
 
+mod common;
+
 use ems_core::controller::{MotorController, Sensors};
-use ems_core::ems::profile::{PROFILE_VERSION, Profile};
 use ems_core::ems::{Ems, SetpointInput, compute_setpoint};
 
 use ems_core::params::BikeParams;
 use proptest::prelude::*;
 
 fn ems(soc: f64) -> Ems {
-    let profile = Profile {
-        version: PROFILE_VERSION,
-        cruise_speed_mean_mps: 4.8,
-        cruise_speed_var_m2ps2: 1.2,
-        cruise_fraction: 0.55,
-        cruise_efficiency: 1.35,
-        alpha_start_w: 9.0,
-        alpha_uphill_w: 6.0,
-        beta_braking_w: -2.0,
-        beta_downhill_w: -0.5,
-    };
-    let sp = compute_setpoint(&SetpointInput::new(profile, soc)).unwrap();
+    let sp = compute_setpoint(&SetpointInput::new(common::profile(), soc)).unwrap();
     Ems::from_setpoint(&sp, BikeParams::default()).unwrap()
 }
 

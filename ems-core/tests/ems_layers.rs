@@ -2,6 +2,10 @@
 //! daisy chain, SoC reference and per-bike correction, ψ_j by hand, EMA,
 //! set-point wire form.
 
+mod common;
+
+use common::profile;
+
 use ems_core::controller::Sensors;
 use ems_core::ems::assist::{
     Classifier, ClassifierParams, ControlBounds, CurveParams, DEFAULT_U0, Manoeuvre,
@@ -9,7 +13,7 @@ use ems_core::ems::assist::{
 };
 use ems_core::ems::power_loop::{PowerLoop, PowerModel, RegulatorGains, Saturation, initialize};
 use ems_core::ems::profile::{
-    MIN_PROFILED_RIDE_S, PROFILE_GAMMA, PROFILE_VERSION, Profile, ProfileAccumulator, ProfileSample,
+    MIN_PROFILED_RIDE_S, PROFILE_GAMMA, ProfileAccumulator, ProfileSample,
 };
 use ems_core::ems::setpoint::{
     PlannedRoute, RideSetpoint, SETPOINT_VERSION, SetpointInput, compute_setpoint,
@@ -27,20 +31,6 @@ fn engaged_cadence(v: f64) -> f64 {
 
 fn deg(d: f64) -> f64 {
     d.to_radians()
-}
-
-fn profile() -> Profile {
-    Profile {
-        version: PROFILE_VERSION,
-        cruise_speed_mean_mps: 4.8,
-        cruise_speed_var_m2ps2: 1.2,
-        cruise_fraction: 0.55,
-        cruise_efficiency: 1.35,
-        alpha_start_w: 9.0,
-        alpha_uphill_w: 6.0,
-        beta_braking_w: -2.0,
-        beta_downhill_w: -0.5,
-    }
 }
 
 fn model() -> PowerModel {

@@ -6,8 +6,9 @@ use ems_core::ems::profile::Profile;
 use ems_core::ems::{Ems, RideSetpoint, SetpointInput, compute_setpoint};
 use ems_core::fleet::FleetStats;
 use ems_core::params::BikeParams;
-use ems_core::plant::{Plant, PlantInput};
-use ems_core::rider::{Cyclist, CyclistInput, RiderParams, RiderType};
+use ems_core::plant::Plant;
+use ems_core::ride::{Reference, ride_step};
+use ems_core::rider::{Cyclist, RiderParams, RiderType};
 
 fn setpoint(profile: Profile, soc: f64) -> RideSetpoint {
     compute_setpoint(&SetpointInput::new(profile, soc)).unwrap()
@@ -19,6 +20,15 @@ fn ems_for(profile: Profile, soc: f64) -> Ems {
 
 /// Ride up to 20 km/h on flat, cruise, then a soft stop at 1 m/s². Returns the battery
 /// energy net of the riding load during the stop (J) and the friction-brake energy (J).
+/// A reference on flat ground.
+fn flat(speed_mps: f64, accel_mps2: f64) -> Reference {
+    Reference {
+        speed_mps,
+        accel_mps2,
+        slope_rad: 0.0,
+    }
+}
+
 fn soft_stop(controller: &mut dyn MotorController) -> (f64, f64) {
     let bike = BikeParams::default();
     let mut plant = Plant::new(bike, 0.6).unwrap();
@@ -38,28 +48,7 @@ fn soft_stop(controller: &mut dyn MotorController) -> (f64, f64) {
         };
         v_ref = (v_ref + a_ref * dt).clamp(0.0, v_top);
         let cmd: MotorCommand = controller.step(&plant.sensors(), dt);
-        let r = rider.step(
-            &CyclistInput {
-                speed_ref_mps: v_ref,
-                accel_ref_mps2: a_ref,
-                slope_rad: 0.0,
-                speed_mps: plant.speed_mps(),
-                motor_torque_nm: plant.last().motor_torque_nm,
-            },
-            &plant.vehicle,
-            dt,
-        );
-        let out = plant.step(
-            &PlantInput {
-                pedal_torque_nm: r.pedal_torque_nm,
-                brake_demand_nm: r.brake_demand_nm,
-                motor_current_a: cmd.current_a,
-                slope_rad: 0.0,
-                cadence_rpm: r.cadence_rpm,
-                riding: true,
-            },
-            dt,
-        );
+        let (_, out) = ride_step(&mut rider, &mut plant, flat(v_ref, a_ref), cmd, dt);
         if braking {
             e_batt += (out.battery_power_w - bike.loads.riding_w) * dt;
             e_fric -= out.friction_brake_nm * out.speed_mps / bike.vehicle.wheel_radius_m * dt;
@@ -112,28 +101,7 @@ fn cruise_ride(sp: &RideSetpoint, step_w: f64) -> (Vec<f64>, Profile, [f64; 4]) 
         let a_ref = (v_ref - v_prev) / dt;
         v_prev = v_ref;
         let cmd = ems.step(&plant.sensors(), dt);
-        let r = rider.step(
-            &CyclistInput {
-                speed_ref_mps: v_ref,
-                accel_ref_mps2: a_ref,
-                slope_rad: 0.0,
-                speed_mps: plant.speed_mps(),
-                motor_torque_nm: plant.last().motor_torque_nm,
-            },
-            &plant.vehicle,
-            dt,
-        );
-        let o = plant.step(
-            &PlantInput {
-                pedal_torque_nm: r.pedal_torque_nm,
-                brake_demand_nm: r.brake_demand_nm,
-                motor_current_a: cmd.current_a,
-                slope_rad: 0.0,
-                cadence_rpm: r.cadence_rpm,
-                riding: true,
-            },
-            dt,
-        );
+        let (_, o) = ride_step(&mut rider, &mut plant, flat(v_ref, a_ref), cmd, dt);
         acc += o.battery_power_w * dt;
         if k % 100 == 99 {
             out.push(acc);

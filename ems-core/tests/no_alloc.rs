@@ -1,7 +1,12 @@
-//! A whole ride, step by step (trip sampler + controller + cyclist + plant +
-//! bookkeeping), allocates nothing: a counting global allocator proves it.
+//! The per-step paths allocate nothing: a counting global allocator around a
+//! whole simulated ride (trip sampler + controller + cyclist + plant +
+//! bookkeeping) and around 5 000 EMS steps (all three layers) on rough input.
 
-use ems_core::controller::{MotorController, NoAssist};
+mod common;
+
+use ems_core::controller::{MotorController, NoAssist, Sensors};
+use ems_core::ems::{Ems, SetpointInput, compute_setpoint};
+use ems_core::params::BikeParams;
 use ems_core::ride::{RideConfig, RideSim};
 use ems_core::rider::RiderType;
 use std::alloc::{GlobalAlloc, Layout, System};
@@ -10,25 +15,47 @@ use std::cell::Cell;
 struct Counting;
 
 thread_local! {
+    // Count only on the thread under test: the test harness allocates on
+    // its own threads, and the two tests here run in parallel.
     static COUNTING: Cell<bool> = const { Cell::new(false) };
     static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
 }
 
+// SAFETY: forwards to the system allocator, only counting calls.
 #[allow(unsafe_code)]
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.with(|c| c.get()) {
+        // `try_with`: the allocator may be called while a thread's locals
+        // are being torn down.
+        if COUNTING.try_with(|c| c.get()).unwrap_or(false) {
             ALLOCATIONS.with(|a| a.set(a.get() + 1));
         }
+        // SAFETY: same contract as the caller's.
         unsafe { System.alloc(layout) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: same contract as the caller's.
         unsafe { System.dealloc(ptr, layout) }
     }
 }
 
 #[global_allocator]
 static GLOBAL: Counting = Counting;
+
+/// How many allocations `f` made on this thread.
+fn allocations_of<R>(f: impl FnOnce() -> R) -> (u64, R) {
+    let before = ALLOCATIONS.with(|a| a.get());
+    COUNTING.with(|c| c.set(true));
+    let r = f();
+    COUNTING.with(|c| c.set(false));
+    (ALLOCATIONS.with(|a| a.get()) - before, r)
+}
+
+#[test]
+fn the_counter_sees_an_allocation() {
+    let (n, v) = allocations_of(|| std::hint::black_box(vec![1u8; 16]));
+    assert_eq!((n, v.len()), (1, 16));
+}
 
 #[test]
 fn a_simulation_step_allocates_nothing() {
@@ -37,20 +64,46 @@ fn a_simulation_step_allocates_nothing() {
     let mut sim = RideSim::new(&cfg).unwrap();
     let mut ctl = NoAssist;
     let dt = sim.dt_s();
-    COUNTING.with(|c| c.set(true));
-    let mut steps = 0;
-    while !sim.is_finished() {
-        let cmd = ctl.step(&sim.sensors(), dt);
-        sim.step(cmd);
-        steps += 1;
-    }
-    COUNTING.with(|c| c.set(false));
+    let (n, steps) = allocations_of(|| {
+        let mut steps = 0;
+        while !sim.is_finished() {
+            let cmd = ctl.step(&sim.sensors(), dt);
+            sim.step(cmd);
+            steps += 1;
+        }
+        steps
+    });
     assert!(steps > 60_000, "{steps}");
-    // The counter itself works: a Vec allocates.
-    COUNTING.with(|c| c.set(true));
-    let v: Vec<u8> = Vec::with_capacity(16);
-    COUNTING.with(|c| c.set(false));
-    drop(v);
-    let n = ALLOCATIONS.with(|a| a.get());
-    assert_eq!(n, 1, "the {steps} steps allocated {} times", n - 1);
+    assert_eq!(n, 0, "the {steps} steps allocated {n} times");
+}
+
+#[test]
+fn an_ems_step_allocates_nothing() {
+    let sp = compute_setpoint(&SetpointInput::new(common::profile(), 0.6)).unwrap();
+    let mut ems = Ems::from_setpoint(&sp, BikeParams::default()).unwrap();
+    let inputs: Vec<Sensors> = (0..5000)
+        .map(|k| {
+            let v = 0.5 + 6.0 * ((k as f64) * 0.001).sin().abs();
+            Sensors {
+                speed_mps: if k % 777 == 0 { f64::NAN } else { v },
+                cadence_rpm: if k % 300 < 30 {
+                    -20.0
+                } else {
+                    v / (2.0 * std::f64::consts::PI * 0.35) * 60.0 / 2.1
+                },
+                slope_rad: 0.05 * ((k as f64) * 0.003).sin(),
+                soc: 0.6,
+                battery_current_a: 1.0,
+                battery_power_w: 30.0 * ((k as f64) * 0.01).cos(),
+            }
+        })
+        .collect();
+    let (n, acc) = allocations_of(|| {
+        inputs
+            .iter()
+            .map(|s| ems.step(s, 0.01).current_a)
+            .sum::<f64>()
+    });
+    assert!(acc.is_finite());
+    assert_eq!(n, 0, "5000 EMS steps allocated {n} times");
 }

@@ -1195,7 +1195,8 @@ pub fn run_days(a: &DaysArgs) -> Result<()> {
                 soc_min = soc_min.min(p.soc);
             }
             soc = run.ride.soc_end;
-            soc_min = soc_min.min(soc);
+            // Every plant step of the ride, not only the minute samples.
+            soc_min = soc_min.min(run.ride.soc_min);
             if let Some(psi) = run.ems.psi_j {
                 profiles[who] = profiles[who].ema_update(&psi, PROFILE_GAMMA);
             }

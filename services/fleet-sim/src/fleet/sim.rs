@@ -526,7 +526,6 @@ impl<'a> FleetSim<'a> {
             let Ridden {
                 bike: bike_state,
                 outcome,
-                soc_min,
             } = done
                 .map_err(|_| anyhow!("a physics worker died"))?
                 .map_err(|e| anyhow!("ride of {}: {e}", self.bikes[r.bike].id))?;
@@ -540,7 +539,7 @@ impl<'a> FleetSim<'a> {
             b.session.bike = bike_state;
             // The ride's lowest charge, not only its ends' (a climb can dip
             // below both): `soc_min` and "ever below 5 %" count it.
-            b.min_soc = b.min_soc.min(soc_min);
+            b.min_soc = b.min_soc.min(outcome.ride.soc_min);
             self.queue.push(Reverse(Event {
                 t_s: t_end,
                 seq: r.seq,
