@@ -149,6 +149,7 @@ pub struct Reference {
 /// controller; [`RideSim`] and every hand-made scenario (a stop, a cruise at
 /// a set speed) go through it, so none of them wires rider and plant its own
 /// way.
+#[inline]
 pub fn ride_step(
     rider: &mut Cyclist,
     plant: &mut Plant,
