@@ -66,101 +66,95 @@ fn refused(args: &[&str], needle: &str) {
     assert!(err.contains(needle), "stderr: {err}");
 }
 
+/// One refused invocation of `fleet-sim plan`.
+struct Refusal {
+    /// The profile's file name, written with `text` (`None`: a path that
+    /// does not exist).
+    file: &'static str,
+    text: Option<&'static str>,
+    duration_s: &'static str,
+    min_avg_speed_kmh: &'static str,
+    extra: &'static [&'static str],
+    /// What stderr must say.
+    says: &'static str,
+}
+
+const fn refusal(
+    file: &'static str,
+    text: Option<&'static str>,
+    duration_s: &'static str,
+    min_avg_speed_kmh: &'static str,
+    says: &'static str,
+) -> Refusal {
+    Refusal {
+        file,
+        text,
+        duration_s,
+        min_avg_speed_kmh,
+        extra: &[],
+        says,
+    }
+}
+
 #[test]
 fn refuses_bad_input_with_a_clear_message() {
-    let bad = write("bad.csv", "s_m,z_m\n0,0\n10,1\n10,2\n");
-    let p = bad.to_str().unwrap();
-    refused(
-        &[
-            "--profile",
-            p,
-            "--duration-s",
+    let cases = [
+        refusal(
+            "bad.csv",
+            Some("s_m,z_m\n0,0\n10,1\n10,2\n"),
             "2",
-            "--min-avg-speed-kmh",
             "15",
-        ],
-        "strictly increasing",
-    );
-    let nan = write("nan.csv", "0,0\n500,NaN\n");
-    let p = nan.to_str().unwrap();
-    refused(
-        &[
-            "--profile",
-            p,
-            "--duration-s",
+            "strictly increasing",
+        ),
+        refusal("nan.csv", Some("0,0\n500,NaN\n"), "60", "15", "finite"),
+        refusal(
+            "short.csv",
+            Some("0,0\n100,0\n"),
             "60",
-            "--min-avg-speed-kmh",
             "15",
-        ],
-        "finite",
-    );
-    let short = write("short.csv", "0,0\n100,0\n");
-    let p = short.to_str().unwrap();
-    refused(
-        &[
-            "--profile",
-            p,
-            "--duration-s",
+            "needs 250.0 m",
+        ),
+        // The layers are allocated before any budget: 1 mm on 100 km was gigabytes.
+        Refusal {
+            extra: &["--ds-m", "0.001"],
+            ..refusal(
+                "far.csv",
+                Some("0,0\n100000,0\n"),
+                "600",
+                "15",
+                "--ds-m must be 1 to 100 m",
+            )
+        },
+        refusal(
+            "long.csv",
+            Some("0,0\n5000,0\n"),
             "60",
-            "--min-avg-speed-kmh",
-            "15",
-        ],
-        "needs 250.0 m",
-    );
-    // The layers are allocated before any budget: 1 mm on 100 km was gigabytes.
-    let far = write("far.csv", "0,0\n100000,0\n");
-    let p = far.to_str().unwrap();
-    refused(
-        &[
-            "--profile",
-            p,
-            "--duration-s",
-            "600",
-            "--min-avg-speed-kmh",
-            "15",
-            "--ds-m",
-            "0.001",
-        ],
-        "--ds-m must be 1 to 100 m",
-    );
-    let long = write("long.csv", "0,0\n5000,0\n");
-    let p = long.to_str().unwrap();
-    refused(
-        &[
-            "--profile",
-            p,
-            "--duration-s",
-            "60",
-            "--min-avg-speed-kmh",
             "80",
-        ],
-        "cannot average",
-    );
-    refused(
-        &[
-            "--profile",
-            "/nonexistent/x.csv",
-            "--duration-s",
+            "cannot average",
+        ),
+        refusal("/nonexistent/x.csv", None, "60", "15", "cannot read"),
+        refusal(
+            "nogpx.gpx",
+            Some("<gpx><trk><trkseg><trkpt lat=\"45\" lon=\"1\"></trkpt></trkseg></trk></gpx>"),
             "60",
-            "--min-avg-speed-kmh",
             "15",
-        ],
-        "cannot read",
-    );
-    let gpx = write(
-        "nogpx.gpx",
-        "<gpx><trk><trkseg><trkpt lat=\"45\" lon=\"1\"></trkpt></trkseg></trk></gpx>",
-    );
-    let p = gpx.to_str().unwrap();
-    refused(
-        &[
+            "no <ele>",
+        ),
+    ];
+    for c in cases {
+        let path = match c.text {
+            Some(text) => write(c.file, text),
+            None => PathBuf::from(c.file),
+        };
+        let mut args = vec![
             "--profile",
-            p,
+            path.to_str().unwrap(),
             "--duration-s",
-            "60",
+            c.duration_s,
             "--min-avg-speed-kmh",
-            "15",
-        ],
-        "no <ele>",
-    );
+            c.min_avg_speed_kmh,
+        ];
+        args.extend_from_slice(c.extra);
+        refused(&args, c.says);
+    }
 }
