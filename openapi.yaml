@@ -11,7 +11,8 @@ info:
     SI units, SoC as a fraction 0..1, RFC 3339 UTC times, durations in seconds.
 
 
-    Every error is `application/problem+json`:
+    Every error is `application/problem+json` with a machine-readable `code` (see the `Problem` schema for
+    every code and what it means):
 
 
     | status | meaning |
@@ -1472,13 +1473,111 @@ components:
           type: integer
         detail:
           type: string
+          description: For people; the wording may change. Clients branch on `code`.
+        code:
+          type: string
+          description: |-
+            RFC 9457 extension member: the stable name of the cause, for clients to branch on where the status
+            alone does not tell the cases apart (which open rental is in the way, an expired token from a revoked
+            one, a retry that is safe from one that may repeat a write). Every problem carries one. A refusal
+            of the database is named after its constraint (`rentals_one_open_per_rider`); the 400, 404, 413,
+            415, 422 and 500 that only say "fix the request" or "our fault" carry the generic code of their
+            status (`bad_request`, `invalid`, ...). New codes may be added; a client treats an unknown one by
+            its status.
+
+            | code | status | meaning |
+            | --- | --- | --- |
+            | `bad_request` | 400 | The request is malformed: not JSON, wrong types, missing or unknown fields, an unparsable query or header. Fix the request. |
+            | `token_missing` | 401 | No `Authorization: Bearer` token was sent. |
+            | `token_unknown` | 401 | fleetd knows no such token. |
+            | `token_revoked` | 401 | The token was revoked (a retired bike or rider, a stolen credential): retrying will not help, a new token must be issued. |
+            | `token_expired` | 401 | The token's lifetime is over: ask for a fresh one. |
+            | `wrong_role` | 403 | The token's role may not call this endpoint; the detail says who may. Checked before the query and the body are read. |
+            | `not_yours` | 403 | The role may, but the bike or rental named is another bike's, or a rider named another rider. |
+            | `not_found` | 404 | No such resource (or another rider's: their existence is private). |
+            | `method_not_allowed` | 405 | The path exists, the method does not. |
+            | `rentals_one_open_per_bike` | 409 | The bike has an open rental (another rider's reservation or ride): choose another bike. |
+            | `rentals_one_open_per_rider` | 409 | The rider has an open rental already: any bike would be refused until it is closed (a lock report, a cancel, an expiry). |
+            | `rentals_state_transition` | 409 | The rental's state machine does not allow this move now. |
+            | `lock_report_differs` | 409 | The rental was completed by a different lock report; this one is refused for good (a retry of the same report gets the first answer, 200). |
+            | `rental_not_started` | 409 | A lock report for a ride that has not started: the bike has not acknowledged an unlock. |
+            | `rental_never_started` | 409 | A lock report for a rental that ended (cancelled, expired, closed) before any ride started: drop the report. |
+            | `unlock_not_requested` | 409 | An unlock acknowledgement for a rental whose rider has not asked to unlock. |
+            | `rental_closed` | 409 | The rental is closed; nothing more can happen to it. |
+            | `rental_closed_before_ride` | 409 | An unlock acknowledgement for a rental an operator closed before the ride started: keep the lock closed. |
+            | `rental_started` | 409 | A cancel of a rental whose ride has started: the lock report ends it. |
+            | `bike_retired` | 409 | The bike is retired: no reservations, reports or tokens. |
+            | `bike_disabled` | 409 | The bike reports a fault and cannot be reserved. |
+            | `bike_unaccounted` | 409 | The bike lost contact on its last ride (or was force-closed on one) and has not reported since: its place and charge are unknown. |
+            | `rider_retired` | 409 | The rider is retired: no reservations or tokens. |
+            | `bike_has_open_rental` | 409 | A retirement of a bike that has an open rental. |
+            | `bike_on_ride` | 409 | An idle report from a bike on a ride: its lock report ends the ride. |
+            | `registrations_pkey` | 409 | A registration under this Idempotency-Key is being made by a concurrent request: retry to get its answer. |
+            | `bikes_pkey` | 409 | A bike with the chosen id exists (without an Idempotency-Key nothing says the request is a retry). |
+            | `riders_pkey` | 409 | A rider with the chosen id exists. |
+            | `clock_not_manual` | 409 | `PUT /v1/clock` on a fleetd that runs on the system clock. |
+            | `conflict` | 409 | A constraint fleetd has no name for refused the change (the detail names it): treat it as final. |
+            | `reservation_expired` | 410 | The reservation expired (also the answer to the request that finds it past its deadline, which expires it). |
+            | `payload_too_large` | 413 | The body is larger than MAX_BODY_BYTES. |
+            | `unsupported_media_type` | 415 | The body was not sent as `application/json`. |
+            | `invalid` | 422 | A value is out of range or breaks a rule; the detail names the field. |
+            | `idempotency_key_reused` | 422 | The Idempotency-Key was used before for a different request: nothing was done; a new request needs a new key. |
+            | `internal` | 500 | A bug or an unexpected database failure; the details are only in the server log. |
+            | `database_busy` | 503 | The database is busy (no connection in time, a lock or serialization conflict, too many clients): retry after Retry-After. |
+            | `lock_raced` | 503 | A lock report lost the race for its rider's profile to other reports several times running; nothing was written: retry. |
+            | `planner_busy` | 503 | Every planner permit (PLAN_CONCURRENCY) is taken: retry after Retry-After. |
+            | `not_ready` | 503 | `/readyz`: the database does not answer. |
+            | `timeout` | 503 | The request took longer than REQUEST_TIMEOUT_S and may have been applied: retry what is idempotent (lock reports, requests with an Idempotency-Key). |
+          enum:
+          - bad_request
+          - token_missing
+          - token_unknown
+          - token_revoked
+          - token_expired
+          - wrong_role
+          - not_yours
+          - not_found
+          - method_not_allowed
+          - rentals_one_open_per_bike
+          - rentals_one_open_per_rider
+          - rentals_state_transition
+          - lock_report_differs
+          - rental_not_started
+          - rental_never_started
+          - unlock_not_requested
+          - rental_closed
+          - rental_closed_before_ride
+          - rental_started
+          - bike_retired
+          - bike_disabled
+          - bike_unaccounted
+          - rider_retired
+          - bike_has_open_rental
+          - bike_on_ride
+          - registrations_pkey
+          - bikes_pkey
+          - riders_pkey
+          - clock_not_manual
+          - conflict
+          - reservation_expired
+          - payload_too_large
+          - unsupported_media_type
+          - invalid
+          - idempotency_key_reused
+          - internal
+          - database_busy
+          - lock_raced
+          - planner_busy
+          - not_ready
+          - timeout
       required:
       - type
       - title
       - status
       - detail
+      - code
       additionalProperties: false
-      description: RFC 9457 problem details; 5xx details are never sent.
+      description: RFC 9457 problem details with the extension member `code`; 5xx details are never sent (503s say what to wait for).
     Status:
       type: object
       properties:

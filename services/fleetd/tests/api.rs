@@ -15,4 +15,5 @@ mod api {
     mod openapi;
     mod plans;
     mod replicas;
+    mod roles;
 }

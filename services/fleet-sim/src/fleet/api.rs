@@ -14,6 +14,10 @@ pub struct HttpError {
     pub status: u16,
     /// The problem detail or the transport error.
     pub detail: String,
+    /// The problem's `code` (fleetd's stable name of the cause, e.g.
+    /// `rentals_one_open_per_rider`), what callers branch on; None without
+    /// an answer or for a body that is not fleetd's problem+json.
+    pub code: Option<String>,
 }
 
 impl std::fmt::Display for HttpError {
@@ -50,11 +54,13 @@ impl Api {
         let res = req.send().await.map_err(|e| HttpError {
             status: 0,
             detail: e.to_string(),
+            code: None,
         })?;
         let status = res.status().as_u16();
         let body = res.bytes().await.map_err(|e| HttpError {
             status: 0,
             detail: e.to_string(),
+            code: None,
         })?;
         let v: Value = if body.is_empty() {
             Value::Null
@@ -68,7 +74,12 @@ impl Api {
                 .and_then(Value::as_str)
                 .map(String::from)
                 .unwrap_or_else(|| v.to_string());
-            return Err(HttpError { status, detail });
+            let code = v.get("code").and_then(Value::as_str).map(String::from);
+            return Err(HttpError {
+                status,
+                detail,
+                code,
+            });
         }
         Ok(v)
     }

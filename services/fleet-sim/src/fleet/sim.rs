@@ -338,10 +338,10 @@ impl RiderRides {
 
 /// Whether a 409 to a reservation is fleetd's "one open rental per rider"
 /// (the rider's last rental is still open there), not another rider's
-/// reservation of the bike. fleetd's problem+json carries no code, so its
-/// `detail` (fleetd's `http/error.rs`) is what tells the two apart.
+/// reservation of the bike (`rentals_one_open_per_bike`). The problem's
+/// `code` tells the two apart; its `detail` is for people and may change.
 fn rider_has_open_rental(e: &HttpError) -> bool {
-    e.status == 409 && e.detail.contains("rider already has an open rental")
+    e.code.as_deref() == Some("rentals_one_open_per_rider")
 }
 
 /// Why a wish to ride is made again later.
@@ -1228,7 +1228,7 @@ mod tests {
     }
 
     /// fleetd's two 409s to a reservation, told apart as the simulation does
-    /// (the wording is fleetd's, so a real fleetd is asked).
+    /// (by the problem's code, which is fleetd's, so a real fleetd is asked).
     #[test]
     fn the_riders_open_rental_is_told_from_a_taken_bike() {
         block_on(async {
@@ -1265,6 +1265,11 @@ mod tests {
             assert!(rider_has_open_rental(&busy), "{busy}");
             let taken = reserve(&riders[1], "b0", "k2").await.unwrap_err();
             assert_eq!(taken.status, 409, "{taken}");
+            assert_eq!(
+                taken.code.as_deref(),
+                Some("rentals_one_open_per_bike"),
+                "{taken}"
+            );
             assert!(!rider_has_open_rental(&taken), "{taken}");
             drop(link);
             server.shutdown().await.unwrap();

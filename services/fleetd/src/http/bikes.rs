@@ -12,12 +12,15 @@ use axum::routing::{get, post};
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 
-use super::error::{ApiError, ApiResult};
-use super::extract::{Auth, IdempotencyKey, Json, Path, Query};
+use super::error::{ApiError, ApiResult, Code};
+use super::extract::{
+    Allowed, IdempotencyKey, Json, Operators, Path, Query, RidersAndOperators, TheBike,
+    TheBikeOrOperators,
+};
 use super::registration;
 use super::views;
 use crate::AppState;
-use crate::auth::{IssuedToken, Principal, new_id};
+use crate::auth::{IssuedToken, new_id};
 use crate::clock::{from_ms, rfc3339};
 use crate::db::{BikeStateFilter, FreeBikeRow, RegistrationKind as Kind};
 use crate::domain::rental::IdleReport;
@@ -56,11 +59,10 @@ pub struct NewBike {
 /// (`db/registrations.rs`).
 async fn create(
     State(s): State<AppState>,
-    auth: Auth,
+    _: Allowed<Operators>,
     IdempotencyKey(key): IdempotencyKey,
     Json(b): Json<NewBike>,
 ) -> ApiResult<Response> {
-    auth.operator()?;
     if let Some(id) = &b.id {
         check::ident("id", id)?;
     }
@@ -72,21 +74,20 @@ async fn create(
         // bike was registered and then handed the parallel bike's set-point,
         // an EMS for a drivetrain it does not have.
         "series" => {
-            return Err(ApiError::Unprocessable(
+            return Err(ApiError::new(
+                Code::Invalid,
                 "bike_type: series-hybrid bikes cannot be registered yet: ems-core has no \
-                 energy management for them, only for parallel bikes"
-                    .into(),
+                 energy management for them, only for parallel bikes",
             ));
         }
         _ => {
-            return Err(ApiError::Unprocessable(
-                "bike_type: must be parallel".into(),
-            ));
+            return Err(ApiError::new(Code::Invalid, "bike_type: must be parallel"));
         }
     }
     check::soc("soc", b.soc)?;
     check::position(b.lat, b.lon)?;
-    let request_json = serde_json::to_string(&b).map_err(|e| ApiError::Internal(e.to_string()))?;
+    let request_json =
+        serde_json::to_string(&b).map_err(|e| ApiError::new(Code::Internal, e.to_string()))?;
     let reg = registration::under_key(key.as_deref(), &request_json);
     let id = b.id.clone().unwrap_or_else(|| new_id("bike"));
     let (st, reg_ref, bike_type) = (&s, reg.as_ref(), &bike_type);
@@ -128,7 +129,7 @@ async fn registered(
         .store
         .bike(&id)
         .await?
-        .ok_or_else(|| ApiError::NotFound("no such bike".into()))?;
+        .ok_or_else(|| ApiError::new(Code::NotFound, "no such bike"))?;
     Ok((
         status,
         AxumJson(json!({"bike": views::Bike::from(&row), "token": tok.token, "token_id": tok.id})),
@@ -159,10 +160,9 @@ pub struct ListQuery {
 
 async fn list(
     State(s): State<AppState>,
-    auth: Auth,
+    _: Allowed<Operators>,
     Query(q): Query<ListQuery>,
 ) -> ApiResult<impl IntoResponse> {
-    auth.operator()?;
     let state = match q.state.as_deref() {
         None => None,
         Some("available") => Some(BikeStateFilter::Available),
@@ -172,22 +172,23 @@ async fn list(
         Some("lost_contact") => Some(BikeStateFilter::LostContact),
         Some("retired") => Some(BikeStateFilter::Retired),
         Some(_) => {
-            return Err(ApiError::Unprocessable(
-                "state: must be available, reserved, in_use, disabled, lost_contact or retired"
-                    .into(),
+            return Err(ApiError::new(
+                Code::Invalid,
+                "state: must be available, reserved, in_use, disabled, lost_contact or retired",
             ));
         }
     };
     let soc_min = check::soc("soc_min", q.soc_min.unwrap_or(0.0))?;
     let soc_max = check::soc("soc_max", q.soc_max.unwrap_or(1.0))?;
     if soc_min > soc_max {
-        return Err(ApiError::Unprocessable(format!(
-            "soc_min ({soc_min}) is above soc_max ({soc_max}): no bike can match"
-        )));
+        return Err(ApiError::new(
+            Code::Invalid,
+            format!("soc_min ({soc_min}) is above soc_max ({soc_max}): no bike can match"),
+        ));
     }
     let limit = q.limit.unwrap_or(100);
     if !(1..=500).contains(&limit) {
-        return Err(ApiError::Unprocessable("limit: must be 1 to 500".into()));
+        return Err(ApiError::new(Code::Invalid, "limit: must be 1 to 500"));
     }
     if let Some(a) = &q.after {
         check::ident("after", a)?;
@@ -253,17 +254,14 @@ pub struct Assistance {
 
 async fn nearby_bikes(
     State(s): State<AppState>,
-    auth: Auth,
+    _: Allowed<RidersAndOperators>,
     Query(q): Query<NearbyQuery>,
 ) -> ApiResult<impl IntoResponse> {
-    if matches!(auth.0, Principal::Bike(_)) {
-        return Err(ApiError::Forbidden("riders and operators only".into()));
-    }
     let (lat, lon) = check::position(q.lat, q.lon)?;
     let radius = check::range("radius_m", q.radius_m.unwrap_or(1000.0), 1.0, 10_000.0)?;
     let limit = q.limit.unwrap_or(20);
     if !(1..=100).contains(&limit) {
-        return Err(ApiError::Unprocessable("limit: must be 1 to 100".into()));
+        return Err(ApiError::new(Code::Invalid, "limit: must be 1 to 100"));
     }
     let (dlat, dlon) = nearby::bounding_box(lat, radius);
     let mut rows = Vec::new();
@@ -323,20 +321,19 @@ pub struct DetailQuery {
 
 async fn detail(
     State(s): State<AppState>,
-    auth: Auth,
+    _: Allowed<TheBikeOrOperators>,
     Path(id): Path<String>,
     Query(q): Query<DetailQuery>,
 ) -> ApiResult<impl IntoResponse> {
-    auth.bike_or_operator(&id)?;
     let n = q.history.unwrap_or(100);
     if !(0..=1000).contains(&n) {
-        return Err(ApiError::Unprocessable("history: must be 0 to 1000".into()));
+        return Err(ApiError::new(Code::Invalid, "history: must be 0 to 1000"));
     }
     let row = s
         .store
         .bike(&id)
         .await?
-        .ok_or_else(|| ApiError::NotFound("no such bike".into()))?;
+        .ok_or_else(|| ApiError::new(Code::NotFound, "no such bike"))?;
     let hist: Vec<views::SocPoint> = s
         .store
         .soc_history(&id, n)
@@ -345,21 +342,20 @@ async fn detail(
         .map(views::SocPoint::from)
         .collect();
     let mut v = serde_json::to_value(views::Bike::from(&row))
-        .map_err(|e| ApiError::Internal(e.to_string()))?;
+        .map_err(|e| ApiError::new(Code::Internal, e.to_string()))?;
     v["soc_history"] = json!(hist);
     Ok(AxumJson(v))
 }
 
 async fn retire(
     State(s): State<AppState>,
-    auth: Auth,
+    _: Allowed<Operators>,
     Path(id): Path<String>,
 ) -> ApiResult<impl IntoResponse> {
-    auth.operator()?;
     if s.store.retire_bike(&id, s.now_ms()).await? {
         Ok(StatusCode::NO_CONTENT)
     } else {
-        Err(ApiError::NotFound("no such bike in service".into()))
+        Err(ApiError::new(Code::NotFound, "no such bike in service"))
     }
 }
 
@@ -378,11 +374,9 @@ const POLL_EVERY: Duration = Duration::from_millis(250);
 
 async fn commands(
     State(s): State<AppState>,
-    auth: Auth,
-    Path(id): Path<String>,
+    Allowed(id): Allowed<TheBike>,
     Query(q): Query<CommandsQuery>,
 ) -> ApiResult<impl IntoResponse> {
-    auth.bike(&id)?;
     let max = s.config.long_poll_max.as_secs_f64();
     let wait = check::range("wait_s", q.wait_s.unwrap_or(max), 0.0, max)?;
     let deadline = tokio::time::Instant::now() + Duration::from_secs_f64(wait);
@@ -416,11 +410,9 @@ async fn commands(
 
 async fn report(
     State(s): State<AppState>,
-    auth: Auth,
-    Path(id): Path<String>,
+    Allowed(id): Allowed<TheBike>,
     Json(r): Json<IdleReport>,
 ) -> ApiResult<impl IntoResponse> {
-    auth.bike(&id)?;
     r.validate()?;
     let (low, charged) = (s.config.low_soc, s.config.charged_soc);
     let row = s
@@ -435,7 +427,7 @@ async fn report(
             |o, n| fleet::battery_event(o, n, low, charged),
         )
         .await?
-        .ok_or_else(|| ApiError::NotFound("no such bike".into()))?;
+        .ok_or_else(|| ApiError::new(Code::NotFound, "no such bike"))?;
     Ok(AxumJson(views::Bike::from(&row)))
 }
 

@@ -1,9 +1,14 @@
 //! The one error type of the API and its problem+json form (RFC 9457).
 //!
-//! Every handler returns `Result<_, ApiError>`; [`ApiError::status`] is the
-//! single place that decides a status code. Database constraint names map to
-//! 409 (uniqueness, state machine) or 422 (values); a 5xx's detail is logged,
-//! never sent.
+//! Every handler returns `Result<_, ApiError>`. An [`ApiError`] is a [`Code`]
+//! and a sentence for a person; the table of codes below is the single place
+//! that decides, for each cause, its status, the `code` member clients branch
+//! on and its default sentence. The store's constraint names are codes of
+//! their own (409 for uniqueness and the state machine, 422 for a reused
+//! Idempotency-Key); a 5xx's sentence is logged, never sent, except the 503s,
+//! which say what to wait for.
+
+use std::borrow::Cow;
 
 use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
@@ -15,83 +20,225 @@ use crate::domain::Invalid;
 /// Content type of every error body.
 pub const PROBLEM_JSON: &str = "application/problem+json";
 
-/// An API failure.
-#[derive(Debug, thiserror::Error)]
-pub enum ApiError {
-    /// 400: the request is malformed (bad JSON, wrong types, unknown fields, bad query).
-    #[error("{0}")]
-    BadRequest(String),
-    /// 401: no, unknown, expired or revoked token.
-    #[error("{0}")]
-    Unauthorized(String),
-    /// 403: authenticated, but this role may not do this.
-    #[error("{0}")]
-    Forbidden(String),
-    /// 404: no such resource (or not yours).
-    #[error("{0}")]
-    NotFound(String),
+/// The table of codes: each row is a variant of [`Code`] (its doc comment is
+/// what the code means), its status, its name on the wire and its default
+/// sentence. One table, so the enum, [`Code::ALL`] (which `openapi.yaml` is
+/// checked against) and the status of each code cannot drift apart.
+macro_rules! codes {
+    ($($(#[doc = $doc:literal])+ $variant:ident => $status:ident, $name:literal, $detail:literal;)+) => {
+        /// Why fleetd refused a request: the problem body's `code` member (an
+        /// RFC 9457 extension), a stable snake_case name a client may branch
+        /// on where the status alone does not tell the cases apart (which
+        /// open rental is in the way, whether a token expired or was revoked).
+        /// The `detail` is for people and may change; the code does not.
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+        pub enum Code {
+            $($(#[doc = $doc])+ $variant,)+
+        }
+
+        impl Code {
+            /// Every code the server can send, in table order.
+            pub const ALL: &'static [Code] = &[$(Code::$variant),+];
+
+            /// The code's row: status, name, default sentence.
+            fn row(self) -> (StatusCode, &'static str, &'static str) {
+                match self {
+                    $(Code::$variant => (StatusCode::$status, $name, $detail),)+
+                }
+            }
+        }
+    };
+}
+
+codes! {
+    /// 400: the request is malformed (not JSON, wrong types, missing or
+    /// unknown fields, an unparsable query or header). Fix the request.
+    BadRequest => BAD_REQUEST, "bad_request", "the request is malformed";
+    /// 401: no `Authorization: Bearer` token was sent.
+    TokenMissing => UNAUTHORIZED, "token_missing", "send a token: Authorization: Bearer <token>";
+    /// 401: fleetd knows no such token (a typo, another deployment's).
+    TokenUnknown => UNAUTHORIZED, "token_unknown", "unknown token";
+    /// 401: the token was revoked (a retired bike or rider, a stolen
+    /// credential): a new one must be issued, retrying will not help.
+    TokenRevoked => UNAUTHORIZED, "token_revoked", "the token was revoked";
+    /// 401: the token's lifetime is over: ask for a fresh one.
+    TokenExpired => UNAUTHORIZED, "token_expired", "the token expired";
+    /// 403: the token's role may not call this endpoint (the detail says who may).
+    WrongRole => FORBIDDEN, "wrong_role", "this role may not do this";
+    /// 403: the role may, but the bike or rental named is another bike's,
+    /// or a rider named another rider.
+    NotYours => FORBIDDEN, "not_yours", "this belongs to someone else";
+    /// 404: no such resource (or another rider's, whose existence is private).
+    NotFound => NOT_FOUND, "not_found", "no such resource";
     /// 405: the path exists, the method does not.
-    #[error("method not allowed")]
-    MethodNotAllowed,
-    /// 409: conflicts with the current state.
-    #[error("{0}")]
-    Conflict(String),
-    /// 410: the reservation expired.
-    #[error("{0}")]
-    Gone(String),
-    /// 413: body over the limit.
-    #[error("{0}")]
-    PayloadTooLarge(String),
-    /// 415: not `application/json`.
-    #[error("{0}")]
-    UnsupportedMediaType(String),
-    /// 422: well-formed but invalid values.
-    #[error("{0}")]
-    Unprocessable(String),
-    /// 503: the database is unreachable (readiness) or the request timed out.
-    #[error("{0}")]
-    Unavailable(String),
-    /// 500: a bug or an unexpected database failure; the detail is only logged.
-    #[error("internal: {0}")]
-    Internal(String),
+    MethodNotAllowed => METHOD_NOT_ALLOWED, "method_not_allowed", "method not allowed";
+    /// 409: the bike has an open rental (another rider's reservation or
+    /// ride): choose another bike.
+    RentalsOneOpenPerBike => CONFLICT, "rentals_one_open_per_bike", "the bike already has an open rental";
+    /// 409: the rider has an open rental already: close it (or wait for its
+    /// lock report) before reserving again; any bike would be refused.
+    RentalsOneOpenPerRider => CONFLICT, "rentals_one_open_per_rider", "the rider already has an open rental";
+    /// 409: the rental's state machine does not allow this move now.
+    RentalsStateTransition => CONFLICT, "rentals_state_transition", "the rental cannot change to that state now";
+    /// 409: the rental was completed by a different lock report; this one
+    /// is refused for good (a retry of the same report gets the first answer).
+    LockReportDiffers => CONFLICT, "lock_report_differs", "the rental is already closed by a different lock report";
+    /// 409: a lock report for a ride that has not started: the bike has not
+    /// acknowledged an unlock.
+    RentalNotStarted => CONFLICT, "rental_not_started", "the ride has not started: the bike has not acknowledged an unlock";
+    /// 409: a lock report for a rental that ended (cancelled, expired,
+    /// closed) before any ride started: drop the report.
+    RentalNeverStarted => CONFLICT, "rental_never_started", "the rental ended before a ride started";
+    /// 409: an unlock acknowledgement for a rental whose rider has not asked to unlock.
+    UnlockNotRequested => CONFLICT, "unlock_not_requested", "the rider has not asked to unlock";
+    /// 409: the rental is closed; nothing more can happen to it.
+    RentalClosed => CONFLICT, "rental_closed", "the rental is closed";
+    /// 409: an unlock acknowledgement for a rental an operator closed before
+    /// the ride started: the bike keeps its lock closed.
+    RentalClosedBeforeRide => CONFLICT, "rental_closed_before_ride", "an operator closed the rental before the ride started: keep the lock closed";
+    /// 409: a cancel of a rental whose ride has started: the lock report ends it.
+    RentalStarted => CONFLICT, "rental_started", "the ride has started; it ends with the lock";
+    /// 409: the bike is retired (no reservations, reports or tokens).
+    BikeRetired => CONFLICT, "bike_retired", "the bike is retired";
+    /// 409: the bike reports a fault and cannot be reserved.
+    BikeDisabled => CONFLICT, "bike_disabled", "the bike reports a fault";
+    /// 409: the bike lost contact on its last ride (or was force-closed on
+    /// one) and has not reported since: its place and charge are unknown.
+    BikeUnaccounted => CONFLICT, "bike_unaccounted", "the bike lost contact on its last ride and has not reported since";
+    /// 409: the rider is retired (no reservations or tokens).
+    RiderRetired => CONFLICT, "rider_retired", "the rider is retired";
+    /// 409: a retirement of a bike that has an open rental.
+    BikeHasOpenRental => CONFLICT, "bike_has_open_rental", "the bike has an open rental";
+    /// 409: an idle report from a bike on a ride: its lock report ends the ride.
+    BikeOnRide => CONFLICT, "bike_on_ride", "the bike is on a ride: its lock report ends the ride";
+    /// 409: a registration under this Idempotency-Key is being made by a
+    /// concurrent request: retry, and get its answer.
+    RegistrationsPkey => CONFLICT, "registrations_pkey", "a registration with this Idempotency-Key is being made; retry";
+    /// 409: a bike with the chosen id exists (without an Idempotency-Key
+    /// nothing says the request is a retry).
+    BikesPkey => CONFLICT, "bikes_pkey", "a bike with this id exists";
+    /// 409: a rider with the chosen id exists.
+    RidersPkey => CONFLICT, "riders_pkey", "a rider with this id exists";
+    /// 409: `PUT /v1/clock` on a fleetd that runs on the system clock.
+    ClockNotManual => CONFLICT, "clock_not_manual", "the clock is the system clock; start fleetd with CLOCK=manual";
+    /// 409: a constraint fleetd has no name for refused the change (the
+    /// detail names it); treat it as final.
+    Conflict => CONFLICT, "conflict", "the change conflicts with the stored data";
+    /// 410: the reservation expired (also answered to the request that finds
+    /// it past its deadline, which expires it).
+    ReservationExpired => GONE, "reservation_expired", "the reservation expired";
+    /// 413: the body is larger than `MAX_BODY_BYTES`.
+    PayloadTooLarge => PAYLOAD_TOO_LARGE, "payload_too_large", "the body is larger than the limit";
+    /// 415: the body was not sent as `application/json`.
+    UnsupportedMediaType => UNSUPPORTED_MEDIA_TYPE, "unsupported_media_type", "the body must be sent with Content-Type: application/json";
+    /// 422: a value is out of range or breaks a rule (the detail names the field).
+    Invalid => UNPROCESSABLE_ENTITY, "invalid", "a value is invalid";
+    /// 422: the Idempotency-Key was used before for a different request:
+    /// nothing was done; use a new key for a new request.
+    IdempotencyKeyReused => UNPROCESSABLE_ENTITY, "idempotency_key_reused", "Idempotency-Key was already used for a different request";
+    /// 500: a bug or an unexpected database failure; the details are only in
+    /// the server log.
+    Internal => INTERNAL_SERVER_ERROR, "internal", "internal error; the details are in the server log";
+    /// 503: the database is busy (no connection in time, a lock or
+    /// serialization conflict, too many clients): retry after `Retry-After`.
+    DatabaseBusy => SERVICE_UNAVAILABLE, "database_busy", "the database is busy; retry in a second";
+    /// 503: a lock report lost the race for its rider's profile to other
+    /// reports several times running; nothing was written, retry.
+    LockRaced => SERVICE_UNAVAILABLE, "lock_raced", "other reports of this rider were applied meanwhile; retry in a second";
+    /// 503: every planner permit (`PLAN_CONCURRENCY`) is taken: retry.
+    PlannerBusy => SERVICE_UNAVAILABLE, "planner_busy", "the planner is busy with other routes; retry in a second";
+    /// 503: `/readyz`: the database does not answer.
+    NotReady => SERVICE_UNAVAILABLE, "not_ready", "the database does not answer; the cause is in the server log";
+    /// 503: the request took longer than `REQUEST_TIMEOUT_S`. It may have
+    /// been applied: retry what is idempotent (lock reports, requests with
+    /// an Idempotency-Key).
+    Timeout => SERVICE_UNAVAILABLE, "timeout", "the request took too long";
+}
+
+impl Code {
+    /// The status this code is answered with.
+    pub fn status(self) -> StatusCode {
+        self.row().0
+    }
+
+    /// The name on the wire.
+    pub fn as_str(self) -> &'static str {
+        self.row().1
+    }
+
+    /// The code of this name. The store names a refusal by its constraint
+    /// (`rentals_one_open_per_rider`, `bike_retired`, ...), and the code of
+    /// a store refusal is that name, so this is how one becomes the other.
+    pub fn named(name: &str) -> Option<Self> {
+        Self::ALL.iter().copied().find(|c| c.as_str() == name)
+    }
+}
+
+impl std::fmt::Display for Code {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// An API failure: its cause ([`Code`], which decides the status) and a
+/// sentence for a person.
+#[derive(Debug, thiserror::Error)]
+#[error("{detail}")]
+pub struct ApiError {
+    code: Code,
+    detail: Cow<'static, str>,
 }
 
 impl ApiError {
-    /// The status of each variant: the one place that decides.
-    pub fn status(&self) -> StatusCode {
-        match self {
-            Self::BadRequest(_) => StatusCode::BAD_REQUEST,
-            Self::Unauthorized(_) => StatusCode::UNAUTHORIZED,
-            Self::Forbidden(_) => StatusCode::FORBIDDEN,
-            Self::NotFound(_) => StatusCode::NOT_FOUND,
-            Self::MethodNotAllowed => StatusCode::METHOD_NOT_ALLOWED,
-            Self::Conflict(_) => StatusCode::CONFLICT,
-            Self::Gone(_) => StatusCode::GONE,
-            Self::PayloadTooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,
-            Self::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
-            Self::Unprocessable(_) => StatusCode::UNPROCESSABLE_ENTITY,
-            Self::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
-            Self::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
+    /// A failure of `code` with a sentence more specific than the code's
+    /// own (which field, which role may).
+    pub fn new(code: Code, detail: impl Into<Cow<'static, str>>) -> Self {
+        Self {
+            code,
+            detail: detail.into(),
         }
     }
 
-    /// A problem document for a bare status (used by the fallback layer).
+    /// The cause.
+    pub fn code(&self) -> Code {
+        self.code
+    }
+
+    /// The status of the answer.
+    pub fn status(&self) -> StatusCode {
+        self.code.status()
+    }
+
+    /// A problem document for a bare status (used by the fallback layer):
+    /// the framework's refusals (a timeout, a rejection fleetd did not wrap)
+    /// get the code of their status. fleetd sends no other bare status; one
+    /// that shows up is logged and answered as malformed (4xx) or internal.
     pub fn from_status(status: StatusCode) -> Self {
-        let text = status.canonical_reason().unwrap_or("error").to_owned();
         match status.as_u16() {
-            400 => Self::BadRequest(text),
-            401 => Self::Unauthorized(text),
-            403 => Self::Forbidden(text),
-            404 => Self::NotFound("no such resource".into()),
-            405 => Self::MethodNotAllowed,
-            408 | 503 => Self::Unavailable("the request took too long".into()),
-            409 => Self::Conflict(text),
-            410 => Self::Gone(text),
-            413 => Self::PayloadTooLarge(text),
-            415 => Self::UnsupportedMediaType(text),
-            422 => Self::Unprocessable(text),
-            _ => Self::Internal(format!("status {status}")),
+            400 => Code::BadRequest.into(),
+            404 => Code::NotFound.into(),
+            405 => Code::MethodNotAllowed.into(),
+            408 | 503 => Code::Timeout.into(),
+            413 => Code::PayloadTooLarge.into(),
+            415 => Code::UnsupportedMediaType.into(),
+            422 => Code::Invalid.into(),
+            _ => {
+                tracing::warn!(%status, "a bare status reached the problem layer");
+                let code = if status.is_client_error() {
+                    Code::BadRequest
+                } else {
+                    Code::Internal
+                };
+                Self::new(code, status.canonical_reason().unwrap_or("error"))
+            }
         }
+    }
+}
+
+impl From<Code> for ApiError {
+    /// A failure with the code's own sentence.
+    fn from(code: Code) -> Self {
+        Self::new(code, code.row().2)
     }
 }
 
@@ -100,23 +247,25 @@ struct Problem<'a> {
     r#type: &'a str,
     title: &'a str,
     status: u16,
-    detail: String,
+    detail: Cow<'static, str>,
+    code: &'static str,
 }
 
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
         let status = self.status();
-        let detail = if status.is_server_error() && !matches!(self, Self::Unavailable(_)) {
+        let detail = if self.code == Code::Internal {
             tracing::error!(error = %self, "request failed");
-            "internal error; the details are in the server log".to_owned()
+            Cow::Borrowed(Code::Internal.row().2)
         } else {
-            self.to_string()
+            self.detail
         };
         let body = Problem {
             r#type: "about:blank",
             title: status.canonical_reason().unwrap_or("error"),
             status: status.as_u16(),
             detail,
+            code: self.code.as_str(),
         };
         let mut res = (status, serde_json::to_string(&body).unwrap_or_default()).into_response();
         res.headers_mut()
@@ -141,82 +290,35 @@ impl IntoResponse for ApiError {
 
 impl From<Invalid> for ApiError {
     fn from(e: Invalid) -> Self {
-        Self::Unprocessable(e.to_string())
+        Self::new(Code::Invalid, e.to_string())
     }
 }
 
 impl From<StoreError> for ApiError {
     fn from(e: StoreError) -> Self {
         match e {
-            StoreError::Conflict(c) => match c {
-                "rentals_one_open_per_bike" => {
-                    Self::Conflict("the bike already has an open rental".into())
-                }
-                "rentals_one_open_per_rider" => {
-                    Self::Conflict("the rider already has an open rental".into())
-                }
-                "idempotency_key_reused" => Self::Unprocessable(
-                    "Idempotency-Key was already used for a different request".into(),
-                ),
-                "rentals_state_transition" => {
-                    Self::Conflict("the rental cannot change to that state now".into())
-                }
-                "lock_report_differs" => {
-                    Self::Conflict("the rental is already closed by a different lock report".into())
-                }
-                "rental_not_started" => Self::Conflict(
-                    "the ride has not started: the bike has not acknowledged an unlock".into(),
-                ),
-                "rental_never_started" => {
-                    Self::Conflict("the rental ended before a ride started".into())
-                }
-                "unlock_not_requested" => {
-                    Self::Conflict("the rider has not asked to unlock".into())
-                }
-                "rental_closed" => Self::Conflict("the rental is closed".into()),
-                "rental_closed_before_ride" => Self::Conflict(
-                    "an operator closed the rental before the ride started: keep the lock closed"
-                        .into(),
-                ),
-                "rental_started" => {
-                    Self::Conflict("the ride has started; it ends with the lock".into())
-                }
-                "bike_retired" => Self::Conflict("the bike is retired".into()),
-                "bike_disabled" => Self::Conflict("the bike reports a fault".into()),
-                "bike_unaccounted" => Self::Conflict(
-                    "the bike lost contact on its last ride and has not reported since".into(),
-                ),
-                "rider_retired" => Self::Conflict("the rider is retired".into()),
-                "bike_has_open_rental" => Self::Conflict("the bike has an open rental".into()),
-                "bike_on_ride" => {
-                    Self::Conflict("the bike is on a ride: its lock report ends the ride".into())
-                }
-                // A lock report that lost the race for its rider's profile
-                // version five times running (`Store::lock_alone`): nothing
-                // was written and a retry will succeed, so it is transient,
-                // not a conflict a bike might take as final and drop.
-                "profile_version" | "lock_raced" => Self::Unavailable(
-                    "other reports of this rider were applied meanwhile; retry in a second".into(),
-                ),
-                "registrations_pkey" => Self::Conflict(
-                    "a registration with this Idempotency-Key is being made; retry".into(),
-                ),
-                "bikes_pkey" => Self::Conflict("a bike with this id exists".into()),
-                "riders_pkey" => Self::Conflict("a rider with this id exists".into()),
-                other => Self::Conflict(format!("conflict ({other})")),
+            // A lock report that lost the race for its rider's profile
+            // version five times running (`Store::lock_alone`): nothing was
+            // written and a retry will succeed, so it is transient, not a
+            // conflict a bike might take as final and drop.
+            StoreError::Conflict("profile_version") => Code::LockRaced.into(),
+            StoreError::Conflict(c) => match Code::named(c) {
+                Some(code) => code.into(),
+                None => Self::new(Code::Conflict, format!("conflict ({c})")),
             },
-            StoreError::Invalid(c) => {
-                Self::Unprocessable(format!("the value breaks a rule of the data ({c})"))
-            }
-            StoreError::NotFound(what) => Self::NotFound(format!("no such {what}")),
-            StoreError::Forbidden(why) => Self::Forbidden(why.into()),
-            StoreError::Gone => Self::Gone("the reservation expired".into()),
+            StoreError::Invalid(c) => Self::new(
+                Code::Invalid,
+                format!("the value breaks a rule of the data ({c})"),
+            ),
+            StoreError::NotFound(what) => Self::new(Code::NotFound, format!("no such {what}")),
+            StoreError::Forbidden(why) => Self::new(Code::NotYours, why),
+            StoreError::Gone => Code::ReservationExpired.into(),
             StoreError::Domain(i) => i.into(),
             StoreError::Busy(e) => {
                 tracing::warn!(error = %e, "database busy; answered 503");
-                Self::Unavailable("the database is busy; retry in a second".into())
+                Code::DatabaseBusy.into()
             }
-            StoreError::Db(e) => Self::Internal(e.to_string()),
+            StoreError::Db(e) => Self::new(Code::Internal, e.to_string()),
         }
     }
 }
@@ -228,28 +330,105 @@ pub type ApiResult<T> = Result<T, ApiError>;
 mod tests {
     use super::*;
 
+    async fn problem(res: Response) -> serde_json::Value {
+        let bytes = axum::body::to_bytes(res.into_body(), 4096).await.unwrap();
+        serde_json::from_slice(&bytes).unwrap()
+    }
+
     #[tokio::test]
     async fn a_busy_database_is_a_503_with_retry_after_that_names_no_internals() {
         let res = ApiError::from(StoreError::Busy(sqlx::Error::PoolTimedOut)).into_response();
         assert_eq!(res.status(), StatusCode::SERVICE_UNAVAILABLE);
         assert_eq!(res.headers()[header::RETRY_AFTER], "1");
         assert_eq!(res.headers()[header::CONTENT_TYPE], PROBLEM_JSON);
-        let body = axum::body::to_bytes(res.into_body(), 4096).await.unwrap();
-        let body = String::from_utf8(body.to_vec()).unwrap();
-        assert!(body.contains("retry in a second"), "{body}");
-        assert!(!body.to_lowercase().contains("pool"), "{body}");
+        let body = problem(res).await;
+        assert_eq!(body["code"], "database_busy");
+        let text = body.to_string();
+        assert!(text.contains("retry in a second"), "{text}");
+        assert!(!text.to_lowercase().contains("pool"), "{text}");
         // A lock report that kept losing its rider's profile race is transient too.
         let res = ApiError::from(StoreError::Conflict("profile_version")).into_response();
         assert_eq!(res.status(), StatusCode::SERVICE_UNAVAILABLE);
         assert_eq!(res.headers()[header::RETRY_AFTER], "1");
+        assert_eq!(problem(res).await["code"], "lock_raced");
         // A 401 names its scheme.
-        let res = ApiError::Unauthorized("no token".into()).into_response();
+        let res = ApiError::from(Code::TokenMissing).into_response();
         assert_eq!(
             res.headers()[header::WWW_AUTHENTICATE],
             "Bearer realm=\"fleetd\""
         );
         // Other errors carry no Retry-After.
-        let res = ApiError::Conflict("x".into()).into_response();
+        let res = ApiError::from(Code::BikeRetired).into_response();
         assert!(res.headers().get(header::RETRY_AFTER).is_none());
+    }
+
+    #[test]
+    fn codes_are_unique_snake_case_names() {
+        let mut seen = std::collections::HashSet::new();
+        for c in Code::ALL {
+            let name = c.as_str();
+            assert!(seen.insert(name), "{name} twice");
+            assert!(
+                !name.is_empty() && name.bytes().all(|b| b.is_ascii_lowercase() || b == b'_'),
+                "{name}"
+            );
+            assert_eq!(Code::named(name), Some(*c));
+        }
+    }
+
+    /// Every name the store refuses a change with becomes the code of that
+    /// name, with its status; the ones fleetd has no code for are a generic
+    /// 409 that names them, and the transient ones are 503s.
+    #[test]
+    fn store_refusals_become_the_code_of_their_constraint() {
+        let named = [
+            ("rentals_one_open_per_bike", 409),
+            ("rentals_one_open_per_rider", 409),
+            ("rentals_state_transition", 409),
+            ("lock_report_differs", 409),
+            ("rental_not_started", 409),
+            ("rental_never_started", 409),
+            ("unlock_not_requested", 409),
+            ("rental_closed", 409),
+            ("rental_closed_before_ride", 409),
+            ("rental_started", 409),
+            ("bike_retired", 409),
+            ("bike_disabled", 409),
+            ("bike_unaccounted", 409),
+            ("rider_retired", 409),
+            ("bike_has_open_rental", 409),
+            ("bike_on_ride", 409),
+            ("registrations_pkey", 409),
+            ("bikes_pkey", 409),
+            ("riders_pkey", 409),
+            ("idempotency_key_reused", 422),
+            ("lock_raced", 503),
+        ];
+        for (name, status) in named {
+            let e = ApiError::from(StoreError::Conflict(name));
+            assert_eq!((e.code().as_str(), e.status().as_u16()), (name, status));
+        }
+        let e = ApiError::from(StoreError::Conflict("events_append_only"));
+        assert_eq!(e.code(), Code::Conflict);
+        assert!(e.to_string().contains("events_append_only"), "{e}");
+        let cases = [
+            (StoreError::Gone, Code::ReservationExpired),
+            (StoreError::Forbidden("another's"), Code::NotYours),
+            (StoreError::NotFound("rental"), Code::NotFound),
+            (StoreError::Invalid("check"), Code::Invalid),
+            (StoreError::Db(sqlx::Error::RowNotFound), Code::Internal),
+        ];
+        for (e, code) in cases {
+            assert_eq!(ApiError::from(e).code(), code);
+        }
+    }
+
+    #[tokio::test]
+    async fn an_internal_error_sends_its_code_and_not_its_cause() {
+        let res = ApiError::new(Code::Internal, "the secret cause").into_response();
+        assert_eq!(res.status(), StatusCode::INTERNAL_SERVER_ERROR);
+        let body = problem(res).await;
+        assert_eq!(body["code"], "internal");
+        assert!(!body.to_string().contains("secret"), "{body}");
     }
 }

@@ -9,8 +9,8 @@ use axum::routing::get;
 use serde::{Deserialize, Serialize};
 use serde_json::json;
 
-use super::error::{ApiError, ApiResult};
-use super::extract::{Auth, Query};
+use super::error::{ApiError, ApiResult, Code};
+use super::extract::{Allowed, Operators, Query};
 use super::views;
 use crate::AppState;
 use crate::clock::{from_ms, rfc3339};
@@ -180,10 +180,9 @@ pub async fn build_summary(s: &AppState, window_s: f64, low_soc: f64) -> ApiResu
 
 async fn summary(
     State(s): State<AppState>,
-    auth: Auth,
+    _: Allowed<Operators>,
     Query(q): Query<SummaryQuery>,
 ) -> ApiResult<impl IntoResponse> {
-    auth.operator()?;
     let window = check::range(
         "window_s",
         q.window_s.unwrap_or(86_400.0),
@@ -214,17 +213,16 @@ pub struct EventsQuery {
 
 async fn events(
     State(s): State<AppState>,
-    auth: Auth,
+    _: Allowed<Operators>,
     Query(q): Query<EventsQuery>,
 ) -> ApiResult<impl IntoResponse> {
-    auth.operator()?;
     let limit = q.limit.unwrap_or(100);
     if !(1..=1000).contains(&limit) {
-        return Err(ApiError::Unprocessable("limit: must be 1 to 1000".into()));
+        return Err(ApiError::new(Code::Invalid, "limit: must be 1 to 1000"));
     }
     let after = q.after.unwrap_or(0);
     if after < 0 {
-        return Err(ApiError::Unprocessable("after: must be ≥ 0".into()));
+        return Err(ApiError::new(Code::Invalid, "after: must be ≥ 0"));
     }
     if let Some(b) = &q.bike_id {
         check::ident("bike_id", b)?;

@@ -27,7 +27,7 @@ use tower_http::timeout::TimeoutLayer;
 use tower_http::trace::TraceLayer;
 
 use crate::AppState;
-use error::{ApiError, PROBLEM_JSON};
+use error::{ApiError, Code, PROBLEM_JSON};
 
 /// The full router with its middleware.
 pub fn router(state: AppState) -> Router {
@@ -43,8 +43,8 @@ pub fn router(state: AppState) -> Router {
         .merge(plans::router())
         .merge(crate::gbfs::router())
         .merge(crate::dashboard::router())
-        .fallback(|| async { ApiError::NotFound("no such resource".into()) })
-        .method_not_allowed_fallback(|| async { ApiError::MethodNotAllowed })
+        .fallback(|| async { ApiError::new(Code::NotFound, "no such resource") })
+        .method_not_allowed_fallback(|| async { ApiError::from(Code::MethodNotAllowed) })
         .layer(DefaultBodyLimit::max(body_limit))
         .layer(TimeoutLayer::with_status_code(
             StatusCode::SERVICE_UNAVAILABLE,
@@ -59,7 +59,7 @@ pub fn router(state: AppState) -> Router {
         ))
         .layer(middleware::from_fn_with_state(state.clone(), count_writes))
         .layer(CatchPanicLayer::custom(|_| {
-            ApiError::Internal("a handler panicked".into()).into_response()
+            ApiError::new(Code::Internal, "a handler panicked").into_response()
         }))
         .layer(TraceLayer::new_for_http())
         .with_state(state)

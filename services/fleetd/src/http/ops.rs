@@ -11,8 +11,8 @@ use chrono::{DateTime, Utc};
 use serde::Deserialize;
 use serde_json::json;
 
-use super::error::{ApiError, ApiResult};
-use super::extract::{Auth, Json};
+use super::error::{ApiError, ApiResult, Code};
+use super::extract::{Allowed, Json, Operators};
 use crate::AppState;
 use crate::clock::rfc3339;
 
@@ -41,7 +41,7 @@ async fn readyz(State(s): State<AppState>) -> ApiResult<impl IntoResponse> {
 /// path, a host name) goes to the log, never into the answer.
 fn unready(e: crate::db::StoreError) -> ApiError {
     tracing::warn!(error = %e, "not ready: the database does not answer");
-    ApiError::Unavailable("the database does not answer; the cause is in the server log".into())
+    Code::NotReady.into()
 }
 
 /// Prometheus text format: this process's request counters, live, and the
@@ -123,14 +123,11 @@ pub struct SetClock {
 /// expiry sweep at the new time before answering, so expiries are visible at once.
 async fn set_clock(
     State(s): State<AppState>,
-    auth: Auth,
+    _: Allowed<Operators>,
     Json(body): Json<SetClock>,
 ) -> ApiResult<impl IntoResponse> {
-    auth.operator()?;
     let Some(manual) = s.clock.as_manual() else {
-        return Err(ApiError::Conflict(
-            "the clock is the system clock; start fleetd with CLOCK=manual".into(),
-        ));
+        return Err(Code::ClockNotManual.into());
     };
     // Computed, saved, then applied, one move at a time: a move the database
     // refuses (503) leaves the clock where it was, so a retry counts once.
@@ -138,29 +135,34 @@ async fn set_clock(
     let now = match (body.now, body.advance_s) {
         (Some(t), None) => manual
             .would_set(t)
-            .map_err(|e| ApiError::Unprocessable(e.to_string()))?,
+            .map_err(|e| ApiError::new(Code::Invalid, e.to_string()))?,
         (None, Some(d)) => {
             if !(d.is_finite() && (0.0..=1e9).contains(&d)) {
-                return Err(ApiError::Unprocessable(
-                    "advance_s must be a finite number of seconds in 0..1e9".into(),
+                return Err(ApiError::new(
+                    Code::Invalid,
+                    "advance_s must be a finite number of seconds in 0..1e9",
                 ));
             }
             manual
                 .would_advance(chrono::Duration::milliseconds((d * 1000.0) as i64))
-                .map_err(|e| ApiError::Unprocessable(e.to_string()))?
+                .map_err(|e| ApiError::new(Code::Invalid, e.to_string()))?
         }
         _ => {
-            return Err(ApiError::Unprocessable(
-                "give exactly one of now and advance_s".into(),
+            return Err(ApiError::new(
+                Code::Invalid,
+                "give exactly one of now and advance_s",
             ));
         }
     };
     // Saved before the clock shows it, so a restart resumes at least here
     // (AppState::resume).
     s.store.save_clock(crate::clock::to_ms(now)).await?;
-    manual
-        .set(now)
-        .map_err(|e| ApiError::Internal(format!("the checked clock move was refused: {e}")))?;
+    manual.set(now).map_err(|e| {
+        ApiError::new(
+            Code::Internal,
+            format!("the checked clock move was refused: {e}"),
+        )
+    })?;
     drop(moving);
     // The move is done; the sweep only makes the expiries it brings visible
     // at once. If it fails the periodic sweep does it within seconds, and
@@ -181,7 +183,9 @@ mod tests {
         let e = crate::db::StoreError::Busy(sqlx::Error::Io(std::io::Error::other(
             "connect to /var/lib/secret/fleet.db: permission denied",
         )));
-        let detail = unready(e).to_string();
+        let refusal = unready(e);
+        assert_eq!(refusal.code(), Code::NotReady);
+        let detail = refusal.to_string();
         assert!(detail.contains("does not answer"), "{detail}");
         assert!(
             !detail.contains("secret") && !detail.contains("permission"),

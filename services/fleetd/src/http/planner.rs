@@ -16,7 +16,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use ems_core::plan::Cancel;
 
-use super::error::ApiError;
+use super::error::{ApiError, Code};
 use crate::AppState;
 
 /// Raises the flag when dropped: on the handler's way out, whether the plan
@@ -39,9 +39,11 @@ where
     T: Send + 'static,
     F: FnOnce(Cancel<'_>) -> T + Send + 'static,
 {
-    let permit = s.planner.clone().try_acquire_owned().map_err(|_| {
-        ApiError::Unavailable("the planner is busy with other routes; retry in a second".into())
-    })?;
+    let permit = s
+        .planner
+        .clone()
+        .try_acquire_owned()
+        .map_err(|_| Code::PlannerBusy)?;
     let flag = Arc::new(AtomicBool::new(false));
     let _cancel_on_drop = CancelOnDrop(flag.clone());
     let state = s.clone();
@@ -54,5 +56,5 @@ where
         out
     })
     .await
-    .map_err(|e| ApiError::Internal(format!("the planner task failed: {e}")))
+    .map_err(|e| ApiError::new(Code::Internal, format!("the planner task failed: {e}")))
 }

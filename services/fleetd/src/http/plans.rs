@@ -16,11 +16,10 @@ use axum::response::{IntoResponse, Json as AxumJson, Response};
 use axum::routing::post;
 use ems_core::plan::{PlanError, PlanReport, PlanRequest, Profile};
 
-use super::error::{ApiError, ApiResult};
-use super::extract::{Auth, Json};
+use super::error::{ApiError, ApiResult, Code};
+use super::extract::{Allowed, Json, RidersAndOperators};
 use super::planner;
 use crate::AppState;
-use crate::auth::Principal;
 
 /// Routes.
 pub fn router() -> Router<AppState> {
@@ -49,44 +48,48 @@ pub fn check_bounds(
 ) -> Result<Profile, ApiError> {
     let implied_m = req.min_avg_speed_kmh / 3.6 * req.duration_s;
     if implied_m.is_finite() && implied_m > max_distance_m {
-        return Err(ApiError::Unprocessable(format!(
-            "the plan would cover {implied_m:.0} m ({} s at {} km/h); this server plans \
-             routes of at most {max_distance_m:.0} m (PLAN_MAX_DISTANCE_M)",
-            req.duration_s, req.min_avg_speed_kmh
-        )));
+        return Err(ApiError::new(
+            Code::Invalid,
+            format!(
+                "the plan would cover {implied_m:.0} m ({} s at {} km/h); this server plans \
+                 routes of at most {max_distance_m:.0} m (PLAN_MAX_DISTANCE_M)",
+                req.duration_s, req.min_avg_speed_kmh
+            ),
+        ));
     }
     if req.exact && req.duration_s > max_exact_duration_s {
-        return Err(ApiError::Unprocessable(format!(
-            "exact: this server computes the exact optimum for rides of at most \
-             {max_exact_duration_s:.0} s (PLAN_EXACT_MAX_DURATION_S), not {} s",
-            req.duration_s
-        )));
+        return Err(ApiError::new(
+            Code::Invalid,
+            format!(
+                "exact: this server computes the exact optimum for rides of at most \
+                 {max_exact_duration_s:.0} s (PLAN_EXACT_MAX_DURATION_S), not {} s",
+                req.duration_s
+            ),
+        ));
     }
     // Parsing is linear in the text (bounded by the body limit).
     let profile = req
         .profile()
-        .map_err(|e| ApiError::Unprocessable(e.to_string()))?;
+        .map_err(|e| ApiError::new(Code::Invalid, e.to_string()))?;
     let route_m = profile.length_m();
     if route_m > max_distance_m {
-        return Err(ApiError::Unprocessable(format!(
-            "the route is {route_m:.0} m long; this server plans routes of at most \
-             {max_distance_m:.0} m (PLAN_MAX_DISTANCE_M): cut it where the ride ends"
-        )));
+        return Err(ApiError::new(
+            Code::Invalid,
+            format!(
+                "the route is {route_m:.0} m long; this server plans routes of at most \
+                 {max_distance_m:.0} m (PLAN_MAX_DISTANCE_M): cut it where the ride ends"
+            ),
+        ));
     }
     Ok(profile)
 }
 
 async fn create(
     State(s): State<AppState>,
-    auth: Auth,
+    // Riders plan their rides, operators plan for the fleet; a bike has no use for it.
+    _: Allowed<RidersAndOperators>,
     Json(req): Json<PlanRequest>,
 ) -> ApiResult<Response> {
-    // Riders plan their rides, operators plan for the fleet; a bike has no use for it.
-    if matches!(auth.0, Principal::Bike(_)) {
-        return Err(ApiError::Forbidden(
-            "riders and operators plan routes".into(),
-        ));
-    }
     let profile = check_bounds(
         &req,
         s.config.plan_max_distance_m,
@@ -98,8 +101,8 @@ async fn create(
     .await?
     .map_err(|e| match e {
         // Only a dropped request cancels, and then nobody reads this.
-        PlanError::Cancelled => ApiError::Unavailable(e.to_string()),
-        e => ApiError::Unprocessable(e.to_string()),
+        PlanError::Cancelled => ApiError::new(Code::Timeout, e.to_string()),
+        e => ApiError::new(Code::Invalid, e.to_string()),
     })?;
     Ok(AxumJson::<PlanReport>(report).into_response())
 }

@@ -8,8 +8,10 @@ use axum::response::{IntoResponse, Json as AxumJson, Response};
 use axum::routing::{get, post};
 use ems_core::ems::profile::Profile;
 
-use super::error::{ApiError, ApiResult};
-use super::extract::{Auth, IdempotencyKey, Json, Path};
+use super::error::{ApiError, ApiResult, Code};
+use super::extract::{
+    Allowed, Auth, Bikes, IdempotencyKey, Json, Path, RiderOrOperator, RidersAndOperators,
+};
 use super::planner;
 use super::views;
 use crate::AppState;
@@ -36,31 +38,32 @@ fn rental_json(row: &RentalRow) -> AxumJson<views::Rental> {
 
 async fn reserve(
     State(s): State<AppState>,
-    auth: Auth,
+    Allowed(who): Allowed<RidersAndOperators>,
     IdempotencyKey(key): IdempotencyKey,
     Json(req): Json<ReservationRequest>,
 ) -> ApiResult<Response> {
-    req.validate()?;
-    let rider_id = match (&auth.0, &req.rider_id) {
-        (Principal::Rider(me), None) => me.clone(),
-        (Principal::Rider(me), Some(r)) if r == me => me.clone(),
-        (Principal::Rider(_), Some(_)) => {
-            return Err(ApiError::Forbidden(
-                "a rider reserves only for themself".into(),
+    // For whom, before the values: a rider naming another rider may not
+    // reserve at all, whatever else the body says.
+    let rider_id = match (who, &req.rider_id) {
+        (RiderOrOperator::Rider(me), None) => me,
+        (RiderOrOperator::Rider(me), Some(r)) if *r == me => me,
+        (RiderOrOperator::Rider(_), Some(_)) => {
+            return Err(ApiError::new(
+                Code::NotYours,
+                "a rider reserves only for themself",
             ));
         }
-        (Principal::Operator, Some(r)) => r.clone(),
-        (Principal::Operator, None) => {
-            return Err(ApiError::Unprocessable(
-                "rider_id: operators reserve on behalf of a named rider".into(),
+        (RiderOrOperator::Operator, Some(r)) => r.clone(),
+        (RiderOrOperator::Operator, None) => {
+            return Err(ApiError::new(
+                Code::Invalid,
+                "rider_id: operators reserve on behalf of a named rider",
             ));
-        }
-        (Principal::Bike(_), _) => {
-            return Err(ApiError::Forbidden("riders and operators only".into()));
         }
     };
+    req.validate()?;
     let request_json =
-        serde_json::to_string(&req).map_err(|e| ApiError::Internal(e.to_string()))?;
+        serde_json::to_string(&req).map_err(|e| ApiError::new(Code::Internal, e.to_string()))?;
     // A retry (same Idempotency-Key) is answered before any planning: it
     // must not wait for, or be refused by, a busy planner for a rental it has.
     if let Some(k) = key.as_deref() {
@@ -79,17 +82,23 @@ async fn reserve(
         Some(route) => {
             let hilly = route.elevation.is_some() || route.gpx.is_some();
             if hilly && route.distance_m > s.config.plan_max_distance_m {
-                return Err(ApiError::Unprocessable(format!(
-                    "route.distance_m: routes with elevations are planned up to {:.0} m \
-                     (PLAN_MAX_DISTANCE_M); give distance and duration only for longer rides",
-                    s.config.plan_max_distance_m
-                )));
+                return Err(ApiError::new(
+                    Code::Invalid,
+                    format!(
+                        "route.distance_m: routes with elevations are planned up to {:.0} m \
+                         (PLAN_MAX_DISTANCE_M); give distance and duration only for longer rides",
+                        s.config.plan_max_distance_m
+                    ),
+                ));
             }
             if hilly && route.expected_duration_s > ems_core::plan::MAX_DURATION_S {
-                return Err(ApiError::Unprocessable(format!(
-                    "route.expected_duration_s: routes with elevations are planned up to {} s",
-                    ems_core::plan::MAX_DURATION_S
-                )));
+                return Err(ApiError::new(
+                    Code::Invalid,
+                    format!(
+                        "route.expected_duration_s: routes with elevations are planned up to {} s",
+                        ems_core::plan::MAX_DURATION_S
+                    ),
+                ));
             }
             if !hilly {
                 Some(setpoint::route_terrain(
@@ -103,7 +112,7 @@ async fn reserve(
                 // POST /v1/plans), so routed reservations cannot take every core.
                 // The transaction below checks the bike again.
                 if s.store.bike(&req.bike_id).await?.is_none() {
-                    return Err(ApiError::NotFound("no such bike".into()));
+                    return Err(ApiError::new(Code::NotFound, "no such bike"));
                 }
                 let bike = s.bike;
                 Some(
@@ -153,20 +162,21 @@ async fn reserve(
 /// Load a rental the caller may act on. Riders see only theirs (others: 404);
 /// a bike acting on another bike's rental is refused (403).
 async fn load(s: &AppState, auth: &Auth, id: &str) -> ApiResult<RentalRow> {
-    check::ident("id", id).map_err(|_| ApiError::NotFound("no such rental".into()))?;
+    check::ident("id", id).map_err(|_| ApiError::new(Code::NotFound, "no such rental"))?;
     let row = s
         .store
         .rental(id)
         .await?
-        .ok_or_else(|| ApiError::NotFound("no such rental".into()))?;
+        .ok_or_else(|| ApiError::new(Code::NotFound, "no such rental"))?;
     match &auth.0 {
         Principal::Operator => {}
         Principal::Rider(r) if *r == row.rider_id => {}
-        Principal::Rider(_) => return Err(ApiError::NotFound("no such rental".into())),
+        Principal::Rider(_) => return Err(ApiError::new(Code::NotFound, "no such rental")),
         Principal::Bike(b) if *b == row.bike_id => {}
         Principal::Bike(_) => {
-            return Err(ApiError::Forbidden(
-                "this rental belongs to another bike".into(),
+            return Err(ApiError::new(
+                Code::NotYours,
+                "this rental belongs to another bike",
             ));
         }
     }
@@ -188,7 +198,7 @@ async fn unlock(
 ) -> ApiResult<impl IntoResponse> {
     let row = load(&s, &auth, &id).await?;
     if !matches!(auth.0, Principal::Rider(_)) {
-        return Err(ApiError::Forbidden("the rider unlocks".into()));
+        return Err(ApiError::new(Code::WrongRole, "the rider unlocks"));
     }
     let row = s
         .store
@@ -230,7 +240,10 @@ async fn cancel(
         Principal::Rider(_) => "rider_cancelled",
         Principal::Operator => "operator",
         Principal::Bike(_) => {
-            return Err(ApiError::Forbidden("riders and operators cancel".into()));
+            return Err(ApiError::new(
+                Code::WrongRole,
+                "riders and operators cancel",
+            ));
         }
     };
     Ok(rental_json(
@@ -252,18 +265,14 @@ async fn close(
 
 async fn lock(
     State(s): State<AppState>,
-    auth: Auth,
+    // Only a bike locks: anyone else is refused (403) before the report is
+    // read and without a look at the rental, so a rider learns nothing of
+    // rentals that are not theirs.
+    Allowed(me): Allowed<Bikes>,
     Path(id): Path<String>,
     Json(report): Json<LockReport>,
 ) -> ApiResult<Response> {
-    // Only a bike locks. Anyone else gets the answer `load` gives them (404 for
-    // a rider's foreign rental, else 403), without touching the write path.
-    let Principal::Bike(me) = &auth.0 else {
-        let row = load(&s, &auth, &id).await?;
-        auth.bike(&row.bike_id)?;
-        return Err(ApiError::Forbidden("bikes only".into()));
-    };
-    check::ident("id", &id).map_err(|_| ApiError::NotFound("no such rental".into()))?;
+    check::ident("id", &id).map_err(|_| ApiError::new(Code::NotFound, "no such rental"))?;
     report.validate(&s.bike, s.clock.now())?;
     let write = LockWrite {
         report_json: report.canonical(),
@@ -284,7 +293,7 @@ async fn lock(
         .store
         .lock(LockRequest {
             id,
-            bike_id: me.clone(),
+            bike_id: me,
             write,
             rules: Box::new(ReportRules {
                 psi: report.psi,

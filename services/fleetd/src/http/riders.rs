@@ -9,12 +9,14 @@ use chrono::{DateTime, Utc};
 use serde::{Deserialize, Serialize};
 use serde_json::json;
 
-use super::error::{ApiError, ApiResult};
-use super::extract::{Auth, IdempotencyKey, Json, Path, Query};
+use super::error::{ApiError, ApiResult, Code};
+use super::extract::{
+    Allowed, IdempotencyKey, Json, Operators, Path, Query, RiderSelf, TheRiderOrOperators,
+};
 use super::registration;
 use super::views;
 use crate::AppState;
-use crate::auth::{IssuedToken, Principal, new_id};
+use crate::auth::{IssuedToken, new_id};
 use crate::clock::{from_ms, rfc3339};
 use crate::db::RegistrationKind as Kind;
 use crate::domain::check;
@@ -50,11 +52,10 @@ pub struct NewRider {
 /// (`db/registrations.rs`).
 async fn create(
     State(s): State<AppState>,
-    auth: Auth,
+    _: Allowed<Operators>,
     IdempotencyKey(key): IdempotencyKey,
     Json(b): Json<NewRider>,
 ) -> ApiResult<Response> {
-    auth.operator()?;
     if let Some(id) = &b.id {
         check::ident("id", id)?;
         // `/v1/riders/me/…` is the caller's own: a rider named `me` could
@@ -70,7 +71,8 @@ async fn create(
     let name = b.name.clone().unwrap_or_default();
     check::text("name", &name, 200)?;
     crate::domain::setpoint::rider_type(b.rider_type.as_deref())?;
-    let request_json = serde_json::to_string(&b).map_err(|e| ApiError::Internal(e.to_string()))?;
+    let request_json =
+        serde_json::to_string(&b).map_err(|e| ApiError::new(Code::Internal, e.to_string()))?;
     let reg = registration::under_key(key.as_deref(), &request_json);
     let id = b.id.clone().unwrap_or_else(|| new_id("rider"));
     let (st, reg_ref, name, rider_type) = (&s, reg.as_ref(), &name, b.rider_type.as_deref());
@@ -101,7 +103,7 @@ async fn registered(
         .store
         .rider(&id)
         .await?
-        .ok_or_else(|| ApiError::NotFound("no such rider".into()))?;
+        .ok_or_else(|| ApiError::new(Code::NotFound, "no such rider"))?;
     Ok((
         status,
         AxumJson(
@@ -111,49 +113,29 @@ async fn registered(
         .into_response())
 }
 
-/// Operators see everyone; a rider only themself (others are 404: their existence is private).
-fn may_see(auth: &Auth, rider_id: &str) -> ApiResult<()> {
-    match &auth.0 {
-        Principal::Operator => Ok(()),
-        Principal::Rider(r) if r == rider_id => Ok(()),
-        Principal::Rider(_) => Err(ApiError::NotFound("no such rider".into())),
-        Principal::Bike(_) => Err(ApiError::Forbidden("riders and operators only".into())),
-    }
-}
-
-fn me(auth: &Auth) -> ApiResult<String> {
-    match &auth.0 {
-        Principal::Rider(r) => Ok(r.clone()),
-        _ => Err(ApiError::Forbidden(
-            "riders only (operators use /v1/riders/{id}/…)".into(),
-        )),
-    }
-}
-
+/// Operators see everyone; a rider only themself ([`TheRiderOrOperators`]).
 async fn get_rider(
     State(s): State<AppState>,
-    auth: Auth,
+    _: Allowed<TheRiderOrOperators>,
     Path(id): Path<String>,
 ) -> ApiResult<impl IntoResponse> {
-    may_see(&auth, &id)?;
     let row = s
         .store
         .rider(&id)
         .await?
-        .ok_or_else(|| ApiError::NotFound("no such rider".into()))?;
+        .ok_or_else(|| ApiError::new(Code::NotFound, "no such rider"))?;
     Ok(AxumJson(views::Rider::from(&row)))
 }
 
 async fn retire(
     State(s): State<AppState>,
-    auth: Auth,
+    _: Allowed<Operators>,
     Path(id): Path<String>,
 ) -> ApiResult<impl IntoResponse> {
-    auth.operator()?;
     if s.store.retire_rider(&id, s.now_ms()).await? {
         Ok(StatusCode::NO_CONTENT)
     } else {
-        Err(ApiError::NotFound("no such active rider".into()))
+        Err(ApiError::new(Code::NotFound, "no such active rider"))
     }
 }
 
@@ -162,20 +144,22 @@ async fn profile_of(s: &AppState, id: &str) -> ApiResult<views::Profile> {
         .store
         .rider(id)
         .await?
-        .ok_or_else(|| ApiError::NotFound("no such rider".into()))?;
+        .ok_or_else(|| ApiError::new(Code::NotFound, "no such rider"))?;
     Ok(views::Profile::from(&row))
 }
 
-async fn my_profile(State(s): State<AppState>, auth: Auth) -> ApiResult<impl IntoResponse> {
-    Ok(AxumJson(profile_of(&s, &me(&auth)?).await?))
+async fn my_profile(
+    State(s): State<AppState>,
+    Allowed(me): Allowed<RiderSelf>,
+) -> ApiResult<impl IntoResponse> {
+    Ok(AxumJson(profile_of(&s, &me).await?))
 }
 
 async fn profile(
     State(s): State<AppState>,
-    auth: Auth,
+    _: Allowed<TheRiderOrOperators>,
     Path(id): Path<String>,
 ) -> ApiResult<impl IntoResponse> {
-    may_see(&auth, &id)?;
     Ok(AxumJson(profile_of(&s, &id).await?))
 }
 
@@ -203,16 +187,17 @@ pub struct Page {
 async fn history(s: &AppState, id: &str, p: Page) -> ApiResult<serde_json::Value> {
     let limit = p.limit.unwrap_or(20);
     if !(1..=100).contains(&limit) {
-        return Err(ApiError::Unprocessable("limit: must be 1 to 100".into()));
+        return Err(ApiError::new(Code::Invalid, "limit: must be 1 to 100"));
     }
     s.store
         .rider(id)
         .await?
-        .ok_or_else(|| ApiError::NotFound("no such rider".into()))?;
+        .ok_or_else(|| ApiError::new(Code::NotFound, "no such rider"))?;
     if let Some(b) = &p.before_id {
         if p.before.is_none() {
-            return Err(ApiError::Unprocessable(
-                "before_id: give it with before (the previous page's next_before)".into(),
+            return Err(ApiError::new(
+                Code::Invalid,
+                "before_id: give it with before (the previous page's next_before)",
             ));
         }
         check::ident("before_id", b)?;
@@ -230,19 +215,18 @@ async fn history(s: &AppState, id: &str, p: Page) -> ApiResult<serde_json::Value
 
 async fn my_rentals(
     State(s): State<AppState>,
-    auth: Auth,
+    Allowed(me): Allowed<RiderSelf>,
     Query(p): Query<Page>,
 ) -> ApiResult<impl IntoResponse> {
-    Ok(AxumJson(history(&s, &me(&auth)?, p).await?))
+    Ok(AxumJson(history(&s, &me, p).await?))
 }
 
 async fn rentals(
     State(s): State<AppState>,
-    auth: Auth,
+    _: Allowed<TheRiderOrOperators>,
     Path(id): Path<String>,
     Query(p): Query<Page>,
 ) -> ApiResult<impl IntoResponse> {
-    may_see(&auth, &id)?;
     Ok(AxumJson(history(&s, &id, p).await?))
 }
 

@@ -8,8 +8,8 @@ use axum::routing::{delete, post};
 use serde::{Deserialize, Serialize};
 use serde_json::json;
 
-use super::error::{ApiError, ApiResult};
-use super::extract::{Auth, IdempotencyKey, Json, Path};
+use super::error::{ApiError, ApiResult, Code};
+use super::extract::{Allowed, IdempotencyKey, Json, Operators, Path};
 use super::registration;
 use crate::AppState;
 use crate::auth::{IssuedToken, Role, mint};
@@ -46,17 +46,17 @@ pub struct NewToken {
 /// used to leave a second live token that nobody held the secret of.
 async fn create(
     State(s): State<AppState>,
-    auth: Auth,
+    _: Allowed<Operators>,
     IdempotencyKey(key): IdempotencyKey,
     Json(b): Json<NewToken>,
 ) -> ApiResult<impl IntoResponse> {
-    auth.operator()?;
     let role = Role::parse(&b.role)
-        .ok_or_else(|| ApiError::Unprocessable("role: must be operator, rider or bike".into()))?;
+        .ok_or_else(|| ApiError::new(Code::Invalid, "role: must be operator, rider or bike"))?;
     if let Some(e) = b.expires_in_s {
         if !(1..=10 * 365 * 86_400).contains(&e) {
-            return Err(ApiError::Unprocessable(
-                "expires_in_s: must be 1 s to 10 years".into(),
+            return Err(ApiError::new(
+                Code::Invalid,
+                "expires_in_s: must be 1 s to 10 years",
             ));
         }
     }
@@ -68,10 +68,10 @@ async fn create(
                 .store
                 .rider(r)
                 .await?
-                .ok_or_else(|| ApiError::Unprocessable("rider_id: no such rider".into()))?;
+                .ok_or_else(|| ApiError::new(Code::Invalid, "rider_id: no such rider"))?;
             // Retiring revokes a rider's tokens; a new one would undo that.
             if rider.retired_at.is_some() {
-                return Err(ApiError::Conflict("the rider is retired".into()));
+                return Err(Code::RiderRetired.into());
             }
         }
         (Role::Bike, None, Some(bk)) => {
@@ -80,20 +80,21 @@ async fn create(
                 .store
                 .bike(bk)
                 .await?
-                .ok_or_else(|| ApiError::Unprocessable("bike_id: no such bike".into()))?;
+                .ok_or_else(|| ApiError::new(Code::Invalid, "bike_id: no such bike"))?;
             // Retiring revokes a bike's tokens; a new one would undo that.
             if bike.status == "retired" {
-                return Err(ApiError::Conflict("the bike is retired".into()));
+                return Err(Code::BikeRetired.into());
             }
         }
         _ => {
-            return Err(ApiError::Unprocessable(
-                "a rider token names rider_id, a bike token bike_id, an operator token neither"
-                    .into(),
+            return Err(ApiError::new(
+                Code::Invalid,
+                "a rider token names rider_id, a bike token bike_id, an operator token neither",
             ));
         }
     }
-    let request_json = serde_json::to_string(&b).map_err(|e| ApiError::Internal(e.to_string()))?;
+    let request_json =
+        serde_json::to_string(&b).map_err(|e| ApiError::new(Code::Internal, e.to_string()))?;
     let reg = registration::under_key(key.as_deref(), &request_json);
     let new = || {
         mint(
@@ -125,10 +126,9 @@ async fn create(
 
 async fn revoke(
     State(s): State<AppState>,
-    auth: Auth,
+    _: Allowed<Operators>,
     Path(id): Path<String>,
 ) -> ApiResult<impl IntoResponse> {
-    auth.operator()?;
     check::ident("id", &id)?;
     if s.store
         .revoke_token(&id, chrono::Utc::now().timestamp_millis())
@@ -136,6 +136,6 @@ async fn revoke(
     {
         Ok(StatusCode::NO_CONTENT)
     } else {
-        Err(ApiError::NotFound("no live token with this id".into()))
+        Err(ApiError::new(Code::NotFound, "no live token with this id"))
     }
 }

@@ -1,11 +1,12 @@
 //! Malformed and unauthorised requests: each gets the status openapi.yaml
-//! documents, as problem+json, never a 5xx, and the database is unchanged.
+//! documents and the `code` that names its cause, as problem+json valid by
+//! the spec's Problem schema, never a 5xx, and the database is unchanged.
 
 use reqwest::{Method, StatusCode};
 use serde_json::{Value, json};
 
 use super::common::{Db, Server, lock_report, psi};
-use super::openapi::{spec, statuses};
+use super::openapi::{spec, statuses, valid};
 use crate::on_both;
 
 /// Which credential a case sends.
@@ -34,7 +35,8 @@ struct Case {
     tok: Tok,
     content_type: Option<&'static str>,
     body: Option<String>,
-    expect: u16,
+    /// The status and the problem's `code`.
+    expect: (u16, &'static str),
 }
 
 fn case(
@@ -44,7 +46,7 @@ fn case(
     path: impl Into<String>,
     tok: Tok,
     body: Option<Value>,
-    expect: u16,
+    expect: (u16, &'static str),
 ) -> Case {
     Case {
         name,
@@ -67,7 +69,7 @@ fn raw(
     tok: Tok,
     ct: Option<&'static str>,
     body: &str,
-    expect: u16,
+    expect: (u16, &'static str),
 ) -> Case {
     Case {
         name,
@@ -183,7 +185,7 @@ async fn table(db: Db) {
             res,
             NoToken,
             Some(json!({"bike_id": "b2"})),
-            401,
+            (401, "token_missing"),
         ),
         case(
             "garbage token",
@@ -192,7 +194,7 @@ async fn table(db: Db) {
             res,
             Garbage,
             Some(json!({"bike_id": "b2"})),
-            401,
+            (401, "token_unknown"),
         ),
         case(
             "basic auth scheme",
@@ -201,7 +203,7 @@ async fn table(db: Db) {
             res,
             BasicScheme,
             Some(json!({"bike_id": "b2"})),
-            401,
+            (401, "token_missing"),
         ),
         case(
             "revoked token",
@@ -210,7 +212,7 @@ async fn table(db: Db) {
             res,
             Revoked,
             Some(json!({"bike_id": "b2"})),
-            401,
+            (401, "token_revoked"),
         ),
         case(
             "expired token",
@@ -219,7 +221,7 @@ async fn table(db: Db) {
             "/v1/fleet/summary",
             Expired,
             None,
-            401,
+            (401, "token_expired"),
         ),
         case(
             "bike reserves",
@@ -228,7 +230,7 @@ async fn table(db: Db) {
             res,
             Bike1,
             Some(json!({"bike_id": "b2"})),
-            403,
+            (403, "wrong_role"),
         ),
         raw(
             "reservation as text/plain",
@@ -238,7 +240,7 @@ async fn table(db: Db) {
             Rider2,
             Some("text/plain"),
             r#"{"bike_id":"b2"}"#,
-            415,
+            (415, "unsupported_media_type"),
         ),
         raw(
             "reservation without content type",
@@ -248,7 +250,7 @@ async fn table(db: Db) {
             Rider2,
             None,
             r#"{"bike_id":"b2"}"#,
-            415,
+            (415, "unsupported_media_type"),
         ),
         raw(
             "reservation not JSON",
@@ -258,7 +260,7 @@ async fn table(db: Db) {
             Rider2,
             Some("application/json"),
             "{bike_id: b2",
-            400,
+            (400, "bad_request"),
         ),
         case(
             "bike_id of the wrong type",
@@ -267,7 +269,7 @@ async fn table(db: Db) {
             res,
             Rider2,
             Some(json!({"bike_id": 5})),
-            400,
+            (400, "bad_request"),
         ),
         case(
             "unknown field",
@@ -276,7 +278,7 @@ async fn table(db: Db) {
             res,
             Rider2,
             Some(json!({"bike_id": "b2", "bogus": 1})),
-            400,
+            (400, "bad_request"),
         ),
         case(
             "missing bike_id",
@@ -285,7 +287,7 @@ async fn table(db: Db) {
             res,
             Rider2,
             Some(json!({})),
-            400,
+            (400, "bad_request"),
         ),
         case(
             "bike_id with bad characters",
@@ -294,7 +296,7 @@ async fn table(db: Db) {
             res,
             Rider2,
             Some(json!({"bike_id": "b 2; drop"})),
-            422,
+            (422, "invalid"),
         ),
         case(
             "unknown bike",
@@ -303,7 +305,7 @@ async fn table(db: Db) {
             res,
             Rider2,
             Some(json!({"bike_id": "nobike"})),
-            404,
+            (404, "not_found"),
         ),
         case(
             "bike already rented",
@@ -312,7 +314,7 @@ async fn table(db: Db) {
             res,
             Rider2,
             Some(json!({"bike_id": b1})),
-            409,
+            (409, "rentals_one_open_per_bike"),
         ),
         case(
             "rider already renting",
@@ -321,7 +323,7 @@ async fn table(db: Db) {
             res,
             Rider1,
             Some(json!({"bike_id": "b2"})),
-            409,
+            (409, "rentals_one_open_per_rider"),
         ),
         raw(
             "route distance NaN",
@@ -331,7 +333,7 @@ async fn table(db: Db) {
             Rider2,
             Some("application/json"),
             r#"{"bike_id":"b2","route":{"distance_m":NaN,"expected_duration_s":600}}"#,
-            400,
+            (400, "bad_request"),
         ),
         raw(
             "route distance Infinity",
@@ -341,7 +343,7 @@ async fn table(db: Db) {
             Rider2,
             Some("application/json"),
             r#"{"bike_id":"b2","route":{"distance_m":1e999,"expected_duration_s":600}}"#,
-            400,
+            (400, "bad_request"),
         ),
         case(
             "negative expected duration",
@@ -354,7 +356,7 @@ async fn table(db: Db) {
                 "/route/expected_duration_s",
                 json!(-5.0),
             )),
-            422,
+            (422, "invalid"),
         ),
         case(
             "elevation not increasing",
@@ -366,7 +368,7 @@ async fn table(db: Db) {
                 json!({"bike_id": "b2", "route": {"distance_m": 3000.0, "expected_duration_s": 600.0,
                           "elevation": [{"s_m": 0.0, "z_m": 1.0}, {"s_m": 0.0, "z_m": 2.0}]}}),
             ),
-            422,
+            (422, "invalid"),
         ),
         case(
             "distance past the elevation profile's end",
@@ -378,7 +380,7 @@ async fn table(db: Db) {
                 json!({"bike_id": "b2", "route": {"distance_m": 3000.0, "expected_duration_s": 600.0,
                           "elevation": [{"s_m": 0.0, "z_m": 1.0}, {"s_m": 1000.0, "z_m": 2.0}]}}),
             ),
-            422,
+            (422, "invalid"),
         ),
         case(
             "elevation and gpx",
@@ -390,7 +392,7 @@ async fn table(db: Db) {
                 json!({"bike_id": "b2", "route": {"distance_m": 3000.0, "expected_duration_s": 600.0,
                           "elevation": [{"s_m": 0.0, "z_m": 1.0}, {"s_m": 9.0, "z_m": 2.0}], "gpx": "<gpx></gpx>"}}),
             ),
-            422,
+            (422, "invalid"),
         ),
         case(
             "gpx that is not GPX",
@@ -401,7 +403,7 @@ async fn table(db: Db) {
             Some(
                 json!({"bike_id": "b2", "route": {"distance_m": 3000.0, "expected_duration_s": 600.0, "gpx": "hello"}}),
             ),
-            422,
+            (422, "invalid"),
         ),
         raw(
             "oversized body",
@@ -411,7 +413,7 @@ async fn table(db: Db) {
             Rider2,
             Some("application/json"),
             &big,
-            413,
+            (413, "payload_too_large"),
         ),
         case(
             "rider reserves for another",
@@ -420,7 +422,7 @@ async fn table(db: Db) {
             res,
             Rider2,
             Some(json!({"bike_id": "b2", "rider_id": "r3"})),
-            403,
+            (403, "not_yours"),
         ),
         case(
             "operator reserves for nobody",
@@ -429,7 +431,7 @@ async fn table(db: Db) {
             res,
             Operator,
             Some(json!({"bike_id": "b2"})),
-            422,
+            (422, "invalid"),
         ),
         case(
             "lock without token",
@@ -438,7 +440,7 @@ async fn table(db: Db) {
             lock.clone(),
             NoToken,
             Some(good.clone()),
-            401,
+            (401, "token_missing"),
         ),
         case(
             "rider sends a lock report",
@@ -447,7 +449,7 @@ async fn table(db: Db) {
             lock.clone(),
             Rider1,
             Some(good.clone()),
-            403,
+            (403, "wrong_role"),
         ),
         case(
             "another bike's rental",
@@ -456,7 +458,7 @@ async fn table(db: Db) {
             lock.clone(),
             Bike2,
             Some(good.clone()),
-            403,
+            (403, "not_yours"),
         ),
         case(
             "unknown rental",
@@ -465,7 +467,7 @@ async fn table(db: Db) {
             "/v1/rentals/rnt_nope/lock",
             Bike1,
             Some(good.clone()),
-            404,
+            (404, "not_found"),
         ),
         case(
             "SoC above one",
@@ -474,7 +476,7 @@ async fn table(db: Db) {
             lock.clone(),
             Bike1,
             Some(with(good.clone(), "/soc", json!(1.5))),
-            422,
+            (422, "invalid"),
         ),
         case(
             "SoC below zero",
@@ -483,7 +485,7 @@ async fn table(db: Db) {
             lock.clone(),
             Bike1,
             Some(with(good.clone(), "/soc", json!(-0.1))),
-            422,
+            (422, "invalid"),
         ),
         case(
             "negative duration",
@@ -492,7 +494,7 @@ async fn table(db: Db) {
             lock.clone(),
             Bike1,
             Some(with(good.clone(), "/duration_s", json!(-1.0))),
-            422,
+            (422, "invalid"),
         ),
         case(
             "ψ of the wrong version",
@@ -501,7 +503,7 @@ async fn table(db: Db) {
             lock.clone(),
             Bike1,
             Some(with(good.clone(), "/psi/version", json!(2))),
-            422,
+            (422, "invalid"),
         ),
         case(
             "ψ missing a value",
@@ -510,7 +512,7 @@ async fn table(db: Db) {
             lock.clone(),
             Bike1,
             Some(without(good.clone(), "/psi", "alpha_uphill_w")),
-            400,
+            (400, "bad_request"),
         ),
         case(
             "ψ with an extra value",
@@ -523,7 +525,7 @@ async fn table(db: Db) {
                 p["extra"] = json!(1);
                 p
             })),
-            400,
+            (400, "bad_request"),
         ),
         case(
             "ψ as an array",
@@ -532,7 +534,7 @@ async fn table(db: Db) {
             lock.clone(),
             Bike1,
             Some(with(good.clone(), "/psi", json!([1, 2, 3, 4, 5, 6, 7, 8]))),
-            400,
+            (400, "bad_request"),
         ),
         case(
             "ψ regeneration of the wrong sign",
@@ -541,7 +543,7 @@ async fn table(db: Db) {
             lock.clone(),
             Bike1,
             Some(with(good.clone(), "/psi/beta_braking_w", json!(5.0))),
-            422,
+            (422, "invalid"),
         ),
         case(
             "SoC as a string",
@@ -550,7 +552,7 @@ async fn table(db: Db) {
             lock.clone(),
             Bike1,
             Some(with(good.clone(), "/soc", json!("0.5"))),
-            400,
+            (400, "bad_request"),
         ),
         case(
             "latitude out of range",
@@ -559,7 +561,7 @@ async fn table(db: Db) {
             lock.clone(),
             Bike1,
             Some(with(good.clone(), "/lat", json!(91.0))),
-            422,
+            (422, "invalid"),
         ),
         case(
             "end time not a time",
@@ -568,7 +570,7 @@ async fn table(db: Db) {
             lock.clone(),
             Bike1,
             Some(with(good.clone(), "/ended_at", json!("yesterday"))),
-            400,
+            (400, "bad_request"),
         ),
         case(
             "negative assistance energy",
@@ -577,7 +579,7 @@ async fn table(db: Db) {
             lock.clone(),
             Bike1,
             Some(with(good.clone(), "/energy/assist_wh", json!(-3.0))),
-            422,
+            (422, "invalid"),
         ),
         raw(
             "lock report as text/plain",
@@ -587,7 +589,7 @@ async fn table(db: Db) {
             Bike1,
             Some("text/plain"),
             &good.to_string(),
-            415,
+            (415, "unsupported_media_type"),
         ),
         case(
             "a different report for a completed rental",
@@ -596,7 +598,7 @@ async fn table(db: Db) {
             format!("/v1/rentals/{done}/lock"),
             Bike4,
             Some(good.clone()),
-            409,
+            (409, "lock_report_differs"),
         ),
         case(
             "a completed rental of another bike",
@@ -605,7 +607,7 @@ async fn table(db: Db) {
             format!("/v1/rentals/{done}/lock"),
             Bike1,
             Some(good.clone()),
-            403,
+            (403, "not_yours"),
         ),
         case(
             "lock before the ride started",
@@ -614,7 +616,7 @@ async fn table(db: Db) {
             format!("/v1/rentals/{reserved}/lock"),
             Bike5,
             Some(good.clone()),
-            409,
+            (409, "rental_not_started"),
         ),
         case(
             "unlock an expired reservation",
@@ -623,7 +625,7 @@ async fn table(db: Db) {
             format!("/v1/rentals/{expired}/unlock"),
             Rider3,
             None,
-            410,
+            (410, "reservation_expired"),
         ),
         case(
             "unlock another rider's rental",
@@ -632,7 +634,7 @@ async fn table(db: Db) {
             format!("/v1/rentals/{active}/unlock"),
             Rider2,
             None,
-            404,
+            (404, "not_found"),
         ),
         case(
             "acknowledge another bike's unlock",
@@ -641,7 +643,7 @@ async fn table(db: Db) {
             format!("/v1/rentals/{active}/unlocked"),
             Bike2,
             None,
-            403,
+            (403, "not_yours"),
         ),
         case(
             "acknowledge an unlock never asked",
@@ -650,7 +652,7 @@ async fn table(db: Db) {
             format!("/v1/rentals/{reserved}/unlocked"),
             Bike5,
             None,
-            409,
+            (409, "unlock_not_requested"),
         ),
         case(
             "cancel a started ride",
@@ -659,7 +661,7 @@ async fn table(db: Db) {
             format!("/v1/rentals/{active}/cancel"),
             Rider1,
             None,
-            409,
+            (409, "rental_started"),
         ),
         case(
             "cancel an expired reservation",
@@ -668,7 +670,7 @@ async fn table(db: Db) {
             format!("/v1/rentals/{expired}/cancel"),
             Rider3,
             None,
-            410,
+            (410, "reservation_expired"),
         ),
         case(
             "close a completed rental",
@@ -677,7 +679,7 @@ async fn table(db: Db) {
             format!("/v1/rentals/{done}/close"),
             Operator,
             None,
-            409,
+            (409, "rental_closed"),
         ),
         case(
             "rider force-closes",
@@ -686,7 +688,7 @@ async fn table(db: Db) {
             format!("/v1/rentals/{active}/close"),
             Rider1,
             None,
-            403,
+            (403, "wrong_role"),
         ),
         case(
             "another rider's rental",
@@ -695,7 +697,7 @@ async fn table(db: Db) {
             format!("/v1/rentals/{active}"),
             Rider2,
             None,
-            404,
+            (404, "not_found"),
         ),
         case(
             "rider reads the fleet",
@@ -704,7 +706,7 @@ async fn table(db: Db) {
             "/v1/fleet/summary",
             Rider1,
             None,
-            403,
+            (403, "wrong_role"),
         ),
         case(
             "summary window too short",
@@ -713,7 +715,7 @@ async fn table(db: Db) {
             "/v1/fleet/summary?window_s=1",
             Operator,
             None,
-            422,
+            (422, "invalid"),
         ),
         case(
             "rider registers a bike",
@@ -722,7 +724,7 @@ async fn table(db: Db) {
             "/v1/bikes",
             Rider1,
             Some(json!({"soc": 0.5, "lat": 1.0, "lon": 1.0})),
-            403,
+            (403, "wrong_role"),
         ),
         case(
             "bike with SoC 2",
@@ -731,7 +733,7 @@ async fn table(db: Db) {
             "/v1/bikes",
             Operator,
             Some(json!({"soc": 2.0, "lat": 1.0, "lon": 1.0})),
-            422,
+            (422, "invalid"),
         ),
         case(
             "bike with a text latitude",
@@ -740,7 +742,7 @@ async fn table(db: Db) {
             "/v1/bikes",
             Operator,
             Some(json!({"soc": 0.5, "lat": "x", "lon": 1.0})),
-            400,
+            (400, "bad_request"),
         ),
         case(
             "bike of an unknown type",
@@ -749,7 +751,7 @@ async fn table(db: Db) {
             "/v1/bikes",
             Operator,
             Some(json!({"soc": 0.5, "lat": 1.0, "lon": 1.0, "bike_type": "tandem"})),
-            422,
+            (422, "invalid"),
         ),
         // No EMS for its drivetrain yet: it used to be registered and given
         // the parallel bike's set-point.
@@ -760,7 +762,7 @@ async fn table(db: Db) {
             "/v1/bikes",
             Operator,
             Some(json!({"soc": 0.5, "lat": 1.0, "lon": 1.0, "bike_type": "series"})),
-            422,
+            (422, "invalid"),
         ),
         case(
             "duplicate bike id",
@@ -769,7 +771,7 @@ async fn table(db: Db) {
             "/v1/bikes",
             Operator,
             Some(json!({"id": "b2", "soc": 0.5, "lat": 1.0, "lon": 1.0})),
-            409,
+            (409, "bikes_pkey"),
         ),
         case(
             "retire a bike on a ride",
@@ -778,7 +780,7 @@ async fn table(db: Db) {
             format!("/v1/bikes/{b1}"),
             Operator,
             None,
-            409,
+            (409, "bike_has_open_rental"),
         ),
         case(
             "nearby with a text latitude",
@@ -787,7 +789,7 @@ async fn table(db: Db) {
             "/v1/bikes/nearby?lat=abc&lon=7",
             Rider2,
             None,
-            400,
+            (400, "bad_request"),
         ),
         case(
             "nearby latitude out of range",
@@ -796,7 +798,7 @@ async fn table(db: Db) {
             "/v1/bikes/nearby?lat=95&lon=7",
             Rider2,
             None,
-            422,
+            (422, "invalid"),
         ),
         case(
             "nearby radius NaN",
@@ -805,7 +807,7 @@ async fn table(db: Db) {
             "/v1/bikes/nearby?lat=45&lon=7&radius_m=NaN",
             Rider2,
             None,
-            422,
+            (422, "invalid"),
         ),
         case(
             "nearby without a position",
@@ -814,7 +816,7 @@ async fn table(db: Db) {
             "/v1/bikes/nearby",
             Rider2,
             None,
-            400,
+            (400, "bad_request"),
         ),
         case(
             "list bikes in an unknown state",
@@ -823,7 +825,7 @@ async fn table(db: Db) {
             "/v1/bikes?state=flying",
             Operator,
             None,
-            422,
+            (422, "invalid"),
         ),
         case(
             "idle report for another bike",
@@ -832,7 +834,7 @@ async fn table(db: Db) {
             "/v1/bikes/b2/reports",
             Bike1,
             Some(json!({"soc": 0.5, "lat": 1.0, "lon": 1.0})),
-            403,
+            (403, "not_yours"),
         ),
         case(
             "idle report with SoC 1.1",
@@ -841,7 +843,7 @@ async fn table(db: Db) {
             "/v1/bikes/b2/reports",
             Bike2,
             Some(json!({"soc": 1.1, "lat": 1.0, "lon": 1.0})),
-            422,
+            (422, "invalid"),
         ),
         case(
             "idle report during a ride",
@@ -850,7 +852,7 @@ async fn table(db: Db) {
             "/v1/bikes/b1/reports",
             Bike1,
             Some(json!({"soc": 0.5, "lat": 1.0, "lon": 1.0})),
-            409,
+            (409, "bike_on_ride"),
         ),
         case(
             "long poll too long",
@@ -859,7 +861,7 @@ async fn table(db: Db) {
             "/v1/bikes/b2/commands?wait_s=1000",
             Bike2,
             None,
-            422,
+            (422, "invalid"),
         ),
         case(
             "another bike's commands",
@@ -868,7 +870,7 @@ async fn table(db: Db) {
             "/v1/bikes/b1/commands?wait_s=0",
             Bike2,
             None,
-            403,
+            (403, "not_yours"),
         ),
         case(
             "operator asks for 'my' profile",
@@ -877,7 +879,7 @@ async fn table(db: Db) {
             "/v1/riders/me/profile",
             Operator,
             None,
-            403,
+            (403, "wrong_role"),
         ),
         case(
             "another rider's profile",
@@ -886,7 +888,7 @@ async fn table(db: Db) {
             "/v1/riders/r1/profile",
             Rider2,
             None,
-            404,
+            (404, "not_found"),
         ),
         case(
             "history page too large",
@@ -895,7 +897,7 @@ async fn table(db: Db) {
             "/v1/riders/me/rentals?limit=1000",
             Rider1,
             None,
-            422,
+            (422, "invalid"),
         ),
         case(
             "rider issues tokens",
@@ -904,7 +906,7 @@ async fn table(db: Db) {
             "/v1/tokens",
             Rider1,
             Some(json!({"role": "operator"})),
-            403,
+            (403, "wrong_role"),
         ),
         case(
             "token of an unknown role",
@@ -913,7 +915,7 @@ async fn table(db: Db) {
             "/v1/tokens",
             Operator,
             Some(json!({"role": "king"})),
-            422,
+            (422, "invalid"),
         ),
         case(
             "rider token without a rider",
@@ -922,7 +924,7 @@ async fn table(db: Db) {
             "/v1/tokens",
             Operator,
             Some(json!({"role": "rider"})),
-            422,
+            (422, "invalid"),
         ),
         case(
             "revoke an unknown token",
@@ -931,7 +933,7 @@ async fn table(db: Db) {
             "/v1/tokens/tok_nope",
             Operator,
             None,
-            404,
+            (404, "not_found"),
         ),
         case(
             "clock backwards",
@@ -940,7 +942,7 @@ async fn table(db: Db) {
             "/v1/clock",
             Operator,
             Some(json!({"now": "2020-01-01T00:00:00Z"})),
-            422,
+            (422, "invalid"),
         ),
         case(
             "clock by a rider",
@@ -949,7 +951,7 @@ async fn table(db: Db) {
             "/v1/clock",
             Rider1,
             Some(json!({"advance_s": 5})),
-            403,
+            (403, "wrong_role"),
         ),
         case(
             "events page of zero",
@@ -958,7 +960,7 @@ async fn table(db: Db) {
             "/v1/events?limit=0",
             Operator,
             None,
-            422,
+            (422, "invalid"),
         ),
         case(
             "events cursor not a number",
@@ -967,7 +969,7 @@ async fn table(db: Db) {
             "/v1/events?after=abc",
             Operator,
             None,
-            400,
+            (400, "bad_request"),
         ),
         case(
             "a rider named me (/v1/riders/me is the caller)",
@@ -976,7 +978,7 @@ async fn table(db: Db) {
             "/v1/riders",
             Operator,
             Some(json!({"id": "me"})),
-            422,
+            (422, "invalid"),
         ),
         case(
             "a bike named .. (clients resolve the path segment away)",
@@ -985,7 +987,7 @@ async fn table(db: Db) {
             "/v1/bikes",
             Operator,
             Some(json!({"id": "..", "soc": 0.5, "lat": 1.0, "lon": 1.0})),
-            422,
+            (422, "invalid"),
         ),
         case(
             "register a rider twice",
@@ -994,7 +996,7 @@ async fn table(db: Db) {
             "/v1/riders",
             Operator,
             Some(json!({"id": "r1"})),
-            409,
+            (409, "riders_pkey"),
         ),
         case(
             "dashboard panel without a token",
@@ -1003,7 +1005,7 @@ async fn table(db: Db) {
             "/dashboard/panel",
             NoToken,
             None,
-            401,
+            (401, "token_missing"),
         ),
         case(
             "dashboard panel for a rider",
@@ -1012,7 +1014,7 @@ async fn table(db: Db) {
             "/dashboard/panel",
             Rider1,
             None,
-            403,
+            (403, "wrong_role"),
         ),
         case(
             "dashboard with the token in the URL",
@@ -1021,7 +1023,7 @@ async fn table(db: Db) {
             "/dashboard?token=sus_0000",
             NoToken,
             None,
-            400,
+            (400, "bad_request"),
         ),
         case(
             "plan by a bike",
@@ -1033,7 +1035,7 @@ async fn table(db: Db) {
                 json!({"points": [{"s_m": 0.0, "z_m": 1.0}, {"s_m": 100.0, "z_m": 1.0}],
                         "duration_s": 30.0, "min_avg_speed_kmh": 12.0}),
             ),
-            403,
+            (403, "wrong_role"),
         ),
         case(
             "plan with s not increasing",
@@ -1045,7 +1047,7 @@ async fn table(db: Db) {
                 json!({"points": [{"s_m": 0.0, "z_m": 1.0}, {"s_m": 0.0, "z_m": 1.0}],
                         "duration_s": 30.0, "min_avg_speed_kmh": 12.0}),
             ),
-            422,
+            (422, "invalid"),
         ),
         case(
             "plan with a misspelt point field",
@@ -1057,7 +1059,7 @@ async fn table(db: Db) {
                 json!({"points": [{"s_m": 0.0, "z": 1.0, "z_m": 1.0}, {"s_m": 100.0, "z_m": 1.0}],
                         "duration_s": 30.0, "min_avg_speed_kmh": 12.0}),
             ),
-            400,
+            (400, "bad_request"),
         ),
         case(
             "plan a trillion metres up",
@@ -1069,7 +1071,7 @@ async fn table(db: Db) {
                 json!({"points": [{"s_m": 0.0, "z_m": 1e12}, {"s_m": 100.0, "z_m": 1e12}],
                         "duration_s": 30.0, "min_avg_speed_kmh": 12.0}),
             ),
-            422,
+            (422, "invalid"),
         ),
         case(
             "bike list with soc_min above soc_max",
@@ -1078,7 +1080,7 @@ async fn table(db: Db) {
             "/v1/bikes?soc_min=0.8&soc_max=0.2",
             Operator,
             None,
-            422,
+            (422, "invalid"),
         ),
     ];
     assert!(cases.len() >= 40);
@@ -1124,11 +1126,12 @@ async fn table(db: Db) {
             .map(|v| v.to_str().unwrap().to_owned());
         let body: Value = serde_json::from_str(&res.text().await.unwrap()).unwrap_or(Value::Null);
         let documented = statuses(&spec, c.method.as_str(), c.template);
-        if st != c.expect
+        if (st, body["code"].as_str().unwrap_or_default()) != c.expect
             || ct != "application/problem+json"
             || !documented.contains(&st)
             || body["status"] != json!(st)
             || !body["detail"].is_string()
+            || !valid(&spec, "Problem", &body)
             || st >= 500
             || (st == 401)
                 != challenge
@@ -1136,7 +1139,7 @@ async fn table(db: Db) {
                     .is_some_and(|c| c.starts_with("Bearer"))
         {
             failures.push(format!(
-                "{}: {} {} → {st} {ct} {body} (want {}, documented {documented:?})",
+                "{}: {} {} → {st} {ct} {body} (want {:?}, documented {documented:?})",
                 c.name, c.method, c.path, c.expect
             ));
         }

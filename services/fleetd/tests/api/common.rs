@@ -231,14 +231,7 @@ impl Server {
         if let Some(b) = body {
             req = req.json(&b);
         }
-        let res = req.send().await.unwrap();
-        let status = res.status();
-        let ct = res
-            .headers()
-            .get("content-type")
-            .map(|v| v.to_str().unwrap().to_owned())
-            .unwrap_or_default();
-        let text = res.text().await.unwrap();
+        let (status, ct, text) = read(req.send().await.unwrap()).await;
         (
             status,
             ct,
@@ -249,6 +242,16 @@ impl Server {
     /// GET.
     pub async fn get(&self, path: &str, token: Option<&str>) -> (StatusCode, Value) {
         self.call(Method::GET, path, token, None).await
+    }
+
+    /// GET a text answer (`/metrics`, the dashboard's HTML): status, content
+    /// type and the body as it came.
+    pub async fn text(&self, path: &str, token: Option<&str>) -> (StatusCode, String, String) {
+        let mut req = self.http.get(format!("{}{path}", self.base));
+        if let Some(t) = token {
+            req = req.bearer_auth(t);
+        }
+        read(req.send().await.unwrap()).await
     }
 
     /// POST JSON.
@@ -352,6 +355,17 @@ impl Server {
     pub async fn dump(&self) -> Value {
         self.state.store.dump().await.unwrap()
     }
+}
+
+/// Status, content type and body text of an answer.
+async fn read(res: reqwest::Response) -> (StatusCode, String, String) {
+    let status = res.status();
+    let ct = res
+        .headers()
+        .get("content-type")
+        .map(|v| v.to_str().unwrap().to_owned())
+        .unwrap_or_default();
+    (status, ct, res.text().await.unwrap())
 }
 
 /// A valid ψ.

@@ -34,18 +34,19 @@ async fn fifty_reservations(db: Db) {
                 .headers()
                 .get("content-type")
                 .map(|v| v.to_str().unwrap().to_owned());
-            (status, ct)
+            (status, ct, res.json::<serde_json::Value>().await.unwrap())
         }));
     }
     let mut ok = 0;
     let mut conflict = 0;
     for t in tasks {
-        let (status, ct) = t.await.unwrap();
+        let (status, ct, body) = t.await.unwrap();
         if status.is_success() {
             ok += 1;
         } else {
             assert_eq!(status, StatusCode::CONFLICT);
             assert_eq!(ct.as_deref(), Some("application/problem+json"));
+            assert_eq!(body["code"], "rentals_one_open_per_bike", "{body}");
             conflict += 1;
         }
     }
@@ -162,6 +163,9 @@ async fn a_burst_of_lock_reports(db: Db) {
             StatusCode::OK
         };
         assert_eq!(st, want, "ride {i}: {body}");
+        if i >= 12 {
+            assert!(body.contains(r#""code":"lock_report_differs""#), "{body}");
+        }
         answers[i].push(body);
     }
     for (i, a) in answers.iter().enumerate().take(4) {
@@ -290,6 +294,7 @@ async fn an_idle_report_racing_an_unlock_acknowledgement_waits_for_it_and_is_ref
     let (status, body) = report.await.unwrap();
     assert_eq!(status, StatusCode::CONFLICT, "{body}");
     assert!(body.contains("ride"), "{body}");
+    assert!(body.contains(r#""code":"bike_on_ride""#), "{body}");
 
     // Nothing of the report was written: the bike's SoC and its reports are
     // as before (only the rental moved, by our hand).
@@ -376,6 +381,7 @@ async fn a_clock_move_the_database_refuses_does_not_move_the_clock() {
         .call(Method::PUT, "/v1/clock", Some(&s.op), advance.clone())
         .await;
     assert_eq!(st, StatusCode::SERVICE_UNAVAILABLE, "{v}");
+    assert_eq!(v["code"], "database_busy", "{v}");
     assert_eq!(
         clock(s.get("/v1/clock", None).await.1),
         before,
@@ -476,6 +482,7 @@ async fn a_reservation_racing_a_retirement_waits_for_it_and_is_refused() {
     );
     assert_eq!(status, StatusCode::CONFLICT, "{body}");
     assert!(body.contains("retired"), "{body}");
+    assert!(body.contains(r#""code":"bike_retired""#), "{body}");
     let dump = s.dump().await;
     assert_eq!(dump["rentals"], json!([]), "a rental on a retired bike");
     retire.close().await.ok();
@@ -532,6 +539,7 @@ async fn a_retirement_racing_a_reservation_waits_for_it_and_is_refused() {
     let after = s.dump().await;
     assert_eq!(status, StatusCode::CONFLICT, "{body}");
     assert!(body.contains("open rental"), "{body}");
+    assert!(body.contains(r#""code":"bike_has_open_rental""#), "{body}");
     let b = after["bikes"]
         .as_array()
         .unwrap()

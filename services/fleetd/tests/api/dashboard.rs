@@ -206,16 +206,9 @@ async fn the_panel_counts_every_open_rental_beyond_its_list() {
         let (_, rider) = s.rider(&format!("rider{i}")).await;
         s.reserve(&rider, &bike).await;
     }
-    let html = s
-        .http
-        .get(format!("{}/dashboard/panel", s.base))
-        .bearer_auth(&s.op)
-        .send()
-        .await
-        .unwrap()
-        .text()
-        .await
-        .unwrap();
+    let (st, ct, html) = s.text("/dashboard/panel", Some(&s.op)).await;
+    assert_eq!(st, StatusCode::OK, "{html}");
+    assert!(ct.starts_with("text/html"), "{ct}");
     assert_eq!(text_of(&html, "open-rentals-count"), "53");
     assert_eq!(text_of(&html, "lost-contacts-count"), "0");
     assert!(html.contains("(the newest 50 of 53)"), "{html}");

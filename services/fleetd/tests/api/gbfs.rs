@@ -242,15 +242,8 @@ async fn metrics_gauges_are_served_from_cache_until_a_write() {
     .await;
     s.bike("b1", 0.6).await;
     let scrape = || async {
-        let text = s
-            .http
-            .get(format!("{}/metrics", s.base))
-            .send()
-            .await
-            .unwrap()
-            .text()
-            .await
-            .unwrap();
+        let (st, _, text) = s.text("/metrics", None).await;
+        assert_eq!(st, StatusCode::OK);
         let value = |name: &str| -> Option<String> {
             text.lines()
                 .find_map(|l| l.strip_prefix(name).map(|v| v.trim().to_owned()))

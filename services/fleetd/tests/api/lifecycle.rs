@@ -187,6 +187,7 @@ async fn full_ride(db: Db) {
         )
         .await;
     assert_eq!(st, StatusCode::CONFLICT, "{v}");
+    assert_eq!(v["code"], "lock_report_differs", "{v}");
     assert_eq!(s.dump().await, before);
 
     // GBFS: the bike is back, under a new public id, with its new charge.
@@ -296,6 +297,7 @@ async fn expiry_and_cancel(db: Db) {
         .await;
     assert_eq!(st, StatusCode::GONE, "{v}");
     assert_eq!(v["status"], 410);
+    assert_eq!(v["code"], "reservation_expired");
     // The rider and the bike are free again; a rider may cancel.
     let r2 = s.reserve(&rider_tok, &bike).await;
     let id2 = r2["id"].as_str().unwrap();
@@ -347,7 +349,7 @@ async fn expiry_and_cancel(db: Db) {
     assert_eq!(st, StatusCode::OK);
     let (_, g) = s.get("/gbfs/v3/vehicle_status.json", None).await;
     assert_eq!(g["data"]["vehicles"][0]["is_disabled"], true);
-    let (st, _) = s
+    let (st, v) = s
         .post(
             "/v1/reservations",
             Some(&rider_tok),
@@ -355,6 +357,7 @@ async fn expiry_and_cancel(db: Db) {
         )
         .await;
     assert_eq!(st, StatusCode::CONFLICT, "a faulty bike cannot be reserved");
+    assert_eq!(v["code"], "bike_disabled", "{v}");
     let (_, ev) = s
         .get("/v1/events?event_type=battery_low", Some(&s.op))
         .await;
@@ -414,6 +417,7 @@ async fn lost_contact(db: Db) {
         )
         .await;
     assert_eq!(st, StatusCode::CONFLICT, "{v}");
+    assert_eq!(v["code"], "bike_unaccounted", "{v}");
     // The rider is free to ride another bike...
     s.reserve(&rider_tok, &bike2).await;
     // ...and the late report still completes the lost rental and updates the profile.
@@ -513,6 +517,7 @@ async fn tokens_and_roles(db: Db) {
         .await;
     assert_eq!(st, StatusCode::UNAUTHORIZED);
     assert_eq!(v["detail"], "the token was revoked");
+    assert_eq!(v["code"], "token_revoked");
     // Only hashes are stored.
     let dump = s.dump().await.to_string();
     assert!(!dump.contains(&bike_tok) && !dump.contains(extra));
@@ -556,19 +561,9 @@ async fn tokens_and_roles(db: Db) {
     for p in ["/healthz", "/readyz", "/gbfs/v3/gbfs.json", "/v1/clock"] {
         assert_eq!(s.get(p, None).await.0, StatusCode::OK, "{p}");
     }
-    let res = s
-        .http
-        .get(format!("{}/metrics", s.base))
-        .send()
-        .await
-        .unwrap();
-    assert!(
-        res.headers()["content-type"]
-            .to_str()
-            .unwrap()
-            .starts_with("text/plain")
-    );
-    let text = res.text().await.unwrap();
+    let (st, ct, text) = s.text("/metrics", None).await;
+    assert_eq!(st, StatusCode::OK);
+    assert!(ct.starts_with("text/plain"), "{ct}");
     assert!(
         text.contains(
             "fleetd_http_requests_total{method=\"GET\",route=\"/healthz\",status=\"200\"} 1"
@@ -618,6 +613,8 @@ async fn idempotent_reservation(db: Db) {
         StatusCode::UNPROCESSABLE_ENTITY,
         "same key, different request"
     );
+    let c: Value = c.json().await.unwrap();
+    assert_eq!(c["code"], "idempotency_key_reused", "{c}");
     s.stop().await;
 }
 on_both!(
@@ -719,6 +716,7 @@ async fn lock_after_force_close_before_start(db: Db) {
                 .contains("before a ride started"),
             "{v}"
         );
+        assert_eq!(v["code"], "rental_never_started", "{v}");
         assert_eq!(
             s.dump().await,
             before,
@@ -995,6 +993,29 @@ on_both!(
     clock_stays_within_rfc3339
 );
 
+/// Only a manual clock moves: `PUT /v1/clock` on a fleetd that runs on the
+/// system clock is a 409 `clock_not_manual`. (The test servers all run on a
+/// manual clock, so this one asks the router of a system-clock state.)
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_system_clock_cannot_be_moved() {
+    use tower::ServiceExt;
+    let s = Server::start(Db::Sqlite).await;
+    let mut config = s.state.config.clone();
+    config.clock = fleetd::config::ClockMode::System;
+    let system = fleetd::AppState::new(s.state.store.clone(), config);
+    let req = axum::http::Request::put("/v1/clock")
+        .header("authorization", format!("Bearer {}", s.op))
+        .header("content-type", "application/json")
+        .body(axum::body::Body::from(r#"{"advance_s": 60}"#))
+        .unwrap();
+    let res = fleetd::app(system).oneshot(req).await.unwrap();
+    assert_eq!(res.status(), StatusCode::CONFLICT);
+    let body = axum::body::to_bytes(res.into_body(), 4096).await.unwrap();
+    let v: Value = serde_json::from_slice(&body).unwrap();
+    assert_eq!(v["code"], "clock_not_manual", "{v}");
+    s.stop().await;
+}
+
 /// Retiring a bike or a rider revokes its tokens, and no new one is issued:
 /// `POST /v1/tokens` for a retired bike or rider is a 409 that stores nothing.
 async fn no_tokens_for_the_retired(db: Db) {
@@ -1017,6 +1038,8 @@ async fn no_tokens_for_the_retired(db: Db) {
         let (st, v) = s.post("/v1/tokens", Some(&s.op), body.clone()).await;
         assert_eq!(st, StatusCode::CONFLICT, "{body}: {v}");
         assert!(v["detail"].as_str().unwrap().contains("retired"), "{v}");
+        let code = format!("{}_retired", body["role"].as_str().unwrap());
+        assert_eq!(v["code"], code.as_str(), "{v}");
     }
     // Nor through the CLI's path (`fleetd token create`, auth::create_token).
     use fleetd::auth::{Role, create_token};
@@ -1088,6 +1111,7 @@ async fn unlock_deadline(db: Db) {
     );
     let (st, v) = s.act(&id2, "unlocked", &bike2_tok).await;
     assert_eq!(st, StatusCode::GONE, "{v}");
+    assert_eq!(v["code"], "reservation_expired", "{v}");
     let (_, v) = s
         .get(&format!("/v1/rentals/{id2}"), Some(&rider2_tok))
         .await;
@@ -1212,6 +1236,7 @@ async fn registration_retries(db: Db) {
     )
     .await;
     assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{v}");
+    assert_eq!(v["code"], "idempotency_key_reused", "{v}");
     assert_eq!(s.dump().await, before);
     // Retired since: no more tokens for it.
     let (st, _) = s
@@ -1226,6 +1251,7 @@ async fn registration_retries(db: Db) {
     let before = s.dump().await;
     let (st, v) = register("/v1/bikes", "reg-b1", bike_body).await;
     assert_eq!(st, StatusCode::CONFLICT, "{v}");
+    assert_eq!(v["code"], "bike_retired", "{v}");
     assert_eq!(s.dump().await, before);
     // Riders, with a chosen id: the retry is a 200, not "a rider with this id exists".
     let rider_body = json!({"id": "r-reg", "rider_type": "athletic"});
@@ -1243,8 +1269,9 @@ async fn registration_retries(db: Db) {
         .await;
     assert_eq!(st, StatusCode::OK);
     // Without a key a repeat is still a 409 (nothing to say it is a retry).
-    let (st, _) = s.post("/v1/riders", Some(&s.op), rider_body).await;
+    let (st, v) = s.post("/v1/riders", Some(&s.op), rider_body).await;
     assert_eq!(st, StatusCode::CONFLICT);
+    assert_eq!(v["code"], "riders_pkey", "{v}");
     s.stop().await;
 }
 on_both!(
@@ -1295,6 +1322,7 @@ async fn token_retries(db: Db) {
     let before = s.dump().await;
     let (st, v) = issue("tok-1", json!({"role": "operator"})).await;
     assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{v}");
+    assert_eq!(v["code"], "idempotency_key_reused", "{v}");
     assert_eq!(s.dump().await, before);
     // Without a key each request is a token of its own.
     let (st, _) = s.post("/v1/tokens", Some(&s.op), body.clone()).await;
@@ -1357,10 +1385,12 @@ async fn registration_is_atomic(db: Db) {
         )
         .await;
     assert!(st.is_server_error(), "{st} {v}");
+    assert_eq!(v["code"], "internal", "{v}");
     let (st, v) = s
         .post("/v1/riders", Some(&s.op), json!({"id": "r-half"}))
         .await;
     assert!(st.is_server_error(), "{st} {v}");
+    assert_eq!(v["code"], "internal", "{v}");
     assert_eq!(s.dump().await, before, "no bike or rider without its token");
     s.stop().await;
 }
@@ -1383,6 +1413,8 @@ async fn metrics_labels(db: Db) {
             .unwrap();
         assert_eq!(res.status(), StatusCode::METHOD_NOT_ALLOWED);
         assert_eq!(res.headers()["x-content-type-options"], "nosniff");
+        let v: Value = res.json().await.unwrap();
+        assert_eq!(v["code"], "method_not_allowed", "{v}");
     }
     let res = s
         .http
@@ -1492,6 +1524,7 @@ async fn ack_after_force_close_before_start(db: Db) {
         detail.contains("before the ride started") && detail.contains("keep the lock closed"),
         "{v}"
     );
+    assert_eq!(v["code"], "rental_closed_before_ride", "{v}");
     let after = s.dump().await;
     assert_eq!(after, before, "a refused acknowledgement changed state");
     assert!(
@@ -1741,6 +1774,7 @@ async fn cancel_after_deadline(db: Db) {
     s.clock.advance(chrono::Duration::minutes(16)).unwrap();
     let (st, v) = s.act(&id, "cancel", &rider).await;
     assert_eq!(st, StatusCode::GONE, "{v}");
+    assert_eq!(v["code"], "reservation_expired", "{v}");
     let (_, v) = s.get(&format!("/v1/rentals/{id}"), Some(&rider)).await;
     assert_eq!(v["state"], "expired", "{v}");
     s.stop().await;

@@ -135,6 +135,66 @@ fn the_spec_is_openapi_3_1_with_schemas_and_status_tables() {
     }
 }
 
+/// The codes of the Problem schema's table: (code, status) of each row.
+fn documented_code_rows(spec: &Value) -> Vec<(String, u16)> {
+    let text = spec["components"]["schemas"]["Problem"]["properties"]["code"]["description"]
+        .as_str()
+        .expect("Problem.code has a description");
+    text.lines()
+        .filter_map(|l| {
+            let cells: Vec<&str> = l.split('|').map(str::trim).collect();
+            let code = cells.get(1)?.strip_prefix('`')?.strip_suffix('`')?;
+            Some((code.to_owned(), cells.get(2)?.parse().ok()?))
+        })
+        .collect()
+}
+
+/// Every code the server can send (its one table, `Code::ALL`) is in the
+/// Problem schema's enum and its table with the same status, and in
+/// docs/FLEETD.md; and the spec documents no code the server does not send.
+#[test]
+fn every_problem_code_is_documented_and_every_documented_code_is_sent() {
+    use fleetd::http::error::Code;
+    let spec = spec();
+    let sent: BTreeSet<String> = Code::ALL.iter().map(|c| c.as_str().to_owned()).collect();
+    let listed: BTreeSet<String> =
+        spec["components"]["schemas"]["Problem"]["properties"]["code"]["enum"]
+            .as_array()
+            .expect("Problem.code has an enum")
+            .iter()
+            .map(|v| v.as_str().unwrap().to_owned())
+            .collect();
+    let undocumented: Vec<_> = sent.difference(&listed).collect();
+    let never_sent: Vec<_> = listed.difference(&sent).collect();
+    assert!(
+        undocumented.is_empty(),
+        "codes missing from openapi.yaml's Problem.code enum: {undocumented:?}"
+    );
+    assert!(
+        never_sent.is_empty(),
+        "openapi.yaml lists codes the server never sends: {never_sent:?}"
+    );
+    let table: std::collections::BTreeMap<String, u16> =
+        documented_code_rows(&spec).into_iter().collect();
+    for c in Code::ALL {
+        assert_eq!(
+            table.get(c.as_str()),
+            Some(&c.status().as_u16()),
+            "{c}: the Problem.code table gives another status, or none"
+        );
+    }
+    assert_eq!(table.len(), sent.len(), "a code is in the table twice");
+    let guide =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../docs/FLEETD.md"))
+            .unwrap();
+    for c in Code::ALL {
+        assert!(
+            guide.contains(&format!("`{c}`")),
+            "docs/FLEETD.md does not name the code {c}"
+        );
+    }
+}
+
 #[test]
 fn every_route_is_documented_and_every_documented_operation_is_routed() {
     let doc = documented(&spec());
@@ -175,6 +235,7 @@ async fn the_live_router_answers_every_documented_operation_with_a_documented_st
         );
         if !st.is_success() {
             assert_eq!(ct, "application/problem+json", "{m} {p}");
+            assert!(valid(&spec, "Problem", &body), "{m} {p}: {body}");
         }
     }
     s.stop().await;
@@ -382,7 +443,7 @@ async fn answers_match_the_documented_schemas() {
 }
 
 /// Whether `value` is valid for the component schema `name`.
-fn valid(spec: &Value, name: &str, value: &Value) -> bool {
+pub fn valid(spec: &Value, name: &str, value: &Value) -> bool {
     let root =
         json!({"$ref": format!("#/components/schemas/{name}"), "components": spec["components"]});
     jsonschema::options()

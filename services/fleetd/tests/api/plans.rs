@@ -197,6 +197,8 @@ async fn a_busy_planner_answers_503_with_retry_after_instead_of_queueing() {
     assert_eq!(res.status(), StatusCode::SERVICE_UNAVAILABLE);
     assert_eq!(res.headers()["retry-after"], "1");
     assert_eq!(res.headers()["content-type"], "application/problem+json");
+    let v: Value = res.json().await.unwrap();
+    assert_eq!(v["code"], "planner_busy", "{v}");
     // Released, the same request is planned.
     drop(held);
     let (st, v) = s.post("/v1/plans", Some(&rider_tok), body).await;
@@ -232,6 +234,8 @@ async fn a_routed_reservation_plans_within_the_planner_permits_and_only_for_a_re
     assert_eq!(res.status(), StatusCode::SERVICE_UNAVAILABLE);
     assert_eq!(res.headers()["retry-after"], "1");
     assert_eq!(res.headers()["content-type"], "application/problem+json");
+    let v: Value = res.json().await.unwrap();
+    assert_eq!(v["code"], "planner_busy", "{v}");
     assert_eq!(s.dump().await, before, "a 503 reserved nothing");
     // A route without elevations needs no planning and is served at once.
     let (st, v) = s
@@ -305,6 +309,7 @@ async fn a_plan_whose_request_timed_out_is_stopped_and_frees_the_planner() {
         StatusCode::SERVICE_UNAVAILABLE,
         "the request timed out: {v}"
     );
+    assert_eq!(v["code"], "timeout", "{v}");
     // Whenever the plan ends (a safety net of 5 min, not a speed requirement),
     // it must have ended abandoned.
     for _ in 0..6000 {
@@ -318,15 +323,7 @@ async fn a_plan_whose_request_timed_out_is_stopped_and_frees_the_planner() {
         1,
         "the plan never ended"
     );
-    let metrics = s
-        .http
-        .get(format!("{}/metrics", s.base))
-        .send()
-        .await
-        .unwrap()
-        .text()
-        .await
-        .unwrap();
+    let (_, _, metrics) = s.text("/metrics", None).await;
     assert!(
         metrics.contains("fleetd_plans_abandoned_total 1\n"),
         "the plan was not stopped by its request's end:\n{metrics}"

@@ -150,7 +150,10 @@ async fn two_processes_on_one_postgresql_behave_as_one_service() {
                 assert!(winner.is_none(), "two winners");
                 winner = Some((i, v["id"].as_str().unwrap().to_owned()));
             }
-            StatusCode::CONFLICT => conflicts += 1,
+            StatusCode::CONFLICT => {
+                assert_eq!(v["code"], "rentals_one_open_per_bike", "{v}");
+                conflicts += 1;
+            }
             other => panic!("unexpected {other}: {v}"),
         }
     }
