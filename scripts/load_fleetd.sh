@@ -35,8 +35,11 @@ if [ -n "${BIN_DIR:-}" ]; then
 else
   cargo build --profile "$PROFILE" -p fleetd --bin fleetd --example load >&2
   dir="$PROFILE"; [ "$PROFILE" = dev ] && dir=debug
-  BIN="target/$dir/fleetd"
-  LOAD="target/$dir/examples/load"
+  # Cargo builds into CARGO_TARGET_DIR when it is set (a build directory of
+  # one's own beside other builds): the binaries are there, not in ./target.
+  target="${CARGO_TARGET_DIR:-target}"
+  BIN="$target/$dir/fleetd"
+  LOAD="$target/$dir/examples/load"
 fi
 TMP="$(mktemp -d)"
 # The PostgreSQL database of the run, once created (dropped on exit, however

@@ -16,4 +16,5 @@ mod api {
     mod plans;
     mod replicas;
     mod roles;
+    mod storage_scale;
 }

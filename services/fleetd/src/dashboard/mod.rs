@@ -28,7 +28,6 @@ use serde::Deserialize;
 
 use crate::AppState;
 use crate::clock::{from_ms, rfc3339};
-use crate::domain::fleet::{SocSample, mean_soc_series};
 use crate::http::error::ApiResult;
 use crate::http::extract::{Auth, Query};
 use crate::http::fleet::build_summary;
@@ -167,20 +166,7 @@ async fn panel(State(s): State<AppState>, auth: Auth) -> ApiResult<impl IntoResp
     let sum = build_summary(&s, 86_400.0, s.config.low_soc).await?;
     let now = s.now_ms();
     let from = now - 86_400_000;
-    let mut samples: Vec<SocSample> = s
-        .store
-        .reports_since(from, 200_000)
-        .await?
-        .into_iter()
-        .map(|r| SocSample {
-            after_ride: r.source == "lock",
-            bike_id: r.bike_id,
-            at_ms: r.at,
-            soc: r.soc,
-        })
-        .collect();
-    samples.sort_by_key(|x| x.at_ms);
-    let series = mean_soc_series(&samples, from, now, 48);
+    let series = s.store.mean_soc_series(from, now, 48).await?;
     const OPEN: [&str; 3] = ["reserved", "unlocking", "active"];
     const LOST: [&str; 1] = ["lost_contact"];
     let open = s.store.rentals_in_states(&OPEN, LIST_ROWS).await?;

@@ -64,7 +64,10 @@ const RIDER_SELECT: &str = "SELECT r.id, r.name, r.rider_type, r.created_at, r.r
      FROM riders r LEFT JOIN profiles p ON p.rider_id = r.id";
 
 /// The PostgreSQL event feed ([`Store::events`]): the events after the
-/// cursor's position (xid, id), of transactions older than the horizon.
+/// cursor's position (xid, id), of transactions older than the horizon,
+/// followed by `$bike` (empty for the whole feed, or the predicate of one
+/// bike, see [`EVENTS_FEED_POSTGRES_BIKE`]). `$1` the cursor, `$2` the event
+/// type or '', `$3` the page size, `$4` the bike.
 ///
 /// The horizon is the oldest transaction running in the statement's snapshot
 /// (its `pg_snapshot_xip`; the snapshot's `xmax` if none runs), leaving out
@@ -79,7 +82,10 @@ const RIDER_SELECT: &str = "SELECT r.id, r.name, r.rider_type, r.created_at, r.r
 ///
 /// The cursor's xid is its event's, or (a cursor no event has, made by hand)
 /// the nearest event's before it; '0' before the first.
-const EVENTS_FEED_POSTGRES: &str = "WITH s AS (SELECT pg_current_snapshot() AS snap),
+macro_rules! events_feed_postgres {
+    ($bike:literal) => {
+        concat!(
+            "WITH s AS (SELECT pg_current_snapshot() AS snap),
      h AS (SELECT COALESCE(
                (SELECT MIN(x) FROM s, pg_snapshot_xip(s.snap) AS x
                 WHERE NOT EXISTS (
@@ -91,9 +97,39 @@ const EVENTS_FEED_POSTGRES: &str = "WITH s AS (SELECT pg_current_snapshot() AS s
 SELECT id, bike_id, event_type, reason, at, rental_id, battery_level, lat, lon FROM events, h
 WHERE (xid, id) > (COALESCE((SELECT c.xid FROM events c WHERE c.id <= $1
                              ORDER BY c.id DESC LIMIT 1), '0'::xid8), $1)
-  AND xid < h.horizon
-  AND ($2 = '' OR bike_id = $2) AND ($3 = '' OR event_type = $3)
-ORDER BY xid, id LIMIT $4";
+  AND xid < h.horizon",
+            $bike,
+            " AND ($2 = '' OR event_type = $2)
+ORDER BY xid, id LIMIT $3"
+        )
+    };
+}
+
+/// The whole PostgreSQL feed ([`events_feed_postgres!`]), read in (xid, id)
+/// order through the index `events_feed` (migration 0009).
+const EVENTS_FEED_POSTGRES: &str = events_feed_postgres!("");
+
+/// One bike's PostgreSQL feed ([`events_feed_postgres!`]). A statement of its
+/// own rather than `($4 = '' OR bike_id = $4)` in the one above: that
+/// predicate is true for every row when no bike is asked for, so no plan
+/// (and none of the generic plans PostgreSQL keeps for a prepared statement)
+/// can look the bike up in an index. Here `bike_id = $4` and the cursor
+/// are both conditions on `events_by_bike (bike_id, xid, id)` (migration
+/// 0010): the bike's events are read from the cursor on, in the feed's order,
+/// until the page is full. The horizon and the cursor are the whole feed's,
+/// so a bike's page never passes an event that commits later either.
+const EVENTS_FEED_POSTGRES_BIKE: &str = events_feed_postgres!(" AND bike_id = $4");
+
+/// The SQLite feed, in id order (one writer: ids commit in order); `$1` the
+/// cursor, `$2` the event type or '', `$3` the page size.
+const EVENTS_FEED_SQLITE: &str =
+    "SELECT id, bike_id, event_type, reason, at, rental_id, battery_level, lat, lon
+     FROM events WHERE id > $1 AND ($2 = '' OR event_type = $2) ORDER BY id LIMIT $3";
+
+/// One bike's SQLite feed, through `events_by_bike (bike_id, id)` (migration
+/// 0010), for the reason given at [`EVENTS_FEED_POSTGRES_BIKE`]; `$4` the bike.
+const EVENTS_FEED_SQLITE_BIKE: &str = "SELECT id, bike_id, event_type, reason, at, rental_id, battery_level, lat, lon
+     FROM events WHERE bike_id = $4 AND id > $1 AND ($2 = '' OR event_type = $2) ORDER BY id LIMIT $3";
 
 /// Filter of the bike list.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -581,6 +617,13 @@ impl Store {
     /// Every SoC sample of all bikes since `from`, ordered by bike then time,
     /// read `page_rows` rows per query.
     ///
+    /// The whole window in memory: no request path may call it (30 days of
+    /// 2 000 bikes are about 6 million rows). The summary's idle drain and the
+    /// dashboard's mean SoC, its callers until migration 0010, are aggregates
+    /// in SQL now ([`Store::idle_drain_wh`], [`Store::mean_soc_series`]); it
+    /// stays for the test that pins its paging
+    /// (`soc_samples_of_a_window_are_read_in_full_whatever_their_number`).
+    ///
     /// All of them: this was one query with `LIMIT`, ordered by bike, and a
     /// window holding more samples than the limit silently lost every sample
     /// of the bikes that sort last (2 000 bikes reporting every 15 minutes
@@ -645,7 +688,9 @@ impl Store {
     /// event after it, is served by a later page once it ended; a transaction
     /// left open therefore holds the feed back (not the writes) until it ends.
     /// Transactions of other databases of the cluster do not: see
-    /// [`EVENTS_FEED_POSTGRES`].
+    /// [`events_feed_postgres!`]. One bike's feed is a statement of its own,
+    /// so that it reads that bike's rows through an index
+    /// ([`EVENTS_FEED_POSTGRES_BIKE`]).
     pub async fn events(
         &self,
         after_id: i64,
@@ -653,28 +698,111 @@ impl Store {
         event_type: Option<&str>,
         limit: i64,
     ) -> StoreResult<Vec<EventRow>> {
-        let sql = match self.backend {
-            super::Backend::Sqlite => {
-                "SELECT id, bike_id, event_type, reason, at, rental_id, battery_level, lat, lon FROM events
-                 WHERE id > $1 AND ($2 = '' OR bike_id = $2) AND ($3 = '' OR event_type = $3)
-                 ORDER BY id LIMIT $4"
-            }
-            super::Backend::Postgres => EVENTS_FEED_POSTGRES,
+        let sql = match (self.backend, bike_id) {
+            (super::Backend::Sqlite, None) => EVENTS_FEED_SQLITE,
+            (super::Backend::Sqlite, Some(_)) => EVENTS_FEED_SQLITE_BIKE,
+            (super::Backend::Postgres, None) => EVENTS_FEED_POSTGRES,
+            (super::Backend::Postgres, Some(_)) => EVENTS_FEED_POSTGRES_BIKE,
         };
-        sqlx::query_as::<_, EventRow>(sql)
+        let mut q = sqlx::query_as::<_, EventRow>(sql)
             .bind(after_id)
-            .bind(bike_id.unwrap_or(""))
             .bind(event_type.unwrap_or(""))
-            .bind(limit)
-            .fetch_all(&self.read)
-            .await
-            .map_err(db)
+            .bind(limit);
+        if let Some(bike) = bike_id {
+            q = q.bind(bike);
+        }
+        q.fetch_all(&self.read).await.map_err(db)
     }
 }
 
 #[cfg(test)]
 mod tests {
-    use super::OPEN_RENTAL_STATES;
+    use super::*;
+
+    /// The plan of `sql` with the parameters of one bike's first page, as the
+    /// lines SQLite's `EXPLAIN QUERY PLAN` prints.
+    async fn sqlite_plan(store: &Store, sql: &str) -> String {
+        use sqlx::Row;
+        let rows = sqlx::query(&format!("EXPLAIN QUERY PLAN {sql}"))
+            .bind(0i64)
+            .bind("")
+            .bind(100i64)
+            .bind("b7")
+            .fetch_all(&store.read)
+            .await
+            .unwrap();
+        rows.iter()
+            .map(|r| r.get::<String, _>("detail"))
+            .collect::<Vec<_>>()
+            .join("\n")
+    }
+
+    /// One bike's event feed looks the bike up in `events_by_bike` (migration
+    /// 0010) instead of walking the whole log. SQLite: its plan for the
+    /// statement. PostgreSQL: on 20 000 events of 200 bikes, analysed, the
+    /// generic plan, which is the one a prepared statement may settle on
+    /// (sqlx prepares every query) and which cannot fold a `$4 = ''` away
+    /// as a plan for given values can.
+    #[tokio::test]
+    async fn one_bikes_event_feed_is_read_through_its_index() {
+        use sqlx::{Connection, Row};
+        let dir = tempfile::tempdir().unwrap();
+        let url = format!("sqlite://{}", dir.path().join("feed.db").display());
+        let store = Store::connect(&url).await.unwrap();
+        store.migrate().await.unwrap();
+        let plan = sqlite_plan(&store, EVENTS_FEED_SQLITE_BIKE).await;
+        assert!(
+            plan.contains("INDEX events_by_bike (bike_id=? AND id>?)"),
+            "{plan}"
+        );
+        store.close().await;
+
+        let admin = std::env::var("DATABASE_URL_PG")
+            .unwrap_or_else(|_| "postgres://postgres@127.0.0.1:5432/test".into());
+        let name = format!("fleetd_u_{}", uuid::Uuid::new_v4().simple());
+        let mut c = sqlx::PgConnection::connect(&admin).await.unwrap();
+        sqlx::query(&format!("CREATE DATABASE {name}"))
+            .execute(&mut c)
+            .await
+            .unwrap();
+        let url = format!("{}/{name}", admin.rsplit_once('/').unwrap().0);
+        let store = Store::connect(&url).await.unwrap();
+        store.migrate().await.unwrap();
+        let mut conn = store.read.acquire().await.unwrap();
+        for sql in [
+            "INSERT INTO bikes (id, bike_type, soc, lat, lon, status, public_id, last_reported, created_at)
+             SELECT 'b' || i, 'parallel', 0.5, 45.0, 7.0, 'in_service', 'v' || i, 0, 0
+             FROM generate_series(1, 200) AS i",
+            "INSERT INTO events (bike_id, event_type, at)
+             SELECT 'b' || (i % 200 + 1), 'trip_end', i FROM generate_series(1, 20000) AS i",
+            "ANALYZE events",
+            "SET plan_cache_mode = force_generic_plan",
+        ] {
+            sqlx::query(sql).execute(&mut *conn).await.unwrap();
+        }
+        sqlx::raw_sql(&format!(
+            "PREPARE feed (bigint, text, bigint, text) AS {EVENTS_FEED_POSTGRES_BIKE}"
+        ))
+        .execute(&mut *conn)
+        .await
+        .unwrap();
+        let rows = sqlx::query("EXPLAIN EXECUTE feed (0, '', 100, 'b7')")
+            .fetch_all(&mut *conn)
+            .await
+            .unwrap();
+        let plan: Vec<String> = rows.iter().map(|r| r.get::<String, _>(0)).collect();
+        let plan = plan.join("\n");
+        drop(conn);
+        store.close().await;
+        sqlx::query(&format!("DROP DATABASE {name} WITH (FORCE)"))
+            .execute(&mut c)
+            .await
+            .unwrap();
+        assert!(
+            plan.contains("Index Cond: ((bike_id = $4)") && plan.contains(" events_by_bike "),
+            "{plan}"
+        );
+    }
 
     /// The queries' open-rental predicate is the partial indexes' own, on both backends.
     #[test]

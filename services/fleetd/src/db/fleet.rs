@@ -1,7 +1,33 @@
-//! Fleet-wide aggregates: ride statistics, energy, rentals by state.
+//! Fleet-wide aggregates: ride statistics, energy, the mean-SoC series,
+//! rentals by state. Each is one query whose answer has a fixed size, however
+//! many rows it reads: the windows of SoC samples hold millions of rows in a
+//! large fleet (2 000 bikes reporting every 15 minutes leave about 6 million
+//! in 30 days), and none of them is ever held in fleetd's memory.
 
+use super::bikes::OPEN_RENTAL_STATES;
 use super::{Store, StoreResult, db};
-use crate::domain::fleet::RideAggregate;
+use crate::domain::fleet::{self, RideAggregate, SocBucketSums};
+
+/// Each SoC sample of the window with the SoC of the same bike's previous
+/// sample in the window (`prev_soc`, NULL for its first): the pairs of
+/// consecutive samples that [`fleet::idle_drain_wh`] and
+/// [`fleet::mean_soc_series`] walk, ordered as they order them (time, then id,
+/// so two samples of one bike at the same millisecond follow their insertion).
+/// `$1` is the window's start; only pairs inside the window are formed.
+/// SQLite has window functions since 3.25, so one text serves both databases.
+/// The database sorts the window by bike on its own terms (PostgreSQL within
+/// `work_mem`, then on disk; SQLite's sorter spills to a temporary file too).
+macro_rules! window_pairs {
+    ($upper:literal) => {
+        concat!(
+            "(SELECT at, soc, source,
+                     LAG(soc) OVER (PARTITION BY bike_id ORDER BY at, id) AS prev_soc
+              FROM bike_reports WHERE at >= $1",
+            $upper,
+            ") w"
+        )
+    };
+}
 
 impl Store {
     /// Completed rides whose bike-reported end lies within `window_ms` of the
@@ -71,11 +97,102 @@ impl Store {
         .map_err(db)
     }
 
-    /// Number of rentals in each state.
+    /// Energy drained while idle since `from`, Wh: [`fleet::idle_drain_wh`]
+    /// (its specification) as one SQL aggregate. The drops between consecutive
+    /// samples of each bike whose later sample is not a lock report (a lock
+    /// report ends a ride: its drop was ridden, not idled), summed and times
+    /// the capacity. Replaces reading every sample of the window into memory
+    /// and folding them here; the answer is one number.
+    pub async fn idle_drain_wh(&self, from: i64, capacity_wh: f64) -> StoreResult<f64> {
+        let (drop,): (Option<f64>,) = sqlx::query_as(concat!(
+            "SELECT SUM(prev_soc - soc) FROM ",
+            window_pairs!(""),
+            " WHERE source <> 'lock' AND soc < prev_soc"
+        ))
+        .bind(from)
+        .fetch_one(&self.read)
+        .await
+        .map_err(db)?;
+        Ok(drop.unwrap_or(0.0) * capacity_wh)
+    }
+
+    /// The fleet's mean SoC at the end of each of `buckets` steps from `from`
+    /// to `to`: [`fleet::mean_soc_series`] (its specification), from one SQL
+    /// aggregate of at most `buckets` rows.
+    ///
+    /// The mean at a bucket's end is the sum of every bike's latest SoC over
+    /// the bikes seen so far. Each sample adds its SoC less its bike's previous
+    /// one (its whole SoC if it is the bike's first in the window), so these
+    /// additions summed per bucket ([`SocBucketSums`], the bucket computed in
+    /// integers as [`fleet::series_bucket_of`] does, except that a sample at
+    /// `from` itself gets 0 here, which the running totals count in the
+    /// first bucket as that function does) and then run through the
+    /// buckets in order give every bike's latest SoC without holding one row
+    /// per bike or per sample anywhere in fleetd. Chosen over streaming the
+    /// window's rows into a map of the latest SoC per bike (also bounded, by
+    /// the bikes): that reads every sample over the connection and through
+    /// sqlx's row conversion (about 200 000 a day at 2 000 bikes), and needs a
+    /// stream consumer fleetd does not depend on; here the database reads them
+    /// where they lie and hands over 48 rows.
+    pub async fn mean_soc_series(
+        &self,
+        from: i64,
+        to: i64,
+        buckets: usize,
+    ) -> StoreResult<Vec<(i64, Option<f64>)>> {
+        let n = buckets.max(1) as i64;
+        let span = (to - from).max(1);
+        let rows: Vec<(i64, f64, i64)> = sqlx::query_as(concat!(
+            "SELECT ((at - $1) * $3 + $4 - 1) / $4 AS bucket,
+                    SUM(soc - COALESCE(prev_soc, 0)) AS soc_change,
+                    SUM(CASE WHEN prev_soc IS NULL THEN 1 ELSE 0 END) AS new_bikes
+             FROM ",
+            window_pairs!(" AND at <= $2"),
+            " GROUP BY 1 ORDER BY 1"
+        ))
+        .bind(from)
+        .bind(from + span)
+        .bind(n)
+        .bind(span)
+        .fetch_all(&self.read)
+        .await
+        .map_err(db)?;
+        let sums: Vec<SocBucketSums> = rows
+            .into_iter()
+            .map(|(bucket, soc_change, new_bikes)| SocBucketSums {
+                bucket,
+                soc_change,
+                new_bikes,
+            })
+            .collect();
+        Ok(fleet::mean_soc_from_bucket_sums(&sums, from, to, buckets))
+    }
+
+    /// Number of rentals in each state that has any, ordered by state: the
+    /// same rows as `SELECT state, COUNT(*) FROM rentals GROUP BY state`, for
+    /// `/metrics` and the fleet summary, without reading every rental ever made.
+    ///
+    /// Open rentals (at most one per bike) are counted from the table through
+    /// the state index (`rentals_by_state`, whose leading column is the state).
+    /// Closed ones grow without bound, so their counts are kept in
+    /// `rental_state_counts` by triggers on `rentals` (migration 0010) rather
+    /// than by the Rust code of each transition: every statement that changes
+    /// a state (the lock report, written differently per backend, the sweep's
+    /// bulk updates, transitions, seeds) moves the count in its own
+    /// transaction, with nothing to forget in a new code path. On PostgreSQL
+    /// the counts are spread over shards so that concurrent lock reports do not
+    /// queue on one counter row; here they are summed. One statement, so one
+    /// snapshot: the two halves always agree with each other.
     pub async fn rentals_by_state(&self) -> StoreResult<Vec<(String, i64)>> {
-        sqlx::query_as("SELECT state, COUNT(*) FROM rentals GROUP BY state ORDER BY state")
-            .fetch_all(&self.read)
-            .await
-            .map_err(db)
+        sqlx::query_as(&format!(
+            "SELECT state, COUNT(*) AS n FROM rentals WHERE state IN {OPEN_RENTAL_STATES} GROUP BY state
+             UNION ALL
+             SELECT state, CAST(SUM(n) AS BIGINT) AS n FROM rental_state_counts
+             GROUP BY state HAVING SUM(n) <> 0
+             ORDER BY state"
+        ))
+        .fetch_all(&self.read)
+        .await
+        .map_err(db)
     }
 }

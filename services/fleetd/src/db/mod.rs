@@ -315,6 +315,7 @@ impl Store {
             ("api_tokens", "id"),
             ("manual_clock", "id"),
             ("registrations", "idempotency_key"),
+            ("rental_state_counts", "state, shard"),
         ];
         let mut out = serde_json::Map::new();
         for (t, key) in tables {

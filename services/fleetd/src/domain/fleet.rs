@@ -110,7 +110,12 @@ pub struct SocSample {
 
 /// Energy drained while idle, Wh: the SoC drops between consecutive samples of
 /// a bike that are not across a ride (a lock report ends a ride), times the
-/// capacity. `samples` must be ordered by bike, then time.
+/// capacity. `samples` must be ordered by bike, then time (then id, for
+/// samples of one bike at the same time).
+///
+/// The specification of `Store::idle_drain_wh`, which computes the same sum
+/// in SQL (a test holds the two equal): a window of 30 days of a large fleet
+/// is millions of samples, too many to hand over as a slice.
 pub fn idle_drain_wh(samples: &[SocSample], capacity_wh: f64) -> f64 {
     samples
         .windows(2)
@@ -119,9 +124,35 @@ pub fn idle_drain_wh(samples: &[SocSample], capacity_wh: f64) -> f64 {
         .sum()
 }
 
+/// End of bucket `b` (1 ..= `buckets`) of the mean-SoC series over
+/// `from_ms..to_ms`: `from_ms + span · b / buckets` in whole milliseconds,
+/// rounded down, with the span at least 1 ms. Integer arithmetic, so that the
+/// store's SQL can find each sample's bucket exactly (see
+/// [`series_bucket_of`]); the last bucket ends at `to_ms`.
+pub fn series_bucket_end(from_ms: i64, to_ms: i64, buckets: usize, b: usize) -> i64 {
+    let span = i128::from((to_ms - from_ms).max(1));
+    let n = buckets.max(1) as i128;
+    from_ms + (span * b as i128 / n) as i64
+}
+
+/// The bucket of a sample at `at_ms` (`from_ms ..= to_ms`): the first `b` whose
+/// [`series_bucket_end`] is at or after it, i.e. `max(1, ⌈(at − from) · n /
+/// span⌉)`, because `⌊span · b / n⌋ ≥ x` exactly when `span · b / n ≥ x` for a
+/// whole number x. The store's SQL computes the same expression.
+pub fn series_bucket_of(from_ms: i64, to_ms: i64, buckets: usize, at_ms: i64) -> usize {
+    let span = i128::from((to_ms - from_ms).max(1));
+    let n = buckets.max(1) as i128;
+    let x = i128::from(at_ms - from_ms);
+    ((x * n + span - 1) / span).max(1) as usize
+}
+
 /// Fleet mean SoC at the end of each of `buckets` equal steps from `from_ms` to
-/// `to_ms`: the mean of each bike's latest sample so far. `samples` must be
-/// ordered by time. Buckets before any sample are `None`.
+/// `to_ms` ([`series_bucket_end`]): the mean of each bike's latest sample so far.
+/// `samples` must be ordered by time (then id, for samples of one bike at the
+/// same time). Buckets before any sample are `None`.
+///
+/// The specification of `Store::mean_soc_series`, which gets the same series
+/// from one SQL aggregate ([`mean_soc_from_bucket_sums`]).
 pub fn mean_soc_series(
     samples: &[SocSample],
     from_ms: i64,
@@ -129,11 +160,10 @@ pub fn mean_soc_series(
     buckets: usize,
 ) -> Vec<(i64, Option<f64>)> {
     let mut latest: std::collections::HashMap<&str, f64> = std::collections::HashMap::new();
-    let step = ((to_ms - from_ms).max(1) as f64 / buckets.max(1) as f64).max(1.0);
     let mut out = Vec::with_capacity(buckets);
     let mut i = 0;
     for b in 1..=buckets {
-        let t = from_ms + (step * b as f64) as i64;
+        let t = series_bucket_end(from_ms, to_ms, buckets, b);
         while i < samples.len() && samples[i].at_ms <= t {
             latest.insert(&samples[i].bike_id, samples[i].soc);
             i += 1;
@@ -142,6 +172,44 @@ pub fn mean_soc_series(
         out.push((t, mean));
     }
     out
+}
+
+/// What one bucket of the mean-SoC series adds, as the store aggregates the
+/// samples of the window: each sample adds its SoC less the bike's previous
+/// sample's in the window (its whole SoC if it is the bike's first), so the
+/// additions up to a bucket sum to the SoC of every bike's latest sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SocBucketSums {
+    /// Bucket, 1 ..= buckets ([`series_bucket_of`]; 0 counts as 1).
+    pub bucket: i64,
+    /// Sum of the samples' SoC changes, fraction.
+    pub soc_change: f64,
+    /// Bikes whose first sample of the window falls in this bucket.
+    pub new_bikes: i64,
+}
+
+/// The mean-SoC series ([`mean_soc_series`]) from the per-bucket sums, in
+/// bucket order (a bucket without samples may be missing; a bucket 0 counts in
+/// the first): running totals of the fleet's summed latest SoC and of the
+/// bikes seen, divided at each bucket's end.
+pub fn mean_soc_from_bucket_sums(
+    sums: &[SocBucketSums],
+    from_ms: i64,
+    to_ms: i64,
+    buckets: usize,
+) -> Vec<(i64, Option<f64>)> {
+    let (mut soc_total, mut bikes) = (0.0, 0i64);
+    let mut next = sums.iter().peekable();
+    (1..=buckets)
+        .map(|b| {
+            while let Some(s) = next.next_if(|s| s.bucket <= b as i64) {
+                soc_total += s.soc_change;
+                bikes += s.new_bikes;
+            }
+            let mean = (bikes > 0).then(|| soc_total / bikes as f64);
+            (series_bucket_end(from_ms, to_ms, buckets, b), mean)
+        })
+        .collect()
 }
 
 /// The battery event a SoC change crosses into, if any: `battery_low` on
@@ -249,6 +317,80 @@ mod tests {
             sample("b", 10, 0.78, false), // idle: 0.02
         ];
         assert!((idle_drain_wh(&s, 100.0) - 3.0).abs() < 1e-9);
+    }
+
+    /// The bucket a sample is put in is the first whose end is at or after
+    /// it, for spans that divide evenly and spans that do not, and for a
+    /// window shorter than its buckets.
+    #[test]
+    fn a_sample_goes_to_the_first_bucket_ending_at_or_after_it() {
+        for (from, to, n) in [
+            (0, 30, 3),
+            (1_000, 87_400_000, 48),
+            (5, 5 + 86_399_999, 48),
+            (7, 107, 48),
+            (0, 10, 48),
+            (100, 100, 4),
+        ] {
+            let last = series_bucket_end(from, to, n, n);
+            assert_eq!(last, from + (to - from).max(1), "{from}..{to}/{n}");
+            let step = ((last - from) / 997).max(1);
+            let mut at = from;
+            while at <= last {
+                let b = series_bucket_of(from, to, n, at);
+                assert!((1..=n).contains(&b), "{at}: bucket {b}");
+                assert!(series_bucket_end(from, to, n, b) >= at, "{at}: bucket {b}");
+                if b > 1 {
+                    assert!(
+                        series_bucket_end(from, to, n, b - 1) < at,
+                        "{at}: bucket {b}"
+                    );
+                }
+                at += step;
+            }
+        }
+    }
+
+    /// The series built from per-bucket sums (what the store's SQL returns) is
+    /// the series of the specification.
+    #[test]
+    fn bucket_sums_give_the_latest_sample_mean() {
+        let s = vec![
+            sample("a", 5, 0.4, false),
+            sample("b", 15, 0.8, false),
+            sample("a", 25, 0.6, false),
+        ];
+        let sums = [
+            SocBucketSums {
+                bucket: 1,
+                soc_change: 0.4,
+                new_bikes: 1,
+            },
+            SocBucketSums {
+                bucket: 2,
+                soc_change: 0.8,
+                new_bikes: 1,
+            },
+            SocBucketSums {
+                bucket: 3,
+                soc_change: 0.6 - 0.4,
+                new_bikes: 0,
+            },
+        ];
+        let want = mean_soc_series(&s, 0, 30, 3);
+        let got = mean_soc_from_bucket_sums(&sums, 0, 30, 3);
+        assert_eq!(got.len(), want.len());
+        for (g, w) in got.iter().zip(&want) {
+            assert_eq!(g.0, w.0);
+            assert!(
+                (g.1.unwrap() - w.1.unwrap()).abs() < 1e-12,
+                "{got:?} {want:?}"
+            );
+        }
+        assert_eq!(
+            mean_soc_from_bucket_sums(&sums[1..], 0, 30, 2)[0],
+            (15, None)
+        );
     }
 
     #[test]

@@ -15,7 +15,7 @@ use super::views;
 use crate::AppState;
 use crate::clock::{from_ms, rfc3339};
 use crate::domain::check;
-use crate::domain::fleet::{self, HistogramBin, SocSample};
+use crate::domain::fleet::{self, HistogramBin};
 use crate::domain::setpoint::StatsSource;
 
 /// Routes.
@@ -132,19 +132,10 @@ pub async fn build_summary(s: &AppState, window_s: f64, low_soc: f64) -> ApiResu
     risk.truncate(50);
     let from = now - (window_s * 1000.0) as i64;
     let (harvested_wh, rides) = s.store.harvested_since(from).await?;
-    let samples: Vec<SocSample> = s
+    let idle_drained_wh = s
         .store
-        .reports_since(from, 200_000)
-        .await?
-        .into_iter()
-        .map(|r| SocSample {
-            after_ride: r.source == "lock",
-            bike_id: r.bike_id,
-            at_ms: r.at,
-            soc: r.soc,
-        })
-        .collect();
-    let idle_drained_wh = fleet::idle_drain_wh(&samples, s.bike.battery.capacity_wh);
+        .idle_drain_wh(from, s.bike.battery.capacity_wh)
+        .await?;
     let (st, source) = s.fleet_stats().await?;
     let mut rentals = serde_json::Map::new();
     for (state, n) in s.store.rentals_by_state().await? {
