@@ -133,13 +133,19 @@ async fn soc_aggregates(db: Db) {
     }
     c.close().await.unwrap();
     let all = samples_of(&s.dump().await);
-    let same_ms = all
-        .windows(2)
-        .filter(|w| w[0].1.bike_id == w[1].1.bike_id && w[0].1.at_ms == w[1].1.at_ms)
-        .count();
+    // The data set has what it is meant to have: samples of one bike at the
+    // same millisecond whose SoC differs, so that their order matters.
+    let mut at_once: BTreeMap<(&str, i64), Vec<f64>> = BTreeMap::new();
+    for (_, x) in &all {
+        at_once
+            .entry((&x.bike_id, x.at_ms))
+            .or_default()
+            .push(x.soc);
+    }
+    let ties = at_once.values().filter(|socs| socs.len() > 1).count();
     assert!(
-        all.len() > 1_400 && same_ms > 0,
-        "{same_ms} of {}",
+        all.len() > 1_400 && ties > 100,
+        "{ties} ties in {}",
         all.len()
     );
 
@@ -232,7 +238,7 @@ on_both!(
     soc_aggregates
 );
 
-/// Rentals by state from `rows` (the store's dump of `rentals`): the recount.
+/// Rentals by state counted one by one from the store's dump: the recount.
 fn recount(dump: &Value) -> Vec<(String, i64)> {
     let mut by: BTreeMap<String, i64> = BTreeMap::new();
     for r in dump["rentals"].as_array().unwrap() {
@@ -257,6 +263,23 @@ async fn counts_are_a_recount(s: &Server, after: &str) {
         .map(|(k, n)| (k.clone(), n.as_i64().unwrap()))
         .collect();
     assert_eq!(summary, want, "summary after {after}");
+    let res = s
+        .http
+        .get(format!("{}/metrics", s.base))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(res.status(), StatusCode::OK);
+    let text = res.text().await.unwrap();
+    let metrics: Vec<(String, i64)> = text
+        .lines()
+        .filter_map(|l| l.strip_prefix("fleetd_rentals{state=\""))
+        .map(|l| {
+            let (state, n) = l.split_once("\"} ").unwrap();
+            (state.to_owned(), n.parse().unwrap())
+        })
+        .collect();
+    assert_eq!(metrics, want, "/metrics after {after}");
 }
 
 /// A new reservation's id.
@@ -282,9 +305,10 @@ async fn lock(s: &Server, rental: &str, bike_token: &str) -> (StatusCode, Value)
 /// step: cancels, a reservation force-closed, a ride force-closed and then
 /// locked late, completions, expiries by the sweep, by a cancel past the
 /// deadline and by a new reservation of the same rider, lost contacts, late
-/// lock reports of lost rides (until none is left lost), a burst of concurrent lock reports (PostgreSQL:
-/// their counter rows are taken at random, several at once), and a replayed
-/// and a conflicting lock report, which change nothing.
+/// lock reports of lost rides (until none is left lost), a burst of
+/// concurrent lock reports (PostgreSQL: their counter rows are taken at
+/// random, several at once), and a replayed and a conflicting lock report,
+/// which change nothing.
 async fn rental_counts(db: Db) {
     let s = Server::start(db).await;
     let mut bikes = Vec::new();
