@@ -161,6 +161,26 @@ fn pct(x: f64) -> String {
     format!("{:.1} %", x * 100.0)
 }
 
+/// The points of the mean-SoC panel's polyline, `"x,y"` in the SVG's
+/// pixels: one per bucket that has a mean, x by the bucket's place in the
+/// window (the plot spans x 30..410), y by the SoC (0 at y 160, 1 at y 10).
+/// Buckets without samples leave a gap in x rather than a point at 0 %.
+pub fn mean_soc_points(series: &[(i64, Option<f64>)]) -> Vec<String> {
+    series
+        .iter()
+        .enumerate()
+        .filter_map(|(i, (_, m))| {
+            m.map(|m| {
+                format!(
+                    "{:.1},{:.1}",
+                    30.0 + 380.0 * (i as f64 + 1.0) / series.len() as f64,
+                    160.0 - 150.0 * m
+                )
+            })
+        })
+        .collect()
+}
+
 async fn panel(State(s): State<AppState>, auth: Auth) -> ApiResult<impl IntoResponse> {
     auth.operator()?;
     let sum = build_summary(&s, 86_400.0, s.config.low_soc).await?;
@@ -236,19 +256,7 @@ async fn panel(State(s): State<AppState>, auth: Auth) -> ApiResult<impl IntoResp
 
     // Mean SoC over the last day.
     h.push_str(r##"<section><h2>fleet mean SoC, last 24 h</h2><svg id="mean-soc-series" width="420" height="180" role="img" aria-label="mean SoC over time"><rect x="30" y="10" width="380" height="150" fill="#fff" stroke="#ccc"/>"##);
-    let pts: Vec<String> = series
-        .iter()
-        .enumerate()
-        .filter_map(|(i, (_, m))| {
-            m.map(|m| {
-                format!(
-                    "{:.1},{:.1}",
-                    30.0 + 380.0 * (i as f64 + 1.0) / series.len() as f64,
-                    160.0 - 150.0 * m
-                )
-            })
-        })
-        .collect();
+    let pts = mean_soc_points(&series);
     let _ = write!(
         h,
         r##"<polyline points="{}" fill="none" stroke="#1565c0" stroke-width="2"/><text x="2" y="14" font-size="10">100%</text><text x="8" y="162" font-size="10">0%</text></svg><small id="series-points">{} points</small></section>"##,

@@ -614,61 +614,6 @@ impl Store {
         Ok(rows)
     }
 
-    /// Every SoC sample of all bikes since `from`, ordered by bike then time,
-    /// read `page_rows` rows per query.
-    ///
-    /// The whole window in memory: no request path may call it (30 days of
-    /// 2 000 bikes are about 6 million rows). The summary's idle drain and the
-    /// dashboard's mean SoC, its callers until migration 0010, are aggregates
-    /// in SQL now ([`Store::idle_drain_wh`], [`Store::mean_soc_series`]); it
-    /// stays for the test that pins its paging
-    /// (`soc_samples_of_a_window_are_read_in_full_whatever_their_number`).
-    ///
-    /// All of them: this was one query with `LIMIT`, ordered by bike, and a
-    /// window holding more samples than the limit silently lost every sample
-    /// of the bikes that sort last (2 000 bikes reporting every 15 minutes
-    /// pass 200 000 within a day), so the summary's idle drain and the
-    /// dashboard's mean SoC left them out. The pages follow the time index
-    /// (`bike_reports_by_time`) with the cursor (at, id), so each query reads
-    /// only its own rows; the rows are then put in bike order here. Samples
-    /// written while the pages are read may or may not be included.
-    pub async fn reports_since(&self, from: i64, page_rows: i64) -> StoreResult<Vec<ReportRow>> {
-        #[derive(sqlx::FromRow)]
-        struct Paged {
-            id: i64,
-            #[sqlx(flatten)]
-            row: ReportRow,
-        }
-        let page_rows = page_rows.max(1);
-        let mut all: Vec<Paged> = Vec::new();
-        let (mut at, mut id) = (from, i64::MIN);
-        loop {
-            let page = sqlx::query_as::<_, Paged>(
-                "SELECT id, bike_id, at, soc, lat, lon, source FROM bike_reports
-                 WHERE at >= $1 AND (at > $1 OR id > $2)
-                 ORDER BY at, id LIMIT $3",
-            )
-            .bind(at)
-            .bind(id)
-            .bind(page_rows)
-            .fetch_all(&self.read)
-            .await
-            .map_err(db)?;
-            let full = page.len() as i64 == page_rows;
-            if let Some(last) = page.last() {
-                (at, id) = (last.row.at, last.id);
-            }
-            all.extend(page);
-            if !full {
-                break;
-            }
-        }
-        all.sort_by(|a, b| {
-            (a.row.bike_id.as_str(), a.row.at, a.id).cmp(&(b.row.bike_id.as_str(), b.row.at, b.id))
-        });
-        Ok(all.into_iter().map(|p| p.row).collect())
-    }
-
     /// Events after the cursor `after_id` (the last event of the previous
     /// page, 0 for the start), oldest first, optionally of one bike or type.
     ///

@@ -1656,59 +1656,6 @@ on_both!(
     late_lock_report_after_a_new_ride
 );
 
-/// The SoC samples of a window (the summary's idle drain, the dashboard's
-/// mean SoC) are all read, however many there are: they come in pages, and
-/// the page size here is lowered to 3 so that ten samples of two bikes span
-/// four pages (several samples share a time, across page boundaries). The
-/// read was one query ordered by bike with a `LIMIT` (200 000 in the
-/// callers), and a window holding more lost every sample of the bikes that
-/// sort last: here bike `z` would have been missing.
-async fn soc_samples_are_not_truncated(db: Db) {
-    let s = Server::start(db).await;
-    let (a, a_tok) = s.bike("a", 0.9).await;
-    let (z, z_tok) = s.bike("z", 0.9).await;
-    for step in 0..4 {
-        if step % 2 == 0 {
-            s.advance(60.0).await;
-        }
-        for (bike, tok) in [(&a, &a_tok), (&z, &z_tok)] {
-            let (st, v) = s
-                .post(
-                    &format!("/v1/bikes/{bike}/reports"),
-                    Some(tok),
-                    json!({"soc": 0.8 - 0.05 * step as f64, "lat": 45.07, "lon": 7.68}),
-                )
-                .await;
-            assert_eq!(st, StatusCode::OK, "{v}");
-        }
-    }
-    let from = super::common::t0().timestamp_millis();
-    let all = s.state.store.reports_since(from, 3).await.unwrap();
-    let bikes: Vec<&str> = all.iter().map(|r| r.bike_id.as_str()).collect();
-    assert_eq!(bikes, [["a"; 5], ["z"; 5]].concat(), "{all:?}");
-    for pair in all.windows(2) {
-        if pair[0].bike_id == pair[1].bike_id {
-            assert!(pair[0].at <= pair[1].at, "{all:?}");
-        }
-    }
-    let socs = |b: &str| -> Vec<f64> {
-        all.iter()
-            .filter(|r| r.bike_id == b)
-            .map(|r| (r.soc * 100.0).round() / 100.0)
-            .collect()
-    };
-    assert_eq!(socs("a"), [0.9, 0.8, 0.75, 0.7, 0.65]);
-    assert_eq!(socs("z"), socs("a"));
-    // One page or many: the same rows.
-    let one = s.state.store.reports_since(from, 1000).await.unwrap();
-    assert_eq!(format!("{one:?}"), format!("{all:?}"));
-    s.stop().await;
-}
-on_both!(
-    soc_samples_of_a_window_are_read_in_full_whatever_their_number,
-    soc_samples_are_not_truncated
-);
-
 /// `GET /v1/bikes?state=S` lists exactly the bikes whose `state` is S: a
 /// reserved bike that reports a fault is `reserved` (its rental comes
 /// first), so it is under `reserved` and not also under `disabled`.

@@ -206,20 +206,7 @@ async fn soc_aggregates(db: Db) {
         now,
         48,
     );
-    // Where the panel puts each point (dashboard/mod.rs: x by bucket, y by SoC).
-    let points: Vec<String> = series
-        .iter()
-        .enumerate()
-        .filter_map(|(i, (_, m))| {
-            m.map(|m| {
-                format!(
-                    "{:.1},{:.1}",
-                    30.0 + 380.0 * (i as f64 + 1.0) / 48.0,
-                    160.0 - 150.0 * m
-                )
-            })
-        })
-        .collect();
+    let points = fleetd::dashboard::mean_soc_points(&series);
     assert!(points.len() > 1 && points.len() < 48, "{points:?}");
     let res = s
         .http
