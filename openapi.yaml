@@ -1521,6 +1521,7 @@ components:
             | `payload_too_large` | 413 | The body is larger than MAX_BODY_BYTES. |
             | `unsupported_media_type` | 415 | The body was not sent as `application/json`. |
             | `invalid` | 422 | A value is out of range or breaks a rule; the detail names the field. |
+            | `poll_window_too_long` | 422 | The long poll's `wait_s` is above this server's LONG_POLL_MAX_S (the detail gives the maximum): ask again with a shorter window. |
             | `idempotency_key_reused` | 422 | The Idempotency-Key was used before for a different request: nothing was done; a new request needs a new key. |
             | `internal` | 500 | A bug or an unexpected database failure; the details are only in the server log. |
             | `database_busy` | 503 | The database is busy (no connection in time, a lock or serialization conflict, too many clients): retry after Retry-After. |
@@ -1563,6 +1564,7 @@ components:
           - payload_too_large
           - unsupported_media_type
           - invalid
+          - poll_window_too_long
           - idempotency_key_reused
           - internal
           - database_busy

@@ -215,11 +215,14 @@ pub async fn run(
             Err(ClientError::Status {
                 status: 422,
                 detail,
+                code,
                 ..
-            }) if wait_s > 0.0 => {
+            }) if wait_s > 0.0 && code == POLL_WINDOW_TOO_LONG => {
                 // The server allows shorter polls than asked (its LONG_POLL_MAX_S):
                 // halve the window, down to a plain poll, rather than be refused
-                // forever and never see an unlock.
+                // forever and never see an unlock. Only for that cause: any
+                // other 422 (a server that refuses the query for a reason of its
+                // own) leaves the window alone and backs off like other errors.
                 poll_wait_s = if wait_s > 1.0 { wait_s / 2.0 } else { 0.0 };
                 window_changed = Instant::now();
                 tracing::warn!(%detail, wait_s = poll_wait_s, "long poll refused; shortening it");
@@ -236,6 +239,9 @@ pub async fn run(
     }
     Ok(())
 }
+
+/// fleetd's problem code for a long-poll window above its `LONG_POLL_MAX_S`.
+const POLL_WINDOW_TOO_LONG: &str = "poll_window_too_long";
 
 /// How many rentals the agent remembers having ridden.
 const RIDDEN_KEPT: usize = 16;

@@ -46,6 +46,10 @@ pub enum ClientError {
         status: u16,
         /// The problem+json `detail` (or the body).
         detail: String,
+        /// The problem+json `code` (fleetd's name for the cause, e.g.
+        /// `poll_window_too_long`), empty when the body has none: a proxy's
+        /// error page, a server of another kind.
+        code: String,
         /// How long the server asked the client to wait (`Retry-After`),
         /// capped at [`RETRY_AFTER_MAX`].
         retry_after: Option<Duration>,
@@ -319,13 +323,18 @@ impl FleetClient {
             .await
             .map_err(|e| ClientError::Unreachable(e.to_string()))?;
         if !status.is_success() {
-            let detail = serde_json::from_slice::<Value>(&body)
-                .ok()
-                .and_then(|v| v.get("detail").and_then(Value::as_str).map(String::from))
-                .unwrap_or_else(|| String::from_utf8_lossy(&body).into_owned());
+            let problem = serde_json::from_slice::<Value>(&body).ok();
+            let member = |name: &str| {
+                problem
+                    .as_ref()
+                    .and_then(|v| v.get(name).and_then(Value::as_str).map(String::from))
+            };
+            let detail =
+                member("detail").unwrap_or_else(|| String::from_utf8_lossy(&body).into_owned());
             return Err(ClientError::Status {
                 status: status.as_u16(),
                 detail,
+                code: member("code").unwrap_or_default(),
                 retry_after,
             });
         }
@@ -492,6 +501,7 @@ mod tests {
             let e = ClientError::Status {
                 status,
                 detail: String::new(),
+                code: String::new(),
                 retry_after: None,
             };
             assert_eq!(e.retryable(), retry, "{status}");

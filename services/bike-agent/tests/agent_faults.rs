@@ -365,7 +365,10 @@ async fn a_server_with_a_shorter_long_poll_limit_still_delivers_the_unlock() {
         ("GET", p) if p.contains("/commands") => {
             let wait: f64 = p.split("wait_s=").nth(1).unwrap().parse().unwrap();
             if wait > 3.0 {
-                (422, json!({"detail": "wait_s: at most 3 s"}))
+                (
+                    422,
+                    json!({"detail": "wait_s: at most 3 s", "code": "poll_window_too_long"}),
+                )
             } else {
                 (200, json!({"commands": [unlock_command("r1", sp.clone())]}))
             }
@@ -390,6 +393,48 @@ async fn a_server_with_a_shorter_long_poll_limit_still_delivers_the_unlock() {
     assert_eq!(refused, 1, "the refused window is not asked again");
     let locks = count(&log, |m, p| m == "POST" && p.ends_with("/lock"));
     assert_eq!(locks, 1, "the bike never unlocked");
+}
+
+/// Only fleetd's `poll_window_too_long` shortens the long-poll window. Any
+/// other 422 on the poll (here a server refusing it as `invalid` three times)
+/// is an error like others: the agent backs off and asks for its own window
+/// again. It used to read every 422 as "window too long" and halved its
+/// window on each, down to plain polls.
+#[tokio::test]
+async fn a_422_for_another_cause_does_not_shorten_the_long_poll_window() {
+    let sp = setpoint();
+    let refusals = Arc::new(std::sync::atomic::AtomicUsize::new(0));
+    let (base, log) = stub(Arc::new(move |m, p, _| match (m, p) {
+        ("GET", p) if p.contains("/commands") => {
+            if refusals.fetch_add(1, std::sync::atomic::Ordering::SeqCst) < 3 {
+                (
+                    422,
+                    json!({"detail": "bike b1: not in this fleet", "code": "invalid"}),
+                )
+            } else {
+                (200, json!({"commands": [unlock_command("r1", sp.clone())]}))
+            }
+        }
+        ("POST", p) if p.ends_with("/unlocked") => (200, json!({"state": "active"})),
+        ("POST", _) => (200, json!({"state": "completed"})),
+        _ => (404, json!({})),
+    }))
+    .await;
+    let dir = tempfile::tempdir().unwrap();
+    let mut s = session(&base, Outbox::open(dir.path().join("o.log")).unwrap());
+    let cfg = AgentConfig {
+        poll_wait_s: 2.0,
+        ..config()
+    };
+    run_until_with(&mut s, &cfg, &log, |log| {
+        count(log, |m, p| m == "POST" && p.ends_with("/lock")) > 0
+    })
+    .await
+    .unwrap();
+    let polls = count(&log, |_, p| p.contains("/commands"));
+    let full = count(&log, |_, p| p.contains("/commands?wait_s=2"));
+    assert!(polls >= 4, "{polls} polls");
+    assert_eq!(full, polls, "a window other than 2 s was asked");
 }
 
 #[tokio::test]
@@ -874,7 +919,10 @@ async fn a_long_poll_window_shortened_by_a_server_grows_back_when_the_limit_rise
                 25.0
             };
             if wait > limit {
-                (422, json!({"detail": "wait_s: too long"}))
+                (
+                    422,
+                    json!({"detail": "wait_s: too long", "code": "poll_window_too_long"}),
+                )
             } else {
                 (200, json!({"commands": []}))
             }

@@ -378,7 +378,14 @@ async fn commands(
     Query(q): Query<CommandsQuery>,
 ) -> ApiResult<impl IntoResponse> {
     let max = s.config.long_poll_max.as_secs_f64();
-    let wait = check::range("wait_s", q.wait_s.unwrap_or(max), 0.0, max)?;
+    let wait = q.wait_s.unwrap_or(max);
+    if wait.is_finite() && wait > max {
+        return Err(ApiError::new(
+            Code::PollWindowTooLong,
+            format!("wait_s: at most {max} s on this server (LONG_POLL_MAX_S)"),
+        ));
+    }
+    let wait = check::range("wait_s", wait, 0.0, max)?;
     let deadline = tokio::time::Instant::now() + Duration::from_secs_f64(wait);
     let mut stop = s.shutdown.subscribe();
     loop {

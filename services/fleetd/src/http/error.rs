@@ -133,6 +133,10 @@ codes! {
     UnsupportedMediaType => UNSUPPORTED_MEDIA_TYPE, "unsupported_media_type", "the body must be sent with Content-Type: application/json";
     /// 422: a value is out of range or breaks a rule (the detail names the field).
     Invalid => UNPROCESSABLE_ENTITY, "invalid", "a value is invalid";
+    /// 422: the long poll's `wait_s` is above this server's `LONG_POLL_MAX_S`
+    /// (the detail gives the maximum): ask again with a shorter window. A
+    /// code of its own, so that a bike can tell it from any other 422.
+    PollWindowTooLong => UNPROCESSABLE_ENTITY, "poll_window_too_long", "wait_s is longer than this server's long-poll maximum";
     /// 422: the Idempotency-Key was used before for a different request:
     /// nothing was done; use a new key for a new request.
     IdempotencyKeyReused => UNPROCESSABLE_ENTITY, "idempotency_key_reused", "Idempotency-Key was already used for a different request";

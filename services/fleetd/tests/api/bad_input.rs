@@ -861,6 +861,15 @@ async fn table(db: Db) {
             "/v1/bikes/b2/commands?wait_s=1000",
             Bike2,
             None,
+            (422, "poll_window_too_long"),
+        ),
+        case(
+            "long poll of negative length",
+            M::GET,
+            "/v1/bikes/{id}/commands",
+            "/v1/bikes/b2/commands?wait_s=-1",
+            Bike2,
+            None,
             (422, "invalid"),
         ),
         case(

@@ -252,7 +252,7 @@ async fn roles_first(db: Db) {
             "/v1/bikes/b2/commands",
             B2,
             NOT_B2,
-            vec![(Query("?wait_s=long"), 400), (Query("?wait_s=1000"), 422)],
+            vec![(Query("?wait_s=long"), 400), (Query("?wait_s=-1"), 422)],
         ),
         endpoint(
             M::GET,
