@@ -22,6 +22,7 @@
 //! - [`controller`]: the sensor/command types every motor controller speaks;
 //! - [`ride`]: one ride simulated end to end (trip + rider + plant + controller);
 //! - [`ems`]: the charge-sustaining EMS of the shared bike;
+//! - [`series`]: the series-hybrid bike EMS (policies π_b, π_2, π_s, π_1, SoC reference);
 //! - [`fleet`]: the fleet-level reference (P̄_goal, SoC₀(t)) and the per-bike correction;
 //! - `plan` (with `alloc`): the minimum-energy ride planner of the A* paper.
 #![cfg_attr(not(feature = "std"), no_std)]
@@ -44,6 +45,7 @@ pub mod plan;
 pub mod plant;
 pub mod ride;
 pub mod rider;
+pub mod series;
 pub mod trip;
 pub mod vehicle;
 

@@ -1,6 +1,7 @@
 //! The per-step paths allocate nothing: a counting global allocator around a
 //! whole simulated ride (trip sampler + controller + cyclist + plant +
-//! bookkeeping) and around 5 000 EMS steps (all three layers) on rough input.
+//! bookkeeping), around 5 000 EMS steps (all three layers) on rough input, and
+//! around 2 000 steps of each series-bike policy (π_b, π_2, π_s).
 
 mod common;
 
@@ -9,6 +10,11 @@ use ems_core::ems::{Ems, SetpointInput, compute_setpoint};
 use ems_core::params::BikeParams;
 use ems_core::ride::{RideConfig, RideSim};
 use ems_core::rider::RiderType;
+use ems_core::series::SeriesParams;
+use ems_core::series::baseline::{BaselineConfig, BaselinePolicy};
+use ems_core::series::causal::{CausalConfig, CausalPolicy};
+use ems_core::series::hamiltonian::{HamiltonianPolicy, PhiFit};
+use ems_core::series::policy::SeriesSensors;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
@@ -16,7 +22,7 @@ struct Counting;
 
 thread_local! {
     // Count only on the thread under test: the test harness allocates on
-    // its own threads, and the two tests here run in parallel.
+    // its own threads, and the tests here run in parallel.
     static COUNTING: Cell<bool> = const { Cell::new(false) };
     static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
 }
@@ -106,4 +112,46 @@ fn an_ems_step_allocates_nothing() {
     });
     assert!(acc.is_finite());
     assert_eq!(n, 0, "5000 EMS steps allocated {n} times");
+}
+
+/// A φ of Eq. (10) as `fit_phi` gives it on the default series bike.
+fn series_phi() -> PhiFit {
+    PhiFit {
+        phi1: 0.0043,
+        phi2: 28.2,
+        r2: 0.78,
+        rms_w: 17.0,
+    }
+}
+
+#[test]
+fn the_series_bike_policy_steps_allocate_nothing() {
+    let p = SeriesParams::default();
+    let mut b = BaselinePolicy::new(p, BaselineConfig::new(0.75, 0.65, 10_000.0).unwrap());
+    let mut h = HamiltonianPolicy::new(p, 1.5);
+    let cfg = CausalConfig::new(&p, &series_phi(), 60.0, 1500.0, 0.75, 0.71, 0.005).unwrap();
+    let mut c = CausalPolicy::new(p, cfg);
+    let (n, sum) = allocations_of(|| {
+        let mut sum = 0.0;
+        for k in 0..2000 {
+            let x = k as f64;
+            let s = SeriesSensors {
+                soc: if k % 97 == 0 {
+                    f64::NAN
+                } else {
+                    0.6 + 0.1 * (x / 300.0).sin()
+                },
+                motor_power_w: 400.0 * (x / 37.0).sin(),
+                hr_bpm: 90.0,
+                distance_m: 5.0 * x,
+                soc_ref: 0.65,
+            };
+            sum += b.step(&s, 1.0).command.gen_power_w;
+            sum += h.step(&s, 1.0).command.gen_power_w;
+            sum += c.step(&s, 1.0).command.gen_power_w;
+        }
+        sum
+    });
+    assert_eq!(n, 0);
+    assert!(sum.is_finite());
 }
