@@ -1,5 +1,8 @@
 //! The series-bike policies on synthetic tracks (series paper, Section 6):
-//! targets met, π_s beats π_b, π_1 ≤ π_2(best p̂₁) ≤ π_s, and the fit of Eq. (10).
+//! targets met, π_s beats π_b, π_1 ≤ π_2(best p̂₁) ≤ π_s, the fit of Eq. (10),
+//! and π_1 no longer leaving its effort for after the end now that every
+//! ride is charged with its heart-rate tail (`sim.rs`); that test prints the
+//! indices table (Φ, ‖HR‖∞, Γ_SoC) of every policy on T1–T3.
 //!
 //! Targets: our synthetic tracks are lighter than the recorded ones (their
 //! maximum-assistance SoC is ≈ 62 % on T1, not 37.2 %), so T1 uses the
@@ -153,7 +156,11 @@ fn pi_s_costs_far_less_than_pi_b_on_hilly_tracks() {
 #[test]
 fn optimum_is_below_the_best_constant_co_state_which_is_below_pi_s() {
     let p = SeriesParams::default();
-    // Measured costs: T2 2.64e4 < 3.27e4 < 4.21e4, T1 1.01e5 < 1.08e5 < 1.30e5.
+    // Measured costs (with the heart-rate tail, sim.rs): T2 3.25e4 < 3.31e4
+    // < 4.21e4, T1 1.0776e5 < 1.0783e5 < 1.30e5. Before the tail was charged
+    // π_1 was 3–6 % below π_2*, most of it a burst at the end whose heart
+    // rate came after T; now the margin is what planning buys: 1.8 % on T2,
+    // 0.06 % on T1 (where π_2* already keeps HR near rest).
     for (id, target) in [(TrackId::T2, 0.71), (TrackId::T1, 0.68)] {
         let t = synthetic(id, 7);
         let opt = solve_optimum(&p, &t, SOC0, target, 4, 200);
@@ -179,7 +186,7 @@ fn optimum_is_below_the_best_constant_co_state_which_is_below_pi_s() {
         assert!((soc_t - target).abs() < 1e-3, "{id:?}: {soc_t}");
         assert!((best.result.final_soc() - target).abs() < 1e-4);
         assert!(
-            opt.result.cost < 0.97 * best.result.cost,
+            opt.result.cost < best.result.cost,
             "{id:?}: {} {}",
             opt.result.cost,
             best.result.cost
@@ -214,4 +221,76 @@ fn without_elevation_pi_s_still_meets_a_flat_route_target() {
         rs.final_soc()
     );
     assert!(rs.cost < rb.cost);
+}
+
+/// One policy's indices: Φ (%), ‖HR‖∞ (bpm), Γ_SoC (%).
+fn indices(p: &SeriesParams, r: &SimResult, rb: &SimResult, target: f64) -> (f64, f64, f64) {
+    (
+        phi_pct(r.cost, rb.cost),
+        r.hr_peak_bpm,
+        r.gamma_soc_pct(p, target),
+    )
+}
+
+/// Mean of a slice.
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len() as f64
+}
+
+/// Time of the peak HR relative to the end T (negative: before T), s.
+fn peak_time_from_end_s(r: &SimResult, dt_s: f64) -> f64 {
+    let n = r.hr_bpm.len() - 1;
+    let all = r.hr_bpm.iter().chain(&r.hr_tail_bpm);
+    let (k, _) = all
+        .enumerate()
+        .fold((0, f64::MIN), |b, (k, &h)| if h > b.1 { (k, h) } else { b });
+    (k as f64 - n as f64) * dt_s
+}
+
+#[test]
+fn pi_1_no_longer_saves_its_effort_for_after_the_end() {
+    // With the heart-rate tail charged (sim.rs), π_1 has no reason to burst
+    // at the end. Before the fix, on seed 7: last-60-s P_g 358 W on T2, and
+    // ‖HR‖∞ of π_1 111.0 / 108.4 / 121.6 bpm on T1 / T2 / T3 against π_2*'s
+    // 65.7 / 89.1 / 97.4, at the last sample.
+    let p = SeriesParams::default();
+    for (id, target) in [
+        (TrackId::T1, 0.68),
+        (TrackId::T2, 0.71),
+        (TrackId::T3, 0.65),
+    ] {
+        let t = synthetic(id, 7);
+        let opt = solve_optimum(&p, &t, SOC0, target, 4, 200);
+        let best = best_constant_p1(&p, &t, SOC0, target);
+        let rs = run_causal(&p, &t, target, true);
+        let rf = run_causal(&p, &t, target, false);
+        let rb = run_baseline(&p, &t, target);
+        for (name, r) in [
+            ("pi_1", &opt.result),
+            ("pi_2*", &best.result),
+            ("pi_s", &rs),
+            ("pi_s flat", &rf),
+            ("pi_b", &rb),
+        ] {
+            let (phi, peak, gamma) = indices(&p, r, &rb, target);
+            println!(
+                "{id:?} {name}: Φ {phi:.1} % ‖HR‖∞ {peak:.1} Γ {gamma:.2} % tail {:.0} ({:.1} %) peak at T{:+.0} s",
+                r.tail_cost,
+                100.0 * r.tail_cost / r.cost,
+                peak_time_from_end_s(r, t.dt_s)
+            );
+        }
+        let g = &opt.result.gen_w;
+        let (all, last) = (mean(g), mean(&g[g.len() - 60..]));
+        println!("{id:?} pi_1: P_g mean {all:.1} W, last 60 s {last:.1} W");
+        // No burst at the end (measured 24 / 34 / 69 W against means of
+        // 13 / 22 / 40 W; before the fix 358 W on T2).
+        assert!(last < all + 50.0, "{id:?}: {last} vs {all}");
+        // π_1's peak HR is not above π_2*'s by more than a few bpm (measured
+        // +1.2, −0.6, −5.6 bpm; before the fix +45, +19, +24).
+        let (peak_1, peak_2) = (opt.result.hr_peak_bpm, best.result.hr_peak_bpm);
+        assert!(peak_1 < peak_2 + 3.0, "{id:?}: {peak_1} vs {peak_2}");
+        // And π_1 stays the lower bound of the comparison.
+        assert!(opt.result.cost <= best.result.cost && best.result.cost <= rs.cost * 1.02);
+    }
 }

@@ -13,8 +13,13 @@
 //! - [`causal`]: π_s (Sections 5.2–5.3), π_2 with the adapted co-state p̂₁;
 //! - `optimal` (alloc): π_1 (direct method, adjoint gradient) and π_2 with the best p̂₁;
 //! - `reference` (alloc): the route-based SoC reference of Section 5.3, Eq. (16);
-//! - `sim` (alloc): closed-loop simulation and the indices Eqs. (17)–(19);
+//! - `sim` (alloc): closed-loop simulation and the indices Eqs. (17)–(19),
+//!   each ride charged with its heart-rate tail after T;
 //! - `track` (alloc): synthetic tracks T1–T4 (Table 2) and P_m along them;
+//! - [`setpoint`]: [`setpoint::SeriesSetpoint`], the wire type the server
+//!   computes at reservation (`compute_series_setpoint`, alloc) and the bike
+//!   receives at unlock;
+//! - [`system`]: [`system::SeriesEms`], π_s on the bike, built from a set-point.
 
 pub mod baseline;
 pub mod causal;
@@ -27,8 +32,10 @@ pub mod params;
 pub mod policy;
 #[cfg(feature = "alloc")]
 pub mod reference;
+pub mod setpoint;
 #[cfg(feature = "alloc")]
 pub mod sim;
+pub mod system;
 #[cfg(feature = "alloc")]
 pub mod track;
 

@@ -2,10 +2,13 @@
 //! π_1, the optimum of the OCP, by a direct method, and π_2 with the best
 //! constant co-state.
 //!
-//! The OCP: minimise J = Σ_k l(HR_{k+1})·dt (Eq. (6)) over u_k = P_g on the
-//! track's 1 s grid, with the discrete model of [`super::sim`] (SoC by Euler
-//! of Eq. (4) with the exact circuit current, (x₂, x₃) by the exact ZOH of
-//! [`HeartModel`]), subject to
+//! The OCP: minimise J = Σ_k l(HR_{k+1})·dt (Eq. (6)) + V(x₂(T), x₃(T)) over
+//! u_k = P_g on the track's 1 s grid, with the discrete model of
+//! [`super::sim`] (SoC by Euler of Eq. (4) with the exact circuit current,
+//! (x₂, x₃) by the exact ZOH of [`HeartModel`]), where V is the terminal
+//! cost of the heart-rate tail ([`free_response`], [`super::sim`]'s module
+//! doc): the cost of the free response after T, less the resting cost,
+//! subject to
 //! - per-step boxes u_k ∈ [P_g, P̄_g] ∩ [P_m,k − P̄_b, P_m,k − P_b]: boxes,
 //!   because P_m(t) is exogenous (a 1 s control grid, the simulation grid,
 //!   keeps them exact; a coarser piecewise-constant u would need the
@@ -23,19 +26,31 @@
 //! (λ = p₁ = −ν·p̂₁·v_oc·Q_b, see [`super::hamiltonian`]), so π_1 is at least
 //! as good as π_2 up to the terminal tolerance.
 //!
-//! A property of the optimum worth knowing: the heart rate lags P_c by tens
-//! of seconds, so power generated in the last minute barely shows in the
-//! cost before T. The optimum exploits this with a burst at the end (on our
-//! T2: 358 W on average over the last 60 s, ‖HR‖∞ = 108 bpm reached at the
-//! last sample against 88 bpm before the last two minutes). The paper states
-//! no terminal condition on HR, so we keep its OCP as stated; compare peaks
-//! with that in mind.
+//! Why the terminal cost V: the heart rate lags P_c (Eqs. (7)–(8), T₁ = 22 s,
+//! T₂ = 55 s), so with J stopped at T, as the paper's OCP states it, power
+//! generated in the last minute barely shows in the cost. The optimum
+//! exploited this with a burst at the end (on our T2: 358 W on average over
+//! the last 60 s, ‖HR‖∞ = 108 bpm at the last sample against 88 bpm before
+//! the last two minutes; on T1 111 bpm against π_2's 66): a cheap-looking
+//! ride that the rider pays for after T: charged with its tail, that plan
+//! costs 1.7, 2.8 and 1.3 times π_2*'s J on T1, T2, T3 (seed 7) and its HR
+//! goes on to 142, 138, 150 bpm after T. V charges that response, the same
+//! V for every policy ([`simulate`] adds it), so π_1 stays the lower bound
+//! of a fair comparison. With V the burst is gone (last 60 s: 24, 34, 69 W
+//! against ride means of 13, 22, 40 W) and π_1's ‖HR‖∞ is within 1.2 bpm
+//! of π_2*'s or below it; π_1 then gains 0.06 %, 1.8 %, 3.2 % of J over
+//! π_2* (with the burst, 6 %, 19 %, 7 % of the J that stopped at T).
+//!
+//! The adjoint starts from the matching terminal condition: the co-state of
+//! (x₂, x₃) at N is dt·l'(HR_N)·e₁ + ∇V(x_N), where ∇V = Σ_j dt·l'(HR_{N+j})·(Aʲ)ᵀe₁ goes forward with the tail (the
+//! finite-difference test covers it). [`Ocp::tail_steps`] = 0 restores the
+//! paper's OCP as printed.
 
 use super::cost::SmoothCost;
 use super::hamiltonian::HamiltonianPolicy;
 use super::heart::HeartModel;
 use super::params::{SeriesParams, admissible_split, battery_current_a};
-use super::sim::{Replay, SimResult, simulate};
+use super::sim::{Replay, SimResult, free_response, simulate, tail_steps};
 use super::track::Track;
 use crate::math;
 use alloc::vec::Vec;
@@ -104,6 +119,9 @@ pub struct Ocp {
     pub rho: f64,
     /// SoC-bound penalty ρ_b, per unit SoC².
     pub rho_bound: f64,
+    /// Steps of the heart-rate tail whose cost V enters J ([`tail_steps`];
+    /// 0 drops the terminal cost, the paper's OCP as printed).
+    pub tail_steps: usize,
 }
 
 impl Ocp {
@@ -131,6 +149,7 @@ impl Ocp {
             lambda: 0.0,
             rho: 1e8,
             rho_bound: 1e10,
+            tail_steps: tail_steps(p, track.dt_s),
         }
     }
 
@@ -193,6 +212,9 @@ impl Ocp {
             soc.push(s);
             hr.push(h);
         }
+        // The terminal cost of the heart-rate tail, V(x_N), and ∇V.
+        let tail = free_response(&self.heart, &self.cost, x, self.tail_steps, |_| {});
+        j += tail.cost;
         let e = s - self.target;
         j += self.lambda * e + 0.5 * self.rho * e * e;
         if let Some(g) = grad {
@@ -201,7 +223,12 @@ impl Ocp {
             let a = self.heart.a;
             let mut a_s =
                 self.lambda + self.rho * e + self.rho_bound * self.bound_violation(soc[n]);
-            let mut a_h = [dt * self.cost.value_and_slope(hr[n]).1, 0.0];
+            // Terminal condition of the (x₂, x₃) co-state: the last running
+            // cost plus the tail's ∇V (module doc).
+            let mut a_h = [
+                dt * self.cost.value_and_slope(hr[n]).1 + tail.grad[0],
+                tail.grad[1],
+            ];
             for k in (0..n).rev() {
                 let ds_du = dt / (q * sq[k]);
                 g[k] = a_s * ds_du + (a_h[0] * b[0] + a_h[1] * b[1]) / eta;
@@ -366,5 +393,17 @@ mod tests {
                 g[k]
             );
         }
+        // The tail's terminal cost shapes the last controls' gradient (and
+        // only the tail is different between the two).
+        let mut bare = ocp.clone();
+        bare.tail_steps = 0;
+        let mut g0 = alloc::vec![0.0; n];
+        bare.eval(&u, Some(&mut g0));
+        assert!(
+            g[n - 1] - g0[n - 1] > 0.2 * g[n - 1].abs(),
+            "{} {}",
+            g[n - 1],
+            g0[n - 1]
+        );
     }
 }
