@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The EMS experiments of docs/VALIDATION.md ("EMS"), seed 1, release build: the
 # single ride, profiling (with and without), the steep trip, effort, 30 days (3
-# rides a day and Poisson), and the two studies of what limits the targets:
+# rides a day and Poisson), the series-hybrid bike on tracks T1-T4 (series
+# paper, Tables 3-7; T3 with both SoC references, Tables 5-6), and the two studies of what limits the targets:
 # the SoC error at lock against loop speed and bounds on u, and effort against
 # the fleet goal. Each run writes its JSON to $OUT/NAME.json and its plots to
 # $OUT (docs/ems for the committed plots). Runs PAR at a time (default 2, one
@@ -55,6 +56,11 @@ if [ "$WHAT" = all ] || [ "$WHAT" = main ]; then
   add effort effort --trips 200 --seed 1 --json --out "$PLOTS"
   add days days --days 30 --rides-per-day 3 --soc-start 0.6 --seed 1 --json --out "$PLOTS"
   add days-poisson days --days 30 --rides-per-day 3 --soc-start 0.6 --seed 1 --poisson --json --out "$PLOTS"
+  # The series bike's plots and CSVs (1 s samples, megabytes on T3) go to $OUT/series, not $PLOTS.
+  add series-T1 series --track T1 --seed 1 --json --out "$OUT/series"
+  add series-T2 series --track T2 --seed 1 --json --out "$OUT/series"
+  add series-T3 series --track T3 --seed 1 --elevation both --json --out "$OUT/series"
+  add series-T4 series --track T4 --seed 1 --json --out "$OUT/series"
 fi
 if [ "$WHAT" = all ] || [ "$WHAT" = studies ]; then
   for s in 1 4 16; do

@@ -147,7 +147,8 @@ fn pi_s_costs_far_less_than_pi_b_on_hilly_tracks() {
             rs.gamma_soc_pct(&p, target),
             rb.gamma_soc_pct(&p, target)
         );
-        // The paper's main claim (Tables 3–4): Φ < 100 %. Measured 13 % and 35 %.
+        // The paper's main claim (Tables 3–4): Φ < 100 %. Measured 7.7 % (T2)
+        // and 28.7 % (T3).
         assert!(phi_s < 50.0, "{id:?}: Φ = {phi_s}");
         assert!(rs.hr_peak_bpm < rb.hr_peak_bpm);
     }
@@ -156,11 +157,12 @@ fn pi_s_costs_far_less_than_pi_b_on_hilly_tracks() {
 #[test]
 fn optimum_is_below_the_best_constant_co_state_which_is_below_pi_s() {
     let p = SeriesParams::default();
-    // Measured costs (with the heart-rate tail, sim.rs): T2 3.25e4 < 3.31e4
-    // < 4.21e4, T1 1.0776e5 < 1.0783e5 < 1.30e5. Before the tail was charged
-    // π_1 was 3–6 % below π_2*, most of it a burst at the end whose heart
-    // rate came after T; now the margin is what planning buys: 1.8 % on T2,
-    // 0.06 % on T1 (where π_2* already keeps HR near rest).
+    // Measured Φ (with the heart-rate tail and above rest, sim.rs): T2 4.7 %
+    // < 4.9 % < 7.7 %, T1 10.2 % < 10.3 % < 17.6 %. Before the tail was
+    // charged π_1 was 3–6 % below π_2*, most of it a burst at the end whose
+    // heart rate came after T; now the margin is what planning buys: a few
+    // per cent on T2, a fraction of one on T1 (where π_2* already keeps HR
+    // near rest).
     for (id, target) in [(TrackId::T2, 0.71), (TrackId::T1, 0.68)] {
         let t = synthetic(id, 7);
         let opt = solve_optimum(&p, &t, SOC0, target, 4, 200);

@@ -2,7 +2,8 @@
 //! π_1, the optimum of the OCP, by a direct method, and π_2 with the best
 //! constant co-state.
 //!
-//! The OCP: minimise J = Σ_k l(HR_{k+1})·dt (Eq. (6)) + V(x₂(T), x₃(T)) over
+//! The OCP: minimise J = Σ_k (l(HR_{k+1}) − l(HR₀))·dt (Eq. (6) above rest,
+//! see [`super::sim`]: the offset changes no optimum) + V(x₂(T), x₃(T)) over
 //! u_k = P_g on the track's 1 s grid, with the discrete model of
 //! [`super::sim`] (SoC by Euler of Eq. (4) with the exact circuit current,
 //! (x₂, x₃) by the exact ZOH of [`HeartModel`]), where V is the terminal
@@ -39,7 +40,10 @@
 //! of a fair comparison. With V the burst is gone (last 60 s: 24, 34, 69 W
 //! against ride means of 13, 22, 40 W) and π_1's ‖HR‖∞ is within 1.2 bpm
 //! of π_2*'s or below it; π_1 then gains 0.06 %, 1.8 %, 3.2 % of J over
-//! π_2* (with the burst, 6 %, 19 %, 7 % of the J that stopped at T).
+//! π_2* (with the burst, 6 %, 19 %, 7 % of the J that stopped at T). These
+//! ratios were measured with the resting floor still in J; without it
+//! (seed 1, `fleet-sim series`, docs/VALIDATION.md) π_1 gains 0.2–0.4 % of
+//! J over π_2* on T1 and 0.5–6 % on T2 and T3.
 //!
 //! The adjoint starts from the matching terminal condition: the co-state of
 //! (x₂, x₃) at N is dt·l'(HR_N)·e₁ + ∇V(x_N), where ∇V = Σ_j dt·l'(HR_{N+j})·(Aʲ)ᵀe₁ goes forward with the tail (the
@@ -198,6 +202,7 @@ impl Ocp {
         let mut s = self.soc0;
         let mut x = [0.0, 0.0];
         let mut j = 0.0;
+        let rest = self.cost.value(self.heart.hr_base_bpm);
         soc.push(s);
         hr.push(self.heart.hr_bpm(x));
         for k in 0..n {
@@ -206,7 +211,8 @@ impl Ocp {
             s -= dt * bc.current_a / q;
             x = self.heart.step(x, u[k]);
             let h = self.heart.hr_bpm(x);
-            j += dt * self.cost.value(h);
+            // Above rest, as `simulate` charges it (sim.rs, module doc).
+            j += dt * (self.cost.value(h) - rest);
             let v = self.bound_violation(s);
             j += 0.5 * self.rho_bound * v * v;
             soc.push(s);

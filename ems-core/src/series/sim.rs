@@ -7,9 +7,21 @@
 //! [P_g, P̄_g]), P_b = P_m − P_g, SoC by explicit Euler of Eq. (4) with the
 //! exact circuit current (SoC moves by < 10⁻⁵ per step, so Euler's error is
 //! negligible), HR by the exact ZOH of [`HeartModel`], and the cost
-//! J = Σ l(HR_{k+1})·dt with the smooth l of Eq. (6), plus the tail below.
-//! [`super::optimal`] optimises exactly this discrete model, so costs compare
-//! like for like.
+//! J = Σ (l(HR_{k+1}) − l(HR₀))·dt with the smooth l of Eq. (6), plus the
+//! tail below. [`super::optimal`] optimises exactly this discrete model, so
+//! costs compare like for like.
+//!
+//! # The cost is the exertion above rest
+//!
+//! l* of Eq. (5) is 0 below the threshold H̃R, and the paper's Tables 3–4
+//! report Φ = 0 for the policies that keep the heart rate below it. The
+//! smooth l of Eq. (6), fitted to l* over 60–200 bpm ([`super::cost`]), is not
+//! 0 at rest: ≈ 11.9·ν at HR₀ = 60 bpm, the fit's residual there. Summed over
+//! a ride that floor is a constant of the track (17 900 on T2's 25 min, about
+//! three quarters of π_1's whole cost there), the same for every policy: it
+//! says nothing about the policy and pulls every Φ (Eq. (17)) towards 100 %.
+//! So J charges l(HR) − l(HR₀) (the tail below does the same). The offset is
+//! a constant per step, so no policy or optimum changes, only the indices.
 //!
 //! # The heart-rate tail (a terminal cost on (x₂, x₃))
 //!
@@ -48,7 +60,7 @@ use super::causal::CausalPolicy;
 use super::cost::SmoothCost;
 use super::hamiltonian::HamiltonianPolicy;
 use super::heart::HeartModel;
-use super::params::{SeriesParams, admissible_split, battery_current_a};
+use super::params::{SeriesParams, admissible_split, battery_current_a, motor_power_w};
 use super::policy::SeriesSensors;
 use super::track::Track;
 use crate::math;
@@ -130,6 +142,11 @@ pub struct SimResult {
     pub motor_energy_j: f64,
     /// Traction energy not served, J.
     pub shortfall_j: f64,
+    /// Energy the friction brake took at the wheel, J: braking beyond the
+    /// motor's limit (Eq. (3)'s clamp) plus the regeneration the battery
+    /// could not take ([`super::params::Split::friction_w`], brought back to
+    /// the wheel through 1/η_m).
+    pub friction_brake_j: f64,
 }
 
 impl SimResult {
@@ -221,7 +238,8 @@ pub fn free_response(
 /// Φ of Eq. (17), %: 100·J(π)/J(π_b), with the costs of [`SimResult::cost`]
 /// (each J includes its heart-rate tail, module doc).
 pub fn phi_pct(cost: f64, baseline_cost: f64) -> f64 {
-    100.0 * cost / baseline_cost
+    // The ratio first: π_b against itself is then exactly 100.
+    100.0 * (cost / baseline_cost)
 }
 
 /// Simulate `policy` along `track` from SoC `soc0` and HR at rest, then the
@@ -234,10 +252,12 @@ pub fn simulate<P: SeriesPolicy + ?Sized>(
     soc_ref: &dyn Fn(f64) -> f64,
     policy: &mut P,
 ) -> SimResult {
-    let pm = track.motor_power_w(p);
+    let wheel = track.wheel_power_w(p);
+    let pm: Vec<f64> = wheel.iter().map(|&pw| motor_power_w(p, pw)).collect();
     let dt = track.dt_s;
     let heart = HeartModel::new(p, dt);
     let cost_fn = SmoothCost::new(p);
+    let rest = cost_fn.value(p.hr_base_bpm);
     let n = track.len();
     let dist = track.distance_m();
     let mut r = SimResult {
@@ -252,6 +272,7 @@ pub fn simulate<P: SeriesPolicy + ?Sized>(
         hr_peak_bpm: p.hr_base_bpm,
         motor_energy_j: 0.0,
         shortfall_j: 0.0,
+        friction_brake_j: 0.0,
     };
     let mut soc = soc0;
     let mut x = [0.0, 0.0];
@@ -272,10 +293,12 @@ pub fn simulate<P: SeriesPolicy + ?Sized>(
         soc -= dt * battery_current_a(p, soc, pb).current_a / p.capacity_c();
         x = heart.step(x, u);
         let hr = heart.hr_bpm(x);
-        r.cost += dt * cost_fn.value(hr);
+        r.cost += dt * (cost_fn.value(hr) - rest);
         r.hr_peak_bpm = r.hr_peak_bpm.max(hr);
         r.motor_energy_j += dt * split.motor_w;
         r.shortfall_j += dt * split.shortfall_w;
+        let beyond_motor_w = (-wheel[k] - p.motor_power_max_w).max(0.0);
+        r.friction_brake_j += dt * (beyond_motor_w + split.friction_w / p.motor_efficiency);
         r.soc.push(soc);
         r.hr_bpm.push(hr);
         r.gen_w.push(u);
@@ -309,6 +332,33 @@ mod tests {
         }
     }
 
+    /// A ride on which the cyclist never pedals (the battery carries it all)
+    /// costs nothing: the cost is the exertion above rest (module doc). The
+    /// smooth l's floor at HR₀ (≈ 11.9 per second) made it cost 7 000 here.
+    #[test]
+    fn a_ride_at_rest_costs_nothing_and_effort_costs_more() {
+        let p = SeriesParams::default();
+        let t = steady_track();
+        let soc0 = 0.7;
+        let rest = simulate(
+            &p,
+            &t,
+            soc0,
+            &|_| soc0,
+            &mut Replay::new(alloc::vec![0.0; 600]),
+        );
+        assert_eq!(rest.hr_peak_bpm, p.hr_base_bpm);
+        assert!(rest.cost.abs() < 1e-9, "{}", rest.cost);
+        let work = simulate(
+            &p,
+            &t,
+            soc0,
+            &|_| soc0,
+            &mut Replay::new(alloc::vec![100.0; 600]),
+        );
+        assert!(work.cost > 1.0, "{}", work.cost);
+    }
+
     #[test]
     fn the_tail_lasts_six_slow_time_constants() {
         let p = SeriesParams::default();
@@ -339,7 +389,7 @@ mod tests {
         let before_t = |r: &SimResult| -> f64 {
             r.hr_bpm[1..]
                 .iter()
-                .map(|&h| t.dt_s * cost_fn.value(h))
+                .map(|&h| t.dt_s * (cost_fn.value(h) - cost_fn.value(p.hr_base_bpm)))
                 .sum()
         };
         // J = the ride's sum + the tail; the tail has 330 samples.

@@ -97,17 +97,26 @@ impl Track {
         0.5 * (self.speed_mps[k] + v1)
     }
 
+    /// Elevation above the start at the start of each step plus the final
+    /// one, m (`len() + 1` values): the slope integrated along the distance.
+    pub fn elevation_m(&self) -> Vec<f64> {
+        let mut z = Vec::with_capacity(self.len() + 1);
+        let mut h = 0.0;
+        z.push(h);
+        for k in 0..self.len() {
+            h += self.step_speed(k) * self.dt_s * math::sin(self.slope_rad[k]);
+            z.push(h);
+        }
+        z
+    }
+
     /// The statistics of Table 2.
     pub fn stats(&self) -> TrackStats {
         let d = self.distance_m();
         let length = *d.last().unwrap_or(&0.0);
-        let mut alt: f64 = 0.0;
-        let (mut lo, mut hi) = (0.0f64, 0.0f64);
-        for k in 0..self.len() {
-            alt += self.step_speed(k) * self.dt_s * math::sin(self.slope_rad[k]);
-            lo = lo.min(alt);
-            hi = hi.max(alt);
-        }
+        let z = self.elevation_m();
+        let lo = z.iter().copied().fold(0.0f64, f64::min);
+        let hi = z.iter().copied().fold(0.0f64, f64::max);
         // Grades only where the bike moves (a stop on a slope is not a road feature).
         let grade = |k: usize| libm::tan(self.slope_rad[k]) * 100.0;
         let (mut up, mut down) = (0.0f64, 0.0f64);
@@ -129,19 +138,25 @@ impl Track {
         }
     }
 
-    /// Motor power P_m along the track, one value per step, W: Eqs. (1)–(3)
+    /// Wheel power P_w the track asks for, one value per step, W: Eqs. (1)–(2)
     /// with the step's mean speed and its acceleration (so the kinetic energy
     /// balance is exact over each step).
-    pub fn motor_power_w(&self, p: &SeriesParams) -> Vec<f64> {
+    pub fn wheel_power_w(&self, p: &SeriesParams) -> Vec<f64> {
         (0..self.len())
             .map(|k| {
                 let v1 = self.speed_mps.get(k + 1).copied().unwrap_or(0.0);
                 let a = (v1 - self.speed_mps[k]) / self.dt_s;
-                motor_power_w(
-                    p,
-                    wheel_power_w(p, self.step_speed(k), a, self.slope_rad[k]),
-                )
+                wheel_power_w(p, self.step_speed(k), a, self.slope_rad[k])
             })
+            .collect()
+    }
+
+    /// Motor power P_m along the track, one value per step, W: the wheel
+    /// power of [`Self::wheel_power_w`] through Eq. (3).
+    pub fn motor_power_w(&self, p: &SeriesParams) -> Vec<f64> {
+        self.wheel_power_w(p)
+            .into_iter()
+            .map(|pw| motor_power_w(p, pw))
             .collect()
     }
 }

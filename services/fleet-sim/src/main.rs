@@ -9,6 +9,7 @@ mod fleet;
 mod plan_cmd;
 mod plot;
 mod ride_cmd;
+mod series_cmd;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -37,6 +38,8 @@ enum Command {
     EmsProfiles(ems_cmd::ProfilesArgs),
     /// Plan the minimum-energy control of a ride along an elevation profile.
     Plan(plan_cmd::PlanArgs),
+    /// Series-hybrid e-bike: π_1, π_2, π_s and π_b on a synthetic track (series paper, Tables 3-7).
+    Series(series_cmd::SeriesArgs),
     /// A whole fleet through a real fleetd, in simulated time.
     Fleet(fleet::FleetArgs),
 }
@@ -57,6 +60,7 @@ fn main() -> ExitCode {
         Command::Steep(a) => ems_cmd::run_steep(&a),
         Command::EmsProfiles(a) => ems_cmd::run_profiles(&a),
         Command::Plan(a) => plan_cmd::run(a),
+        Command::Series(a) => series_cmd::run(&a),
         Command::Fleet(a) => fleet::run(&a),
     };
     match result {

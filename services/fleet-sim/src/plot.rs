@@ -7,13 +7,18 @@ use anyhow::{Result, anyhow};
 use plotters::prelude::*;
 use std::path::Path;
 
-const COLORS: [RGBColor; 6] = [
+// The first six are the historical palette (plots of up to six series are
+// unchanged); the last two serve panels with more (`series`: five policies and
+// up to three SoC references).
+const COLORS: [RGBColor; 8] = [
     RGBColor(31, 119, 180),
     RGBColor(255, 127, 14),
     RGBColor(44, 160, 44),
     RGBColor(214, 39, 40),
     RGBColor(148, 103, 189),
     RGBColor(140, 86, 75),
+    RGBColor(0, 0, 0),
+    RGBColor(127, 127, 127),
 ];
 
 /// One panel of a stacked time-series plot.
