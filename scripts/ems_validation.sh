@@ -57,7 +57,7 @@ if [ "$WHAT" = all ] || [ "$WHAT" = main ]; then
   add days days --days 30 --rides-per-day 3 --soc-start 0.6 --seed 1 --json --out "$PLOTS"
   add days-poisson days --days 30 --rides-per-day 3 --soc-start 0.6 --seed 1 --poisson --json --out "$PLOTS"
   # The series bike's plots and CSVs (1 s samples, megabytes on T3) go to $OUT/series, not $PLOTS.
-  add series-T1 series --track T1 --seed 1 --json --out "$OUT/series"
+  add series-T1 series --track T1 --seed 1 --elevation both --json --out "$OUT/series"
   add series-T2 series --track T2 --seed 1 --json --out "$OUT/series"
   add series-T3 series --track T3 --seed 1 --elevation both --json --out "$OUT/series"
   add series-T4 series --track T4 --seed 1 --json --out "$OUT/series"

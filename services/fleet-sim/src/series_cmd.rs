@@ -47,12 +47,9 @@
 //! list, an `--out` that cannot be created, iteration counts out of range) is
 //! refused before any computation with a message and a non-zero exit.
 //!
-//! Computed here from ems-core's public items (they are not in `SimResult`):
-//! the friction-brake energy (the wheel braking beyond the motor's limit, plus
-//! the regeneration the battery could not take, `Split::friction_w`, brought
-//! back to the wheel by 1/η_m, both re-derived from the ride's SoC
-//! trajectory exactly as `simulate` does), the energies, and the elevation
-//! profile.
+//! The energies are sums of `SimResult`'s per-step powers; the friction-brake
+//! energy and the elevation profile come from ems-core (`SimResult::
+//! friction_brake_j`, `Track::elevation_m`).
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -65,7 +62,6 @@ use ems_core::series::baseline::{BaselineConfig, BaselinePolicy};
 use ems_core::series::causal::{CausalConfig, CausalPolicy, DEFAULT_OMEGA_C_RAD_PER_S};
 use ems_core::series::hamiltonian::{HamiltonianPolicy, PhiFit, fit_phi};
 use ems_core::series::optimal::solve_optimum;
-use ems_core::series::params::{admissible_split, wheel_power_w};
 use ems_core::series::reference::{RouteInput, RoutePlan, plan_route};
 use ems_core::series::sim::{SimResult, phi_pct, simulate};
 use ems_core::series::track::{Track, TrackId, TrackStats, synthetic, table2};
@@ -313,31 +309,6 @@ fn default_targets(id: TrackId, soc0: f64, soc_np: f64, p: &SeriesParams) -> Vec
     v
 }
 
-/// Per-step wheel power the track asks for (as `Track::motor_power_w` before
-/// Eq. (3)'s efficiency and limit), W.
-fn wheel_powers(p: &SeriesParams, t: &Track) -> Vec<f64> {
-    (0..t.len())
-        .map(|k| {
-            let v0 = t.speed_mps[k];
-            let v1 = t.speed_mps.get(k + 1).copied().unwrap_or(0.0);
-            wheel_power_w(p, 0.5 * (v0 + v1), (v1 - v0) / t.dt_s, t.slope_rad[k])
-        })
-        .collect()
-}
-
-/// Elevation at each sample from the slope (N + 1 values), m.
-fn elevation_m(t: &Track) -> Vec<f64> {
-    let mut z = Vec::with_capacity(t.len() + 1);
-    let mut h = 0.0;
-    z.push(h);
-    for k in 0..t.len() {
-        let v1 = t.speed_mps.get(k + 1).copied().unwrap_or(0.0);
-        h += 0.5 * (t.speed_mps[k] + v1) * t.dt_s * t.slope_rad[k].sin();
-        z.push(h);
-    }
-    z
-}
-
 /// One policy's ride and what the report says of it.
 struct PolicyRun {
     name: &'static str,
@@ -357,32 +328,18 @@ struct Energies {
     motor_wh: f64,
 }
 
-fn energies(
-    p: &SeriesParams,
-    t: &Track,
-    motor_demand_w: &[f64],
-    wheel_w: &[f64],
-    r: &SimResult,
-) -> Energies {
+fn energies(p: &SeriesParams, t: &Track, r: &SimResult) -> Energies {
     let dt = t.dt_s;
     let wh = |j: f64| j / 3600.0;
     let generated: f64 = r.gen_w.iter().sum::<f64>() * dt;
     let battery: f64 = r.battery_w.iter().sum::<f64>() * dt;
     let regen: f64 = r.battery_w.iter().filter(|&&x| x < 0.0).sum::<f64>() * dt;
-    let mut friction = 0.0;
-    for k in 0..r.gen_w.len().min(motor_demand_w.len()) {
-        // Braking beyond the motor's limit never reaches it (Eq. (3)'s clamp) ...
-        let beyond = (-wheel_w[k] - p.motor_power_max_w).max(0.0);
-        // ... and what the battery cannot absorb goes to the brake too.
-        let split = admissible_split(p, r.soc[k], motor_demand_w[k]);
-        friction += (beyond + split.friction_w / p.motor_efficiency) * dt;
-    }
     Energies {
         generated_wh: wh(generated),
         cyclist_wh: wh(generated / p.generator_efficiency),
         battery_wh: wh(battery),
         battery_regen_wh: wh(-regen),
-        friction_wh: wh(friction),
+        friction_wh: wh(r.friction_brake_j),
         shortfall_wh: wh(r.shortfall_j),
         motor_wh: wh(r.motor_energy_j),
     }
@@ -417,8 +374,6 @@ fn run_target(
     fit: &PhiFit,
     soc_np: f64,
     target: f64,
-    motor_demand_w: &[f64],
-    wheel_w: &[f64],
 ) -> Result<TargetRun> {
     let t0 = Instant::now();
     let soc0 = a.soc_start;
@@ -485,7 +440,7 @@ fn run_target(
     let mut policies = Map::new();
     for run in &runs {
         let r = &run.result;
-        let e = energies(p, t, motor_demand_w, wheel_w, r);
+        let e = energies(p, t, r);
         let soc_lo = r.soc.iter().copied().fold(f64::INFINITY, f64::min);
         let soc_hi = r.soc.iter().copied().fold(f64::NEG_INFINITY, f64::max);
         let mut v = json!({
@@ -551,7 +506,7 @@ fn write_outputs(
 ) -> Result<Vec<String>> {
     let n = t.len();
     let dist = t.distance_m();
-    let z = elevation_m(t);
+    let z = t.elevation_m();
     let refs: Vec<(String, Vec<f64>)> = tr
         .plans
         .iter()
@@ -711,7 +666,6 @@ pub fn run(a: &SeriesArgs) -> Result<()> {
     }
     let fit = phi(&p);
     let motor_demand_w = track.motor_power_w(&p);
-    let wheel_w = wheel_powers(&p, &track);
     let mut results = Vec::new();
     let mut files = Vec::new();
     let mut human = String::new();
@@ -737,16 +691,7 @@ pub fn run(a: &SeriesArgs) -> Result<()> {
         soc_np, a.soc_start
     );
     for &target in &targets {
-        let tr = run_target(
-            &p,
-            &track,
-            a,
-            &fit,
-            soc_np,
-            target,
-            &motor_demand_w,
-            &wheel_w,
-        )?;
+        let tr = run_target(&p, &track, a, &fit, soc_np, target)?;
         if let Some(dir) = &a.out {
             let names = write_outputs(dir, id, &track, &tr, &motor_demand_w)?;
             for n in &names {
