@@ -1,7 +1,8 @@
 //! The per-step paths allocate nothing: a counting global allocator around a
 //! whole simulated ride (trip sampler + controller + cyclist + plant +
 //! bookkeeping), around 5 000 EMS steps (all three layers) on rough input, and
-//! around 2 000 steps of each series-bike policy (π_b, π_2, π_s).
+//! around 2 000 steps of each series-bike policy (π_b, π_2, π_s), and around
+//! a whole series-bike ride with its on-board EMS.
 
 mod common;
 
@@ -154,4 +155,40 @@ fn the_series_bike_policy_steps_allocate_nothing() {
     });
     assert_eq!(n, 0);
     assert!(sum.is_finite());
+}
+
+/// A whole series ride (trip sampler + speed regulator + battery + heart
+/// rate + the on-board π_s) allocates nothing once built.
+#[test]
+fn a_series_ride_step_allocates_nothing() {
+    use ems_core::series::ride::{SeriesRide, SeriesRideConfig};
+    use ems_core::series::setpoint::{SeriesSetpointInput, compute_series_setpoint};
+    use ems_core::series::system::SeriesEms;
+    let p = SeriesParams::default();
+    let sp = compute_series_setpoint(&SeriesSetpointInput {
+        params: p,
+        soc: 0.7,
+        power_goal_w: -6.9,
+        duration_s: 600.0,
+        distance_m: 2500.0,
+        slope_rad: &[],
+        step_m: 0.0,
+    })
+    .unwrap();
+    let mut ems = SeriesEms::from_setpoint(p, &sp, 0.7).unwrap();
+    let mut cfg = SeriesRideConfig::new(RiderType::Fit, 600.0, 1);
+    cfg.soc_start = 0.7;
+    let mut ride = SeriesRide::new(&cfg).unwrap();
+    let dt = ride.dt_s();
+    let (n, steps) = allocations_of(|| {
+        let mut steps = 0u64;
+        while !ride.is_finished() {
+            let u = ems.step(&ride.sensors(), dt).command.gen_power_w;
+            ride.step(u);
+            steps += 1;
+        }
+        steps
+    });
+    assert!(steps > 6_000, "{steps}");
+    assert_eq!(n, 0, "the {steps} series steps allocated {n} times");
 }

@@ -19,7 +19,10 @@
 //! - [`setpoint`]: [`setpoint::SeriesSetpoint`], the wire type the server
 //!   computes at reservation (`compute_series_setpoint`, alloc) and the bike
 //!   receives at unlock;
-//! - [`system`]: [`system::SeriesEms`], π_s on the bike, built from a set-point.
+//! - [`system`]: [`system::SeriesEms`], π_s on the bike, built from a set-point;
+//! - [`ride`]: [`ride::SeriesRide`], a ride of the series bike step by step
+//!   along a generated trip (speed regulator, Eqs. (1)–(4), cyclist, heart
+//!   rate), the simulated bike the agent runs its EMS on.
 
 pub mod baseline;
 pub mod causal;
@@ -32,6 +35,7 @@ pub mod params;
 pub mod policy;
 #[cfg(feature = "alloc")]
 pub mod reference;
+pub mod ride;
 pub mod setpoint;
 #[cfg(feature = "alloc")]
 pub mod sim;

@@ -10,9 +10,8 @@
 
 use crate::backoff::Backoff;
 use crate::client::{ClientError, IdleReport, LockReport, UnlockCommand, lock_path, unlocked_path};
-use crate::session::{Assist, Session, SessionError, lock_key};
+use crate::session::{AgentBike, Assist, Session, SessionError, Trip, lock_key};
 use crate::unconfirmed::Unconfirmed;
-use ems_core::ride::RideConfig;
 use ems_core::rider::RiderType;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
@@ -76,9 +75,11 @@ impl Default for AgentConfig {
     }
 }
 
-/// Run until `shutdown` turns true.
-pub async fn run(
-    session: &mut Session,
+/// Run until `shutdown` turns true. The bike's type (`B`: a parallel
+/// [`crate::hal::SimulatedBike`] or a [`crate::series_bike::SimulatedSeriesBike`])
+/// decides which unlock commands it takes and how it rides them.
+pub async fn run<B: AgentBike>(
+    session: &mut Session<B>,
     cfg: &AgentConfig,
     mut shutdown: watch::Receiver<bool>,
 ) -> Result<(), SessionError> {
@@ -106,7 +107,7 @@ pub async fn run(
     let mut last_report: Option<Instant> = None;
     let mut ridden = VecDeque::new();
     // Left by an earlier run that could not ask the server in time.
-    let mut unconfirmed = Unconfirmed::open(session.outbox.path());
+    let mut unconfirmed = Unconfirmed::<B::Setpoint>::open_for(session.outbox.path());
     let mut poll_wait_s = cfg.poll_wait_s;
     // When a 422 last shortened `poll_wait_s`, or it was last grown back.
     let mut window_changed = Instant::now();
@@ -168,7 +169,7 @@ pub async fn run(
         };
         let poll_started = Instant::now();
         let polled = tokio::select! {
-            r = session.client.commands(wait_s) => r,
+            r = session.client.poll_commands(wait_s) => r,
             _ = shutdown.changed() => break,
         };
         match polled {
@@ -249,6 +250,10 @@ const RIDDEN_KEPT: usize = 16;
 /// Acknowledge, ride, queue and deliver one rental; false if the lock stayed
 /// closed.
 ///
+/// A command for another bike type, or whose set-point does not decode as
+/// this bike's, keeps the lock closed (and is not acknowledged), as one whose
+/// set-point fails validation does.
+///
 /// The set-point is checked before the acknowledgement: once acknowledged the
 /// server counts the ride as started, and a ride that then cannot run leaves
 /// the rider at an open bike with no EMS and the rental without a lock report.
@@ -258,20 +263,27 @@ const RIDDEN_KEPT: usize = 16;
 /// queued: `ridden` is empty after a restart, and a ride `reconcile` closed
 /// is in no `ridden`; riding it again, the bike found its report already
 /// queued and threw away the one of the ride it had just made.
-async fn handle_unlock(
-    session: &mut Session,
+async fn handle_unlock<B: AgentBike>(
+    session: &mut Session<B>,
     cfg: &AgentConfig,
     rng: &mut Pcg64Mcg,
     ridden: &mut VecDeque<String>,
-    unconfirmed: &mut Unconfirmed,
-    cmd: &UnlockCommand,
+    unconfirmed: &mut Unconfirmed<B::Setpoint>,
+    cmd: &UnlockCommand<Value>,
     stop: &watch::Receiver<bool>,
 ) -> Result<bool, SessionError> {
     if ridden.contains(&cmd.rental_id) || session.outbox.contains(&lock_key(&cmd.rental_id)) {
         tracing::warn!(rental = %cmd.rental_id, "unlock command for a rental already ridden; ignored");
         return Ok(false);
     }
-    if let Err(e) = cmd.setpoint.validate() {
+    let cmd: UnlockCommand<B::Setpoint> = match cmd.decode_for(B::BIKE_TYPE) {
+        Ok(cmd) => cmd,
+        Err(e) => {
+            tracing::error!(rental = %cmd.rental_id, error = %e, "unusable unlock command; staying locked");
+            return Ok(false);
+        }
+    };
+    if let Err(e) = session.bike.check_setpoint(&cmd.setpoint) {
         tracing::error!(rental = %cmd.rental_id, error = %e, "unusable set-point; staying locked");
         return Ok(false);
     }
@@ -280,8 +292,8 @@ async fn handle_unlock(
     // acknowledgement unanswered) asks the server at its next start
     // (`reconcile`) and closes a ride the server started, instead of leaving
     // the rental open and the bike unlisted for `LOST_CONTACT_AFTER_S`.
-    unconfirmed.add(&cmd.rental_id, cmd.setpoint);
-    let settled = |u: &mut Unconfirmed| u.retain(|e| e.rental_id != cmd.rental_id);
+    unconfirmed.add(&cmd.rental_id, cmd.setpoint.clone());
+    let settled = |u: &mut Unconfirmed<B::Setpoint>| u.retain(|e| e.rental_id != cmd.rental_id);
     // Retried, across the reservation's expiry too: fleetd's answer decides
     // (after `expires_at` it refuses an acknowledgement that was not applied,
     // 410, and repeats the 200 of one that was). A bike that stopped at its
@@ -347,19 +359,17 @@ async fn handle_unlock(
     }
     ridden.push_back(cmd.rental_id.clone());
     let rider = RiderType::ALL[rng.random_range(0..3)];
-    let duration_s = if cmd.setpoint.expected_duration_s.is_finite()
-        && cmd.setpoint.expected_duration_s > 60.0
-    {
-        cmd.setpoint.expected_duration_s
-    } else {
-        1200.0
+    let trip = Trip {
+        rider,
+        duration_s: B::trip_duration_s(&cmd.setpoint),
+        seed: rng.random(),
+        rate_hz: cfg.rate_hz,
     };
-    let mut ride_cfg = RideConfig::new(rider, duration_s, rng.random());
-    ride_cfg.rate_hz = cfg.rate_hz;
     let started = Instant::now();
-    let outcome = session.ride(&cmd.setpoint, ride_cfg, cfg.assist)?;
+    let outcome = B::ride_trip(session, &cmd.setpoint, trip, cfg.assist)?;
+    let (ride_duration_s, ride_distance_m) = B::ridden(&outcome);
     if cfg.realtime {
-        let remaining = Duration::try_from_secs_f64(outcome.ride.duration_s)
+        let remaining = Duration::try_from_secs_f64(ride_duration_s)
             .unwrap_or_default()
             .saturating_sub(started.elapsed());
         // A shutdown ends the ride: its report is queued at once. Sleeping
@@ -373,7 +383,7 @@ async fn handle_unlock(
     }
     // Move the bike by the ride's distance in a random direction (≈111 km per degree).
     let bearing: f64 = rng.random_range(0.0..std::f64::consts::TAU);
-    let d_deg = outcome.ride.distance_m / 111_000.0 * 0.5;
+    let d_deg = ride_distance_m / 111_000.0 * 0.5;
     if d_deg.is_finite() {
         (session.lat, session.lon) = moved(session.lat, session.lon, d_deg, bearing);
     }
@@ -383,7 +393,7 @@ async fn handle_unlock(
         .client
         .server_now()
         .to_rfc3339_opts(chrono::SecondsFormat::Millis, true);
-    let report = session.lock_report(&cmd.setpoint, &outcome, &ended_at);
+    let report = B::lock_report(session, &cmd.setpoint, &outcome, &ended_at);
     if let Err(e) = session.queue_lock(&cmd.rental_id, &report) {
         // A full disk or a read-only outbox: the report cannot be made
         // durable, but the server may well be reachable. Ending the agent
@@ -434,8 +444,8 @@ fn moved(lat: f64, lon: f64, d_deg: f64, bearing: f64) -> (f64, f64) {
 /// failures as the acknowledgement does; it is lost only if the server stays
 /// unreachable for that long (or the agent stops meanwhile). Whether it got
 /// through.
-async fn send_unqueued(
-    session: &Session,
+async fn send_unqueued<B>(
+    session: &Session<B>,
     rng: &mut Pcg64Mcg,
     cfg: &AgentConfig,
     rental_id: &str,
@@ -480,11 +490,11 @@ async fn send_unqueued(
 /// pending comes back with the next poll. A transient failure keeps the
 /// rental for the next turn of the loop; the list is on disk
 /// ([`Unconfirmed`]), so a restart keeps it too.
-async fn reconcile(
-    session: &mut Session,
+async fn reconcile<B: AgentBike>(
+    session: &mut Session<B>,
     rng: &mut Pcg64Mcg,
     cfg: &AgentConfig,
-    unconfirmed: &mut Unconfirmed,
+    unconfirmed: &mut Unconfirmed<B::Setpoint>,
     stop: &watch::Receiver<bool>,
 ) {
     let mut settled = Vec::new();
@@ -505,7 +515,7 @@ async fn reconcile(
                     .client
                     .server_now()
                     .to_rfc3339_opts(chrono::SecondsFormat::Millis, true);
-                let report = session.unopened_lock_report(&entry.setpoint, &ended_at);
+                let report = B::unopened_lock_report(session, &entry.setpoint, &ended_at);
                 let closed = session.queue_lock(&entry.rental_id, &report).is_ok()
                     || send_unqueued(session, rng, cfg, &entry.rental_id, &report, stop).await;
                 // Neither queued nor delivered: asked about again later.
@@ -532,8 +542,8 @@ async fn reconcile(
 /// up to `attempts` attempts, and not past a shutdown (`stop`): with a
 /// 5-minute `Retry-After` twelve attempts would hold a Ctrl-C for an hour.
 /// The last error if none got through.
-async fn retry_post(
-    session: &Session,
+async fn retry_post<B>(
+    session: &Session<B>,
     rng: &mut Pcg64Mcg,
     path: &str,
     body: &Value,

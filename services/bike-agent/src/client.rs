@@ -95,15 +95,88 @@ impl ClientError {
     }
 }
 
-/// An unlock command from the server.
+/// Which powertrain a bike has: fleetd's `bike_type` at registration and in
+/// the unlock command.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum BikeType {
+    /// The chain bike with a hub motor (the shared-bike paper's EMS).
+    #[default]
+    Parallel,
+    /// The chainless series-hybrid bike (the series paper's π_s).
+    Series,
+}
+
+impl BikeType {
+    /// The wire name (`"parallel"`, `"series"`).
+    pub fn name(self) -> &'static str {
+        match self {
+            BikeType::Parallel => "parallel",
+            BikeType::Series => "series",
+        }
+    }
+}
+
+/// An unlock command from the server, its set-point decoded as `S`.
+///
+/// The wire form carries `bike_type` (absent from an older fleetd: taken as
+/// [`BikeType::Parallel`]) and a set-point whose form depends on it: a
+/// [`RideSetpoint`] for a parallel bike, an
+/// [`ems_core::series::setpoint::SeriesSetpoint`] for a series bike.
+/// [`FleetClient::poll_commands`] keeps the set-point as JSON
+/// (`UnlockCommand<Value>`) so that one command a bike cannot use costs
+/// that command only; [`UnlockCommand::decode_for`] turns it into the
+/// bike's own form.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
-pub struct UnlockCommand {
+pub struct UnlockCommand<S = RideSetpoint> {
     /// The rental to start.
     pub rental_id: String,
     /// When the reservation expires (RFC 3339).
     pub expires_at: String,
+    /// The bike type the set-point is for.
+    #[serde(default)]
+    pub bike_type: BikeType,
     /// The ride's energy set-point, computed by fleetd with ems-core.
-    pub setpoint: RideSetpoint,
+    pub setpoint: S,
+}
+
+/// Why a bike cannot take an unlock command (it keeps its lock closed).
+#[derive(Debug, Error, PartialEq)]
+pub enum CommandRefused {
+    /// The command is for another kind of bike.
+    #[error("the command is for a {command} bike and this is a {bike} bike")]
+    WrongBikeType {
+        /// The command's `bike_type`.
+        command: &'static str,
+        /// This bike's.
+        bike: &'static str,
+    },
+    /// The set-point does not decode as this bike's form.
+    #[error("the set-point does not decode: {0}")]
+    Undecodable(String),
+}
+
+impl UnlockCommand<Value> {
+    /// The command in the form of a `bike`-type bike's set-point `S`.
+    pub fn decode_for<S: serde::de::DeserializeOwned>(
+        &self,
+        bike: BikeType,
+    ) -> Result<UnlockCommand<S>, CommandRefused> {
+        if self.bike_type != bike {
+            return Err(CommandRefused::WrongBikeType {
+                command: self.bike_type.name(),
+                bike: bike.name(),
+            });
+        }
+        let setpoint = S::deserialize(&self.setpoint)
+            .map_err(|e| CommandRefused::Undecodable(e.to_string()))?;
+        Ok(UnlockCommand {
+            rental_id: self.rental_id.clone(),
+            expires_at: self.expires_at.clone(),
+            bike_type: self.bike_type,
+            setpoint,
+        })
+    }
 }
 
 /// The ride's energy in the lock report.
@@ -111,15 +184,19 @@ pub struct UnlockCommand {
 pub struct RideEnergy {
     /// Net energy the ride put into the battery, Wh (negative if it drew).
     pub charged_wh: f64,
-    /// Mechanical assistance the motor gave, Wh.
+    /// Assistance, Wh: on a parallel bike the mechanical energy the motor
+    /// gave; on a series bike the energy the battery gave the traction
+    /// motor, ∫max(P_b, 0) dt.
     pub assist_wh: f64,
 }
 
 /// The lock report (fleetd's `LockReport`): ψ_j, SoC, ride summary, position, end time.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LockReport {
-    /// The ride's energy profile ψ_j (CS Eq. 15), versioned.
-    pub psi: ems_core::ems::profile::Profile,
+    /// The ride's energy profile ψ_j (CS Eq. 15), versioned: a parallel
+    /// bike's. A series bike has none, and the member is left out.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub psi: Option<ems_core::ems::profile::Profile>,
     /// SoC at lock, fraction.
     pub soc: f64,
     /// Ride duration, s (bike-measured).
@@ -367,8 +444,14 @@ impl FleetClient {
     }
 
     /// Long-poll for commands for up to `wait_s` seconds; unknown command
-    /// types are skipped (a newer server may send more).
-    pub async fn commands(&self, wait_s: f64) -> Result<Vec<UnlockCommand>, ClientError> {
+    /// types are skipped (a newer server may send more). The set-points stay
+    /// JSON: each bike decodes them for its own type
+    /// ([`UnlockCommand::decode_for`]), so a command it cannot use is refused
+    /// on its own and the others still run.
+    pub async fn poll_commands(
+        &self,
+        wait_s: f64,
+    ) -> Result<Vec<UnlockCommand<Value>>, ClientError> {
         // Bounded (NaN and negative windows are 0): the timeout of a longer
         // window does not fit in a `Duration`, and building it panicked.
         let wait_s = if wait_s >= 0.0 {
@@ -393,6 +476,22 @@ impl FleetClient {
                     serde_json::from_value(c.clone())
                         .map_err(|e| ClientError::Decode(e.to_string()))?,
                 );
+            }
+        }
+        Ok(out)
+    }
+
+    /// [`Self::poll_commands`] for a parallel bike driven by hand (tests,
+    /// tools): its unlock commands with their [`RideSetpoint`]s; commands
+    /// for another bike type are skipped, and a set-point that does not
+    /// decode is an error.
+    pub async fn commands(&self, wait_s: f64) -> Result<Vec<UnlockCommand>, ClientError> {
+        let mut out = Vec::new();
+        for c in self.poll_commands(wait_s).await? {
+            match c.decode_for(BikeType::Parallel) {
+                Ok(c) => out.push(c),
+                Err(CommandRefused::WrongBikeType { .. }) => {}
+                Err(e) => return Err(ClientError::Decode(e.to_string())),
             }
         }
         Ok(out)
@@ -483,6 +582,45 @@ mod tests {
         assert!(!clock.observe(server, server - chrono::Duration::seconds(4), t0));
         let bike = server + chrono::Duration::seconds(30);
         assert_eq!(clock.now(bike, t0), bike);
+    }
+
+    /// The type check stands on its own: with a set-point form that takes
+    /// anything (JSON), only `bike_type` decides.
+    #[test]
+    fn a_command_is_decoded_only_for_its_own_bike_type_and_parallel_by_default() {
+        let cmd = |extra: Value| -> UnlockCommand<Value> {
+            let mut c = serde_json::json!({
+                "type": "unlock",
+                "rental_id": "r1",
+                "expires_at": "2030-01-01T00:00:00Z",
+                "setpoint": {"anything": 1},
+            });
+            c.as_object_mut()
+                .unwrap()
+                .extend(extra.as_object().unwrap().clone());
+            serde_json::from_value(c).unwrap()
+        };
+        let old = cmd(serde_json::json!({}));
+        assert_eq!(old.bike_type, BikeType::Parallel);
+        assert!(old.decode_for::<Value>(BikeType::Parallel).is_ok());
+        assert_eq!(
+            old.decode_for::<Value>(BikeType::Series),
+            Err(CommandRefused::WrongBikeType {
+                command: "parallel",
+                bike: "series"
+            })
+        );
+        let series = cmd(serde_json::json!({"bike_type": "series"}));
+        assert!(series.decode_for::<Value>(BikeType::Series).is_ok());
+        assert!(matches!(
+            series.decode_for::<Value>(BikeType::Parallel),
+            Err(CommandRefused::WrongBikeType { .. })
+        ));
+        // The right type, a set-point of the wrong form.
+        assert!(matches!(
+            series.decode_for::<RideSetpoint>(BikeType::Series),
+            Err(CommandRefused::Undecodable(_))
+        ));
     }
 
     #[test]

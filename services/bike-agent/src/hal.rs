@@ -5,12 +5,17 @@
 //! sensor, IMU and BMS, [`MotorDriver`] over the motor controller's current
 //! set-point, and [`ControlClock`] over a hardware timer. The simulated bike
 //! implements the clock by advancing its physics one step.
+//!
+//! A series-hybrid (chainless) bike has other sensors and actuators:
+//! [`SeriesSensorBus`] and [`GeneratorDriver`]; its simulation is
+//! [`crate::series_bike::SimulatedSeriesBike`].
 
 use ems_core::battery::Battery;
 use ems_core::controller::{MotorCommand, Sensors};
 use ems_core::error::ParamError;
 use ems_core::params::BikeParams;
 use ems_core::ride::{RideConfig, RideSim, RideSummary};
+use ems_core::series::system::SeriesRideSensors;
 
 /// Reads the bike's sensors.
 pub trait SensorBus {
@@ -22,6 +27,21 @@ pub trait SensorBus {
 pub trait MotorDriver {
     /// Apply a current set-point until the next command.
     fn apply(&mut self, command: MotorCommand);
+}
+
+/// Reads a series-hybrid bike's sensors: the BMS's SoC, the traction motor
+/// power the speed regulator asks for, the heart-rate monitor, the odometer.
+pub trait SeriesSensorBus {
+    /// The latest sample of every sensor.
+    fn read_series(&mut self) -> SeriesRideSensors;
+}
+
+/// Commands a series-hybrid bike's pedal generator: the electrical power
+/// P_g asked of the cyclist (shown on the display and regulated by the
+/// generator's ECU, series paper Section 2); the battery makes up the rest.
+pub trait GeneratorDriver {
+    /// Apply a generated-power set-point, W, until the next command.
+    fn apply_gen_power(&mut self, gen_power_w: f64);
 }
 
 /// Paces the control loop.

@@ -2,7 +2,10 @@
 //!
 //! - [`hal`]: the traits the controller runtime talks to (sensors, motor
 //!   driver) and a simulated bike backed by the ems-core plant and rider;
-//! - [`runtime`]: runs a motor controller at its control rate over a bike;
+//! - [`series_bike`]: a simulated series-hybrid (chainless) bike backed by
+//!   ems-core's series ride;
+//! - [`runtime`]: runs a motor controller (or the series bike's EMS) at its
+//!   control rate over a bike;
 //! - [`outbox`]: the durable, fsynced outbox that keeps lock reports until
 //!   the server acknowledges them, across crashes and outages;
 //! - [`backoff`]: exponential backoff with full jitter for retries;
@@ -18,5 +21,6 @@ pub mod client;
 pub mod hal;
 pub mod outbox;
 pub mod runtime;
+pub mod series_bike;
 pub mod session;
 pub mod unconfirmed;

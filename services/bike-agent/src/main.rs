@@ -1,7 +1,8 @@
 //! bike-agent: one simulated bike against a fleetd server.
 //!
-//! `bike-agent --server URL --bike-id ID --token T --outbox PATH` (the token
-//! may also come from `BIKE_TOKEN`). `main` only boots: parse, set up logs,
+//! `bike-agent --server URL --bike-id ID --token T --outbox PATH
+//! [--bike-type parallel|series]` (the token may also come from
+//! `BIKE_TOKEN`; the bike type must be the one the bike is registered with). `main` only boots: parse, set up logs,
 //! open the outbox, run until Ctrl-C.
 
 use anyhow::{Context, Result};
@@ -9,10 +10,20 @@ use bike_agent::agent::{self, AgentConfig};
 use bike_agent::client::{FleetClient, POLL_WAIT_MAX_S};
 use bike_agent::hal::SimulatedBike;
 use bike_agent::outbox::Outbox;
-use bike_agent::session::{Assist, Session};
+use bike_agent::series_bike::SimulatedSeriesBike;
+use bike_agent::session::{AgentBike, Assist, Session};
 use clap::{Parser, ValueEnum};
 use ems_core::params::BikeParams;
+use ems_core::series::SeriesParams;
 use std::path::PathBuf;
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum BikeTypeArg {
+    /// The chain bike with a hub motor.
+    Parallel,
+    /// The chainless series-hybrid bike (Table 1 of the series paper).
+    Series,
+}
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
 enum AssistArg {
@@ -48,6 +59,9 @@ struct Args {
     /// Seed of the simulated riders.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// The bike's powertrain: it takes unlock commands for this type only.
+    #[arg(long, value_enum, default_value = "parallel")]
+    bike_type: BikeTypeArg,
     /// Controller on the bike.
     #[arg(long, value_enum, default_value = "ems")]
     assist: AssistArg,
@@ -94,13 +108,7 @@ async fn main() -> Result<()> {
             "outbox has reports from before; delivering them first"
         );
     }
-    let mut session = Session {
-        client: FleetClient::new(&args.server, &args.bike_id, &args.token),
-        outbox,
-        bike: SimulatedBike::new(BikeParams::default(), args.soc)?,
-        lat: args.lat,
-        lon: args.lon,
-    };
+    let client = FleetClient::new(&args.server, &args.bike_id, &args.token);
     let cfg = AgentConfig {
         poll_wait_s: args.poll_wait_s,
         seed: args.seed,
@@ -117,7 +125,35 @@ async fn main() -> Result<()> {
         let _ = tokio::signal::ctrl_c().await;
         let _ = tx.send(true);
     });
-    agent::run(&mut session, &cfg, rx).await?;
+    match args.bike_type {
+        BikeTypeArg::Parallel => {
+            let bike = SimulatedBike::new(BikeParams::default(), args.soc)?;
+            run(client, outbox, bike, &args, &cfg, rx).await
+        }
+        BikeTypeArg::Series => {
+            let bike = SimulatedSeriesBike::new(SeriesParams::default(), args.soc)?;
+            run(client, outbox, bike, &args, &cfg, rx).await
+        }
+    }
+}
+
+/// The agent's loop on `bike` until Ctrl-C.
+async fn run<B: AgentBike>(
+    client: FleetClient,
+    outbox: Outbox,
+    bike: B,
+    args: &Args,
+    cfg: &AgentConfig,
+    rx: tokio::sync::watch::Receiver<bool>,
+) -> Result<()> {
+    let mut session = Session {
+        client,
+        outbox,
+        bike,
+        lat: args.lat,
+        lon: args.lon,
+    };
+    agent::run(&mut session, cfg, rx).await?;
     tracing::info!(pending = session.outbox.len(), "stopped");
     Ok(())
 }

@@ -5,8 +5,9 @@
 //! (physics-paced); nothing in it needs the network, so an unreachable
 //! server changes nothing for the rider.
 
-use crate::hal::{ControlClock, MotorDriver, SensorBus};
+use crate::hal::{ControlClock, GeneratorDriver, MotorDriver, SensorBus, SeriesSensorBus};
 use ems_core::controller::MotorController;
+use ems_core::series::system::SeriesEms;
 
 /// What the runtime counted over a ride.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -34,6 +35,32 @@ where
             stats.invalid_commands += 1;
         }
         bike.apply(command);
+        stats.ticks += 1;
+        if !bike.wait_tick() {
+            break;
+        }
+    }
+    stats
+}
+
+/// Run the series bike's EMS on `bike` until the ride ends: read the
+/// sensors, ask π_s for the power split, set the generator's P_g (the battery
+/// makes up the rest of the motor's power), wait for the next tick.
+pub fn run_series_ride<B>(ems: &mut SeriesEms, bike: &mut B) -> RuntimeStats
+where
+    B: SeriesSensorBus + GeneratorDriver + ControlClock,
+{
+    let mut stats = RuntimeStats::default();
+    let dt = bike.period_s();
+    loop {
+        let sensors = bike.read_series();
+        let mut gen_power_w = ems.step(&sensors, dt).command.gen_power_w;
+        if !gen_power_w.is_finite() {
+            // π_s never gives one; counted in case it does.
+            gen_power_w = 0.0;
+            stats.invalid_commands += 1;
+        }
+        bike.apply_gen_power(gen_power_w);
         stats.ticks += 1;
         if !bike.wait_tick() {
             break;

@@ -9,6 +9,12 @@
 //! 4. [`Session::queue_lock`]: build the lock report and queue it durably,
 //!    then flush.
 //!
+//! A session is for one kind of bike: `Session` (= `Session<SimulatedBike>`)
+//! for a parallel bike, `Session<SimulatedSeriesBike>` for a series-hybrid
+//! one. Their ride and lock-report steps differ (a series bike runs π_s from
+//! a [`SeriesSetpoint`] and reports no ψ); [`AgentBike`] is what the
+//! standalone agent needs of either.
+//!
 //! A report the server refuses for good (404 unknown rental, 409 a different
 //! report already closed it, 422 invalid) is dropped from the outbox with an
 //! error log: resending cannot change the answer. Transient failures
@@ -17,14 +23,21 @@
 //! queued; a 403 concerns one report only, and the ones behind it are still
 //! sent, as they are behind a report the server keeps failing on (5xx).
 
-use crate::client::{ClientError, FleetClient, LockReport, RideEnergy, lock_path};
-use crate::hal::SimulatedBike;
+use crate::client::{BikeType, ClientError, FleetClient, LockReport, RideEnergy, lock_path};
+use crate::hal::{ControlClock, GeneratorDriver, SimulatedBike};
 use crate::outbox::{Outbox, OutboxError};
-use crate::runtime::{RuntimeStats, run_ride};
+use crate::runtime::{RuntimeStats, run_ride, run_series_ride};
+use crate::series_bike::SimulatedSeriesBike;
 use ems_core::controller::MotorController;
 use ems_core::ems::{Ems, EmsSummary, RideSetpoint};
 use ems_core::error::ParamError;
 use ems_core::ride::{RideConfig, RideSummary};
+use ems_core::rider::RiderType;
+use ems_core::series::ride::{SeriesRideConfig, SeriesRideSummary, trip_duration_s};
+use ems_core::series::setpoint::SeriesSetpoint;
+use ems_core::series::system::SeriesEms;
+use serde::Serialize;
+use serde::de::DeserializeOwned;
 use thiserror::Error;
 
 /// Errors of a session step.
@@ -61,15 +74,16 @@ pub struct RideOutcome {
     pub runtime: RuntimeStats,
 }
 
-/// One bike: its client, its outbox and its (simulated) hardware.
+/// One bike: its client, its outbox and its (simulated) hardware, a
+/// parallel [`SimulatedBike`] unless said otherwise.
 #[derive(Debug)]
-pub struct Session {
+pub struct Session<B = SimulatedBike> {
     /// The API client.
     pub client: FleetClient,
     /// The durable outbox.
     pub outbox: Outbox,
     /// The bike.
-    pub bike: SimulatedBike,
+    pub bike: B,
     /// Position, WGS84 degrees.
     pub lat: f64,
     /// Position, WGS84 degrees.
@@ -94,7 +108,7 @@ pub fn lock_key(rental_id: &str) -> String {
     format!("lock:{rental_id}")
 }
 
-impl Session {
+impl<B> Session<B> {
     /// Deliver queued messages oldest first; stop at the first transient
     /// failure (returned) so the caller can back off and retry.
     ///
@@ -162,6 +176,23 @@ impl Session {
         }
     }
 
+    /// Queue the lock report durably (idempotent by rental id).
+    pub fn queue_lock(
+        &mut self,
+        rental_id: &str,
+        report: &LockReport,
+    ) -> Result<bool, SessionError> {
+        let body = serde_json::to_value(report).map_err(OutboxError::from)?;
+        Ok(self.outbox.push(
+            &lock_key(rental_id),
+            "lock_report",
+            &lock_path(rental_id),
+            body,
+        )?)
+    }
+}
+
+impl Session {
     /// Ride `cfg` with the chosen assist; the EMS is built from `setpoint`.
     pub fn ride(
         &mut self,
@@ -189,7 +220,7 @@ impl Session {
             .and_then(|e| e.psi_j)
             .unwrap_or(setpoint.profile);
         LockReport {
-            psi,
+            psi: Some(psi),
             soc: outcome.ride.soc_end,
             duration_s: outcome.ride.duration_s,
             distance_m: outcome.ride.distance_m,
@@ -209,7 +240,7 @@ impl Session {
     /// own ψ (a ride that short leaves the rider's ψ as it was in any case).
     pub fn unopened_lock_report(&self, setpoint: &RideSetpoint, ended_at: &str) -> LockReport {
         LockReport {
-            psi: setpoint.profile,
+            psi: Some(setpoint.profile),
             soc: self.bike.soc(),
             duration_s: 0.0,
             distance_m: 0.0,
@@ -221,21 +252,6 @@ impl Session {
                 assist_wh: 0.0,
             },
         }
-    }
-
-    /// Queue the lock report durably (idempotent by rental id).
-    pub fn queue_lock(
-        &mut self,
-        rental_id: &str,
-        report: &LockReport,
-    ) -> Result<bool, SessionError> {
-        let body = serde_json::to_value(report).map_err(OutboxError::from)?;
-        Ok(self.outbox.push(
-            &lock_key(rental_id),
-            "lock_report",
-            &lock_path(rental_id),
-            body,
-        )?)
     }
 }
 
@@ -263,4 +279,277 @@ pub fn ride_bike(
     };
     let ride = bike.finish_ride().expect("a ride was started above");
     Ok(RideOutcome { ride, ems, runtime })
+}
+
+/// What one ride of a series bike produced.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SeriesRideOutcome {
+    /// Physics totals.
+    pub ride: SeriesRideSummary,
+    /// The SoC π_s aimed at (SoC at unlock + the set-point's ΔSoC, within
+    /// the battery's bounds); `None` without the EMS.
+    pub soc_target: Option<f64>,
+    /// Runtime counters.
+    pub runtime: RuntimeStats,
+}
+
+impl Session<SimulatedSeriesBike> {
+    /// Ride `cfg` with the chosen assist; π_s is built from `setpoint`.
+    pub fn ride(
+        &mut self,
+        setpoint: &SeriesSetpoint,
+        cfg: SeriesRideConfig,
+        assist: Assist,
+    ) -> Result<SeriesRideOutcome, SessionError> {
+        ride_series_bike(&mut self.bike, setpoint, cfg, assist)
+    }
+
+    /// The lock report of a series ride that ended at `ended_at` (RFC 3339)
+    /// here: no ψ (the member is left out), the charge stored in the battery
+    /// and the energy the battery gave the traction motor.
+    pub fn lock_report(&self, outcome: &SeriesRideOutcome, ended_at: &str) -> LockReport {
+        LockReport {
+            psi: None,
+            soc: outcome.ride.soc_end,
+            duration_s: outcome.ride.duration_s,
+            distance_m: outcome.ride.distance_m,
+            lat: self.lat,
+            lon: self.lon,
+            ended_at: ended_at.to_string(),
+            energy: RideEnergy {
+                charged_wh: outcome.ride.charged_wh(),
+                assist_wh: outcome.ride.assist_wh(),
+            },
+        }
+    }
+
+    /// The lock report of a ride the server started but the bike never
+    /// opened its lock for (see [`Session::unopened_lock_report`]).
+    pub fn unopened_lock_report(&self, ended_at: &str) -> LockReport {
+        LockReport {
+            psi: None,
+            soc: self.bike.soc(),
+            duration_s: 0.0,
+            distance_m: 0.0,
+            lat: self.lat,
+            lon: self.lon,
+            ended_at: ended_at.to_string(),
+            energy: RideEnergy {
+                charged_wh: 0.0,
+                assist_wh: 0.0,
+            },
+        }
+    }
+}
+
+/// Ride `cfg` on the series `bike`: π_s built from `setpoint` and the bike's
+/// SoC at unlock ([`Assist::Ems`]), or the battery alone with nothing asked
+/// of the cyclist ([`Assist::Conventional`], the series bike's "plain assist
+/// that does not sustain charge").
+pub fn ride_series_bike(
+    bike: &mut SimulatedSeriesBike,
+    setpoint: &SeriesSetpoint,
+    cfg: SeriesRideConfig,
+    assist: Assist,
+) -> Result<SeriesRideOutcome, SessionError> {
+    // Built before the ride starts: a set-point it refuses leaves the bike parked.
+    let ems = match assist {
+        Assist::Ems => Some(SeriesEms::from_setpoint(
+            *bike.params(),
+            setpoint,
+            bike.soc(),
+        )?),
+        Assist::Conventional => None,
+    };
+    bike.start_ride(cfg)?;
+    let (runtime, soc_target) = match ems {
+        Some(mut ems) => (run_series_ride(&mut ems, bike), Some(ems.soc_target())),
+        None => {
+            let mut stats = RuntimeStats::default();
+            loop {
+                bike.apply_gen_power(0.0);
+                stats.ticks += 1;
+                if !bike.wait_tick() {
+                    break;
+                }
+            }
+            (stats, None)
+        }
+    };
+    let ride = bike.finish_ride().expect("a ride was started above");
+    Ok(SeriesRideOutcome {
+        ride,
+        soc_target,
+        runtime,
+    })
+}
+
+/// The simulated trip of one rental: who rides, for how long, drawn how.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Trip {
+    /// The rider's type.
+    pub rider: RiderType,
+    /// The trip's duration before the final braking, s.
+    pub duration_s: f64,
+    /// The trip generator's seed.
+    pub seed: u64,
+    /// Control (and simulation) rate, Hz.
+    pub rate_hz: f64,
+}
+
+/// What the standalone agent ([`crate::agent`]) needs of a bike, parallel or
+/// series: its type on the wire, its set-point's form, and the session
+/// steps that differ.
+pub trait AgentBike: Sized {
+    /// The `bike_type` this bike takes unlock commands for.
+    const BIKE_TYPE: BikeType;
+    /// The set-point's form.
+    type Setpoint: Clone + PartialEq + std::fmt::Debug + Serialize + DeserializeOwned;
+    /// What a ride produced.
+    type Outcome;
+
+    /// State of charge now.
+    fn soc(&self) -> f64;
+    /// Stand idle for `dt_s` seconds.
+    fn idle(&mut self, dt_s: f64);
+    /// Whether the bike can ride on `setpoint` (checked before the
+    /// acknowledgement: a refused set-point keeps the lock closed).
+    fn check_setpoint(&self, setpoint: &Self::Setpoint) -> Result<(), ParamError>;
+    /// How long the simulated trip of `setpoint` lasts, s.
+    fn trip_duration_s(setpoint: &Self::Setpoint) -> f64;
+    /// Ride `trip` with the chosen assist.
+    fn ride_trip(
+        session: &mut Session<Self>,
+        setpoint: &Self::Setpoint,
+        trip: Trip,
+        assist: Assist,
+    ) -> Result<Self::Outcome, SessionError>;
+    /// The ride's (duration s, distance m).
+    fn ridden(outcome: &Self::Outcome) -> (f64, f64);
+    /// The ride's lock report.
+    fn lock_report(
+        session: &Session<Self>,
+        setpoint: &Self::Setpoint,
+        outcome: &Self::Outcome,
+        ended_at: &str,
+    ) -> LockReport;
+    /// The lock report of a ride the lock never opened for.
+    fn unopened_lock_report(
+        session: &Session<Self>,
+        setpoint: &Self::Setpoint,
+        ended_at: &str,
+    ) -> LockReport;
+}
+
+impl AgentBike for SimulatedBike {
+    const BIKE_TYPE: BikeType = BikeType::Parallel;
+    type Setpoint = RideSetpoint;
+    type Outcome = RideOutcome;
+
+    fn soc(&self) -> f64 {
+        SimulatedBike::soc(self)
+    }
+
+    fn idle(&mut self, dt_s: f64) {
+        SimulatedBike::idle(self, dt_s)
+    }
+
+    fn check_setpoint(&self, setpoint: &RideSetpoint) -> Result<(), ParamError> {
+        setpoint.validate()
+    }
+
+    fn trip_duration_s(setpoint: &RideSetpoint) -> f64 {
+        if setpoint.expected_duration_s.is_finite() && setpoint.expected_duration_s > 60.0 {
+            setpoint.expected_duration_s
+        } else {
+            1200.0
+        }
+    }
+
+    fn ride_trip(
+        session: &mut Session,
+        setpoint: &RideSetpoint,
+        trip: Trip,
+        assist: Assist,
+    ) -> Result<RideOutcome, SessionError> {
+        let mut cfg = RideConfig::new(trip.rider, trip.duration_s, trip.seed);
+        cfg.rate_hz = trip.rate_hz;
+        session.ride(setpoint, cfg, assist)
+    }
+
+    fn ridden(outcome: &RideOutcome) -> (f64, f64) {
+        (outcome.ride.duration_s, outcome.ride.distance_m)
+    }
+
+    fn lock_report(
+        session: &Session,
+        setpoint: &RideSetpoint,
+        outcome: &RideOutcome,
+        ended_at: &str,
+    ) -> LockReport {
+        session.lock_report(setpoint, outcome, ended_at)
+    }
+
+    fn unopened_lock_report(
+        session: &Session,
+        setpoint: &RideSetpoint,
+        ended_at: &str,
+    ) -> LockReport {
+        session.unopened_lock_report(setpoint, ended_at)
+    }
+}
+
+impl AgentBike for SimulatedSeriesBike {
+    const BIKE_TYPE: BikeType = BikeType::Series;
+    type Setpoint = SeriesSetpoint;
+    type Outcome = SeriesRideOutcome;
+
+    fn soc(&self) -> f64 {
+        SimulatedSeriesBike::soc(self)
+    }
+
+    fn idle(&mut self, dt_s: f64) {
+        SimulatedSeriesBike::idle(self, dt_s)
+    }
+
+    /// The set-point, and π_s built from it at this bike's SoC.
+    fn check_setpoint(&self, setpoint: &SeriesSetpoint) -> Result<(), ParamError> {
+        SeriesEms::from_setpoint(*self.params(), setpoint, self.soc()).map(|_| ())
+    }
+
+    fn trip_duration_s(setpoint: &SeriesSetpoint) -> f64 {
+        trip_duration_s(setpoint)
+    }
+
+    fn ride_trip(
+        session: &mut Session<Self>,
+        setpoint: &SeriesSetpoint,
+        trip: Trip,
+        assist: Assist,
+    ) -> Result<SeriesRideOutcome, SessionError> {
+        let mut cfg = SeriesRideConfig::new(trip.rider, trip.duration_s, trip.seed);
+        cfg.rate_hz = trip.rate_hz;
+        session.ride(setpoint, cfg, assist)
+    }
+
+    fn ridden(outcome: &SeriesRideOutcome) -> (f64, f64) {
+        (outcome.ride.duration_s, outcome.ride.distance_m)
+    }
+
+    fn lock_report(
+        session: &Session<Self>,
+        _setpoint: &SeriesSetpoint,
+        outcome: &SeriesRideOutcome,
+        ended_at: &str,
+    ) -> LockReport {
+        session.lock_report(outcome, ended_at)
+    }
+
+    fn unopened_lock_report(
+        session: &Session<Self>,
+        _setpoint: &SeriesSetpoint,
+        ended_at: &str,
+    ) -> LockReport {
+        session.unopened_lock_report(ended_at)
+    }
 }

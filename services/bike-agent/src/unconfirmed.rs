@@ -14,31 +14,44 @@
 //! restart before the next successful write would forget it.
 
 use ems_core::ems::RideSetpoint;
+use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use std::fs::File;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-/// One rental to ask about.
+/// One rental to ask about, with its set-point in the bike's own form `S`
+/// (a [`RideSetpoint`] on a parallel bike, a
+/// [`ems_core::series::setpoint::SeriesSetpoint`] on a series bike).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Entry {
+#[serde(bound(deserialize = "S: DeserializeOwned"))]
+pub struct Entry<S = RideSetpoint> {
     /// The rental.
     pub rental_id: String,
-    /// Its set-point (the ψ its lock report carries).
-    pub setpoint: RideSetpoint,
+    /// Its set-point (a parallel bike's gives the ψ its lock report carries).
+    pub setpoint: S,
 }
 
 /// The list and its file.
 #[derive(Debug)]
-pub struct Unconfirmed {
+pub struct Unconfirmed<S = RideSetpoint> {
     path: PathBuf,
-    entries: Vec<Entry>,
+    entries: Vec<Entry<S>>,
 }
 
 impl Unconfirmed {
-    /// The list kept beside the outbox log at `outbox_path`, as left by the
-    /// last run (empty if there is none or it cannot be read).
+    /// The list of a parallel bike kept beside the outbox log at
+    /// `outbox_path` ([`Unconfirmed::open_for`] with [`RideSetpoint`]s).
     pub fn open(outbox_path: &Path) -> Self {
+        Self::open_for(outbox_path)
+    }
+}
+
+impl<S: Serialize + DeserializeOwned> Unconfirmed<S> {
+    /// The list kept beside the outbox log at `outbox_path`, as left by the
+    /// last run (empty if there is none or it cannot be read: a list written
+    /// by a bike of another type, too).
+    pub fn open_for(outbox_path: &Path) -> Self {
         let path = crate::outbox::sidecar(outbox_path, ".unconfirmed");
         let entries = match std::fs::read(&path) {
             Ok(bytes) => serde_json::from_slice(&bytes).unwrap_or_else(|e| {
@@ -56,12 +69,12 @@ impl Unconfirmed {
     }
 
     /// The rentals to ask about.
-    pub fn entries(&self) -> &[Entry] {
+    pub fn entries(&self) -> &[Entry<S>] {
         &self.entries
     }
 
     /// Remember `rental_id` (once).
-    pub fn add(&mut self, rental_id: &str, setpoint: RideSetpoint) {
+    pub fn add(&mut self, rental_id: &str, setpoint: S) {
         if self.entries.iter().any(|e| e.rental_id == rental_id) {
             return;
         }
@@ -73,7 +86,7 @@ impl Unconfirmed {
     }
 
     /// Keep only the entries `keep` says to.
-    pub fn retain(&mut self, keep: impl FnMut(&Entry) -> bool) {
+    pub fn retain(&mut self, keep: impl FnMut(&Entry<S>) -> bool) {
         let before = self.entries.len();
         self.entries.retain(keep);
         if self.entries.len() != before {

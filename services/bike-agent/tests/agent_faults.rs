@@ -1368,3 +1368,212 @@ async fn a_shutdown_in_the_middle_of_a_realtime_ride_queues_its_report_at_once()
     drop(s);
     assert!(Unconfirmed::open(&path).is_empty());
 }
+
+// ---- The series-hybrid bike (bike_type "series") ----
+
+use bike_agent::series_bike::SimulatedSeriesBike;
+use bike_agent::session::AgentBike;
+use ems_core::series::SeriesParams;
+use ems_core::series::setpoint::{SeriesSetpointInput, compute_series_setpoint};
+
+/// SoC of the test bikes at start.
+const SOC0: f64 = 0.6;
+
+/// A series set-point as fleetd computes it for a 20-minute ride of the
+/// bike at [`SOC0`] with the fleet's battery goal (−6.9 W: it charges),
+/// planned flat over the distance a rider of the trip generator covers.
+fn series_setpoint() -> ems_core::series::setpoint::SeriesSetpoint {
+    compute_series_setpoint(&SeriesSetpointInput {
+        params: SeriesParams::default(),
+        soc: SOC0,
+        power_goal_w: -6.9,
+        duration_s: 1200.0,
+        distance_m: 5000.0,
+        slope_rad: &[],
+        step_m: 0.0,
+    })
+    .unwrap()
+}
+
+fn typed_unlock_command(rental: &str, bike_type: &str, setpoint: Value) -> Value {
+    let mut cmd = unlock_command(rental, setpoint);
+    cmd["bike_type"] = json!(bike_type);
+    cmd
+}
+
+fn series_session(base: &str, outbox: Outbox) -> Session<SimulatedSeriesBike> {
+    Session {
+        client: FleetClient::new(base, "b1", "t"),
+        outbox,
+        bike: SimulatedSeriesBike::new(SeriesParams::default(), SOC0).unwrap(),
+        lat: 45.46,
+        lon: 9.19,
+    }
+}
+
+/// [`run_until`] for a bike of either type.
+async fn run_bike_until<B: AgentBike>(
+    session: &mut Session<B>,
+    log: &Log,
+    done: impl Fn(&Log) -> bool + Send + 'static,
+) -> Result<(), SessionError> {
+    let (tx, rx) = tokio::sync::watch::channel(false);
+    let log = log.clone();
+    tokio::spawn(async move {
+        let start = std::time::Instant::now();
+        while !done(&log) && start.elapsed() < Duration::from_secs(120) {
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+        let _ = tx.send(true);
+    });
+    agent::run(session, &config(), rx).await
+}
+
+/// A server that offers `cmd` (once) and accepts everything.
+async fn accepting_stub(cmd: Value) -> (String, Log) {
+    let commands = offered_once(cmd);
+    stub(Arc::new(move |m, p, _| match (m, p) {
+        ("GET", p) if p.contains("/commands") => (200, commands()),
+        ("POST", p) if p.ends_with("/unlocked") => (200, json!({"state": "active"})),
+        ("POST", p) if p.ends_with("/lock") => (200, json!({"state": "completed"})),
+        ("POST", _) => (200, json!({})),
+        _ => (404, json!({})),
+    }))
+    .await
+}
+
+#[tokio::test]
+async fn a_series_bike_rides_its_series_setpoint_and_reports_its_charge_without_psi() {
+    let sp = series_setpoint();
+    let (base, log) = accepting_stub(typed_unlock_command(
+        "r1",
+        "series",
+        serde_json::to_value(sp).unwrap(),
+    ))
+    .await;
+    let dir = tempfile::tempdir().unwrap();
+    let mut s = series_session(&base, Outbox::open(dir.path().join("o.log")).unwrap());
+    run_bike_until(&mut s, &log, polls_after_first("POST", "/lock", 2))
+        .await
+        .unwrap();
+    let reports = lock_reports(&log);
+    assert_eq!(reports.len(), 1, "{reports:?}");
+    let r = &reports[0];
+    assert!(r.get("psi").is_none(), "a series bike sends no psi: {r}");
+    let soc = r["soc"].as_f64().unwrap();
+    // The bike's own SoC, less the idle drain since the lock.
+    assert!(
+        (0.0..1e-6).contains(&(soc - s.bike.soc())),
+        "{soc} {}",
+        s.bike.soc()
+    );
+    assert!(r["duration_s"].as_f64().unwrap() >= 1200.0, "{r}");
+    assert!(r["distance_m"].as_f64().unwrap() > 2000.0, "{r}");
+    // The charge stored is the SoC change in energy: Q_b·v_oc·ΔSoC, v_oc
+    // over the ride's SoC range (the idle drain before the ride is a few
+    // µWh).
+    let p = SeriesParams::default();
+    let charged_wh = r["energy"]["charged_wh"].as_f64().unwrap();
+    let expected_wh = p.capacity_c() * p.ocv_v(0.5 * (SOC0 + soc)) * (soc - SOC0) / 3600.0;
+    assert!(
+        (charged_wh - expected_wh).abs() < 0.01 * expected_wh.abs() + 0.01,
+        "charged {charged_wh} Wh, SoC {SOC0} → {soc} is {expected_wh} Wh"
+    );
+    assert!(r["energy"]["assist_wh"].as_f64().unwrap() > 0.0, "{r}");
+    // π_s brought the ride to the set-point's target; the battery alone
+    // would have drawn several points.
+    let target = SOC0 + sp.soc_change();
+    assert!(
+        (soc - target).abs() < 0.005,
+        "SoC {soc}, target {target} (charged {charged_wh} Wh)"
+    );
+    assert!(s.outbox.is_empty());
+}
+
+#[tokio::test]
+async fn a_series_command_to_a_parallel_bike_keeps_the_lock_closed_and_the_agent_running() {
+    let sp = serde_json::to_value(series_setpoint()).unwrap();
+    let (base, log) = stub(Arc::new(move |m, p, _| match (m, p) {
+        ("GET", p) if p.contains("/commands") => (
+            200,
+            json!({"commands": [typed_unlock_command("r1", "series", sp.clone())]}),
+        ),
+        ("POST", _) => (200, json!({"state": "active"})),
+        _ => (404, json!({})),
+    }))
+    .await;
+    let dir = tempfile::tempdir().unwrap();
+    let mut s = session(&base, Outbox::open(dir.path().join("o.log")).unwrap());
+    let res = run_for(&mut s, 1.5).await;
+    assert!(res.is_ok(), "the agent stopped: {res:?}");
+    let acks = count(&log, |m, p| m == "POST" && p.ends_with("/unlocked"));
+    assert_eq!(acks, 0, "a parallel bike acknowledged a series unlock");
+    assert!(lock_reports(&log).is_empty());
+    let polls = count(&log, |_, p| p.contains("/commands"));
+    assert!((2..20).contains(&polls), "{polls} polls in 1.5 s");
+    assert!(
+        !s.bike.riding() && SOC0 - s.bike.soc() < 1e-6,
+        "the bike rode"
+    );
+}
+
+/// A parallel command (named, or without `bike_type`: an older fleetd) and a
+/// series command whose set-point fails validation: a series bike opens its
+/// lock for none of them, and keeps polling.
+#[tokio::test]
+async fn a_series_bike_refuses_parallel_and_invalid_commands_and_keeps_running() {
+    let mut bad = serde_json::to_value(series_setpoint()).unwrap();
+    bad["version"] = json!(2);
+    let cmds = json!({"commands": [
+        typed_unlock_command("r1", "parallel", setpoint()),
+        unlock_command("r2", setpoint()),
+        typed_unlock_command("r3", "series", bad),
+    ]});
+    let (base, log) = stub(Arc::new(move |m, p, _| match (m, p) {
+        ("GET", p) if p.contains("/commands") => (200, cmds.clone()),
+        ("POST", _) => (200, json!({"state": "active"})),
+        _ => (404, json!({})),
+    }))
+    .await;
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("o.log");
+    let mut s = series_session(&base, Outbox::open(&path).unwrap());
+    let (tx, rx) = tokio::sync::watch::channel(false);
+    tokio::spawn(async move {
+        tokio::time::sleep(Duration::from_secs_f64(1.5)).await;
+        let _ = tx.send(true);
+    });
+    let res = agent::run(&mut s, &config(), rx).await;
+    assert!(res.is_ok(), "the agent stopped: {res:?}");
+    let posts: Vec<String> = log
+        .lock()
+        .unwrap()
+        .iter()
+        .filter(|(m, p, _)| m == "POST" && !p.ends_with("/reports"))
+        .map(|(_, p, _)| p.clone())
+        .collect();
+    assert!(posts.is_empty(), "the series bike acted on {posts:?}");
+    let polls = count(&log, |_, p| p.contains("/commands"));
+    assert!((2..20).contains(&polls), "{polls} polls in 1.5 s");
+    assert!(s.outbox.is_empty() && !s.bike.riding());
+}
+
+/// A command without `bike_type` (an older fleetd) is a parallel bike's: the
+/// parallel bike rides it and reports its ψ.
+#[tokio::test]
+async fn a_command_without_a_bike_type_is_taken_as_parallel() {
+    let cmd = unlock_command("r1", setpoint());
+    assert!(cmd.get("bike_type").is_none());
+    let (base, log) = accepting_stub(cmd).await;
+    let dir = tempfile::tempdir().unwrap();
+    let mut s = session(&base, Outbox::open(dir.path().join("o.log")).unwrap());
+    run_until(&mut s, &log, polls_after_first("POST", "/lock", 1))
+        .await
+        .unwrap();
+    let reports = lock_reports(&log);
+    assert_eq!(reports.len(), 1);
+    assert!(reports[0]["psi"].is_object(), "{}", reports[0]);
+    let expected = ems_core::ems::profile::Profile::default_for(RiderType::Fit);
+    let psi: Profile = serde_json::from_value(reports[0]["psi"].clone()).unwrap();
+    assert_eq!(psi.version, expected.version);
+}
