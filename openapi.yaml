@@ -1061,7 +1061,8 @@ paths:
       - rentals
   /v1/rentals/{id}/lock:
     post:
-      summary: 'Lock report: closes the rental and updates the rider''s ψ in one transaction'
+      summary: 'Lock report: closes the rental and updates the rider''s ψ in one transaction (a parallel bike''s; a
+        series bike sends no ψ and the profile is left as it was)'
       description: 'The same report again returns the first answer and changes nothing; a different report for a completed
         rental is 409. Accepted for active, lost_contact and force_closed rentals. A late report (lost_contact,
         force_closed) completes its rental but leaves the bike''s SoC, position and vehicle id alone when the bike
@@ -1796,9 +1797,11 @@ components:
           type: string
           enum:
           - parallel
+          - series
           default: parallel
-          description: The drivetrain. Only parallel bikes (pedals and hub motor) have an EMS; series-hybrid bikes are
-            refused (422) until ems-core has theirs.
+          description: 'The drivetrain: `parallel` (pedals and hub motor, the CS paper''s EMS, a RideSetpoint at unlock)
+            or `series` (chainless series-hybrid: the pedals drive a generator, the motor the wheel; ems-core''s series
+            EMS with SeriesParams::default(), a SeriesSetpoint at unlock). Anything else is 422.'
         soc: *id003
         lat:
           type: number
@@ -1990,12 +1993,22 @@ components:
                 const: unlock
               rental_id:
                 type: string
+              bike_type:
+                type: string
+                enum:
+                - parallel
+                - series
+                description: Which set-point this is, the bike's own type.
               expires_at: *id005
               setpoint:
-                $ref: '#/components/schemas/Setpoint'
+                description: A RideSetpoint for a parallel bike, a SeriesSetpoint for a series bike.
+                oneOf:
+                - $ref: '#/components/schemas/Setpoint'
+                - $ref: '#/components/schemas/SeriesSetpoint'
             required:
             - type
             - rental_id
+            - bike_type
             - expires_at
             - setpoint
             additionalProperties: false
@@ -2260,6 +2273,55 @@ components:
       - model_offset_w
       - profile
       additionalProperties: false
+    SeriesSetpoint:
+      type: object
+      description: 'ems-core''s SeriesSetpoint (version 1), serialised with serde_json, computed at reservation with
+        ems_core::series::setpoint::compute_series_setpoint for a series-hybrid bike: P̄_goal,i is the per-bike corrected
+        fleet goal (E = Q_b·v_oc(0.5) = 395 Wh), T̂ the route''s expected duration or the fleet''s mean ride time, d̂ the
+        route''s distance or T̂ × the rider''s ψ cruise speed mean, grades from the route''s elevations (50 m cells) or
+        none (flat). The bike builds ems_core::series::system::SeriesEms from it.'
+      properties:
+        version:
+          type: integer
+          const: 1
+        expected_duration_s:
+          type: number
+          minimum: 1
+          maximum: 86400
+        expected_distance_m:
+          type: number
+          minimum: 1
+          maximum: 1000000
+        motor_power_avg_w:
+          type: number
+        elevation_known:
+          type: boolean
+        soc_reference:
+          type: array
+          description: SoC°(d_i) − SoC(0) at 32 knots evenly spaced over 0..d̂; the first is 0, the last the ride's ΔSoC.
+          items:
+            type: number
+            minimum: -1
+            maximum: 1
+          minItems: 32
+          maxItems: 32
+        phi1:
+          type: number
+        phi2:
+          type: number
+        omega_c_rad_per_s:
+          type: number
+      required:
+      - version
+      - expected_duration_s
+      - expected_distance_m
+      - motor_power_avg_w
+      - elevation_known
+      - soc_reference
+      - phi1
+      - phi2
+      - omega_c_rad_per_s
+      additionalProperties: false
     Receipt:
       type: object
       properties:
@@ -2309,7 +2371,10 @@ components:
           - $ref: '#/components/schemas/Route'
           - type: 'null'
         setpoint:
-          $ref: '#/components/schemas/Setpoint'
+          description: A RideSetpoint for a parallel bike, a SeriesSetpoint for a series bike.
+          oneOf:
+          - $ref: '#/components/schemas/Setpoint'
+          - $ref: '#/components/schemas/SeriesSetpoint'
         receipt:
           oneOf:
           - $ref: '#/components/schemas/Receipt'
@@ -2348,9 +2413,14 @@ components:
       additionalProperties: false
     LockReport:
       type: object
+      description: 'Energies are checked against the bike''s own battery E (parallel 160 Wh, series Q_b·v_oc(0.5) =
+        395 Wh): |charged_wh| ≤ E, 0 ≤ assist_wh ≤ 20·E.'
       properties:
         psi:
           $ref: '#/components/schemas/Psi'
+          description: ψ_j of the ride. Required from a parallel bike (422 `invalid` naming psi without it); refused
+            from a series bike (422), whose chainless ride says nothing of the parallel EMS's ψ, and whose rider's
+            profile a lock report leaves as it was.
         soc: *id003
         duration_s:
           type: number
@@ -2379,16 +2449,16 @@ components:
           properties:
             charged_wh:
               type: number
-              description: Net energy into the battery over the ride, Wh
+              description: Net energy into the battery over the ride, Wh (negative drew charge)
             assist_wh:
               type: number
               minimum: 0
+              description: Energy the motor gave the rider (series bike, the battery gave the traction motor), Wh
           required:
           - charged_wh
           - assist_wh
           additionalProperties: false
       required:
-      - psi
       - soc
       - duration_s
       - distance_m

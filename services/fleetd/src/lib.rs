@@ -59,6 +59,9 @@ pub struct Inner {
     pub clock: Arc<dyn Clock>,
     /// The fleet bike's parameters (ems-core defaults).
     pub bike: BikeParams,
+    /// Both vehicle types' parameters (`bikes.parallel` is [`Inner::bike`]):
+    /// what a per-bike capacity, range or set-point takes by the bike's type.
+    pub bikes: crate::domain::setpoint::Bikes,
     /// The per-bike correction of the fleet goal (ems-core defaults, K from `SOC_CORRECTION_GAIN`).
     pub correction: BikeCorrection,
     /// Request metrics.
@@ -147,6 +150,7 @@ impl AppState {
             config,
             clock,
             bike: BikeParams::default(),
+            bikes: crate::domain::setpoint::Bikes::new(BikeParams::default()),
             correction,
             metrics: metrics::Metrics::default(),
             unlocks: tokio::sync::Notify::new(),

@@ -16,5 +16,6 @@ mod api {
     mod plans;
     mod replicas;
     mod roles;
+    mod series;
     mod storage_scale;
 }

@@ -20,7 +20,7 @@ use crate::domain::fleet::{self, RideAggregate, SocBucketSums};
 macro_rules! window_pairs {
     ($upper:literal) => {
         concat!(
-            "(SELECT at, soc, source,
+            "(SELECT bike_id, at, soc, source,
                      LAG(soc) OVER (PARTITION BY bike_id ORDER BY at, id) AS prev_soc
               FROM bike_reports WHERE at >= $1",
             $upper,
@@ -104,16 +104,33 @@ impl Store {
     /// the capacity. Replaces reading every sample of the window into memory
     /// and folding them here; the answer is one number.
     pub async fn idle_drain_wh(&self, from: i64, capacity_wh: f64) -> StoreResult<f64> {
-        let (drop,): (Option<f64>,) = sqlx::query_as(concat!(
-            "SELECT SUM(prev_soc - soc) FROM ",
+        self.idle_drain_wh_by_type(from, capacity_wh, capacity_wh)
+            .await
+    }
+
+    /// [`Store::idle_drain_wh`] with each bike's drop times its own battery's
+    /// energy: `parallel_wh` for parallel bikes, `series_wh` for series-hybrid
+    /// ones (the bike's `bike_type`; a sample of a bike row that is gone
+    /// counts as parallel). With both equal it is [`fleet::idle_drain_wh`].
+    pub async fn idle_drain_wh_by_type(
+        &self,
+        from: i64,
+        parallel_wh: f64,
+        series_wh: f64,
+    ) -> StoreResult<f64> {
+        let (drained,): (Option<f64>,) = sqlx::query_as(concat!(
+            "SELECT SUM((w.prev_soc - w.soc) * CASE WHEN b.bike_type = 'series' THEN $2 ELSE $3 END) FROM ",
             window_pairs!(""),
-            " WHERE source <> 'lock' AND soc < prev_soc"
+            " LEFT JOIN bikes b ON b.id = w.bike_id",
+            " WHERE w.source <> 'lock' AND w.soc < w.prev_soc"
         ))
         .bind(from)
+        .bind(series_wh)
+        .bind(parallel_wh)
         .fetch_one(&self.read)
         .await
         .map_err(db)?;
-        Ok(drop.unwrap_or(0.0) * capacity_wh)
+        Ok(drained.unwrap_or(0.0))
     }
 
     /// The fleet's mean SoC at the end of each of `buckets` steps from `from`

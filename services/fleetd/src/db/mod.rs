@@ -25,7 +25,7 @@ mod tokens;
 
 pub use bikes::BikeStateFilter;
 pub use registrations::{Kind as RegistrationKind, Registration};
-pub use rentals::{LockRequest, LockRules, LockWrite, Locked, NewRental, Reserved};
+pub use rentals::{LockRequest, LockRules, LockWrite, Locked, NewRental, ReserveRead, Reserved};
 pub use rows::*;
 pub use seed::{SEED_CITY, SeedSlot};
 pub use tokens::{NewToken, TokenCache};

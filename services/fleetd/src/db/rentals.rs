@@ -25,6 +25,8 @@ struct LockRead {
     psi: Option<String>,
     profile_version: Option<i64>,
     bike_soc: f64,
+    /// The bike's type: what the report must carry ([`LockRules::check`]).
+    bike_type: String,
     /// The bike row as read, for [`bike_part_applies`] and the guard of
     /// [`BIKE_AT_LOCK`].
     bike_last_reported: i64,
@@ -48,7 +50,7 @@ static LOCK_READ: LazyLock<String> = LazyLock::new(|| {
         .join(", ");
     format!(
         "SELECT {cols}, d.rider_type, p.psi, p.version AS profile_version, b.soc AS bike_soc,
-                b.last_reported AS bike_last_reported, b.public_id AS bike_public_id,
+                b.bike_type AS bike_type, b.last_reported AS bike_last_reported, b.public_id AS bike_public_id,
                 (SELECT COUNT(*) FROM rentals o WHERE o.bike_id = r.bike_id
                    AND o.state IN {OPEN_RENTAL_STATES} AND o.id <> r.id) AS bike_other_open
          FROM rentals r JOIN riders d ON d.id = r.rider_id JOIN bikes b ON b.id = r.bike_id
@@ -56,6 +58,23 @@ static LOCK_READ: LazyLock<String> = LazyLock::new(|| {
          WHERE r.id = $1"
     )
 });
+
+/// The reservation's read of its bike: SoC, status, fault, `'lost'` when
+/// unaccounted, type.
+type ReserveBike = (f64, String, Option<String>, Option<String>, String);
+
+/// What the reservation transaction read that its set-point depends on.
+#[derive(Debug, Clone, Copy)]
+pub struct ReserveRead<'a> {
+    /// The bike's last SoC.
+    pub soc: f64,
+    /// The bike's type (`parallel` or `series`): which set-point it runs.
+    pub bike_type: &'a str,
+    /// The rider's stored ψ, JSON (none before their first ride).
+    pub psi: Option<&'a str>,
+    /// The rider's type name, if they gave one.
+    pub rider_type: Option<&'a str>,
+}
 
 /// What a reservation inserts.
 #[derive(Debug, Clone)]
@@ -203,12 +222,13 @@ impl Store {
         }
     }
 
-    /// Reserve a bike. `setpoint(soc, psi_json, rider_type)` computes the set-point
-    /// JSON from the bike's SoC and the rider's stored ψ and type, inside the transaction.
+    /// Reserve a bike. `setpoint(read)` computes the set-point JSON from the
+    /// bike's SoC and type and the rider's stored ψ and type ([`ReserveRead`]),
+    /// inside the transaction.
     pub async fn reserve(
         &self,
         r: &NewRental<'_>,
-        setpoint: impl FnOnce(f64, Option<&str>, Option<&str>) -> Result<String, crate::domain::Invalid>,
+        setpoint: impl FnOnce(ReserveRead<'_>) -> Result<String, crate::domain::Invalid>,
     ) -> StoreResult<Reserved> {
         if let Some(key) = r.idempotency_key {
             if let Some(found) = self.rental_by_key(r.rider_id, key).await? {
@@ -238,7 +258,7 @@ impl Store {
     async fn reserve_tx(
         &self,
         r: &NewRental<'_>,
-        setpoint: impl FnOnce(f64, Option<&str>, Option<&str>) -> Result<String, crate::domain::Invalid>,
+        setpoint: impl FnOnce(ReserveRead<'_>) -> Result<String, crate::domain::Invalid>,
     ) -> StoreResult<RentalRow> {
         let mut tx = self.write.begin().await.map_err(db)?;
         // The bike's row is locked (PostgreSQL) before its status is read, and
@@ -248,8 +268,8 @@ impl Store {
         // COMMITTED and the new rental landed on a retired bike; locked, a
         // retirement in flight (`retire_bike` updates the bike row first) is
         // waited for and its status read. SQLite's one writer orders the two.
-        let bike: Option<(f64, String, Option<String>, Option<String>)> = sqlx::query_as(&format!(
-            "SELECT b.soc, b.status, b.fault, CASE WHEN {} THEN 'lost' END FROM bikes b WHERE b.id = $1{}",
+        let bike: Option<ReserveBike> = sqlx::query_as(&format!(
+            "SELECT b.soc, b.status, b.fault, CASE WHEN {} THEN 'lost' END, b.bike_type FROM bikes b WHERE b.id = $1{}",
             super::bikes::UNACCOUNTED,
             self.for_update()
         ))
@@ -257,7 +277,7 @@ impl Store {
         .fetch_optional(&mut *tx)
         .await
         .map_err(db)?;
-        let Some((soc, status, fault, lost)) = bike else {
+        let Some((soc, status, fault, lost, bike_type)) = bike else {
             return Err(StoreError::NotFound("bike"));
         };
         if lost.is_some() {
@@ -284,7 +304,12 @@ impl Store {
         if retired.is_some() {
             return Err(StoreError::Conflict("rider_retired"));
         }
-        let setpoint_json = setpoint(soc, psi.as_deref(), rider_type.as_deref())?;
+        let setpoint_json = setpoint(ReserveRead {
+            soc,
+            bike_type: &bike_type,
+            psi: psi.as_deref(),
+            rider_type: rider_type.as_deref(),
+        })?;
         sqlx::query(
             "INSERT INTO rentals (id, bike_id, rider_id, state, reserved_at, expires_at, idempotency_key,
                                   request_json, route_json, setpoint_json, soc_start)
@@ -697,12 +722,17 @@ pub struct LockWrite {
 /// read inside it. A trait object, so a report can wait in the SQLite writer's
 /// queue ([`Store::lock`]) beside others.
 pub trait LockRules: Send + Sync + std::fmt::Debug + 'static {
-    /// The rider's new ψ JSON from the stored one (if any) and the rider type.
+    /// Check the report against what depends on the bike's type (`parallel`
+    /// or `series`, as read in the transaction); a refusal changes nothing.
+    fn check(&self, bike_type: &str) -> Result<(), crate::domain::Invalid>;
+    /// The rider's new ψ JSON from the stored one (if any) and the rider type;
+    /// `None` leaves the profile as it is (no EMA, no version bump: a
+    /// series-hybrid ride, which has no ψ).
     fn updated_psi(
         &self,
         old_psi: Option<&str>,
         rider_type: Option<&str>,
-    ) -> Result<String, crate::domain::Invalid>;
+    ) -> Result<Option<String>, crate::domain::Invalid>;
     /// The answer stored with the report (a retry gets it back), from the closed rental.
     fn render(&self, done: &RentalRow) -> String;
     /// The battery event to log for this SoC change, if any.
@@ -795,7 +825,7 @@ const LOCK_BATCH_MAX: usize = 64;
 /// replay) or the rows it closes, with the rider's new ψ.
 enum Checked {
     Done(Locked),
-    Apply(Box<LockRead>, String),
+    Apply(Box<LockRead>, Option<String>),
 }
 
 /// The SQLite writer: takes queued lock reports and commits all that are
@@ -953,6 +983,9 @@ impl Store {
         if row.bike_id != req.bike_id {
             return Err(StoreError::Forbidden("this rental belongs to another bike"));
         }
+        // Before the state: an invalid report is a 422 whatever the rental's
+        // state, as the type-independent checks before the transaction are.
+        req.rules.check(&found.bike_type)?;
         match row.state.as_str() {
             "completed" => {
                 return if row.lock_report_json.as_deref() == Some(req.write.report_json.as_str()) {
@@ -992,7 +1025,7 @@ impl Store {
         conn: &mut AnyConnection,
         req: &LockRequest,
         found: &LockRead,
-        psi: String,
+        psi: Option<String>,
     ) -> StoreResult<Locked> {
         let (w, row) = (&req.write, &found.rental);
         let mut done = row.clone();
@@ -1077,9 +1110,16 @@ impl Store {
                 // of every transaction on a bike and its rental, so a lock
                 // report and a transition of the same rental (a force-close,
                 // a repeated acknowledgement) cannot deadlock.
+                // No new ψ (a series ride): the profile is not written, and
+                // `p` stands in with its one row.
+                let profile = if psi.is_some() {
+                    format!("{PROFILE_UPSERT} RETURNING 1")
+                } else {
+                    "SELECT 1".to_owned()
+                };
                 let sql = format!(
                     "WITH k AS (SELECT 1 FROM bikes WHERE id = $18 FOR UPDATE),
-                          p AS ({PROFILE_UPSERT} RETURNING 1),
+                          p AS ({profile}),
                           r AS ({RENTAL_CLOSE} AND EXISTS (SELECT 1 FROM k) RETURNING 1),
                           {bike}e AS ({events_sql})
                      SELECT CASE WHEN (SELECT COUNT(*) FROM p) = 1 AND (SELECT COUNT(*) FROM r) = 1
@@ -1099,13 +1139,18 @@ impl Store {
                 } else {
                     (String::new(), 0)
                 };
-                let sql = format!("{PROFILE_UPSERT}; {RENTAL_CLOSE}; {bike}{events_sql}");
+                let (profile, profile_rows) = if psi.is_some() {
+                    (format!("{PROFILE_UPSERT}; "), 1)
+                } else {
+                    (String::new(), 0)
+                };
+                let sql = format!("{profile}{RENTAL_CLOSE}; {bike}{events_sql}");
                 let changed = bind(&sql)
                     .execute(&mut *conn)
                     .await
                     .map_err(db)?
                     .rows_affected();
-                if changed != 2 + bike_rows + events.len() as u64 {
+                if changed != profile_rows + 1 + bike_rows + events.len() as u64 {
                     return Err(StoreError::Conflict("lock_raced"));
                 }
             }

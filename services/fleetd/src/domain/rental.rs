@@ -4,9 +4,9 @@
 
 use chrono::{DateTime, Utc};
 use ems_core::ems::profile::Profile;
-use ems_core::params::BikeParams;
 use serde::{Deserialize, Serialize};
 
+use super::setpoint::{BikeType, Bikes};
 use super::{Invalid, check};
 
 /// States of a rental (DESIGN.md "Storage").
@@ -243,7 +243,8 @@ impl ReservationRequest {
 pub struct RideEnergy {
     /// Net energy into the battery over the ride, Wh (negative: the ride drew charge).
     pub charged_wh: f64,
-    /// Energy the motor gave the rider, Wh (≥ 0).
+    /// Energy the motor gave the rider, Wh (≥ 0); on a series bike, the
+    /// energy the battery gave the traction motor.
     pub assist_wh: f64,
 }
 
@@ -251,8 +252,13 @@ pub struct RideEnergy {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LockReport {
-    /// ψ_j of this ride (versioned, CS paper Eq. 15).
-    pub psi: Profile,
+    /// ψ_j of this ride (versioned, CS paper Eq. 15): required from a
+    /// parallel bike, refused from a series bike (a chainless ride has no
+    /// freewheel or pedal-torque data, so it says nothing of the parallel
+    /// EMS's ψ). Absent, it is left out of the canonical form, so a parallel
+    /// bike's report reads as it always did.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub psi: Option<Profile>,
     /// SoC at lock, fraction.
     pub soc: f64,
     /// Ride duration measured by the bike, s.
@@ -281,21 +287,27 @@ pub struct LockReport {
 pub const MAX_ENDED_AHEAD_S: i64 = 86_400;
 
 impl LockReport {
-    /// Check every field (`ended_at` against fleetd's clock `now`); ψ through
-    /// ems-core's own validation.
-    pub fn validate(&self, bike: &BikeParams, now: DateTime<Utc>) -> Result<(), Invalid> {
-        self.psi.validate().map_err(|e| {
-            let mut i = Invalid::from(e);
-            i.field = format!("psi.{}", i.field.trim_start_matches("profile."));
-            i
-        })?;
+    /// Check every field that does not depend on the bike's type (`ended_at`
+    /// against fleetd's clock `now`; ψ, when given, through ems-core's own
+    /// validation; the energies within the largest battery of `bikes`), before
+    /// anything is read. [`LockReport::validate_for`] checks the rest once
+    /// the bike's type is known.
+    pub fn validate(&self, bikes: &Bikes, now: DateTime<Utc>) -> Result<(), Invalid> {
+        if let Some(psi) = &self.psi {
+            psi.validate().map_err(|e| {
+                let mut i = Invalid::from(e);
+                i.field = format!("psi.{}", i.field.trim_start_matches("profile."));
+                i
+            })?;
+        }
         check::soc("soc", self.soc)?;
         check::range("duration_s", self.duration_s, 0.0, 86_400.0)?;
         check::range("distance_m", self.distance_m, 0.0, 500_000.0)?;
         check::position(self.lat, self.lon)?;
-        let cap = bike.battery.capacity_wh;
-        check::range("energy.charged_wh", self.energy.charged_wh, -cap, cap)?;
-        check::range("energy.assist_wh", self.energy.assist_wh, 0.0, 20.0 * cap)?;
+        let cap = bikes
+            .capacity_wh(BikeType::Parallel)
+            .max(bikes.capacity_wh(BikeType::Series));
+        self.check_energy(cap)?;
         if self.ended_at > now + chrono::Duration::seconds(MAX_ENDED_AHEAD_S) {
             return Err(Invalid::new(
                 "ended_at",
@@ -306,6 +318,42 @@ impl LockReport {
                 ),
             ));
         }
+        Ok(())
+    }
+
+    /// Check what depends on the bike's type: ψ is required from a parallel
+    /// bike and refused from a series one, and the energies lie within the
+    /// bike's own battery ([`Bikes::capacity_wh`]: 160 Wh parallel, Q_b·v_oc(0.5)
+    /// = 395 Wh series): |charged| ≤ E, 0 ≤ assist ≤ 20·E (regeneration
+    /// recharges during the ride, so the motor may give more than one battery).
+    pub fn validate_for(&self, kind: BikeType, bikes: &Bikes) -> Result<(), Invalid> {
+        match (kind, &self.psi) {
+            (BikeType::Parallel, None) => {
+                return Err(Invalid::new(
+                    "psi",
+                    "a parallel bike reports the ride's ψ_j",
+                ));
+            }
+            (BikeType::Series, Some(_)) => {
+                return Err(Invalid::new(
+                    "psi",
+                    "a series-hybrid bike sends no ψ: a chainless ride has no freewheel or \
+                     pedal-torque data, so it says nothing of the parallel EMS's profile",
+                ));
+            }
+            _ => {}
+        }
+        self.check_energy(bikes.capacity_wh(kind))
+    }
+
+    fn check_energy(&self, cap_wh: f64) -> Result<(), Invalid> {
+        check::range("energy.charged_wh", self.energy.charged_wh, -cap_wh, cap_wh)?;
+        check::range(
+            "energy.assist_wh",
+            self.energy.assist_wh,
+            0.0,
+            20.0 * cap_wh,
+        )?;
         Ok(())
     }
 
@@ -370,7 +418,7 @@ mod tests {
 
     fn report() -> LockReport {
         LockReport {
-            psi: psi(),
+            psi: Some(psi()),
             soc: 0.61,
             duration_s: 1200.0,
             distance_m: 5000.0,
@@ -406,7 +454,7 @@ mod tests {
 
     #[test]
     fn lock_report_validation_names_the_field() {
-        let bike = BikeParams::default();
+        let bike = Bikes::new(ems_core::params::BikeParams::default());
         let now = report().ended_at;
         report().validate(&bike, now).unwrap();
         let mut r = report();
@@ -416,16 +464,49 @@ mod tests {
         r.duration_s = -1.0;
         assert_eq!(r.validate(&bike, now).unwrap_err().field, "duration_s");
         let mut r = report();
-        r.psi.version = 9;
+        r.psi.as_mut().unwrap().version = 9;
         assert_eq!(r.validate(&bike, now).unwrap_err().field, "psi.version");
         let mut r = report();
-        r.psi.cruise_fraction = f64::NAN;
+        r.psi.as_mut().unwrap().cruise_fraction = f64::NAN;
         assert!(r.validate(&bike, now).is_err());
         let mut r = report();
         r.ended_at = now + chrono::Duration::seconds(MAX_ENDED_AHEAD_S);
         r.validate(&bike, now).unwrap();
         r.ended_at += chrono::Duration::milliseconds(1);
         assert_eq!(r.validate(&bike, now).unwrap_err().field, "ended_at");
+    }
+
+    #[test]
+    fn psi_is_required_from_a_parallel_bike_and_refused_from_a_series_one() {
+        let bikes = Bikes::new(ems_core::params::BikeParams::default());
+        let now = report().ended_at;
+        report().validate_for(BikeType::Parallel, &bikes).unwrap();
+        let e = report().validate_for(BikeType::Series, &bikes).unwrap_err();
+        assert_eq!(e.field, "psi");
+        let mut r = report();
+        r.psi = None;
+        r.validate(&bikes, now).unwrap();
+        r.validate_for(BikeType::Series, &bikes).unwrap();
+        assert_eq!(
+            r.validate_for(BikeType::Parallel, &bikes)
+                .unwrap_err()
+                .field,
+            "psi"
+        );
+        // 300 Wh drawn: beyond the parallel battery, within the series one.
+        r.energy.charged_wh = -300.0;
+        r.validate(&bikes, now).unwrap();
+        r.validate_for(BikeType::Series, &bikes).unwrap();
+        r.psi = Some(psi());
+        assert_eq!(
+            r.validate_for(BikeType::Parallel, &bikes)
+                .unwrap_err()
+                .field,
+            "energy.charged_wh"
+        );
+        // The canonical form of a report without ψ has no `psi` member.
+        r.psi = None;
+        assert!(!r.canonical().contains("psi"));
     }
 
     #[test]

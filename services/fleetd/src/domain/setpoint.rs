@@ -9,6 +9,11 @@
 //! A reservation's route shapes the set-point through [`route_terrain`] (ems-core's
 //! planner module simulates the fleet bike over the route) and ems-core's
 //! [`PlannedRoute`]. Ranges come from ems-core's range estimate ([`assisted_range_m`]).
+//!
+//! The series-hybrid (chainless) bike is the second vehicle type ([`BikeType`]):
+//! its set-point is ems-core's [`SeriesSetpoint`] ([`series_ride_setpoint`]),
+//! its battery ems-core's [`SeriesParams::default`] ([`Bikes`] holds both bikes'
+//! parameters and answers the per-type capacity and range).
 
 use ems_core::ems::assist::{ControlBounds, CurveParams, DEFAULT_U0};
 use ems_core::ems::power_loop::PowerModel;
@@ -18,10 +23,256 @@ use ems_core::fleet::{BikeCorrection, CorrectedGoal, FleetStats};
 use ems_core::params::BikeParams;
 use ems_core::plan::{BikeModel, Cancel, exact};
 use ems_core::rider::RiderType;
+use ems_core::series::SeriesParams;
+use ems_core::series::setpoint::{SeriesSetpoint, SeriesSetpointInput, compute_series_setpoint};
 use serde::{Deserialize, Serialize};
 
 use super::Invalid;
 use super::rental::Route;
+
+/// The two vehicle types fleetd serves (the `bike_type` column and member).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BikeType {
+    /// The shared e-bike of the CS paper (chain, hub motor): ems-core's `ems`.
+    Parallel,
+    /// The series-hybrid (chainless) bike of the series paper: ems-core's `series`.
+    Series,
+}
+
+impl BikeType {
+    /// Storage and wire name.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Parallel => "parallel",
+            Self::Series => "series",
+        }
+    }
+
+    /// Parse a stored or requested name (`field` names it in the refusal).
+    pub fn parse(field: &str, name: &str) -> Result<Self, Invalid> {
+        match name {
+            "parallel" => Ok(Self::Parallel),
+            "series" => Ok(Self::Series),
+            _ => Err(Invalid::new(field, "must be parallel or series")),
+        }
+    }
+
+    /// The type of a stored bike row. The column is written only through
+    /// [`BikeType::parse`], so anything else is a parallel bike of an older
+    /// schema's default (the column's default is `parallel`).
+    pub fn of_row(name: &str) -> Self {
+        Self::parse("bike_type", name).unwrap_or(Self::Parallel)
+    }
+}
+
+/// The parameters of both vehicle types, as fleetd uses them per bike.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Bikes {
+    /// The parallel (fleet) bike.
+    pub parallel: BikeParams,
+    /// The series-hybrid bike (`SeriesParams::default()`, the protocol's).
+    pub series: SeriesParams,
+}
+
+impl Bikes {
+    /// Both bikes from the parallel bike's parameters and ems-core's series default.
+    pub fn new(parallel: BikeParams) -> Self {
+        Self {
+            parallel,
+            series: SeriesParams::default(),
+        }
+    }
+
+    /// The battery's energy from empty to full, Wh, of a bike of type `t`: every
+    /// per-bike use of "capacity" (SoC → Wh: the per-bike correction's E, idle
+    /// drain, the lock report's energy ranges) takes this.
+    ///
+    /// Parallel: the fixed-voltage 36 V battery, `battery.capacity_wh` (160 Wh).
+    /// Series: Q_b·v_oc(0.5) = 10 Ah × 39.5 V = 395 Wh. Why v_oc at half charge:
+    /// v_oc = 5·SoC + 37 V is linear in SoC, so the open-circuit energy from
+    /// SoC 0 to 1, Q_b·∫v_oc dSoC, is exactly Q_b·v_oc(0.5); a SoC change ΔSoC
+    /// is then ΔSoC·395 Wh within ±1.3 % (v_oc runs 37–42 V) wherever it happens.
+    /// (ems-core's [`compute_series_setpoint`] converts the goal with v_oc at the
+    /// bike's own SoC; the difference is that same ±1.3 %.)
+    pub fn capacity_wh(&self, t: BikeType) -> f64 {
+        match t {
+            BikeType::Parallel => self.parallel.battery.capacity_wh,
+            BikeType::Series => series_capacity_wh(&self.series),
+        }
+    }
+
+    /// Whether a bike of type `t` at `soc` assists its rider (see [`assists`]).
+    /// A series bike has no pedal-to-wheel path: its motor always drives the
+    /// wheel, and its EMS keeps the SoC within [soc_min, soc_max] by asking
+    /// more of the generator, so it "assists" at any SoC above its soc_min.
+    pub fn assists(&self, t: BikeType, soc: f64) -> bool {
+        match t {
+            BikeType::Parallel => assists(soc, &self.parallel),
+            BikeType::Series => soc > self.series.soc_min,
+        }
+    }
+
+    /// The range of a bike of type `t` at `soc`, m (see [`assisted_range_m`]
+    /// and [`series_range_m`]).
+    pub fn range_m(&self, t: BikeType, soc: f64) -> Option<f64> {
+        match t {
+            BikeType::Parallel => assisted_range_m(soc, &self.parallel),
+            BikeType::Series => series_range_m(soc, &self.series),
+        }
+    }
+
+    /// The per-bike goal of a bike of type `t` (see [`bike_goal`]): the same
+    /// fleet goal and correction for both types, with each battery's energy as E.
+    pub fn goal(
+        &self,
+        t: BikeType,
+        soc: f64,
+        stats: FleetStats,
+        correction: &BikeCorrection,
+    ) -> Result<CorrectedGoal, Invalid> {
+        Ok(correction.apply(&stats, soc, self.capacity_wh(t))?)
+    }
+}
+
+/// The series battery's energy from empty to full, Wh: Q_b·v_oc(0.5) (see
+/// [`Bikes::capacity_wh`] for why half charge).
+pub fn series_capacity_wh(p: &SeriesParams) -> f64 {
+    p.capacity_ah * p.ocv_v(0.5)
+}
+
+/// The range of a series bike at `soc`, m, quoted as the parallel bike's is
+/// (flat road, [`RANGE_SPEED_MPS`], the rider putting nothing in): the
+/// battery's open-circuit energy above soc_min, Q_b·∫v_oc dSoC, over the
+/// traction motor's electrical power at that speed (ems-core's
+/// `wheel_power_w` and `motor_power_w`, series paper Eqs. 1–3) per metre.
+/// The rider's pedalling (the generator) only adds to it; the battery's
+/// internal resistance, left out, costs about 2 % at that power (≈ 2.5 A
+/// through R_b = 0.25 Ω against 39 V), well inside what pedalling adds, so
+/// this is the conservative figure GBFS asks for.
+pub fn series_range_m(soc: f64, p: &SeriesParams) -> Option<f64> {
+    if !(0.0..=1.0).contains(&soc) {
+        return None;
+    }
+    let usable = (soc - p.soc_min).max(0.0);
+    // Mean v_oc between soc_min and soc (v_oc is linear): its value at the midpoint.
+    let energy_j = p.capacity_c() * usable * p.ocv_v(0.5 * (soc + p.soc_min));
+    let wheel_w = ems_core::series::params::wheel_power_w(p, RANGE_SPEED_MPS, 0.0, 0.0);
+    let motor_w = ems_core::series::params::motor_power_w(p, wheel_w);
+    (motor_w.is_finite() && motor_w > 0.0 && energy_j.is_finite())
+        .then(|| energy_j / motor_w * RANGE_SPEED_MPS)
+}
+
+/// What the series set-point takes from a reservation's route (see
+/// [`series_ride_setpoint`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SeriesRoute {
+    /// T̂, the route's expected duration, s.
+    pub duration_s: f64,
+    /// d̂, the route's distance, m.
+    pub distance_m: f64,
+    /// Grades every `step_m` over 0..d̂, rad (empty: the route gave no elevations).
+    pub slope_rad: Vec<f64>,
+    /// Cell length of `slope_rad`, m.
+    pub step_m: f64,
+}
+
+/// Target cell length of a route's grades for the series reference, m. The
+/// reference is the integral of the planned battery power, so it is smooth:
+/// 50 m resolves any hill it responds to, keeps a 5 km route (the
+/// PLAN_MAX_DISTANCE_M default) at 100 cells, and averages the jitter of
+/// GPS elevations over a few track points.
+pub const SERIES_GRADE_STEP_M: f64 = 50.0;
+
+/// The series set-point's view of a route: its duration and distance, and the
+/// grades of its elevation profile (points or GPX, read by the planner's own
+/// profile code) resampled to cells of about [`SERIES_GRADE_STEP_M`] over the
+/// route's distance d̂: cell i's grade is atan of the altitude change across
+/// it (z(s) of ems-core's profile, flat beyond its end: [`Route::validate`]
+/// allows a stated distance slightly longer than the track). Cells of equal
+/// length exactly span d̂, so the reference ends at d̂.
+pub fn series_route(route: &Route) -> Result<SeriesRoute, Invalid> {
+    let d = route.distance_m;
+    let (slope_rad, step_m) = match route.profile()? {
+        None => (Vec::new(), 0.0),
+        Some(profile) => {
+            let cells = (d / SERIES_GRADE_STEP_M).ceil().max(1.0);
+            if !cells.is_finite() || cells > 1e6 {
+                return Err(Invalid::new("route.distance_m", "too long to plan"));
+            }
+            let cells = cells as usize;
+            let step = d / cells as f64;
+            let slopes = (0..cells)
+                .map(|i| {
+                    let dz = profile.z((i + 1) as f64 * step) - profile.z(i as f64 * step);
+                    (dz / step).atan()
+                })
+                .collect();
+            (slopes, step)
+        }
+    };
+    Ok(SeriesRoute {
+        duration_s: route.expected_duration_s,
+        distance_m: d,
+        slope_rad,
+        step_m,
+    })
+}
+
+/// Compute the set-point of a series-bike ride on a bike at `soc`
+/// (ems-core's [`compute_series_setpoint`]).
+///
+/// - P̄_goal,i: the per-bike corrected fleet goal a parallel bike at this SoC
+///   would get ([`Bikes::goal`]), with the series battery's energy as E.
+/// - T̂: the route's expected duration, else the fleet's mean ride time (as
+///   the parallel set-point takes it).
+/// - d̂: the route's distance, else T̂ × the rider's ψ cruise speed mean
+///   (`cruise_speed_mean_mps`). Cruise speed is above the average speed of a
+///   ride (starts, stops and slow stretches lower the average), so d̂ is long:
+///   the reference ramps to its ΔSoC over more distance than the ride covers,
+///   and its target would be held beyond the real end. Why that is the safe
+///   side: the slope of the reference (SoC per metre) is the gentler one, so
+///   the bike never asks the rider (a charging goal) or the battery (a
+///   spending one) for more per metre than the goal needs; the ride ends a
+///   little short of the full ΔSoC, and that shortfall is in the SoC the bike
+///   reports at lock, which the next ride's per-bike correction sees and
+///   makes up. A short d̂ would instead ask the whole ΔSoC over part of the
+///   ride: a steeper effort than planned, then nothing. A ψ cruise
+///   speed of zero (a sanitised or very short profile) falls
+///   back to 15 km/h, [`RANGE_SPEED_MPS`].
+/// - Grades: the route's elevations ([`series_route`]), else none (ems-core
+///   plans a flat route, `elevation_known` false).
+///
+/// Every refusal of ems-core (a grade over its 0.5 rad, a duration it
+/// rejects) is an [`Invalid`] naming ems-core's field: a 422, never a panic.
+pub fn series_ride_setpoint(
+    bikes: &Bikes,
+    profile: Profile,
+    soc: f64,
+    stats: FleetStats,
+    correction: &BikeCorrection,
+    route: Option<&SeriesRoute>,
+) -> Result<SeriesSetpoint, Invalid> {
+    let goal = bikes.goal(BikeType::Series, soc, stats, correction)?;
+    let duration_s = route.map_or(stats.mean_ride_s, |r| r.duration_s);
+    let cruise = if profile.cruise_speed_mean_mps.is_finite() && profile.cruise_speed_mean_mps > 0.0
+    {
+        profile.cruise_speed_mean_mps
+    } else {
+        RANGE_SPEED_MPS
+    };
+    let distance_m = route.map_or(duration_s * cruise, |r| r.distance_m);
+    let (slope_rad, step_m): (&[f64], f64) = route.map_or((&[], 0.0), |r| (&r.slope_rad, r.step_m));
+    Ok(compute_series_setpoint(&SeriesSetpointInput {
+        params: bikes.series,
+        soc,
+        power_goal_w: goal.power_goal_w,
+        duration_s,
+        distance_m,
+        slope_rad,
+        step_m,
+    })?)
+}
 
 /// Where the fleet statistics of a set-point came from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -161,7 +412,8 @@ pub fn ride_setpoint(
     })?)
 }
 
-/// The per-bike goal alone (for the nearby list's "assistance to expect").
+/// The per-bike goal alone of a parallel bike (E = its 160 Wh); per type,
+/// [`Bikes::goal`] (the nearby list's "assistance to expect" uses that).
 pub fn bike_goal(
     soc: f64,
     stats: FleetStats,
@@ -196,6 +448,13 @@ pub fn updated_profile(
 }
 
 /// Fleet statistics with ems-core's idle load of the fleet bike.
+///
+/// One fleet goal P̄_goal for a mixed fleet: the idle load is the sharing
+/// box's electronics (0.3 W), the same on either drivetrain, and ν and t̄_ride
+/// are the fleet's; each bike's battery enters only through the per-bike
+/// correction ([`Bikes::goal`]) and the conversion to SoC. A series model with
+/// its own idle load would need its own statistics; ems-core's `SeriesParams`
+/// has none.
 pub fn fleet_stats(rides_per_bike_per_day: f64, mean_ride_s: f64, bike: &BikeParams) -> FleetStats {
     FleetStats {
         rides_per_bike_per_day,

@@ -6,6 +6,8 @@
 //!   (riders' trips cannot be followed from the feed);
 //! - `is_disabled` means a fault, not low charge: a bike low on charge stays
 //!   rentable (it gives no assistance below its reserve and regenerates as usual);
+//! - two vehicle types, `parallel` and `series` (the chainless bike), each
+//!   vehicle referring to its own, with ranges from its own battery;
 //! - `vehicle_status` is rendered at most once per write or `GBFS_CACHE_S`
 //!   ([`cache`]): it is public and reads the whole fleet.
 
@@ -20,7 +22,7 @@ use serde_json::{Value, json};
 
 use crate::AppState;
 use crate::clock::from_ms;
-use crate::domain::setpoint;
+use crate::domain::setpoint::BikeType;
 use crate::http::error::ApiResult;
 
 /// GBFS version served.
@@ -87,22 +89,42 @@ async fn system_information(State(s): State<AppState>) -> impl IntoResponse {
 async fn vehicle_types(State(s): State<AppState>) -> impl IntoResponse {
     let g = &s.config.gbfs;
     let motor = &s.bike.motor;
-    // Only the types fleetd registers (see `POST /v1/bikes`: no series-hybrid yet).
-    let types: Vec<Value> = [("parallel", "shared e-bike")]
-        .iter()
-        .map(|(id, name)| {
-            json!({
-                "vehicle_type_id": id,
-                "form_factor": "bicycle",
-                "propulsion_type": "electric_assist",
-                "name": [{"text": name, "language": g.language}],
-                "max_range_meters": setpoint::assisted_range_m(1.0, &s.bike).unwrap_or(g.vehicle_max_range_m),
-                "rated_power": motor.rated_power_w.round() as i64,
-                // m/s → km/h.
-                "max_permitted_speed": (motor.assist_cutoff_mps * 3.6).round() as i64,
-            })
-        })
-        .collect();
+    let bikes = &s.bikes;
+    let lang = &g.language;
+    let max_speed_kmh = (motor.assist_cutoff_mps * 3.6).round() as i64;
+    let types: Vec<Value> = vec![
+        json!({
+            "vehicle_type_id": BikeType::Parallel.as_str(),
+            "form_factor": "bicycle",
+            "propulsion_type": "electric_assist",
+            "name": [{"text": "shared e-bike", "language": lang}],
+            "max_range_meters": bikes.range_m(BikeType::Parallel, 1.0).unwrap_or(g.vehicle_max_range_m),
+            "rated_power": motor.rated_power_w.round() as i64,
+            // m/s → km/h.
+            "max_permitted_speed": max_speed_kmh,
+        }),
+        // The series-hybrid (chainless) bike. `electric_assist`, not
+        // `electric`: GBFS's `electric` is a vehicle that moves with no human
+        // effort, `electric_assist` one the rider's pedalling is part of. Here
+        // the pedals drive a generator and the motor drives the wheel; the EMS
+        // (ems-core's series policy) sets how much of the wheel power the
+        // rider's pedalling supplies, ride after ride charge-sustaining, so
+        // the rider always pedals: a pedelec with an electrical transmission.
+        // `max_range_meters`: the full battery's open-circuit energy above its
+        // soc_min over the traction motor's power at 15 km/h on flat, the
+        // rider putting nothing in (`setpoint::series_range_m`); rated power:
+        // the battery's legislated 250 W bound (EN 15194), and assistance is
+        // cut at the same 25 km/h.
+        json!({
+            "vehicle_type_id": BikeType::Series.as_str(),
+            "form_factor": "bicycle",
+            "propulsion_type": "electric_assist",
+            "name": [{"text": "chainless series-hybrid e-bike", "language": lang}],
+            "max_range_meters": bikes.range_m(BikeType::Series, 1.0).unwrap_or(g.vehicle_max_range_m),
+            "rated_power": bikes.series.battery_power_max_w.round() as i64,
+            "max_permitted_speed": max_speed_kmh,
+        }),
+    ];
     feed(&s, json!({"vehicle_types": types}))
 }
 
@@ -132,17 +154,19 @@ async fn render_vehicle_status(s: &AppState) -> ApiResult<String> {
         // charge are unknown.
         .filter(|b| b.rental_state.as_deref() != Some("active") && !b.is_unaccounted())
         .map(|b| {
+            let kind = BikeType::of_row(&b.bike_type);
             let mut v = json!({
                 "vehicle_id": b.public_id,
                 "lat": b.lat,
                 "lon": b.lon,
                 "is_reserved": b.rental_state.is_some(),
                 "is_disabled": b.fault.is_some(),
-                "vehicle_type_id": b.bike_type,
+                // Each vehicle refers to its own type's `vehicle_type_id`.
+                "vehicle_type_id": kind.as_str(),
                 "last_reported": from_ms(b.last_reported).to_rfc3339_opts(chrono::SecondsFormat::Secs, true),
                 "current_fuel_percent": b.soc,
             });
-            if let Some(r) = setpoint::assisted_range_m(b.soc, &s.bike) {
+            if let Some(r) = s.bikes.range_m(kind, b.soc) {
                 v["current_range_meters"] = json!(r);
             }
             v

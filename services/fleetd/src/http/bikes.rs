@@ -24,7 +24,8 @@ use crate::auth::{IssuedToken, new_id};
 use crate::clock::{from_ms, rfc3339};
 use crate::db::{BikeStateFilter, FreeBikeRow, RegistrationKind as Kind};
 use crate::domain::rental::IdleReport;
-use crate::domain::{check, fleet, nearby, setpoint};
+use crate::domain::setpoint::BikeType;
+use crate::domain::{check, fleet, nearby};
 
 /// Routes.
 pub fn router() -> Router<AppState> {
@@ -66,24 +67,14 @@ async fn create(
     if let Some(id) = &b.id {
         check::ident("id", id)?;
     }
-    let bike_type = b.bike_type.clone().unwrap_or_else(|| "parallel".into());
-    match bike_type.as_str() {
-        "parallel" => {}
-        // The schema keeps room for the series-hybrid bike (DESIGN.md,
-        // `ems-core::series`), but ems-core has no EMS for it yet: such a
-        // bike was registered and then handed the parallel bike's set-point,
-        // an EMS for a drivetrain it does not have.
-        "series" => {
-            return Err(ApiError::new(
-                Code::Invalid,
-                "bike_type: series-hybrid bikes cannot be registered yet: ems-core has no \
-                 energy management for them, only for parallel bikes",
-            ));
-        }
-        _ => {
-            return Err(ApiError::new(Code::Invalid, "bike_type: must be parallel"));
-        }
+    // `parallel` (the default) or `series`: the series-hybrid bike runs
+    // ems-core's `series` EMS from a `SeriesSetpoint` (domain::setpoint).
+    let bike_type = match b.bike_type.as_deref() {
+        None => BikeType::Parallel,
+        Some(t) => BikeType::parse("bike_type", t)?,
     }
+    .as_str()
+    .to_owned();
     check::soc("soc", b.soc)?;
     check::position(b.lat, b.lon)?;
     let request_json =
@@ -291,12 +282,16 @@ async fn nearby_bikes(
     found.truncate(limit);
     let mut bikes = Vec::with_capacity(found.len());
     for (_, d, b) in found {
-        let goal = setpoint::bike_goal(b.soc, stats, &s.correction, &s.bike)?;
+        // Each bike's goal, range and assistance by its own type (the
+        // correction's E is its battery's energy); the ranking above is by
+        // SoC, which means the same need on either battery.
+        let kind = BikeType::of_row(&b.bike_type);
+        let goal = s.bikes.goal(kind, b.soc, stats, &s.correction)?;
         bikes.push(NearbyBike {
             fleet_need: nearby::need(b.soc, target),
-            range_m: setpoint::assisted_range_m(b.soc, &s.bike),
+            range_m: s.bikes.range_m(kind, b.soc),
             assistance: Assistance {
-                assists: setpoint::assists(b.soc, &s.bike),
+                assists: s.bikes.assists(kind, b.soc),
                 power_goal_w: goal.power_goal_w,
             },
             bike_id: b.id,
@@ -393,12 +388,24 @@ async fn commands(
         let notified = s.unlocks.notified();
         let pending = s.store.pending_unlocks(&id).await?;
         if !pending.is_empty() || tokio::time::Instant::now() >= deadline || *stop.borrow() {
+            // The bike's type tells it which set-point it holds (a
+            // `RideSetpoint` or a `SeriesSetpoint`); read only when there is
+            // a command, so an empty poll costs what it did.
+            let kind = match pending.is_empty() {
+                true => BikeType::Parallel,
+                false => s
+                    .store
+                    .bike(&id)
+                    .await?
+                    .map_or(BikeType::Parallel, |b| BikeType::of_row(&b.bike_type)),
+            };
             let cmds: Vec<Value> = pending
                 .iter()
                 .map(|r| {
                     json!({
                         "type": "unlock",
                         "rental_id": r.id,
+                        "bike_type": kind.as_str(),
                         "expires_at": rfc3339(from_ms(r.expires_at)),
                         "setpoint": serde_json::from_str::<Value>(&r.setpoint_json).unwrap_or(Value::Null),
                     })

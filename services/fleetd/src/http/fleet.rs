@@ -16,7 +16,7 @@ use crate::AppState;
 use crate::clock::{from_ms, rfc3339};
 use crate::domain::check;
 use crate::domain::fleet::{self, HistogramBin};
-use crate::domain::setpoint::StatsSource;
+use crate::domain::setpoint::{BikeType, StatsSource};
 
 /// Routes.
 pub fn router() -> Router<AppState> {
@@ -134,7 +134,13 @@ pub async fn build_summary(s: &AppState, window_s: f64, low_soc: f64) -> ApiResu
     let (harvested_wh, rides) = s.store.harvested_since(from).await?;
     let idle_drained_wh = s
         .store
-        .idle_drain_wh(from, s.bike.battery.capacity_wh)
+        // Each bike's SoC drop in its own battery's Wh (a series battery
+        // holds about 2.5 times a parallel one).
+        .idle_drain_wh_by_type(
+            from,
+            s.bikes.capacity_wh(BikeType::Parallel),
+            s.bikes.capacity_wh(BikeType::Series),
+        )
         .await?;
     let (st, source) = s.fleet_stats().await?;
     let mut rentals = serde_json::Map::new();

@@ -18,6 +18,7 @@ use crate::AppState;
 use crate::auth::{Principal, new_id};
 use crate::db::{LockRequest, LockRules, LockWrite, Locked, NewRental, RentalRow, Reserved};
 use crate::domain::rental::{LockReport, ReservationRequest};
+use crate::domain::setpoint::BikeType;
 use crate::domain::{check, fleet, setpoint};
 
 /// Routes.
@@ -77,6 +78,10 @@ async fn reserve(
     }
     // The route's terrain term is simulation work (ems-core's planner module):
     // on the blocking pool, before the transaction, bounded in distance and time.
+    // A series bike's set-point takes the route's grades instead of the
+    // parallel bike's terrain term (cheap: a resampling, no simulation). Read
+    // for every route, used only if the transaction finds a series bike.
+    let mut series_route = None;
     let terrain = match req.route.clone() {
         None => None,
         Some(route) => {
@@ -100,6 +105,7 @@ async fn reserve(
                     ),
                 ));
             }
+            series_route = Some(setpoint::series_route(&route)?);
             if !hilly {
                 Some(setpoint::route_terrain(
                     &route,
@@ -111,16 +117,23 @@ async fn reserve(
                 // exists, and in the planner pool (its permits are shared with
                 // POST /v1/plans), so routed reservations cannot take every core.
                 // The transaction below checks the bike again.
-                if s.store.bike(&req.bike_id).await?.is_none() {
+                let Some(row) = s.store.bike(&req.bike_id).await? else {
                     return Err(ApiError::new(Code::NotFound, "no such bike"));
-                }
+                };
+                // A bike's type never changes: a series bike needs no parallel
+                // terrain term (its set-point plans on the grades itself).
+                let series = BikeType::of_row(&row.bike_type) == BikeType::Series;
                 let bike = s.bike;
-                Some(
-                    planner::run(&s, move |cancel| {
-                        setpoint::route_terrain(&route, &bike, cancel)
-                    })
-                    .await??,
-                )
+                if series {
+                    None
+                } else {
+                    Some(
+                        planner::run(&s, move |cancel| {
+                            setpoint::route_terrain(&route, &bike, cancel)
+                        })
+                        .await??,
+                    )
+                }
             }
         }
     };
@@ -141,16 +154,49 @@ async fn reserve(
         request_json: &request_json,
         route_json: route_json.as_deref(),
     };
-    let (correction, bike) = (s.correction, s.bike);
+    let (correction, bike, bikes) = (s.correction, s.bike, s.bikes);
     let outcome = s
         .store
-        .reserve(&new, move |soc, psi, rider_type| {
-            let stored: Option<Profile> = psi.and_then(|p| serde_json::from_str(p).ok());
-            let profile =
-                setpoint::profile_or_default(stored.as_ref(), setpoint::rider_type(rider_type)?);
-            let sp =
-                setpoint::ride_setpoint(profile, soc, stats, &correction, &bike, terrain.as_ref())?;
-            Ok(serde_json::to_string(&sp).expect("a set-point serialises"))
+        .reserve(&new, move |read| {
+            let stored: Option<Profile> = read.psi.and_then(|p| serde_json::from_str(p).ok());
+            let profile = setpoint::profile_or_default(
+                stored.as_ref(),
+                setpoint::rider_type(read.rider_type)?,
+            );
+            let soc = read.soc;
+            Ok(match BikeType::of_row(read.bike_type) {
+                BikeType::Parallel => {
+                    // A parallel bike with a routed reservation always has its
+                    // terrain (computed above for every parallel or unknown bike).
+                    let sp = setpoint::ride_setpoint(
+                        profile,
+                        soc,
+                        stats,
+                        &correction,
+                        &bike,
+                        terrain.as_ref(),
+                    )?;
+                    serde_json::to_string(&sp).expect("a set-point serialises")
+                }
+                // ems-core's reference generation, inside the transaction
+                // because it needs the SoC read there. Its cost grows with d̂
+                // (bisections over one cell per 25–50 m): about ten
+                // milliseconds for a usual ride; a long route without
+                // elevations (up to 200 km) costs up to about half a second
+                // of the writer, which a later change should move to the
+                // planner pool as the parallel terrain term is.
+                BikeType::Series => {
+                    let sp = setpoint::series_ride_setpoint(
+                        &bikes,
+                        profile,
+                        soc,
+                        stats,
+                        &correction,
+                        series_route.as_ref(),
+                    )?;
+                    serde_json::to_string(&sp).expect("a set-point serialises")
+                }
+            })
         })
         .await?;
     Ok(match outcome {
@@ -273,7 +319,7 @@ async fn lock(
     Json(report): Json<LockReport>,
 ) -> ApiResult<Response> {
     check::ident("id", &id).map_err(|_| ApiError::new(Code::NotFound, "no such rental"))?;
-    report.validate(&s.bike, s.clock.now())?;
+    report.validate(&s.bikes, s.clock.now())?;
     let write = LockWrite {
         report_json: report.canonical(),
         ended_at: report.ended_at.timestamp_millis(),
@@ -296,6 +342,8 @@ async fn lock(
             bike_id: me,
             write,
             rules: Box::new(ReportRules {
+                report: report.clone(),
+                bikes: s.bikes,
                 psi: report.psi,
                 duration_s: report.duration_s,
                 low_soc: s.config.low_soc,
@@ -309,31 +357,45 @@ async fn lock(
     Ok(([(header::CONTENT_TYPE, "application/json")], body).into_response())
 }
 
-/// How a lock report changes what the transaction read: the profile EMA with
-/// the ride's ψ_j, the answer, the battery event.
+/// How a lock report changes what the transaction read: the checks that
+/// depend on the bike's type, the profile EMA with the ride's ψ_j (none for a
+/// series ride), the answer, the battery event.
 #[derive(Debug)]
 struct ReportRules {
-    psi: Profile,
+    report: LockReport,
+    bikes: setpoint::Bikes,
+    psi: Option<Profile>,
     duration_s: f64,
     low_soc: f64,
     charged_soc: f64,
 }
 
 impl LockRules for ReportRules {
+    fn check(&self, bike_type: &str) -> Result<(), crate::domain::Invalid> {
+        self.report
+            .validate_for(BikeType::of_row(bike_type), &self.bikes)
+    }
+
     fn updated_psi(
         &self,
         old: Option<&str>,
         rider_type: Option<&str>,
-    ) -> Result<String, crate::domain::Invalid> {
+    ) -> Result<Option<String>, crate::domain::Invalid> {
+        // `check` has run: ψ is here exactly when the bike is parallel.
+        let Some(psi) = &self.psi else {
+            return Ok(None);
+        };
         let kind = setpoint::rider_type(rider_type)?;
         let old: Option<Profile> = old.and_then(|p| serde_json::from_str(p).ok());
-        Ok(serde_json::to_string(&setpoint::updated_profile(
-            old.as_ref(),
-            kind,
-            &self.psi,
-            self.duration_s,
+        Ok(Some(
+            serde_json::to_string(&setpoint::updated_profile(
+                old.as_ref(),
+                kind,
+                psi,
+                self.duration_s,
+            ))
+            .expect("ψ serialises"),
         ))
-        .expect("ψ serialises"))
     }
 
     fn render(&self, done: &RentalRow) -> String {

@@ -753,15 +753,15 @@ async fn table(db: Db) {
             Some(json!({"soc": 0.5, "lat": 1.0, "lon": 1.0, "bike_type": "tandem"})),
             (422, "invalid"),
         ),
-        // No EMS for its drivetrain yet: it used to be registered and given
-        // the parallel bike's set-point.
+        // Series-hybrid bikes are registered now (tests/api/series.rs); type
+        // names are exact, as the column and the unlock command carry them.
         case(
-            "series-hybrid bike",
+            "bike type in the wrong case",
             M::POST,
             "/v1/bikes",
             "/v1/bikes",
             Operator,
-            Some(json!({"soc": 0.5, "lat": 1.0, "lon": 1.0, "bike_type": "series"})),
+            Some(json!({"soc": 0.5, "lat": 1.0, "lon": 1.0, "bike_type": "Series"})),
             (422, "invalid"),
         ),
         case(

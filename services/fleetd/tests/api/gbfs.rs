@@ -267,3 +267,59 @@ async fn metrics_gauges_are_served_from_cache_until_a_write() {
     assert_eq!(soc, "0.15");
     s.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_series_bike_is_a_second_vehicle_type_and_its_vehicle_refers_to_it() {
+    let s = Server::start(Db::Sqlite).await;
+    s.bike("p1", 0.5).await;
+    let (st, v) = s
+        .post(
+            "/v1/bikes",
+            Some(&s.op),
+            json!({"id": "s1", "bike_type": "series", "soc": 0.9, "lat": 45.07, "lon": 7.68}),
+        )
+        .await;
+    assert_eq!(st, StatusCode::CREATED, "{v}");
+
+    let (_, vt) = s.get("/gbfs/v3/vehicle_types.json", None).await;
+    assert_valid("vehicle_types.json", &vt);
+    let types = vt["data"]["vehicle_types"].as_array().unwrap();
+    let ids: Vec<&str> = types
+        .iter()
+        .map(|t| t["vehicle_type_id"].as_str().unwrap())
+        .collect();
+    assert_eq!(ids, ["parallel", "series"], "{vt}");
+    let series = &types[1];
+    assert_eq!(series["propulsion_type"], "electric_assist");
+    // 395 Wh against 160 Wh: the series bike goes further on a full battery.
+    let range = |t: &Value| t["max_range_meters"].as_f64().unwrap();
+    assert!(range(series) > range(&types[0]), "{vt}");
+
+    let (_, vs) = s.get("/gbfs/v3/vehicle_status.json", None).await;
+    assert_valid("vehicle_status.json", &vs);
+    let vehicles = vs["data"]["vehicles"].as_array().unwrap();
+    assert_eq!(vehicles.len(), 2, "{vs}");
+    for v in vehicles {
+        // The series bike is the one at 90 %.
+        let want = if v["current_fuel_percent"] == 0.9 {
+            "series"
+        } else {
+            "parallel"
+        };
+        assert_eq!(v["vehicle_type_id"], want, "{v}");
+        assert!(
+            ids.contains(&v["vehicle_type_id"].as_str().unwrap()),
+            "every vehicle refers to a listed type"
+        );
+        assert!(
+            v["current_range_meters"].as_f64().unwrap()
+                <= range(
+                    types
+                        .iter()
+                        .find(|t| t["vehicle_type_id"] == v["vehicle_type_id"])
+                        .unwrap()
+                )
+        );
+    }
+    s.stop().await;
+}
