@@ -1,11 +1,14 @@
 //! One π_s step (series paper, Section 5: p̂₁ PI + the Hamiltonian
-//! minimisation of π_2) on a stream of varied motor powers and SoC errors.
+//! minimisation of π_2) on a stream of varied motor powers and SoC errors,
+//! and the server-side set-point of a ride (Section 5.3's reference
+//! generation and the fit of Eq. (10)), which fleetd computes per reservation.
 
 use criterion::{Criterion, black_box, criterion_group, criterion_main};
 use ems_core::series::SeriesParams;
 use ems_core::series::causal::{CausalConfig, CausalPolicy, DEFAULT_OMEGA_C_RAD_PER_S};
 use ems_core::series::hamiltonian::fit_phi;
 use ems_core::series::policy::SeriesSensors;
+use ems_core::series::setpoint::{SeriesSetpointInput, compute_series_setpoint};
 
 fn inputs() -> Vec<SeriesSensors> {
     (0..4096)
@@ -47,5 +50,33 @@ fn bench(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, bench);
+/// A 20-minute ride of 6 km without a route (flat plan, 240 cells of 25 m),
+/// and a 5 km route with its grades every 50 m (100 cells).
+fn bench_setpoint(c: &mut Criterion) {
+    let p = SeriesParams::default();
+    let flat = SeriesSetpointInput {
+        params: p,
+        soc: 0.6,
+        power_goal_w: -6.9,
+        duration_s: 1200.0,
+        distance_m: 6000.0,
+        slope_rad: &[],
+        step_m: 0.0,
+    };
+    c.bench_function("series_setpoint_flat_6km", |b| {
+        b.iter(|| black_box(compute_series_setpoint(black_box(&flat))))
+    });
+    let slopes: Vec<f64> = (0..100).map(|i| 0.04 * (i as f64 / 8.0).sin()).collect();
+    let hilly = SeriesSetpointInput {
+        distance_m: 5000.0,
+        slope_rad: &slopes,
+        step_m: 50.0,
+        ..flat
+    };
+    c.bench_function("series_setpoint_route_5km", |b| {
+        b.iter(|| black_box(compute_series_setpoint(black_box(&hilly))))
+    });
+}
+
+criterion_group!(benches, bench, bench_setpoint);
 criterion_main!(benches);

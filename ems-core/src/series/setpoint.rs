@@ -137,9 +137,14 @@ pub struct SeriesSetpointInput<'a> {
     pub step_m: f64,
 }
 
-/// Cell length of the flat-route plan when no grades are given, m.
+/// Cell length of the flat-route plan when no grades are given, m. On a flat
+/// route the reference is a ramp but for the start and the final stop, so
+/// cells of 100 m lose nothing the 32 knots would keep (they are 100–300 m
+/// apart on a 3–10 km ride), and the plan's cost grows with the cell count
+/// (measured: 10.7 ms for a 6 km ride in 25 m cells, which fleetd pays per
+/// reservation).
 #[cfg(feature = "alloc")]
-const FLAT_STEP_M: f64 = 25.0;
+const FLAT_STEP_M: f64 = 100.0;
 
 /// Where Eq. (10) is fitted for π_s's gains: P_m over 0–300 W and p̂₁ over
 /// 0–5 bpm²/W, where π_s works on urban rides (see [`super::hamiltonian`]:
