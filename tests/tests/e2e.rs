@@ -2,3 +2,4 @@
 
 mod agent_crash;
 mod docs;
+mod series_bike;

@@ -13,14 +13,16 @@ use fleetd::auth::{Role, create_token};
 use serde_json::{Value, json};
 use std::collections::HashMap;
 
-struct Fleetd {
-    base: String,
-    operator: String,
-    stop: Option<tokio::sync::oneshot::Sender<()>>,
+/// A fleetd on a temporary SQLite file, served on an ephemeral port (also
+/// used by the series bike's test).
+pub(crate) struct Fleetd {
+    pub(crate) base: String,
+    pub(crate) operator: String,
+    pub(crate) stop: Option<tokio::sync::oneshot::Sender<()>>,
     _dir: tempfile::TempDir,
 }
 
-async fn start_fleetd() -> Fleetd {
+pub(crate) async fn start_fleetd() -> Fleetd {
     let dir = tempfile::tempdir().unwrap();
     let env: HashMap<&str, String> = [
         (
@@ -55,7 +57,13 @@ async fn start_fleetd() -> Fleetd {
     }
 }
 
-async fn call(method: reqwest::Method, base: &str, token: &str, path: &str, body: Value) -> Value {
+pub(crate) async fn call(
+    method: reqwest::Method,
+    base: &str,
+    token: &str,
+    path: &str,
+    body: Value,
+) -> Value {
     let res = reqwest::Client::new()
         .request(method, format!("{base}{path}"))
         .bearer_auth(token)
