@@ -180,11 +180,14 @@ async fn reserve(
                 }
                 // ems-core's reference generation, inside the transaction
                 // because it needs the SoC read there. Its cost grows with d̂
-                // (bisections over one cell per 25–50 m): about ten
-                // milliseconds for a usual ride; a long route without
-                // elevations (up to 200 km) costs up to about half a second
-                // of the writer, which a later change should move to the
-                // planner pool as the parallel terrain term is.
+                // (bisections over one cell per 100 m without elevations, per
+                // 50 m with them; docs/BENCHMARKS.md "Series bike"): 3.4 ms for
+                // a 6 km ride without a route, 3.9 ms for a 5 km route with
+                // grades, an estimated 0.1 s for the longest route without elevations
+                // (200 km). At a fleet's few reservations a second that hold
+                // on the writer is small; a later change should still move it
+                // before the transaction (computed on the SoC read there, kept
+                // if the transaction reads the same).
                 BikeType::Series => {
                     let sp = setpoint::series_ride_setpoint(
                         &bikes,
