@@ -22,6 +22,11 @@
 //! the motor gets less ([`super::params::Split::shortfall_w`]). The
 //! integrator is frozen while the battery request is clipped in the direction
 //! the integral pushes (anti-windup, conditional integration).
+//!
+//! Section 6.3 also feeds π_b the reference π_s uses (generated from the
+//! route, with or without its elevation), to compare the two power splits
+//! on the same SoC°: [`BaselineConfig::following`] makes π_b track the
+//! sensors' `soc_ref` instead of its own ramp.
 
 use super::params::SeriesParams;
 use super::policy::{
@@ -42,6 +47,8 @@ pub struct BaselineConfig {
     pub soc_target: f64,
     /// Estimated trip distance d̂, m.
     pub distance_m: f64,
+    /// Track the sensors' `soc_ref` (Section 6.3) instead of the ramp.
+    pub follow_reference: bool,
 }
 
 impl BaselineConfig {
@@ -56,7 +63,18 @@ impl BaselineConfig {
             soc_start,
             soc_target,
             distance_m,
+            follow_reference: false,
         })
+    }
+
+    /// The same gains, tracking the reference the sensors carry (SoC°(d)
+    /// of a route plan, as π_s does) instead of the ramp (series paper,
+    /// Section 6.3: "the two policies are here fed with the same reference").
+    pub fn following(self) -> Self {
+        Self {
+            follow_reference: true,
+            ..self
+        }
     }
 
     /// SoC°(d) of the ramp.
@@ -113,7 +131,11 @@ impl BaselinePolicy {
     pub fn step(&mut self, s: &SeriesSensors, dt_s: f64) -> BaselineOutput {
         let (s, dt, mut flags) = self.guard.clean(s, dt_s);
         let c = &self.config;
-        let soc_ref = c.soc_ref(s.distance_m);
+        let soc_ref = if c.follow_reference {
+            s.soc_ref
+        } else {
+            c.soc_ref(s.distance_m)
+        };
         let e = s.soc - soc_ref;
         let split = split_for(&self.params, &s);
         let prop = c.kp_w * e;
@@ -182,6 +204,32 @@ mod tests {
         assert!((out.command.battery_power_w - 250.0).abs() < 1e-9);
         assert!((out.command.shortfall_w - 150.0).abs() < 1e-9);
         assert!(out.flags.shortfall && out.battery_saturated);
+    }
+
+    #[test]
+    fn following_tracks_the_sensors_reference_not_the_ramp() {
+        let p = SeriesParams::default();
+        let cfg = BaselineConfig::new(0.75, 0.55, 10_000.0)
+            .unwrap()
+            .following();
+        let mut b = BaselinePolicy::new(p, cfg);
+        // The ramp would say 0.65 at 5 km; the route's reference says 0.70.
+        let s = SeriesSensors {
+            soc_ref: 0.70,
+            ..sensors(0.702, 300.0, 5_000.0)
+        };
+        let out = b.step(&s, 1.0);
+        assert!((out.soc_ref - 0.70).abs() < 1e-12);
+        assert!((out.proportional_w - 64.0).abs() < 1e-6, "{out:?}");
+        // A bad reference is held at the last good one (the sensor guard).
+        let bad = b.step(
+            &SeriesSensors {
+                soc_ref: f64::NAN,
+                ..s
+            },
+            1.0,
+        );
+        assert!(bad.flags.bad_soc_ref && (bad.soc_ref - 0.70).abs() < 1e-12);
     }
 
     #[test]

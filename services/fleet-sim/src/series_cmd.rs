@@ -10,7 +10,10 @@
 //!   the elevation known (Section 5.3, Tables 3–4 and 6), and/or `pi_s_flat`,
 //!   the same with the flat-route reference (Section 6.3, Table 5);
 //! - `pi_b`: the baseline PI on a distance ramp (Section 4), the reference of
-//!   Φ (Eq. (17)), so its Φ is 100 by definition.
+//!   Φ (Eq. (17)), so its Φ is 100 by definition;
+//! - `pi_b_route` and/or `pi_b_flat`: the same PI fed π_s's reference (with
+//!   the elevation known, or planned flat), as Section 6.3 compares the two
+//!   power splits on one SoC° (Tables 5–6); in the JSON, not in the plots.
 //!
 //! and reports per target and policy Φ(HR) (Eq. 17), ‖HR‖∞ (Eq. 18), Γ_SoC
 //! (Eq. 19), SoC(T), the cumulated cost, the energy generated (P_g, at the
@@ -437,8 +440,29 @@ fn run_target(
         extra: Map::new(),
     });
     let base_cost = runs.last().map(|r| r.result.cost).unwrap_or(f64::NAN);
+    // Section 6.3 also feeds π_b the references π_s rides on, to compare the
+    // two power splits on the same SoC°. In the JSON only: the plots and the
+    // CSV keep the five policies above (and Φ stays relative to π_b on its
+    // ramp, the paper's baseline as Section 4 defines it).
+    let mut same_reference = Vec::new();
+    for (kind, pl) in &plans {
+        eprintln!("target {target:.4}: π_b ({kind} elevation reference)");
+        let mut follow = BaselinePolicy::new(*p, ramp.following());
+        let r = simulate(p, t, soc0, &|d| pl.soc_at(d), &mut follow);
+        let (name, reference) = if *kind == "known" {
+            ("pi_b_route", "route, elevation known")
+        } else {
+            ("pi_b_flat", "route, flat (elevation unknown)")
+        };
+        same_reference.push(PolicyRun {
+            name,
+            reference,
+            result: r,
+            extra: Map::new(),
+        });
+    }
     let mut policies = Map::new();
-    for run in &runs {
+    for run in runs.iter().chain(&same_reference) {
         let r = &run.result;
         let e = energies(p, t, r);
         let soc_lo = r.soc.iter().copied().fold(f64::INFINITY, f64::min);
@@ -465,7 +489,7 @@ fn run_target(
         }
         policies.insert(run.name.to_string(), v);
     }
-    let order: Vec<&str> = runs.iter().map(|r| r.name).collect();
+    let order: Vec<&str> = runs.iter().chain(&same_reference).map(|r| r.name).collect();
     let json = json!({
         "target": target,
         "feasible": target >= soc_np - 1e-9,

@@ -71,7 +71,15 @@ fn t4_prints_one_json_object_with_the_contract_fields() {
     assert_eq!(r["target"].as_f64().unwrap(), target);
     assert_eq!(r["feasible"], true);
     let pol = &r["policies"];
-    for name in ["pi_1", "pi_2", "pi_s", "pi_s_flat", "pi_b"] {
+    for name in [
+        "pi_1",
+        "pi_2",
+        "pi_s",
+        "pi_s_flat",
+        "pi_b",
+        "pi_b_route",
+        "pi_b_flat",
+    ] {
         for key in POLICY_FIELDS {
             let x = num(&pol[name], key);
             assert!(x.is_finite(), "{name}.{key} = {x}");
@@ -136,6 +144,17 @@ fn t2_policies_keep_the_papers_order() {
             (num(&pol["pi_2"], "final_soc") - target).abs() < 1e-3,
             "{target}"
         );
+        // Section 6.3, Table 6: on the same (route) reference π_s's power
+        // split still costs less than π_b's (measured 5.0 / 8.8 / 12.9 against
+        // 9.6 / 17.5 / 30.4).
+        let pbr = phi("pi_b_route");
+        assert!(
+            ps < pbr,
+            "{target}: π_s {ps} ≥ π_b on the route reference {pbr}"
+        );
+        assert_eq!(pol["pi_b_route"]["reference"], "route, elevation known");
+        // And the route reference alone is much of the gain over the ramp.
+        assert!(pbr < 50.0, "{target}: π_b on the route reference {pbr}");
         // Peaks: π_b's is the highest (Table 4: 238 against 174 bpm at 71 %).
         assert!(num(&pol["pi_s"], "hr_peak_bpm") < num(&pol["pi_b"], "hr_peak_bpm"));
         // Tables 5-6: the reference built with the elevation beats the flat one
@@ -185,7 +204,7 @@ fn out_writes_one_svg_and_one_csv_per_target() {
         .map(|k| k.as_str())
         .collect();
     names.sort();
-    assert_eq!(names, ["pi_1", "pi_2", "pi_b", "pi_s"]);
+    assert_eq!(names, ["pi_1", "pi_2", "pi_b", "pi_b_route", "pi_s"]);
     let samples = v["track"]["samples"].as_u64().unwrap() as usize;
     for f in &files {
         let text = std::fs::read_to_string(out.join(f)).unwrap();
