@@ -243,6 +243,32 @@ impl SeriesParams {
         }
     }
 
+    /// The battery's open-circuit energy between two SoCs, J:
+    /// Q_b·∫v_oc dSoC from `soc_from` to `soc_to` (series paper, Section 3:
+    /// v_oc = A_b·SoC + B_b is linear, so the integral is exact at the
+    /// midpoint). From 0 to 1 it is the battery's capacity in energy,
+    /// Q_b·v_oc(0.5) (395 Wh for Table 1).
+    pub fn energy_between_j(&self, soc_from: f64, soc_to: f64) -> f64 {
+        self.capacity_c() * (soc_to - soc_from) * self.ocv_v(0.5 * (soc_from + soc_to))
+    }
+
+    /// Range on the battery alone at `soc`, m: the open-circuit energy above
+    /// `soc_min` over the traction motor's electrical power at a steady
+    /// `speed_mps` on the flat (Eqs. (1)–(3)), the cyclist putting nothing in.
+    /// The internal resistance, left out, costs about 2 % at that power
+    /// (≈ 2.5 A through R_b = 0.25 Ω against 39 V); pedalling only adds range,
+    /// so this is the conservative figure. `None` for a SoC outside 0..=1 or
+    /// a speed that needs no power.
+    pub fn range_m(&self, soc: f64, speed_mps: f64) -> Option<f64> {
+        if !(0.0..=1.0).contains(&soc) {
+            return None;
+        }
+        let energy_j = self.energy_between_j(self.soc_min, soc.max(self.soc_min));
+        let motor_w = motor_power_w(self, wheel_power_w(self, speed_mps, 0.0, 0.0));
+        (motor_w.is_finite() && motor_w > 0.0 && energy_j.is_finite())
+            .then(|| energy_j / motor_w * speed_mps)
+    }
+
     /// Steady-state heart rate HR₀ + μ_c·P_g/η_g for a generated power, bpm
     /// (series paper, Eqs. (7)–(8) at s = 0 with P_c = P_g/η_g).
     pub fn hr_steady_bpm(&self, gen_power_w: f64) -> f64 {
@@ -395,6 +421,24 @@ pub fn admissible_split(p: &SeriesParams, soc: f64, motor_power_w: f64) -> Split
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn battery_energy_and_range_on_the_battery_alone() {
+        let p = SeriesParams::default();
+        // Q_b·v_oc(0.5) = 10 Ah × 39.5 V.
+        assert!((p.energy_between_j(0.0, 1.0) / 3600.0 - 395.0).abs() < 1e-9);
+        // The integral of a linear v_oc: two halves add up to the whole.
+        let halves = p.energy_between_j(0.0, 0.5) + p.energy_between_j(0.5, 1.0);
+        assert!((halves - p.energy_between_j(0.0, 1.0)).abs() < 1e-6);
+        let v = 15.0 / 3.6;
+        assert_eq!(p.range_m(p.soc_min, v), Some(0.0));
+        assert_eq!(p.range_m(0.1, v), Some(0.0));
+        assert_eq!(p.range_m(1.2, v), None);
+        let r = p.range_m(0.9, v).unwrap();
+        let motor_w = motor_power_w(&p, wheel_power_w(&p, v, 0.0, 0.0));
+        let want = p.energy_between_j(p.soc_min, 0.9) / motor_w * v;
+        assert!((r - want).abs() < 1e-6 && r > 50_000.0, "{r}");
+    }
     use crate::math::G_MPS2;
 
     fn p() -> SeriesParams {

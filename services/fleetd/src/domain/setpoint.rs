@@ -135,32 +135,17 @@ impl Bikes {
     }
 }
 
-/// The series battery's energy from empty to full, Wh: Q_b·v_oc(0.5) (see
-/// [`Bikes::capacity_wh`] for why half charge).
+/// The series battery's energy from empty to full, Wh: ems-core's
+/// Q_b·v_oc(0.5) (see [`Bikes::capacity_wh`] for why that energy).
 pub fn series_capacity_wh(p: &SeriesParams) -> f64 {
-    p.capacity_ah * p.ocv_v(0.5)
+    p.energy_between_j(0.0, 1.0) / 3600.0
 }
 
 /// The range of a series bike at `soc`, m, quoted as the parallel bike's is
-/// (flat road, [`RANGE_SPEED_MPS`], the rider putting nothing in): the
-/// battery's open-circuit energy above soc_min, Q_b·∫v_oc dSoC, over the
-/// traction motor's electrical power at that speed (ems-core's
-/// `wheel_power_w` and `motor_power_w`, series paper Eqs. 1–3) per metre.
-/// The rider's pedalling (the generator) only adds to it; the battery's
-/// internal resistance, left out, costs about 2 % at that power (≈ 2.5 A
-/// through R_b = 0.25 Ω against 39 V), well inside what pedalling adds, so
-/// this is the conservative figure GBFS asks for.
+/// (flat road, [`RANGE_SPEED_MPS`], the rider putting nothing in): ems-core's
+/// [`SeriesParams::range_m`].
 pub fn series_range_m(soc: f64, p: &SeriesParams) -> Option<f64> {
-    if !(0.0..=1.0).contains(&soc) {
-        return None;
-    }
-    let usable = (soc - p.soc_min).max(0.0);
-    // Mean v_oc between soc_min and soc (v_oc is linear): its value at the midpoint.
-    let energy_j = p.capacity_c() * usable * p.ocv_v(0.5 * (soc + p.soc_min));
-    let wheel_w = ems_core::series::params::wheel_power_w(p, RANGE_SPEED_MPS, 0.0, 0.0);
-    let motor_w = ems_core::series::params::motor_power_w(p, wheel_w);
-    (motor_w.is_finite() && motor_w > 0.0 && energy_j.is_finite())
-        .then(|| energy_j / motor_w * RANGE_SPEED_MPS)
+    p.range_m(soc, RANGE_SPEED_MPS)
 }
 
 /// What the series set-point takes from a reservation's route (see
