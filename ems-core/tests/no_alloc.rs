@@ -14,7 +14,7 @@ use ems_core::rider::RiderType;
 use ems_core::series::SeriesParams;
 use ems_core::series::baseline::{BaselineConfig, BaselinePolicy};
 use ems_core::series::causal::{CausalConfig, CausalPolicy};
-use ems_core::series::hamiltonian::{HamiltonianPolicy, PhiFit};
+use ems_core::series::hamiltonian::{HamiltonianPolicy, PhiFit, fit_phi_urban};
 use ems_core::series::policy::SeriesSensors;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
@@ -115,14 +115,9 @@ fn an_ems_step_allocates_nothing() {
     assert_eq!(n, 0, "5000 EMS steps allocated {n} times");
 }
 
-/// A φ of Eq. (10) as `fit_phi` gives it on the default series bike.
+/// The φ of Eq. (10) a set-point carries for the default series bike.
 fn series_phi() -> PhiFit {
-    PhiFit {
-        phi1: 0.0043,
-        phi2: 28.2,
-        r2: 0.78,
-        rms_w: 17.0,
-    }
+    fit_phi_urban(&SeriesParams::default(), 0.6)
 }
 
 #[test]

@@ -7,7 +7,7 @@
 use ems_core::series::SeriesParams;
 use ems_core::series::baseline::{BaselineConfig, BaselinePolicy};
 use ems_core::series::causal::{CausalConfig, CausalPolicy};
-use ems_core::series::hamiltonian::{HamiltonianPolicy, PhiFit};
+use ems_core::series::hamiltonian::{HamiltonianPolicy, PhiFit, fit_phi_urban};
 use ems_core::series::policy::{SeriesSensors, SplitCommand, StepFlags};
 use proptest::prelude::*;
 
@@ -45,12 +45,7 @@ fn step_input() -> impl Strategy<Value = (SeriesSensors, f64)> {
 }
 
 fn phi() -> PhiFit {
-    PhiFit {
-        phi1: 0.0043,
-        phi2: 28.2,
-        r2: 0.78,
-        rms_w: 17.0,
-    }
+    fit_phi_urban(&SeriesParams::default(), 0.6)
 }
 
 fn check(p: &SeriesParams, c: &SplitCommand, f: &StepFlags, s: &SeriesSensors, dt: f64) {

@@ -13,7 +13,7 @@
 use ems_core::series::SeriesParams;
 use ems_core::series::baseline::{BaselineConfig, BaselinePolicy};
 use ems_core::series::causal::{CausalConfig, CausalPolicy, DEFAULT_OMEGA_C_RAD_PER_S};
-use ems_core::series::hamiltonian::{HamiltonianPolicy, PhiFit, fit_phi};
+use ems_core::series::hamiltonian::{HamiltonianPolicy, PhiFit, fit_phi_urban};
 use ems_core::series::optimal::{best_constant_p1, solve_optimum};
 use ems_core::series::reference::{RouteInput, RoutePlan, plan_route};
 use ems_core::series::sim::{SimResult, phi_pct, simulate};
@@ -23,7 +23,7 @@ const SOC0: f64 = 0.75;
 
 /// The φ fit used to tune π_s: P_m over 0–300 W, p̂₁ over 0–5 bpm²/W (where π_s operates).
 fn phi(p: &SeriesParams) -> PhiFit {
-    fit_phi(p, 0.6, (0.0, 300.0), 11, (0.0, 5.0), 11)
+    fit_phi_urban(p, 0.6)
 }
 
 fn plan(p: &SeriesParams, t: &Track, target: f64, known: bool) -> RoutePlan {

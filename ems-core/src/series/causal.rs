@@ -170,12 +170,7 @@ mod tests {
     use super::*;
 
     fn phi() -> PhiFit {
-        PhiFit {
-            phi1: 0.0043,
-            phi2: 28.2,
-            r2: 0.78,
-            rms_w: 17.0,
-        }
+        crate::series::hamiltonian::fit_phi_urban(&SeriesParams::default(), 0.6)
     }
 
     fn sensors(soc: f64, soc_ref: f64, pm: f64) -> SeriesSensors {
@@ -191,8 +186,10 @@ mod tests {
     #[test]
     fn gains_follow_equations_fourteen_and_fifteen() {
         let p = SeriesParams::default();
-        let c = CausalConfig::new(&p, &phi(), 60.0, 1500.0, 0.75, 0.71, 0.005).unwrap();
-        let f = 0.0043 * 60.0 + 28.2;
+        let phi = phi();
+        let c = CausalConfig::new(&p, &phi, 60.0, 1500.0, 0.75, 0.71, 0.005).unwrap();
+        // φ(P̂_m) of Eq. (10), by hand from the fit's two coefficients.
+        let f = phi.phi1 * 60.0 + phi.phi2;
         let qv = 36_000.0 * p.ocv_v(0.73);
         assert!((c.kp - 0.005 * qv / f).abs() < 1e-9);
         assert!((c.p1_ff - (60.0 / f + qv / f * (-0.04) / 1500.0)).abs() < 1e-9);

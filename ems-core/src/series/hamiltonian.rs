@@ -182,6 +182,21 @@ impl PhiFit {
     }
 }
 
+/// Where Eq. (10) is fitted for π_s's gains on urban rides: P_m over 0–300 W
+/// and p̂₁ over 0–5 bpm²/W, the range π_s works in (R² ≈ 0.78 there; the PI of
+/// Eqs. (14)–(15) removes what the linear law misses).
+pub const URBAN_PHI_MOTOR_W: (f64, f64) = (0.0, 300.0);
+/// The co-state range of [`URBAN_PHI_MOTOR_W`]'s fit, bpm²/W.
+pub const URBAN_PHI_P1: (f64, f64) = (0.0, 5.0);
+
+/// [`fit_phi`] on the urban range ([`URBAN_PHI_MOTOR_W`], [`URBAN_PHI_P1`]),
+/// 11 × 11 points, at `soc`: the fit the server puts in every series
+/// set-point, and the one the experiments and tests tune π_s with, so that
+/// they all use one φ rather than copies of its numbers.
+pub fn fit_phi_urban(p: &SeriesParams, soc: f64) -> PhiFit {
+    fit_phi(p, soc, URBAN_PHI_MOTOR_W, 11, URBAN_PHI_P1, 11)
+}
+
 /// Least-squares fit of Eq. (10) to π_2's P_g* on a grid of `n_pm` motor powers
 /// in `pm_range_w` and `n_p1` co-states in `p1_range` (as Fig. 6), at `soc`.
 /// P_g* = p̂₁(φ₁P_m + φ₂) is linear in (φ₁, φ₂): 2×2 normal equations.

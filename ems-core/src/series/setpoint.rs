@@ -146,14 +146,6 @@ pub struct SeriesSetpointInput<'a> {
 #[cfg(feature = "alloc")]
 const FLAT_STEP_M: f64 = 100.0;
 
-/// Where Eq. (10) is fitted for π_s's gains: P_m over 0–300 W and p̂₁ over
-/// 0–5 bpm²/W, where π_s works on urban rides (see [`super::hamiltonian`]:
-/// on this range R² ≈ 0.78; the PI removes what the linear law misses).
-#[cfg(feature = "alloc")]
-const PHI_FIT_MOTOR_W: (f64, f64) = (0.0, 300.0);
-#[cfg(feature = "alloc")]
-const PHI_FIT_P1: (f64, f64) = (0.0, 5.0);
-
 /// Compute the set-point of a series-bike ride.
 ///
 /// The change of charge asked of the ride is ΔSoC = −P̄_goal·T̂/(Q_b·v_oc),
@@ -169,7 +161,7 @@ pub fn compute_series_setpoint(
     input: &SeriesSetpointInput<'_>,
 ) -> Result<SeriesSetpoint, ParamError> {
     use super::causal::DEFAULT_OMEGA_C_RAD_PER_S;
-    use super::hamiltonian::fit_phi;
+    use super::hamiltonian::fit_phi_urban;
     use super::reference::{RouteInput, plan_route};
     use crate::math;
     use alloc::vec;
@@ -230,7 +222,7 @@ pub fn compute_series_setpoint(
         let d = distance_m * i as f64 / (REFERENCE_KNOTS - 1) as f64;
         *knot = plan.soc_at(d) - input.soc;
     }
-    let phi = fit_phi(p, input.soc, PHI_FIT_MOTOR_W, 11, PHI_FIT_P1, 11);
+    let phi = fit_phi_urban(p, input.soc);
     let sp = SeriesSetpoint {
         version: SERIES_SETPOINT_VERSION,
         expected_duration_s: plan.duration_s,

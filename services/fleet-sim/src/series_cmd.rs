@@ -63,7 +63,7 @@ use clap::{Args, ValueEnum};
 use ems_core::series::SeriesParams;
 use ems_core::series::baseline::{BaselineConfig, BaselinePolicy};
 use ems_core::series::causal::{CausalConfig, CausalPolicy, DEFAULT_OMEGA_C_RAD_PER_S};
-use ems_core::series::hamiltonian::{HamiltonianPolicy, PhiFit, fit_phi};
+use ems_core::series::hamiltonian::{HamiltonianPolicy, PhiFit, fit_phi_urban};
 use ems_core::series::optimal::solve_optimum;
 use ems_core::series::reference::{RouteInput, RoutePlan, plan_route};
 use ems_core::series::sim::{SimResult, phi_pct, simulate};
@@ -122,7 +122,7 @@ pub struct SeriesArgs {
 /// The φ fit used to tune π_s (as `ems-core/tests/series_policies.rs`):
 /// P_m over 0–300 W and p̂₁ over 0–5 bpm²/W, where π_s operates, at SoC 0.6.
 fn phi(p: &SeriesParams) -> PhiFit {
-    fit_phi(p, 0.6, (0.0, 300.0), 11, (0.0, 5.0), 11)
+    fit_phi_urban(p, 0.6)
 }
 
 fn parse_track(s: &str) -> Result<TrackId, String> {
