@@ -1577,3 +1577,85 @@ async fn a_command_without_a_bike_type_is_taken_as_parallel() {
     let psi: Profile = serde_json::from_value(reports[0]["psi"].clone()).unwrap();
     assert_eq!(psi.version, expected.version);
 }
+
+/// A series bike's unlock acknowledgement goes unanswered and the agent stops
+/// before it learns how the rental stands; at its next start the server says
+/// the ride is on. The rental kept beside the outbox must come back as a
+/// series one (its set-point is a `SeriesSetpoint` on disk), and the bike
+/// closes it with a series lock report of an unopened ride: no ψ (fleetd
+/// refuses ψ from a series bike), no time, no distance, the bike's own SoC.
+#[tokio::test]
+async fn a_series_ride_started_without_the_bike_is_closed_as_unopened_after_a_restart() {
+    let sp = serde_json::to_value(series_setpoint()).unwrap();
+    let commands = offered_once(typed_unlock_command("r1", "series", sp));
+    let (base, log) = stub(Arc::new(move |m, p, _| match (m, p) {
+        ("GET", p) if p.contains("/commands") => (200, commands()),
+        _ => (503, json!({"detail": "overloaded"})),
+    }))
+    .await;
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("o.log");
+    let cfg = AgentConfig {
+        retry_attempts: 2,
+        ..config()
+    };
+    let run = |mut s: Session<SimulatedSeriesBike>, log: Log, done: fn(&Log) -> bool| {
+        let cfg = cfg.clone();
+        async move {
+            let (tx, rx) = tokio::sync::watch::channel(false);
+            let watched = log.clone();
+            tokio::spawn(async move {
+                let start = std::time::Instant::now();
+                while !done(&watched) && start.elapsed() < Duration::from_secs(120) {
+                    tokio::time::sleep(Duration::from_millis(10)).await;
+                }
+                let _ = tx.send(true);
+            });
+            agent::run(&mut s, &cfg, rx).await.unwrap();
+            s
+        }
+    };
+    let s = series_session(&base, Outbox::open(&path).unwrap());
+    let s = run(s, log.clone(), |log| {
+        count(log, |m, p| m == "GET" && p == "/v1/rentals/r1") > 0
+    })
+    .await;
+    assert!(!s.bike.riding(), "the lock opened without an answer");
+    drop(s);
+    assert_eq!(
+        bike_agent::unconfirmed::Unconfirmed::<ems_core::series::setpoint::SeriesSetpoint>::open_for(&path)
+            .entries()
+            .len(),
+        1,
+        "the unanswered rental was not kept for the next start"
+    );
+
+    let (base, log) = stub(Arc::new(move |m, p, _| match (m, p) {
+        ("GET", p) if p.contains("/commands") => (200, json!({"commands": []})),
+        ("GET", "/v1/rentals/r1") => (200, started("active")),
+        ("POST", "/v1/rentals/r1/lock") => (200, json!({"state": "completed"})),
+        _ => (404, json!({})),
+    }))
+    .await;
+    let s = series_session(&base, Outbox::open(&path).unwrap());
+    let s = run(s, log.clone(), |log| {
+        count(log, |m, p| m == "POST" && p == "/v1/rentals/r1/lock") > 0
+    })
+    .await;
+    let reports = lock_reports(&log);
+    assert_eq!(reports.len(), 1, "the ride was not closed: {reports:?}");
+    let r = &reports[0];
+    assert!(r.get("psi").is_none(), "a series bike sends no psi: {r}");
+    assert_eq!(r["duration_s"], 0.0);
+    assert_eq!(r["distance_m"], 0.0);
+    assert_eq!(r["energy"]["assist_wh"], 0.0);
+    let soc = r["soc"].as_f64().unwrap();
+    assert!((soc - SOC0).abs() < 1e-6, "SoC {soc}: the bike never rode");
+    assert!(s.outbox.is_empty());
+    drop(s);
+    assert!(
+        bike_agent::unconfirmed::Unconfirmed::<ems_core::series::setpoint::SeriesSetpoint>::open_for(&path)
+            .is_empty(),
+        "settled: a third start has nothing to ask"
+    );
+}
