@@ -69,12 +69,10 @@ fn a_conventional_fleet_runs_down_where_the_ems_fleet_does_not() {
     assert!(c < e - 0.05, "conventional {c} vs EMS {e}");
 }
 
+/// An all-parallel fleet and a mixed one (a series ride, too, is a function
+/// of its job alone).
 #[test]
 fn one_and_two_physics_threads_give_the_same_json() {
-    let args = ["--bikes", "10", "--days", "2", "--seed", "9"];
-    let one = fleet(&[&args[..], &["--threads", "1"]].concat());
-    let two = fleet(&[&args[..], &["--threads", "2"]].concat());
-    assert!(one["rides"].as_u64().unwrap() > 30, "{one}");
     let strip = |v: &Value| {
         let mut v = v.clone();
         for key in [
@@ -89,7 +87,26 @@ fn one_and_two_physics_threads_give_the_same_json() {
         }
         v
     };
-    assert_eq!(strip(&one), strip(&two));
+    for share in ["0", "0.5"] {
+        let args = [
+            "--bikes",
+            "10",
+            "--days",
+            "2",
+            "--seed",
+            "9",
+            "--series-share",
+            share,
+        ];
+        let one = fleet(&[&args[..], &["--threads", "1"]].concat());
+        let two = fleet(&[&args[..], &["--threads", "2"]].concat());
+        assert!(one["rides"].as_u64().unwrap() > 30, "{one}");
+        if share != "0" {
+            let series_rides = &one["by_bike_type"]["series"]["rides"];
+            assert!(series_rides.as_u64().unwrap() > 0, "{one}");
+        }
+        assert_eq!(strip(&one), strip(&two), "--series-share {share}");
+    }
 }
 
 /// `fleet-sim ARGS` under a shell's `ulimit LIMIT` (e.g. `-Sn 150`).

@@ -2,15 +2,22 @@
 //! day after day, in simulated time.
 //!
 //! Contract: `fleet-sim fleet --bikes N --days D --rides-per-day 3 --seed S
-//! [--soc-start 0.6] [--assist ems|conventional] [--out DIR] --json` prints
-//! one JSON object with `rides`, `lock_reports_applied` (counted by fleetd:
-//! the riders' profile updates), `rides_per_bike_per_day`, `bikes_below_5pct`,
-//! `bikes_below_20pct`, `bikes_ever_below_5pct`, `fleet_mean_soc_start`,
-//! `fleet_mean_soc_end`, `soc_min`, `wall_s` and more. By default fleetd runs
-//! in-process on a temporary SQLite file; `--server URL --operator-token T`
-//! drives an external one started with `CLOCK=manual`.
+//! [--soc-start 0.6] [--assist ems|conventional] [--series-share F]
+//! [--out DIR] --json` prints one JSON object with `rides`,
+//! `rentals_completed` (counted by fleetd), `lock_reports_applied` (counted
+//! by fleetd: the riders' profile updates, which only a parallel bike's ψ
+//! makes), `rides_per_bike_per_day`, `bikes_below_5pct`, `bikes_below_20pct`,
+//! `bikes_ever_below_5pct`, `fleet_mean_soc_start`, `fleet_mean_soc_end`,
+//! `soc_min`, `by_bike_type` (`parallel` and `series`, each with `bikes`,
+//! `rides` and the SoC figures above), `wall_s` and more. A share F of the
+//! bikes (rounded, spread evenly) are series-hybrid bikes ([`bikes`]),
+//! registered, ridden and locked as such; F = 0 (the default) is the
+//! all-parallel fleet, the same run for a seed as before F existed. By
+//! default fleetd runs in-process on a temporary SQLite file; `--server URL
+//! --operator-token T` drives an external one started with `CLOCK=manual`.
 
 mod api;
+mod bikes;
 mod city;
 mod cores;
 mod link;
@@ -22,9 +29,12 @@ mod sim;
 
 use crate::plot;
 use anyhow::{Context, Result};
+use bike_agent::client::BikeType;
 use bike_agent::outbox::Durability;
 use bike_agent::session::Assist;
+use bikes::ByType;
 use clap::{Args, ValueEnum};
+use serde::Serialize;
 use serde_json::json;
 use std::io::Write;
 use std::path::PathBuf;
@@ -59,6 +69,10 @@ pub struct FleetArgs {
     /// SoC of every bike at the start.
     #[arg(long, default_value_t = 0.6)]
     pub soc_start: f64,
+    /// Share of the bikes that are series-hybrid (chainless) bikes, 0..=1:
+    /// rounded to whole bikes and spread evenly over the fleet.
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    pub series_share: f64,
     /// Controller on the bikes.
     #[arg(long, value_enum, default_value = "ems")]
     pub assist: AssistArg,
@@ -122,6 +136,12 @@ pub struct FleetArgs {
 
 /// Run `fleet-sim fleet`.
 pub fn run(args: &FleetArgs) -> Result<()> {
+    // NaN is outside every range, so it is refused here too.
+    anyhow::ensure!(
+        (0.0..=1.0).contains(&args.series_share),
+        "--series-share must be a fraction in [0, 1], got {}",
+        args.series_share
+    );
     anyhow::ensure!(
         (0.0..=1.0).contains(&args.recommended_share),
         "--recommended-share must be a fraction in 0..1"
@@ -140,6 +160,7 @@ pub fn run(args: &FleetArgs) -> Result<()> {
         rides_per_day: args.rides_per_day,
         seed: args.seed,
         soc_start: args.soc_start,
+        series_share: args.series_share,
         assist: match args.assist {
             AssistArg::Ems => Assist::Ems,
             AssistArg::Conventional => Assist::Conventional,
@@ -200,7 +221,7 @@ pub fn run(args: &FleetArgs) -> Result<()> {
     } else {
         writeln!(
             out,
-            "{} bikes x {} days, assist {}: {} rides ({:.2} per bike per day), {} reports applied\n\
+            "{} bikes x {} days, assist {}: {} rides ({:.2} per bike per day), {} rentals completed\n\
              fleet mean SoC {:.3} -> {:.3}, min {:.3}; below 5 %: {} now, {} ever; below 20 %: {}\n\
              {} requests unserved, {} errors; {:.1} s wall, {:.0} rides/s",
             cfg.bikes,
@@ -208,7 +229,7 @@ pub fn run(args: &FleetArgs) -> Result<()> {
             report["assist"].as_str().unwrap_or(""),
             report["rides"],
             report["rides_per_bike_per_day"].as_f64().unwrap_or(0.0),
-            report["lock_reports_applied"],
+            report["rentals_completed"],
             report["fleet_mean_soc_start"].as_f64().unwrap_or(0.0),
             report["fleet_mean_soc_end"].as_f64().unwrap_or(0.0),
             report["soc_min"].as_f64().unwrap_or(0.0),
@@ -220,6 +241,20 @@ pub fn run(args: &FleetArgs) -> Result<()> {
             report["wall_s"].as_f64().unwrap_or(0.0),
             report["rides_per_second"].as_f64().unwrap_or(0.0),
         )?;
+        if report["by_bike_type"]["series"]["bikes"].as_u64() > Some(0) {
+            for t in ["parallel", "series"] {
+                let v = &report["by_bike_type"][t];
+                writeln!(
+                    out,
+                    "{t}: {} bikes, {} rides, mean SoC {:.3} -> {:.3}, min {:.3}",
+                    v["bikes"],
+                    v["rides"],
+                    v["fleet_mean_soc_start"].as_f64().unwrap_or(f64::NAN),
+                    v["fleet_mean_soc_end"].as_f64().unwrap_or(f64::NAN),
+                    v["soc_min"].as_f64().unwrap_or(f64::NAN),
+                )?;
+            }
+        }
     }
     Ok(())
 }
@@ -278,7 +313,13 @@ async fn run_async(cfg: &FleetConfig, args: &FleetArgs) -> Result<serde_json::Va
     drop(sim);
     server.shutdown().await?;
     let n = outcome.final_soc.len() as f64;
-    let mean_end = outcome.final_soc.iter().sum::<f64>() / n;
+    let fleet = SocFigures::of(
+        cfg.soc_start,
+        &outcome.final_soc,
+        &outcome.min_soc,
+        &outcome.rides_per_bike,
+    );
+    let mean_end = fleet.fleet_mean_soc_end.context("a fleet without bikes")?;
     let std_end = (outcome
         .final_soc
         .iter()
@@ -290,7 +331,6 @@ async fn run_async(cfg: &FleetConfig, args: &FleetArgs) -> Result<serde_json::Va
     sorted.sort_by(f64::total_cmp);
     let pct =
         |p: f64| sorted[((p * (sorted.len() - 1) as f64).round() as usize).min(sorted.len() - 1)];
-    let soc_min = outcome.min_soc.iter().copied().fold(1.0, f64::min);
     let mut report = json!({
         "bikes": cfg.bikes,
         "days": cfg.days,
@@ -316,13 +356,13 @@ async fn run_async(cfg: &FleetConfig, args: &FleetArgs) -> Result<serde_json::Va
         "link": outcome.link,
         "errors": outcome.errors,
         "server_5xx": counts.server_5xx,
-        "bikes_below_5pct": outcome.final_soc.iter().filter(|s| **s < 0.05).count(),
-        "bikes_below_20pct": outcome.final_soc.iter().filter(|s| **s < 0.20).count(),
-        "bikes_ever_below_5pct": outcome.min_soc.iter().filter(|s| **s < 0.05).count(),
-        "bikes_ever_below_20pct": outcome.min_soc.iter().filter(|s| **s < 0.20).count(),
-        "fleet_mean_soc_start": cfg.soc_start,
-        "fleet_mean_soc_end": mean_end,
-        "soc_min": soc_min,
+        "bikes_below_5pct": fleet.bikes_below_5pct,
+        "bikes_below_20pct": fleet.bikes_below_20pct,
+        "bikes_ever_below_5pct": fleet.bikes_ever_below_5pct,
+        "bikes_ever_below_20pct": fleet.bikes_ever_below_20pct,
+        "fleet_mean_soc_start": fleet.fleet_mean_soc_start,
+        "fleet_mean_soc_end": fleet.fleet_mean_soc_end,
+        "soc_min": fleet.soc_min,
         "final_soc_std": std_end,
         "final_soc_p5": pct(0.05),
         "final_soc_p95": pct(0.95),
@@ -345,6 +385,8 @@ async fn run_async(cfg: &FleetConfig, args: &FleetArgs) -> Result<serde_json::Va
     ] {
         report[key] = json!(n);
     }
+    report["series_share"] = json!(cfg.series_share);
+    report["by_bike_type"] = serde_json::to_value(by_bike_type(cfg.soc_start, &outcome))?;
     if let Some((a, b)) = cfg.outage_s {
         report["outage"] = json!({
             "start_h": a / 3600.0,
@@ -362,7 +404,29 @@ async fn run_async(cfg: &FleetConfig, args: &FleetArgs) -> Result<serde_json::Va
             .map(|a| a.iter().filter_map(serde_json::Value::as_f64).collect())
             .unwrap_or_default();
         let hours: Vec<f64> = (0..hourly.len()).map(|h| h as f64 / 24.0).collect();
-        let pct: Vec<f64> = hourly.iter().map(|s| s * 100.0).collect();
+        let percent = |v: &[f64]| v.iter().map(|s| s * 100.0).collect::<Vec<f64>>();
+        let pct = percent(&hourly);
+        let by_type = &outcome.hourly_mean_soc_by_type;
+        let by_type_pct = ByType {
+            parallel: percent(&by_type.parallel),
+            series: percent(&by_type.series),
+        };
+        let mut series = vec![("fleet mean", &pct[..])];
+        // A mixed fleet: one more line per type that has bikes (an
+        // all-parallel fleet's plot is the one it always was).
+        if !by_type.series.is_empty() {
+            for (t, v) in by_type_pct.each() {
+                if !v.is_empty() {
+                    series.push((
+                        match t {
+                            BikeType::Parallel => "parallel bikes",
+                            BikeType::Series => "series bikes",
+                        },
+                        &v[..],
+                    ));
+                }
+            }
+        }
         plot::time_series(
             &dir.join("fleet_soc.svg"),
             "Fleet mean state of charge",
@@ -370,9 +434,126 @@ async fn run_async(cfg: &FleetConfig, args: &FleetArgs) -> Result<serde_json::Va
             "time [days]",
             &[plot::Panel {
                 y_label: "mean SoC [%]",
-                series: vec![("fleet mean", &pct)],
+                series,
             }],
         )?;
     }
     Ok(report)
+}
+
+/// The SoC figures of a set of bikes, as the report gives them: the whole
+/// fleet's top-level fields and each type's in `by_bike_type` are computed
+/// here, so they mean the same.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+struct SocFigures {
+    /// Bikes in the set.
+    bikes: usize,
+    /// Rides they completed (locked and reported).
+    rides: u64,
+    /// Mean SoC at the start (every bike starts at `--soc-start`); `None`
+    /// (null in the JSON) for a set without bikes, as the other means.
+    fleet_mean_soc_start: Option<f64>,
+    /// Mean SoC at the end.
+    fleet_mean_soc_end: Option<f64>,
+    /// Lowest SoC any of them reached, rides included.
+    soc_min: Option<f64>,
+    /// Bikes below 5 % at the end.
+    bikes_below_5pct: usize,
+    /// Bikes below 20 % at the end.
+    bikes_below_20pct: usize,
+    /// Bikes whose SoC was below 5 % at some time.
+    bikes_ever_below_5pct: usize,
+    /// Bikes whose SoC was below 20 % at some time.
+    bikes_ever_below_20pct: usize,
+}
+
+impl SocFigures {
+    /// The figures of the bikes whose SoC at the end, lowest SoC and rides
+    /// are `final_soc`, `min_soc` and `rides` (one entry per bike each).
+    fn of(soc_start: f64, final_soc: &[f64], min_soc: &[f64], rides: &[u64]) -> Self {
+        let n = final_soc.len();
+        let any = n > 0;
+        let below = |v: &[f64], limit: f64| v.iter().filter(|s| **s < limit).count();
+        Self {
+            bikes: n,
+            rides: rides.iter().sum(),
+            fleet_mean_soc_start: any.then_some(soc_start),
+            fleet_mean_soc_end: any.then(|| final_soc.iter().sum::<f64>() / n as f64),
+            soc_min: any.then(|| min_soc.iter().copied().fold(1.0, f64::min)),
+            bikes_below_5pct: below(final_soc, 0.05),
+            bikes_below_20pct: below(final_soc, 0.20),
+            bikes_ever_below_5pct: below(min_soc, 0.05),
+            bikes_ever_below_20pct: below(min_soc, 0.20),
+        }
+    }
+}
+
+/// [`SocFigures`] of the parallel and of the series bikes of a run.
+fn by_bike_type(soc_start: f64, outcome: &sim::FleetOutcome) -> ByType<SocFigures> {
+    let of = |t: BikeType| {
+        let mine = |i: &usize| outcome.bike_types[*i] == t;
+        let bikes: Vec<usize> = (0..outcome.bike_types.len()).filter(mine).collect();
+        let pick = |v: &[f64]| bikes.iter().map(|&i| v[i]).collect::<Vec<f64>>();
+        let rides: Vec<u64> = bikes.iter().map(|&i| outcome.rides_per_bike[i]).collect();
+        SocFigures::of(
+            soc_start,
+            &pick(&outcome.final_soc),
+            &pick(&outcome.min_soc),
+            &rides,
+        )
+    };
+    ByType {
+        parallel: of(BikeType::Parallel),
+        series: of(BikeType::Series),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn each_types_figures_are_the_fleets_over_its_own_bikes() {
+        let outcome = sim::FleetOutcome {
+            final_soc: vec![0.5, 0.15, 0.7, 0.04],
+            min_soc: vec![0.45, 0.03, 0.6, 0.04],
+            bike_types: vec![
+                BikeType::Parallel,
+                BikeType::Series,
+                BikeType::Parallel,
+                BikeType::Series,
+            ],
+            rides_per_bike: vec![3, 1, 2, 4],
+            ..Default::default()
+        };
+        let t = by_bike_type(0.6, &outcome);
+        assert_eq!(
+            t.parallel,
+            SocFigures::of(0.6, &[0.5, 0.7], &[0.45, 0.6], &[3, 2])
+        );
+        assert_eq!(t.parallel.rides, 5);
+        assert_eq!(t.parallel.fleet_mean_soc_end, Some(0.6));
+        assert_eq!(t.parallel.bikes_below_20pct, 0);
+        let s = t.series;
+        assert_eq!((s.bikes, s.rides), (2, 5));
+        assert_eq!(s.soc_min, Some(0.03));
+        assert_eq!((s.bikes_below_5pct, s.bikes_below_20pct), (1, 2));
+        assert_eq!((s.bikes_ever_below_5pct, s.bikes_ever_below_20pct), (2, 2));
+    }
+
+    #[test]
+    fn a_type_without_bikes_has_no_means() {
+        let none = SocFigures::of(0.6, &[], &[], &[]);
+        assert_eq!((none.bikes, none.rides, none.bikes_below_20pct), (0, 0, 0));
+        assert_eq!(
+            (
+                none.fleet_mean_soc_start,
+                none.fleet_mean_soc_end,
+                none.soc_min
+            ),
+            (None, None, None)
+        );
+        let v = serde_json::to_value(none).unwrap();
+        assert!(v["fleet_mean_soc_end"].is_null(), "{v}");
+    }
 }

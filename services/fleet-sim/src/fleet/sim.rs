@@ -11,6 +11,10 @@
 //! nearest) and reserves it, asks to unlock; the bike's agent polls its
 //! commands, receives the set-point, acknowledges; the EMS rides the trip;
 //! at lock the report is queued in the bike's durable outbox and delivered.
+//! A bike is a parallel or a series-hybrid one (`--series-share`,
+//! [`super::bikes`]): it takes its unlock command's set-point in its own
+//! type's form, rides it as its type on the same rider's trip, and sends
+//! its type's lock report (a series one without ψ).
 //!
 //! The ride's physics runs on a worker pool ([`super::physics`]) from the
 //! moment the bike unlocks, while the loop goes on with other events. Its
@@ -37,6 +41,7 @@
 //! reservation conflict and an unserved request.
 
 use super::api::{Api, HttpError};
+use super::bikes::{ByType, FleetSession, Outcome, Setpoint, bike_type, series_count};
 use super::city::{Place, Request, RiderHabits, day_requests, make_riders, ride_duration_s};
 use super::cores::Cores;
 use super::link::{CallError, Link, LinkStats, rfc3339};
@@ -44,13 +49,13 @@ use super::outage::Proxy;
 use super::physics::{Done, Job, Pool, Ridden};
 use anyhow::{Context, Result, anyhow};
 use bike_agent::backoff::Backoff;
-use bike_agent::client::{FleetClient, IdleReport};
+use bike_agent::client::{BikeType, FleetClient, IdleReport};
 use bike_agent::hal::SimulatedBike;
 use bike_agent::outbox::{Durability, Outbox};
-use bike_agent::session::{Assist, RideOutcome, Session};
-use ems_core::ems::RideSetpoint;
+use bike_agent::series_bike::SimulatedSeriesBike;
+use bike_agent::session::{Assist, Session, Trip};
 use ems_core::params::BikeParams;
-use ems_core::ride::RideConfig;
+use ems_core::series::SeriesParams;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use serde::Serialize;
@@ -88,7 +93,10 @@ pub struct FleetConfig {
     pub seed: u64,
     /// SoC of every bike at the start.
     pub soc_start: f64,
-    /// Controller on the bikes.
+    /// Share of the bikes that are series-hybrid ones (a fraction, rounded
+    /// to whole bikes, spread evenly: [`super::bikes::bike_type`]).
+    pub series_share: f64,
+    /// Controller on the bikes (π_s or the battery alone on a series bike).
     pub assist: Assist,
     /// Plant rate of the rides, Hz (10 Hz: see the foundation's rate test).
     pub rate_hz: f64,
@@ -175,8 +183,14 @@ pub struct FleetOutcome {
     pub final_soc: Vec<f64>,
     /// Lowest SoC each bike reached.
     pub min_soc: Vec<f64>,
+    /// Each bike's type.
+    pub bike_types: Vec<BikeType>,
+    /// Rides each bike completed (locked and reported).
+    pub rides_per_bike: Vec<u64>,
     /// Fleet mean SoC sampled every hour.
     pub hourly_mean_soc: Vec<f64>,
+    /// The same, over each type's bikes (empty for a type without bikes).
+    pub hourly_mean_soc_by_type: ByType<Vec<f64>>,
     /// Lock reports still queued at the end.
     pub pending_reports: usize,
     /// Real time the event loop spent waiting for ride physics, s: what the
@@ -195,8 +209,8 @@ enum Kind {
         bike: usize,
         rider: usize,
         rental: String,
-        setpoint: Box<RideSetpoint>,
-        outcome: Box<RideOutcome>,
+        setpoint: Box<Setpoint>,
+        outcome: Box<Outcome>,
         to: Place,
     },
     Flush {
@@ -243,7 +257,7 @@ struct InFlight {
     bike: usize,
     rider: usize,
     rental: String,
-    setpoint: Box<RideSetpoint>,
+    setpoint: Box<Setpoint>,
     to: Place,
     result: oneshot::Receiver<Done>,
 }
@@ -269,7 +283,9 @@ impl Ord for InFlight {
 
 struct SimBike {
     id: String,
-    session: Session,
+    session: FleetSession,
+    /// Rides locked.
+    rides: u64,
     last_t_s: f64,
     busy: bool,
     min_soc: f64,
@@ -281,11 +297,18 @@ impl SimBike {
     /// Drain the idle load up to `t_s`.
     fn idle_to(&mut self, t_s: f64) {
         if !self.busy && t_s > self.last_t_s {
-            self.session.bike.idle(t_s - self.last_t_s);
+            self.session.idle(t_s - self.last_t_s);
             self.last_t_s = t_s;
         }
-        self.min_soc = self.min_soc.min(self.session.bike.soc());
+        self.min_soc = self.min_soc.min(self.session.soc());
     }
+}
+
+/// Mean SoC of `bikes` (`None` for none); a bike on a ride counts with its
+/// charge at unlock.
+fn mean_soc<'a>(bikes: impl Iterator<Item = &'a SimBike>) -> Option<f64> {
+    let (n, sum) = bikes.fold((0usize, 0.0), |(n, sum), b| (n + 1, sum + b.session.soc()));
+    (n > 0).then(|| sum / n as f64)
 }
 
 struct SimRider {
@@ -420,26 +443,46 @@ impl<'a> FleetSim<'a> {
         );
         let mut bikes = Vec::with_capacity(cfg.bikes);
         let mut bike_index = HashMap::new();
+        let series = series_count(cfg.bikes, cfg.series_share);
         for b in 0..cfg.bikes {
             let id = format!("sim-bike-{b:05}");
             let place = Place::random(&mut rng);
-            let body = json!({"id": id, "soc": cfg.soc_start, "lat": place.lat, "lon": place.lon});
+            let kind = bike_type(b, cfg.bikes, series);
+            let mut body =
+                json!({"id": id, "soc": cfg.soc_start, "lat": place.lat, "lon": place.lon});
+            if kind == BikeType::Series {
+                // Left out for a parallel bike: fleetd's default, and the
+                // registration an all-parallel fleet always sent.
+                body["bike_type"] = json!(kind.name());
+            }
             let key = format!("{run_id}-bike-{b}");
             let token = register(&mut link, cfg.hard_retry_for, "/v1/bikes", &body, &key)
                 .await
                 .with_context(|| format!("registering {id}"))?;
             let outbox = Outbox::open_with(outbox_dir.join(format!("{id}.outbox")), cfg.outbox)?;
-            let session = Session {
-                client: FleetClient::with_http(http.clone(), base_url, &id, &token),
-                outbox,
-                bike: SimulatedBike::new(BikeParams::default(), cfg.soc_start)?,
-                lat: place.lat,
-                lon: place.lon,
+            let client = FleetClient::with_http(http.clone(), base_url, &id, &token);
+            let (lat, lon) = (place.lat, place.lon);
+            let session = match kind {
+                BikeType::Parallel => FleetSession::Parallel(Session {
+                    client,
+                    outbox,
+                    bike: SimulatedBike::new(BikeParams::default(), cfg.soc_start)?,
+                    lat,
+                    lon,
+                }),
+                BikeType::Series => FleetSession::Series(Session {
+                    client,
+                    outbox,
+                    bike: SimulatedSeriesBike::new(SeriesParams::default(), cfg.soc_start)?,
+                    lat,
+                    lon,
+                }),
             };
             bike_index.insert(id.clone(), b);
             bikes.push(SimBike {
                 id,
                 session,
+                rides: 0,
                 last_t_s: 0.0,
                 busy: false,
                 min_soc: cfg.soc_start,
@@ -529,17 +572,19 @@ impl<'a> FleetSim<'a> {
             } = done
                 .map_err(|_| anyhow!("a physics worker died"))?
                 .map_err(|e| anyhow!("ride of {}: {e}", self.bikes[r.bike].id))?;
-            let t_end = r.t_start_s + outcome.ride.duration_s;
+            let t_end = r.t_start_s + outcome.duration_s();
             anyhow::ensure!(
                 t_end >= r.earliest_end_s,
                 "a ride ended before its trip ({t_end} s < {} s)",
                 r.earliest_end_s
             );
             let b = &mut self.bikes[r.bike];
-            b.session.bike = bike_state;
+            b.session
+                .ridden(bike_state)
+                .with_context(|| format!("ride of {}", b.id))?;
             // The ride's lowest charge, not only its ends' (a climb can dip
             // below both): `soc_min` and "ever below 5 %" count it.
-            b.min_soc = b.min_soc.min(outcome.ride.soc_min);
+            b.min_soc = b.min_soc.min(outcome.soc_min());
             self.queue.push(Reverse(Event {
                 t_s: t_end,
                 seq: r.seq,
@@ -607,9 +652,14 @@ impl<'a> FleetSim<'a> {
                         b.idle_to(t);
                     }
                     // A bike on a ride counts with its charge at unlock.
-                    let mean = self.bikes.iter().map(|b| b.session.bike.soc()).sum::<f64>()
-                        / self.bikes.len() as f64;
+                    let mean = mean_soc(self.bikes.iter()).context("a fleet without bikes")?;
                     self.out.hourly_mean_soc.push(mean);
+                    for t in [BikeType::Parallel, BikeType::Series] {
+                        let of_type = self.bikes.iter().filter(|b| b.session.bike_type() == t);
+                        if let Some(m) = mean_soc(of_type) {
+                            self.out.hourly_mean_soc_by_type.get_mut(t).push(m);
+                        }
+                    }
                     self.progress.set_position((t / 3600.0) as u64);
                     self.progress
                         .set_message(format!("{} rides, mean SoC {:.3}", self.out.rides, mean));
@@ -635,13 +685,16 @@ impl<'a> FleetSim<'a> {
                         self.push(t, Kind::Request { req, attempt });
                     }
                     let b = &mut self.bikes[bike];
-                    b.session.lat = to.lat;
-                    b.session.lon = to.lon;
-                    let report = b.session.lock_report(&setpoint, &outcome, &rfc3339(ev.t_s));
-                    let queued_before = b.session.outbox.len();
+                    b.session.move_to(to.lat, to.lon);
+                    let report = b
+                        .session
+                        .lock_report(&setpoint, &outcome, &rfc3339(ev.t_s))
+                        .with_context(|| format!("lock of {}", b.id))?;
+                    let queued_before = b.session.queued();
                     b.session.queue_lock(&rental, &report)?;
                     b.busy = false;
                     b.last_t_s = ev.t_s;
+                    b.rides += 1;
                     self.outbox_changed(bike, queued_before);
                     self.out.rides += 1;
                     if !self.bikes[bike].flush_scheduled {
@@ -680,9 +733,11 @@ impl<'a> FleetSim<'a> {
         for b in &mut self.bikes {
             b.idle_to(end_s);
         }
-        self.out.final_soc = self.bikes.iter().map(|b| b.session.bike.soc()).collect();
+        self.out.final_soc = self.bikes.iter().map(|b| b.session.soc()).collect();
         self.out.min_soc = self.bikes.iter().map(|b| b.min_soc).collect();
-        self.out.pending_reports = self.bikes.iter().map(|b| b.session.outbox.len()).sum();
+        self.out.bike_types = self.bikes.iter().map(|b| b.session.bike_type()).collect();
+        self.out.rides_per_bike = self.bikes.iter().map(|b| b.rides).collect();
+        self.out.pending_reports = self.bikes.iter().map(|b| b.session.queued()).sum();
         self.out.link = self.link.stats;
         Ok(self.out.clone())
     }
@@ -693,13 +748,14 @@ impl<'a> FleetSim<'a> {
             return Ok(());
         }
         b.idle_to(t);
+        let (lat, lon) = b.session.position();
         let report = IdleReport {
-            soc: b.session.bike.soc(),
-            lat: b.session.lat,
-            lon: b.session.lon,
+            soc: b.session.soc(),
+            lat,
+            lon,
             fault: None,
         };
-        let client = &self.bikes[bike].session.client;
+        let client = self.bikes[bike].session.client();
         match self
             .link
             .call(self.cfg.retry_for, async || {
@@ -727,7 +783,7 @@ impl<'a> FleetSim<'a> {
     /// or the last try's statistics only, so counting deliveries from them
     /// missed some and could leave the outage's `drained_at_h` unset.
     fn outbox_changed(&mut self, bike: usize, before: usize) {
-        let now = self.bikes[bike].session.outbox.len();
+        let now = self.bikes[bike].session.queued();
         self.pending_reports = (self.pending_reports + now as u64).saturating_sub(before as u64);
     }
 
@@ -735,7 +791,7 @@ impl<'a> FleetSim<'a> {
     /// in simulated time, with backoff, until [`FLUSH_GRACE_S`] after the
     /// run's end.
     async fn flush(&mut self, bike: usize, t_s: f64) -> Result<()> {
-        let before = self.bikes[bike].session.outbox.len();
+        let before = self.bikes[bike].session.queued();
         let session = &mut self.bikes[bike].session;
         let res = self
             .link
@@ -762,7 +818,7 @@ impl<'a> FleetSim<'a> {
                 if t_s + delay > end_s + FLUSH_GRACE_S {
                     // The run and its grace period are over: what is still
                     // queued stays in the outbox and is reported as pending.
-                    tracing::warn!(bike = %b.id, pending = b.session.outbox.len(), "lock reports not delivered by the end of the grace period");
+                    tracing::warn!(bike = %b.id, pending = b.session.queued(), "lock reports not delivered by the end of the grace period");
                     self.out.flushes_abandoned += 1;
                     return Ok(());
                 }
@@ -959,11 +1015,14 @@ impl<'a> FleetSim<'a> {
         }
         let kind = self.riders[r.rider].habits.kind;
         self.bikes[b].idle_to(t_s);
-        // The bike learns of the unlock by polling its commands.
-        let client = &self.bikes[b].session.client;
+        // The bike learns of the unlock by polling its commands, and takes
+        // the set-point in its own type's form.
+        let client = self.bikes[b].session.client();
         let cmds = self
             .link
-            .call(self.cfg.hard_retry_for, async || client.commands(0.0).await)
+            .call(self.cfg.hard_retry_for, async || {
+                client.poll_commands(0.0).await
+            })
             .await
             .map_err(|e| anyhow!("command poll: {e}"))?;
         let Some(cmd) = cmds.into_iter().find(|c| c.rental_id == rental_id) else {
@@ -972,6 +1031,10 @@ impl<'a> FleetSim<'a> {
                 self.bikes[b].id
             ));
         };
+        let setpoint = self.bikes[b]
+            .session
+            .setpoint_of(&cmd)
+            .with_context(|| format!("the unlock command of {}", self.bikes[b].id))?;
         let started = self
             .link
             .call(self.cfg.hard_retry_for, async || {
@@ -983,20 +1046,23 @@ impl<'a> FleetSim<'a> {
         }
         let seed = self.rng.random::<u64>();
         let trip_s = ride_duration_s(kind, &r.from, &r.to);
-        let mut ride = RideConfig::new(kind, trip_s, seed);
-        ride.rate_hz = self.cfg.rate_hz;
+        let trip = Trip {
+            rider: kind,
+            duration_s: trip_s,
+            seed,
+            rate_hz: self.cfg.rate_hz,
+        };
         let bike = &mut self.bikes[b];
         bike.busy = true;
         // The bike rides on a worker; a parked copy at its unlock charge stays here.
-        let parked = bike.session.bike.clone();
-        let riding = std::mem::replace(&mut bike.session.bike, parked);
-        let setpoint = Box::new(cmd.setpoint);
+        let riding = bike.session.take_for_ride();
         let result = self.pool.submit(Job {
             bike: riding,
-            setpoint: *setpoint,
-            ride,
+            setpoint,
+            trip,
             assist: self.cfg.assist,
         });
+        let setpoint = Box::new(setpoint);
         self.riders[r.rider].rides.started();
         let seq = self.next_seq();
         self.in_flight.push(Reverse(InFlight {
