@@ -88,6 +88,22 @@ impl SmoothCost {
         (l, dl)
     }
 
+    /// The exponent z = −κ₃·HR + κ₄ of Eq. (6), unclamped. It is affine in
+    /// HR, so along an affine sweep of heart rates e^z is geometric: a caller
+    /// that evaluates l on a grid can multiply instead of calling `exp` at
+    /// every point ([`Self::value_of_exp`]).
+    pub fn exponent(&self, hr_bpm: f64) -> f64 {
+        -self.kappa.k3 * hr_bpm + self.kappa.k4
+    }
+
+    /// l of Eq. (6) from e^z ([`Self::exponent`]): ν·κ₁² / (κ₂ + e^z)².
+    /// `value(hr)` is `value_of_exp(exp(exponent(hr)))` for |z| ≤ 700.
+    pub fn value_of_exp(&self, ez: f64) -> f64 {
+        let k = &self.kappa;
+        let den = k.k2 + ez;
+        self.weight * k.k1 * k.k1 / (den * den)
+    }
+
     /// The upper bound ν·κ₁²/κ₂².
     pub fn bound(&self) -> f64 {
         self.weight * self.kappa.k1 * self.kappa.k1 / (self.kappa.k2 * self.kappa.k2)

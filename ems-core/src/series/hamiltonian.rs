@@ -18,8 +18,14 @@
 //! The 1-D minimisation: H need not be unimodal (l is a sigmoid, convex below
 //! its midpoint and concave above), so a golden-section search alone could
 //! stop in a local minimum. We scan 48 equal cells, keep the best grid point,
-//! and refine with golden section on its two neighbouring cells (60
+//! and refine with golden section on its two neighbouring cells (30
 //! iterations): no allocation, a fixed number of evaluations, no panics.
+//! Cost per call, which is π_s's whole step (session 14): on the grid HR_ss is
+//! affine in u, so e^z of Eq. (6) is a geometric sequence and the scan takes
+//! two `exp` calls instead of 49 ([`SmoothCost::exponent`]); 30 golden steps
+//! shrink the two-cell bracket (≈ 20 W) by 0.618³⁰ ≈ 5·10⁻⁷, to ≈ 10⁻⁵ W of
+//! generator power (10⁻⁷ bpm of steady heart rate), where 60 took it to
+//! 10⁻¹¹ W for nothing a rider or a battery could tell.
 //! The measured heart rate is not used: π_2 works on the steady state, as
 //! DESIGN.md allows (the transient enters only through the plant).
 //!
@@ -53,7 +59,7 @@ pub fn hamiltonian(
 }
 
 const GRID_CELLS: usize = 48;
-const GOLDEN_ITERS: usize = 60;
+const GOLDEN_ITERS: usize = 30;
 
 /// argmin of H over the box of `split` (see the module doc).
 pub fn minimise_hamiltonian(
@@ -70,8 +76,31 @@ pub fn minimise_hamiltonian(
     let h = |u: f64| hamiltonian(p, cost, soc, split.motor_w, p1_hat, u);
     let step = (hi - lo) / GRID_CELLS as f64;
     let (mut best_i, mut best_h) = (0usize, f64::INFINITY);
+    // The grid's e^z as a geometric sequence (module doc), where every
+    // exponent is in the range `SmoothCost::value` does not clamp; else (a
+    // NaN heart rate, absurd parameters) point by point as `hamiltonian`.
+    let z_lo = cost.exponent(p.hr_steady_bpm(lo));
+    let z_hi = cost.exponent(p.hr_steady_bpm(hi));
+    let geometric = z_lo.abs() <= 700.0 && z_hi.abs() <= 700.0;
+    let (mut ez, ratio) = if geometric {
+        (
+            math::exp(z_lo),
+            math::exp((z_hi - z_lo) / GRID_CELLS as f64),
+        )
+    } else {
+        (f64::NAN, f64::NAN)
+    };
+    let battery_weight = p.cost_weight * p1_hat * p.ocv_v(soc);
     for i in 0..=GRID_CELLS {
-        let v = h(lo + step * i as f64);
+        let u = lo + step * i as f64;
+        let v = if geometric {
+            let i_b = battery_current_a(p, soc, split.motor_w - u).current_a;
+            let v = cost.value_of_exp(ez) + battery_weight * i_b;
+            ez *= ratio;
+            v
+        } else {
+            h(u)
+        };
         if v < best_h {
             best_h = v;
             best_i = i;
@@ -285,6 +314,80 @@ mod tests {
         // p̂₁ = 0: nothing asked beyond what the battery cannot cover.
         let split = admissible_split(&p, 0.6, 400.0);
         assert!((minimise_hamiltonian(&p, &c, 0.6, &split, 0.0) - 150.0).abs() < 1e-6);
+    }
+
+    /// The minimiser as it was until session 14: every grid point through
+    /// `exp`, 60 golden-section steps.
+    fn minimise_reference(
+        p: &SeriesParams,
+        c: &SmoothCost,
+        soc: f64,
+        split: &Split,
+        q: f64,
+    ) -> f64 {
+        let (lo, hi) = (split.gen_lo_w, split.gen_hi_w);
+        if hi.partial_cmp(&lo) != Some(core::cmp::Ordering::Greater) {
+            return lo;
+        }
+        let h = |u: f64| hamiltonian(p, c, soc, split.motor_w, q, u);
+        let step = (hi - lo) / GRID_CELLS as f64;
+        let (mut best_i, mut best_h) = (0usize, f64::INFINITY);
+        for i in 0..=GRID_CELLS {
+            let v = h(lo + step * i as f64);
+            if v < best_h {
+                best_h = v;
+                best_i = i;
+            }
+        }
+        let mut a = lo + step * best_i.saturating_sub(1) as f64;
+        let mut b = (lo + step * (best_i + 1) as f64).min(hi);
+        let r = 0.618_033_988_749_894_9;
+        for _ in 0..60 {
+            let (c1, d1) = (b - r * (b - a), a + r * (b - a));
+            if h(c1) < h(d1) {
+                b = d1;
+            } else {
+                a = c1;
+            }
+        }
+        let mid = 0.5 * (a + b);
+        let u = if h(mid) <= best_h {
+            mid
+        } else {
+            lo + step * best_i as f64
+        };
+        math::clamp(u, lo, hi)
+    }
+
+    /// The faster minimiser (geometric grid, 30 golden steps) lands where the
+    /// reference does, to 10⁻³ W, over the whole range π_s and π_2 meet:
+    /// motor powers from full regeneration to beyond the battery's limit,
+    /// co-states 0–80 bpm²/W, SoC 0.2–0.9.
+    #[test]
+    fn the_fast_minimiser_agrees_with_the_reference() {
+        let p = SeriesParams::default();
+        let c = SmoothCost::new(&p);
+        let mut worst = 0.0f64;
+        for soc in [0.2, 0.45, 0.6, 0.75, 0.9] {
+            for k in 0..=60 {
+                let pm = -400.0 + 20.0 * k as f64;
+                let split = admissible_split(&p, soc, pm);
+                for j in 0..=40 {
+                    let q = 2.0 * j as f64;
+                    let fast = minimise_hamiltonian(&p, &c, soc, &split, q);
+                    let slow = minimise_reference(&p, &c, soc, &split, q);
+                    worst = worst.max((fast - slow).abs());
+                    assert!(
+                        (fast - slow).abs() < 1e-3,
+                        "soc {soc} pm {pm} q {q}: {fast} against {slow}"
+                    );
+                }
+            }
+        }
+        assert!(
+            worst > 0.0,
+            "identical everywhere: the comparison is not exercised"
+        );
     }
 
     #[test]
