@@ -141,8 +141,9 @@ pub struct SeriesSetpointInput<'a> {
 /// route the reference is a ramp but for the start and the final stop, so
 /// cells of 100 m lose nothing the 32 knots would keep (they are 100–300 m
 /// apart on a 3–10 km ride), and the plan's cost grows with the cell count
-/// (measured: 10.7 ms for a 6 km ride in 25 m cells, which fleetd pays per
-/// reservation).
+/// (measured with the first, bisecting speed heuristic of
+/// [`super::reference`]: 10.7 ms for a 6 km ride in 25 m cells, which fleetd
+/// pays per reservation).
 #[cfg(feature = "alloc")]
 const FLAT_STEP_M: f64 = 100.0;
 
