@@ -43,8 +43,8 @@ use crate::db::Store;
 use crate::domain::setpoint::StatsSource;
 
 /// Shared state of one fleetd process. It holds nothing another replica
-/// needs: the database is the only source of truth (the stats cache and the
-/// unlock notifier are per-process shortcuts).
+/// needs: the database is the only source of truth (the stats cache, the
+/// bike types seen and the unlock notifier are per-process shortcuts).
 #[derive(Debug, Clone)]
 pub struct AppState(Arc<Inner>);
 
@@ -84,9 +84,31 @@ pub struct Inner {
     /// Counts the requests and sweeps of this process that may have written
     /// ([`Inner::note_write`]).
     writes: AtomicU64,
+    /// The type of every bike this process has read a row of. A bike's type
+    /// is set at registration and never changes, and bikes are never deleted,
+    /// so an entry stays true on every replica; it holds one entry per real
+    /// bike at most (only rows read are noted).
+    bike_types: Mutex<std::collections::HashMap<String, crate::domain::setpoint::BikeType>>,
 }
 
 impl Inner {
+    /// The type of bike `id` if this process has read its row before.
+    pub fn known_bike_type(&self, id: &str) -> Option<crate::domain::setpoint::BikeType> {
+        self.bike_types
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .get(id)
+            .copied()
+    }
+
+    /// Remember the type of a bike whose row was read.
+    pub fn note_bike_type(&self, id: &str, t: crate::domain::setpoint::BikeType) {
+        let mut types = self.bike_types.lock().unwrap_or_else(|e| e.into_inner());
+        if !types.contains_key(id) {
+            types.insert(id.to_string(), t);
+        }
+    }
+
     /// Note that something may have changed the fleet: a request with a
     /// method other than GET, HEAD or OPTIONS has been answered, or a sweep
     /// changed rentals. Caches of rendered fleet views compare
@@ -161,6 +183,7 @@ impl AppState {
             vehicle_status: gbfs::cache::FeedCache::default(),
             fleet_gauges: gbfs::cache::FeedCache::default(),
             writes: AtomicU64::new(0),
+            bike_types: Mutex::new(std::collections::HashMap::new()),
         }))
     }
 

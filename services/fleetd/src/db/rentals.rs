@@ -63,18 +63,9 @@ static LOCK_READ: LazyLock<String> = LazyLock::new(|| {
 /// unaccounted, type.
 type ReserveBike = (f64, String, Option<String>, Option<String>, String);
 
-/// What the reservation transaction read that its set-point depends on.
-#[derive(Debug, Clone, Copy)]
-pub struct ReserveRead<'a> {
-    /// The bike's last SoC.
-    pub soc: f64,
-    /// The bike's type (`parallel` or `series`): which set-point it runs.
-    pub bike_type: &'a str,
-    /// The rider's stored ψ, JSON (none before their first ride).
-    pub psi: Option<&'a str>,
-    /// The rider's type name, if they gave one.
-    pub rider_type: Option<&'a str>,
-}
+/// What the reservation transaction read that its set-point depends on
+/// (a domain type: the set-point is a function of it).
+pub use crate::domain::setpoint::ReserveRead;
 
 /// What a reservation inserts.
 #[derive(Debug, Clone)]
@@ -222,9 +213,11 @@ impl Store {
         }
     }
 
-    /// Reserve a bike. `setpoint(read)` computes the set-point JSON from the
+    /// Reserve a bike. `setpoint(read)` gives the set-point JSON from the
     /// bike's SoC and type and the rider's stored ψ and type ([`ReserveRead`]),
-    /// inside the transaction.
+    /// inside the transaction: a caller that computed it before from an
+    /// earlier read of the same values hands that back, and computes only if
+    /// the read differs (`domain::setpoint::precomputed_or`).
     pub async fn reserve(
         &self,
         r: &NewRental<'_>,

@@ -259,6 +259,138 @@ pub fn series_ride_setpoint(
     })?)
 }
 
+/// What a reservation's set-point depends on that the reservation's
+/// transaction reads: the bike's SoC and type and the rider's stored ψ and
+/// type. Everything else it takes (the fleet statistics, the per-bike
+/// correction, the route) is fixed before the transaction
+/// ([`ReservationSetpoint`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ReserveRead<'a> {
+    /// The bike's last SoC.
+    pub soc: f64,
+    /// The bike's type (`parallel` or `series`): which set-point it runs.
+    pub bike_type: &'a str,
+    /// The rider's stored ψ, JSON (none before their first ride).
+    pub psi: Option<&'a str>,
+    /// The rider's type name, if they gave one.
+    pub rider_type: Option<&'a str>,
+}
+
+/// Everything a reservation's set-point takes besides its [`ReserveRead`]:
+/// fixed before the transaction, so the set-point JSON is a function of the
+/// read alone ([`ReservationSetpoint::json`]), the same whether it runs
+/// before the transaction or inside it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReservationSetpoint {
+    /// Both vehicle types' parameters.
+    pub bikes: Bikes,
+    /// The per-bike correction of the fleet goal.
+    pub correction: BikeCorrection,
+    /// The fleet statistics (read once, before the transaction).
+    pub stats: FleetStats,
+    /// A parallel bike's terrain term of the route, if the reservation gave
+    /// one (computed before the transaction for every bike that may be parallel).
+    pub terrain: Option<RouteTerrain>,
+    /// A series bike's view of the route, if the reservation gave one.
+    pub series_route: Option<SeriesRoute>,
+}
+
+impl ReservationSetpoint {
+    /// The set-point JSON of a ride on the bike and for the rider `read`
+    /// describes: the rider's ψ (or their type's default), then the
+    /// parallel ([`ride_setpoint`]) or series ([`series_ride_setpoint`])
+    /// set-point by the bike's type. A stored ψ that does not parse is
+    /// treated as none (the type's default), as before a first ride.
+    pub fn json(&self, read: ReserveRead<'_>) -> Result<String, Invalid> {
+        let stored: Option<Profile> = read.psi.and_then(|p| serde_json::from_str(p).ok());
+        let profile = profile_or_default(stored.as_ref(), rider_type(read.rider_type)?);
+        Ok(match BikeType::of_row(read.bike_type) {
+            BikeType::Parallel => {
+                // A parallel bike with a routed reservation always has its
+                // terrain (computed for every parallel or unknown bike).
+                let sp = ride_setpoint(
+                    profile,
+                    read.soc,
+                    self.stats,
+                    &self.correction,
+                    &self.bikes.parallel,
+                    self.terrain.as_ref(),
+                )?;
+                serde_json::to_string(&sp).expect("a set-point serialises")
+            }
+            BikeType::Series => {
+                let sp = series_ride_setpoint(
+                    &self.bikes,
+                    profile,
+                    read.soc,
+                    self.stats,
+                    &self.correction,
+                    self.series_route.as_ref(),
+                )?;
+                serde_json::to_string(&sp).expect("a set-point serialises")
+            }
+        })
+    }
+}
+
+/// A reservation's set-point computed before its transaction, with the
+/// [`ReserveRead`] it was computed from (read outside the transaction).
+///
+/// Why: a series bike's set-point is ems-core's reference generation, which
+/// costs milliseconds (more on long routes); computed inside the transaction
+/// it held the database's writer (SQLite has one) all that time. The
+/// transaction reads again and takes this one only if it reads the same
+/// ([`precomputed_or`]); the result, refusals included, is then exactly what
+/// it would have computed itself, because [`ReservationSetpoint::json`] is a
+/// function of the read alone.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Precomputed {
+    soc: f64,
+    bike_type: String,
+    psi: Option<String>,
+    rider_type: Option<String>,
+    setpoint_json: Result<String, Invalid>,
+}
+
+impl Precomputed {
+    /// `setpoint_json`, what [`ReservationSetpoint::json`] gave on `read`.
+    pub fn new(read: ReserveRead<'_>, setpoint_json: Result<String, Invalid>) -> Self {
+        Self {
+            soc: read.soc,
+            bike_type: read.bike_type.to_owned(),
+            psi: read.psi.map(str::to_owned),
+            rider_type: read.rider_type.map(str::to_owned),
+            setpoint_json,
+        }
+    }
+
+    /// Whether `read` is the read this was computed from: the same SoC bit
+    /// for bit (the set-point is a deterministic function of it, and a SoC
+    /// the transaction reads from the same column is the same bits unless a
+    /// report changed it), the same texts.
+    pub fn computed_from(&self, read: &ReserveRead<'_>) -> bool {
+        self.soc.to_bits() == read.soc.to_bits()
+            && self.bike_type == read.bike_type
+            && self.psi.as_deref() == read.psi
+            && self.rider_type.as_deref() == read.rider_type
+    }
+}
+
+/// The set-point JSON of a reservation whose transaction read `read`: the
+/// precomputed one if it was computed from that same read, else
+/// `compute(read)` (nothing was precomputed, or a report changed the SoC, or
+/// a ride's lock changed ψ, between the two reads: rare, and then correct).
+pub fn precomputed_or(
+    pre: Option<Precomputed>,
+    read: ReserveRead<'_>,
+    compute: impl FnOnce(ReserveRead<'_>) -> Result<String, Invalid>,
+) -> Result<String, Invalid> {
+    match pre {
+        Some(pre) if pre.computed_from(&read) => pre.setpoint_json,
+        _ => compute(read),
+    }
+}
+
 /// Where the fleet statistics of a set-point came from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -625,6 +757,147 @@ mod tests {
         assert_ne!(
             updated_profile(Some(&stored), RiderType::Fit, &psi, 600.0),
             stored
+        );
+    }
+
+    fn series_plan() -> ReservationSetpoint {
+        let bike = BikeParams::default();
+        ReservationSetpoint {
+            bikes: Bikes::new(bike),
+            correction: BikeCorrection::default(),
+            stats: default_stats(&bike),
+            terrain: None,
+            series_route: None,
+        }
+    }
+
+    const PSI: &str = "{\"not\": \"a profile\"}";
+
+    fn read(soc: f64) -> ReserveRead<'static> {
+        ReserveRead {
+            soc,
+            bike_type: "series",
+            psi: Some(PSI),
+            rider_type: Some("athletic"),
+        }
+    }
+
+    /// `precomputed_or` with `pre` computed on `pre_read` (its JSON marked
+    /// so it cannot be mistaken for one computed now) and the transaction
+    /// reading `tx_read`: the answer, and whether it computed.
+    fn decide(pre_read: ReserveRead<'_>, tx_read: ReserveRead<'_>) -> (String, bool) {
+        let pre = Precomputed::new(pre_read, Ok("precomputed".to_owned()));
+        let mut computed = false;
+        let got = precomputed_or(Some(pre), tx_read, |r| {
+            computed = true;
+            series_plan().json(r)
+        })
+        .unwrap();
+        (got, computed)
+    }
+
+    #[test]
+    fn the_precomputed_setpoint_is_used_when_the_transaction_reads_the_same() {
+        assert_eq!(
+            decide(read(0.6), read(0.6)),
+            ("precomputed".to_owned(), false)
+        );
+        let none = ReserveRead {
+            psi: None,
+            rider_type: None,
+            ..read(0.6)
+        };
+        assert_eq!(decide(none, none), ("precomputed".to_owned(), false));
+        // Its refusal too: the transaction would have refused the same way.
+        let refused = Precomputed::new(read(0.6), Err(Invalid::new("x", "refused")));
+        assert_eq!(
+            precomputed_or(Some(refused), read(0.6), |_| panic!("not computed again")),
+            Err(Invalid::new("x", "refused"))
+        );
+    }
+
+    #[test]
+    fn a_setpoint_is_computed_in_the_transaction_when_its_read_differs() {
+        let inline = |r: ReserveRead<'_>| (series_plan().json(r).unwrap(), true);
+        // The race the check is for: a report moved the SoC between the reads,
+        // by as little as one ulp.
+        let moved = read(0.6_f64.next_up());
+        assert_eq!(decide(read(0.6), moved), inline(moved));
+        assert_eq!(decide(read(0.6), read(0.4)), inline(read(0.4)));
+        // A lock changed ψ, or the rider's type, or (never in practice) the
+        // bike's type.
+        let others = [
+            ReserveRead {
+                psi: Some("{}"),
+                ..read(0.6)
+            },
+            ReserveRead {
+                psi: None,
+                ..read(0.6)
+            },
+            ReserveRead {
+                rider_type: Some("fit"),
+                ..read(0.6)
+            },
+            ReserveRead {
+                rider_type: None,
+                ..read(0.6)
+            },
+            ReserveRead {
+                bike_type: "parallel",
+                ..read(0.6)
+            },
+        ];
+        for r in others {
+            assert_eq!(decide(read(0.6), r), inline(r), "{r:?}");
+        }
+        // Nothing precomputed.
+        assert_eq!(
+            precomputed_or(None, read(0.6), |r| series_plan().json(r)),
+            series_plan().json(read(0.6))
+        );
+        // And the stale one would have been wrong: the set-point moves with the SoC.
+        assert_ne!(inline(read(0.6)), inline(read(0.4)));
+    }
+
+    #[test]
+    fn a_reservation_setpoint_is_the_one_of_its_bikes_type() {
+        let plan = series_plan();
+        let profile = Profile::default_for(RiderType::Athletic);
+        let series: SeriesSetpoint = serde_json::from_str(&plan.json(read(0.6)).unwrap()).unwrap();
+        assert_eq!(
+            series,
+            series_ride_setpoint(
+                &plan.bikes,
+                profile,
+                0.6,
+                plan.stats,
+                &plan.correction,
+                None
+            )
+            .unwrap()
+        );
+        let parallel: RideSetpoint = serde_json::from_str(
+            &plan
+                .json(ReserveRead {
+                    bike_type: "parallel",
+                    ..read(0.6)
+                })
+                .unwrap(),
+        )
+        .unwrap();
+        assert_eq!(
+            parallel.profile, profile,
+            "ψ unreadable: the type's default"
+        );
+        assert_eq!(
+            plan.json(ReserveRead {
+                rider_type: Some("couch"),
+                ..read(0.6)
+            })
+            .unwrap_err()
+            .field,
+            "rider_type"
         );
     }
 

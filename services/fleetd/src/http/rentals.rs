@@ -1,6 +1,8 @@
 //! The rental lifecycle over HTTP: reserve (rider), unlock (rider), unlocked
 //! (bike), lock (bike), cancel (rider or operator), close (operator).
 
+use std::sync::Arc;
+
 use axum::Router;
 use axum::extract::State;
 use axum::http::{StatusCode, header};
@@ -16,7 +18,9 @@ use super::planner;
 use super::views;
 use crate::AppState;
 use crate::auth::{Principal, new_id};
-use crate::db::{LockRequest, LockRules, LockWrite, Locked, NewRental, RentalRow, Reserved};
+use crate::db::{
+    BikeRow, LockRequest, LockRules, LockWrite, Locked, NewRental, RentalRow, ReserveRead, Reserved,
+};
 use crate::domain::rental::{LockReport, ReservationRequest};
 use crate::domain::setpoint::BikeType;
 use crate::domain::{check, fleet, setpoint};
@@ -82,6 +86,8 @@ async fn reserve(
     // parallel bike's terrain term (cheap: a resampling, no simulation). Read
     // for every route, used only if the transaction finds a series bike.
     let mut series_route = None;
+    // The bike as read before the transaction, if a branch below read it.
+    let mut bike_row = None;
     let terrain = match req.route.clone() {
         None => None,
         Some(route) => {
@@ -123,6 +129,7 @@ async fn reserve(
                 // A bike's type never changes: a series bike needs no parallel
                 // terrain term (its set-point plans on the grades itself).
                 let series = BikeType::of_row(&row.bike_type) == BikeType::Series;
+                bike_row = Some(row);
                 let bike = s.bike;
                 if series {
                     None
@@ -138,6 +145,14 @@ async fn reserve(
         }
     };
     let (stats, _source) = s.fleet_stats().await?;
+    let plan = Arc::new(setpoint::ReservationSetpoint {
+        bikes: s.bikes,
+        correction: s.correction,
+        stats,
+        terrain,
+        series_route,
+    });
+    let precomputed = precompute_series(&s, bike_row, &req.bike_id, &rider_id, &plan).await?;
     let now = s.now_ms();
     let route_json = req
         .route
@@ -154,58 +169,94 @@ async fn reserve(
         request_json: &request_json,
         route_json: route_json.as_deref(),
     };
-    let (correction, bike, bikes) = (s.correction, s.bike, s.bikes);
+    // Inside the transaction: the precomputed series set-point if the
+    // transaction reads what it was computed from, else the set-point
+    // computed here (a parallel bike's, about 10 µs; or a series bike's
+    // whose SoC or rider changed since the read above, rare).
     let outcome = s
         .store
         .reserve(&new, move |read| {
-            let stored: Option<Profile> = read.psi.and_then(|p| serde_json::from_str(p).ok());
-            let profile = setpoint::profile_or_default(
-                stored.as_ref(),
-                setpoint::rider_type(read.rider_type)?,
-            );
-            let soc = read.soc;
-            Ok(match BikeType::of_row(read.bike_type) {
-                BikeType::Parallel => {
-                    // A parallel bike with a routed reservation always has its
-                    // terrain (computed above for every parallel or unknown bike).
-                    let sp = setpoint::ride_setpoint(
-                        profile,
-                        soc,
-                        stats,
-                        &correction,
-                        &bike,
-                        terrain.as_ref(),
-                    )?;
-                    serde_json::to_string(&sp).expect("a set-point serialises")
-                }
-                // ems-core's reference generation, inside the transaction
-                // because it needs the SoC read there. Its cost grows with d̂
-                // (bisections over one cell per 100 m without elevations, per
-                // 50 m with them; docs/BENCHMARKS.md "Series bike"): 3.4 ms for
-                // a 6 km ride without a route, 3.9 ms for a 5 km route with
-                // grades, an estimated 0.1 s for the longest route without elevations
-                // (200 km). At a fleet's few reservations a second that hold
-                // on the writer is small; a later change should still move it
-                // before the transaction (computed on the SoC read there, kept
-                // if the transaction reads the same).
-                BikeType::Series => {
-                    let sp = setpoint::series_ride_setpoint(
-                        &bikes,
-                        profile,
-                        soc,
-                        stats,
-                        &correction,
-                        series_route.as_ref(),
-                    )?;
-                    serde_json::to_string(&sp).expect("a set-point serialises")
-                }
-            })
+            setpoint::precomputed_or(precomputed, read, |read| plan.json(read))
         })
         .await?;
     Ok(match outcome {
         Reserved::Created(row) => (StatusCode::CREATED, rental_json(&row)).into_response(),
         Reserved::Replayed(row) => (StatusCode::OK, rental_json(&row)).into_response(),
     })
+}
+
+/// A series bike's set-point, computed before the reservation's transaction
+/// from the bike (`bike`, if the caller read it already) and the rider as
+/// the read pool sees them.
+///
+/// Why: ems-core's reference generation and fit of φ cost well over a
+/// parallel set-point's 10 µs (most of a millisecond for a city ride,
+/// milliseconds for the longest routes without elevations, 200 km;
+/// docs/BENCHMARKS.md "Series bike"), and inside the transaction they held
+/// the database's writer (SQLite has one) all that time. The transaction reads
+/// the same values again and takes this set-point only if they are the same
+/// ([`setpoint::precomputed_or`]), so the answer is the one it would have
+/// computed, refusals included, and in the same order as before: nothing
+/// here refuses a request (only a failed read fails it, with the database
+/// error the transaction's own read would give). A bike or rider that does not exist, or a bike the
+/// transaction will refuse (retired, disabled, unaccounted), gets no
+/// set-point here: the transaction answers as it always did. Parallel bikes
+/// get none either: their set-point costs about 10 µs, less than the read
+/// of the rider it would need.
+///
+/// Why `spawn_blocking` and not the planner pool ([`planner::run`]): that
+/// pool answers 503 when its `PLAN_CONCURRENCY` permits are taken by
+/// `POST /v1/plans`, and a series reservation was never refused for a busy
+/// planner (nor should it wait seconds behind a plan for a few milliseconds
+/// of work); and its cancel flag would have nothing to stop,
+/// `compute_series_setpoint` takes none and runs for milliseconds. On the
+/// blocking pool it is still off the async threads that serve lock reports;
+/// how many run at once is bounded by the reservations in flight, each of
+/// which did the same work before, then while holding the writer.
+pub async fn precompute_series(
+    s: &AppState,
+    bike: Option<BikeRow>,
+    bike_id: &str,
+    rider_id: &str,
+    plan: &Arc<setpoint::ReservationSetpoint>,
+) -> ApiResult<Option<setpoint::Precomputed>> {
+    // A parallel bike gets nothing here: after its first reservation this
+    // process knows its type and skips the read (bike types never change).
+    if bike.is_none() && s.known_bike_type(bike_id) == Some(BikeType::Parallel) {
+        return Ok(None);
+    }
+    let bike = match bike {
+        Some(b) => b,
+        None => match s.store.bike(bike_id).await? {
+            Some(b) => b,
+            None => return Ok(None),
+        },
+    };
+    s.note_bike_type(bike_id, BikeType::of_row(&bike.bike_type));
+    let reservable = bike.status == "in_service" && bike.fault.is_none() && !bike.is_unaccounted();
+    if BikeType::of_row(&bike.bike_type) != BikeType::Series || !reservable {
+        return Ok(None);
+    }
+    let Some(rider) = s.store.rider(rider_id).await? else {
+        return Ok(None);
+    };
+    if rider.retired_at.is_some() {
+        return Ok(None);
+    }
+    let plan = plan.clone();
+    let computed = tokio::task::spawn_blocking(move || {
+        let read = ReserveRead {
+            soc: bike.soc,
+            bike_type: &bike.bike_type,
+            psi: rider.psi.as_deref(),
+            rider_type: rider.rider_type.as_deref(),
+        };
+        setpoint::Precomputed::new(read, plan.json(read))
+    })
+    .await;
+    // A panic in ems-core: compute it again inside the transaction, which
+    // panics there as it did before this was moved (a 500).
+    Ok(computed.ok())
 }
 
 /// Load a rental the caller may act on. Riders see only theirs (others: 404);

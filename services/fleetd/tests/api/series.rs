@@ -8,6 +8,12 @@ use ems_core::fleet::{BikeCorrection, FleetStats};
 use ems_core::params::BikeParams;
 use ems_core::series::SeriesParams;
 use ems_core::series::setpoint::SeriesSetpoint;
+use std::sync::Arc;
+
+use fleetd::db::{NewRental, RentalRow, ReserveRead, Reserved};
+use fleetd::domain::rental::Route;
+use fleetd::domain::setpoint::{ReservationSetpoint, precomputed_or, series_route};
+use fleetd::http::rentals::precompute_series;
 use reqwest::StatusCode;
 use serde_json::{Value, json};
 
@@ -305,6 +311,183 @@ async fn a_routed_series_reservation_plans_on_the_grades(db: Db) {
 on_both!(
     a_routed_series_reservation_plans_on_the_grades,
     a_routed_series_reservation_plans_on_the_grades
+);
+
+/// Reserve `bike` for `rider` through the store, with `setpoint` as the
+/// set-point of the transaction's read (what the handler's closure does).
+async fn reserve_in_store(
+    s: &Server,
+    bike: &str,
+    rider: &str,
+    setpoint: impl FnOnce(ReserveRead<'_>) -> Result<String, fleetd::domain::Invalid>,
+) -> RentalRow {
+    let now = s.state.now_ms();
+    let id = fleetd::auth::new_id("rnt");
+    let request_json = json!({ "bike_id": bike }).to_string();
+    let new = NewRental {
+        id: &id,
+        bike_id: bike,
+        rider_id: rider,
+        now,
+        expires_at: now + 900_000,
+        idempotency_key: None,
+        request_json: &request_json,
+        route_json: None,
+    };
+    match s.state.store.reserve(&new, setpoint).await.unwrap() {
+        Reserved::Created(row) => row,
+        Reserved::Replayed(row) => panic!("a new reservation was a replay: {row:?}"),
+    }
+}
+
+/// A series bike's set-point is computed before the reservation's
+/// transaction (`precompute_series`) and taken by the transaction only if it
+/// reads the same bike and rider: over HTTP the rental carries exactly the
+/// set-point of what the transaction read, with and without a route; the
+/// reads before and inside the transaction agree (ψ's text included), so the
+/// precomputed one is what is taken; and when a report moves the SoC between
+/// the two, the transaction computes it again on the SoC it read.
+async fn a_series_setpoint_is_computed_before_the_transaction_on_what_it_reads(db: Db) {
+    let s = Server::start(db).await;
+    let (sb, sb_tok) = series_bike(&s, "s1", 0.6).await;
+    let (pb, pb_tok) = s.bike("p1", 0.6).await;
+    let (rider, rider_tok) = s.rider("r1").await;
+    // A stored ψ (after a parallel ride), so both reads have its text to agree on.
+    let ride = s.ride(&rider_tok, &pb, &pb_tok).await;
+    let (st, v) = lock(
+        &s,
+        &ride,
+        &pb_tok,
+        &lock_report(0.61, "2026-06-01T08:20:00Z"),
+    )
+    .await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    let stored = s.state.store.rider(&rider).await.unwrap().unwrap();
+    assert!(stored.psi.is_some());
+    let read = |soc: f64| ReserveRead {
+        soc,
+        bike_type: "series",
+        psi: stored.psi.as_deref(),
+        rider_type: stored.rider_type.as_deref(),
+    };
+    let (stats, _) = s.state.fleet_stats().await.unwrap();
+    let plan = |route: Option<&Value>| {
+        Arc::new(ReservationSetpoint {
+            bikes: s.state.bikes,
+            correction: s.state.correction,
+            stats,
+            terrain: None,
+            series_route: route.map(|r| {
+                series_route(&serde_json::from_value::<Route>(r.clone()).unwrap()).unwrap()
+            }),
+        })
+    };
+    let cancel = |id: String| {
+        let (s, tok) = (&s, &rider_tok);
+        async move {
+            let (st, v) = s.act(&id, "cancel", tok).await;
+            assert_eq!(st, StatusCode::OK, "{v}");
+        }
+    };
+
+    // Over HTTP: the set-point of the bike at 0.6 and this rider's ψ.
+    let route = hilly_route();
+    for (body, route) in [
+        (json!({ "bike_id": sb }), None),
+        (json!({ "bike_id": sb, "route": route }), Some(&route)),
+    ] {
+        let (st, r) = s
+            .post("/v1/reservations", Some(&rider_tok), body.clone())
+            .await;
+        assert_eq!(st, StatusCode::CREATED, "{r}");
+        let want: Value = serde_json::from_str(&plan(route).json(read(0.6)).unwrap()).unwrap();
+        assert_eq!(r["setpoint"], want, "{body}");
+        cancel(r["id"].as_str().unwrap().to_owned()).await;
+    }
+
+    // What the handler precomputes, the transaction takes: its reads agree.
+    let flat = plan(None);
+    let pre = precompute_series(&s.state, None, &sb, &rider, &flat)
+        .await
+        .unwrap()
+        .expect("a free series bike gets its set-point before the transaction");
+    let mut same = None;
+    let row = reserve_in_store(&s, &sb, &rider, |r| {
+        same = Some(pre.computed_from(&r));
+        precomputed_or(Some(pre), r, |r| flat.json(r))
+    })
+    .await;
+    assert_eq!(
+        same,
+        Some(true),
+        "the transaction read what was precomputed on"
+    );
+    assert_eq!(row.setpoint_json, flat.json(read(0.6)).unwrap());
+    cancel(row.id).await;
+
+    // The race: the bike reports 0.4 after the set-point was computed on 0.6.
+    let pre = precompute_series(&s.state, None, &sb, &rider, &flat)
+        .await
+        .unwrap()
+        .unwrap();
+    let (st, v) = s
+        .post(
+            &format!("/v1/bikes/{sb}/reports"),
+            Some(&sb_tok),
+            json!({"soc": 0.4, "lat": 45.07, "lon": 7.68}),
+        )
+        .await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    let mut same = None;
+    let row = reserve_in_store(&s, &sb, &rider, |r| {
+        same = Some(pre.computed_from(&r));
+        precomputed_or(Some(pre), r, |r| flat.json(r))
+    })
+    .await;
+    assert_eq!(same, Some(false));
+    assert_eq!(row.soc_start, 0.4);
+    assert_eq!(row.setpoint_json, flat.json(read(0.4)).unwrap());
+    assert_ne!(row.setpoint_json, flat.json(read(0.6)).unwrap());
+    cancel(row.id).await;
+
+    // Nothing is precomputed for a parallel bike, nor for a bike or rider
+    // that does not exist (the transaction answers those as it always did).
+    for (bike, rider) in [
+        (&pb, &rider),
+        (&"nope".to_owned(), &rider),
+        (&sb, &"nope".to_owned()),
+    ] {
+        assert!(
+            precompute_series(&s.state, None, bike, rider, &flat)
+                .await
+                .unwrap()
+                .is_none(),
+            "{bike} {rider}"
+        );
+    }
+    // The types read are remembered (a parallel bike's next reservation
+    // skips the read), and a known series bike still gets its set-point.
+    use fleetd::domain::setpoint::BikeType;
+    assert_eq!(s.state.known_bike_type(&pb), Some(BikeType::Parallel));
+    assert_eq!(s.state.known_bike_type(&sb), Some(BikeType::Series));
+    assert_eq!(s.state.known_bike_type("nope"), None);
+    assert!(
+        precompute_series(&s.state, None, &pb, &rider, &flat)
+            .await
+            .unwrap()
+            .is_none()
+    );
+    assert!(
+        precompute_series(&s.state, None, &sb, &rider, &flat)
+            .await
+            .unwrap()
+            .is_some()
+    );
+    s.stop().await;
+}
+on_both!(
+    a_series_setpoint_is_computed_before_the_transaction_on_what_it_reads,
+    a_series_setpoint_is_computed_before_the_transaction_on_what_it_reads
 );
 
 async fn capacities_follow_each_bikes_type(db: Db) {
