@@ -3,7 +3,9 @@
 # nu = 3 from SoC 0.6 (release build, in-process fleetd), with everything on,
 # with fleetd's per-bike correction off (SOC_CORRECTION_GAIN=0), with the
 # nearby ranking's need bonus off (NEARBY_NEED_BONUS_M=0), with both off, and
-# with the conventional assist. Runs one at a time (PAR=1): each run pins its
+# with the conventional assist; `mixed` (not in the default five) is the
+# everything-on fleet with 30 % series-hybrid bikes (--series-share 0.3).
+# Runs one at a time (PAR=1): each run pins its
 # event loop to the first core (fleet-sim's fleet/cores.rs), so two side by
 # side would share that core; PAR=2 still works, only slower. Prints one JSON
 # line per run with the table's figures; reports and plots land in $OUT.
@@ -41,6 +43,7 @@ flags() {
     no-need-bonus) echo "--nearby-need-bonus-m 0" ;;
     neither) echo "--soc-correction-gain 0 --nearby-need-bonus-m 0" ;;
     conventional) echo "--assist conventional" ;;
+    mixed) echo "--series-share 0.3" ;;
     *) echo "unknown run $1" >&2; exit 2 ;;
   esac
 }
@@ -93,7 +96,8 @@ for name in "${RUNS[@]}"; do
       below_5_end: .bikes_below_5pct, ever_below_5: .bikes_ever_below_5pct,
       below_20_end: .bikes_below_20pct, ever_below_20: .bikes_ever_below_20pct,
       final_std: (.final_soc_std*1000|round/1000), final_p5: (.final_soc_p5*1000|round/1000),
-      final_p95: (.final_soc_p95*1000|round/1000), errors, server_5xx, wall_s: (.wall_s|round)}' \
+      final_p95: (.final_soc_p95*1000|round/1000), errors, server_5xx, wall_s: (.wall_s|round),
+      by_bike_type}' \
     "$OUT/$name.json" || { echo "run $name: unreadable report" >&2; failed=1; }
 done
 exit "$failed"
