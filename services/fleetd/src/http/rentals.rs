@@ -370,10 +370,17 @@ async fn lock(
     // rentals that are not theirs.
     Allowed(me): Allowed<Bikes>,
     Path(id): Path<String>,
-    Json(report): Json<LockReport>,
+    report: Result<Json<LockReport>, ApiError>,
 ) -> ApiResult<Response> {
     check::ident("id", &id).map_err(|_| ApiError::new(Code::NotFound, "no such rental"))?;
-    report.validate(&s.bikes, s.clock.now())?;
+    let checked = report.and_then(|Json(r)| {
+        r.validate(&s.bikes, s.clock.now())?;
+        Ok(r)
+    });
+    let report = match checked {
+        Ok(r) => r,
+        Err(e) => return Err(refusal_of_a_bad_report(&s, &me, &id, e).await),
+    };
     let write = LockWrite {
         report_json: report.canonical(),
         ended_at: report.ended_at.timestamp_millis(),
@@ -409,6 +416,20 @@ async fn lock(
         Locked::Applied(b) | Locked::Replayed(b) => b,
     };
     Ok(([(header::CONTENT_TYPE, "application/json")], body).into_response())
+}
+
+/// The answer to a lock report whose body is refused (`e`): 403 if the
+/// rental is another bike's, as a good report for it gets, so that a bike
+/// learns the same of other bikes' rentals whatever it sends; else `e`.
+/// The rental is read only on this error path: a good report's one read
+/// stays inside the lock transaction.
+async fn refusal_of_a_bad_report(s: &AppState, me: &str, id: &str, e: ApiError) -> ApiError {
+    match s.store.rental(id).await {
+        Ok(Some(row)) if row.bike_id != me => {
+            ApiError::new(Code::NotYours, "this rental belongs to another bike")
+        }
+        _ => e,
+    }
 }
 
 /// How a lock report changes what the transaction read: the checks that

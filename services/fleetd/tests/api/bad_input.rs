@@ -469,6 +469,46 @@ async fn table(db: Db) {
             Some(good.clone()),
             (404, "not_found"),
         ),
+        // A bike learns the same of another bike's rental whatever it sends:
+        // a report that is out of range, not of the schema, or not JSON is
+        // refused as a good one is (403), not by what is wrong with it.
+        case(
+            "another bike's rental, SoC above one",
+            M::POST,
+            lk,
+            lock.clone(),
+            Bike2,
+            Some(with(good.clone(), "/soc", json!(1.5))),
+            (403, "not_yours"),
+        ),
+        case(
+            "another bike's rental, ψ missing a value",
+            M::POST,
+            lk,
+            lock.clone(),
+            Bike2,
+            Some(without(good.clone(), "/psi", "alpha_uphill_w")),
+            (403, "not_yours"),
+        ),
+        raw(
+            "another bike's rental, not JSON",
+            M::POST,
+            lk,
+            lock.clone(),
+            Bike2,
+            Some("application/json"),
+            "{soc",
+            (403, "not_yours"),
+        ),
+        case(
+            "unknown rental, SoC above one",
+            M::POST,
+            lk,
+            "/v1/rentals/rnt_nope/lock",
+            Bike1,
+            Some(with(good.clone(), "/soc", json!(1.5))),
+            (422, "invalid"),
+        ),
         case(
             "SoC above one",
             M::POST,
