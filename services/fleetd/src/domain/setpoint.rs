@@ -336,9 +336,10 @@ impl ReservationSetpoint {
 /// A reservation's set-point computed before its transaction, with the
 /// [`ReserveRead`] it was computed from (read outside the transaction).
 ///
-/// Why: a series bike's set-point is ems-core's reference generation, which
-/// costs milliseconds (more on long routes); computed inside the transaction
-/// it held the database's writer (SQLite has one) all that time. The
+/// Why: a series bike's set-point is ems-core's reference generation and φ
+/// fit, which cost 0.3–0.4 ms for a city ride and milliseconds on the
+/// longest routes; computed inside the transaction they held the database's
+/// writer (SQLite has one) all that time. The
 /// transaction reads again and takes this one only if it reads the same
 /// ([`precomputed_or`]); the result, refusals included, is then exactly what
 /// it would have computed itself, because [`ReservationSetpoint::json`] is a
