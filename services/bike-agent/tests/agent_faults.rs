@@ -176,9 +176,9 @@ async fn run_until(
     run_until_with(session, &config(), log, done).await
 }
 
-/// [`run_until`] with the agent's settings given.
-async fn run_until_with(
-    session: &mut Session,
+/// [`run_until`] with the agent's settings given, for a bike of either type.
+async fn run_until_with<B: AgentBike>(
+    session: &mut Session<B>,
     cfg: &AgentConfig,
     log: &Log,
     done: impl Fn(&Log) -> bool + Send + 'static,
@@ -1417,16 +1417,7 @@ async fn run_bike_until<B: AgentBike>(
     log: &Log,
     done: impl Fn(&Log) -> bool + Send + 'static,
 ) -> Result<(), SessionError> {
-    let (tx, rx) = tokio::sync::watch::channel(false);
-    let log = log.clone();
-    tokio::spawn(async move {
-        let start = std::time::Instant::now();
-        while !done(&log) && start.elapsed() < Duration::from_secs(120) {
-            tokio::time::sleep(Duration::from_millis(10)).await;
-        }
-        let _ = tx.send(true);
-    });
-    agent::run(session, &config(), rx).await
+    run_until_with(session, &config(), log, done).await
 }
 
 /// A server that offers `cmd` (once) and accepts everything.
@@ -1599,27 +1590,12 @@ async fn a_series_ride_started_without_the_bike_is_closed_as_unopened_after_a_re
         retry_attempts: 2,
         ..config()
     };
-    let run = |mut s: Session<SimulatedSeriesBike>, log: Log, done: fn(&Log) -> bool| {
-        let cfg = cfg.clone();
-        async move {
-            let (tx, rx) = tokio::sync::watch::channel(false);
-            let watched = log.clone();
-            tokio::spawn(async move {
-                let start = std::time::Instant::now();
-                while !done(&watched) && start.elapsed() < Duration::from_secs(120) {
-                    tokio::time::sleep(Duration::from_millis(10)).await;
-                }
-                let _ = tx.send(true);
-            });
-            agent::run(&mut s, &cfg, rx).await.unwrap();
-            s
-        }
-    };
-    let s = series_session(&base, Outbox::open(&path).unwrap());
-    let s = run(s, log.clone(), |log| {
+    let mut s = series_session(&base, Outbox::open(&path).unwrap());
+    run_until_with(&mut s, &cfg, &log, |log| {
         count(log, |m, p| m == "GET" && p == "/v1/rentals/r1") > 0
     })
-    .await;
+    .await
+    .unwrap();
     assert!(!s.bike.riding(), "the lock opened without an answer");
     drop(s);
     assert_eq!(
@@ -1637,11 +1613,12 @@ async fn a_series_ride_started_without_the_bike_is_closed_as_unopened_after_a_re
         _ => (404, json!({})),
     }))
     .await;
-    let s = series_session(&base, Outbox::open(&path).unwrap());
-    let s = run(s, log.clone(), |log| {
+    let mut s = series_session(&base, Outbox::open(&path).unwrap());
+    run_until_with(&mut s, &cfg, &log, |log| {
         count(log, |m, p| m == "POST" && p == "/v1/rentals/r1/lock") > 0
     })
-    .await;
+    .await
+    .unwrap();
     let reports = lock_reports(&log);
     assert_eq!(reports.len(), 1, "the ride was not closed: {reports:?}");
     let r = &reports[0];
