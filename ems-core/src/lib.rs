@@ -38,6 +38,7 @@ pub mod error;
 pub mod fatigue;
 pub mod fleet;
 pub mod math;
+pub mod minimise;
 pub mod motor;
 pub mod params;
 #[cfg(feature = "alloc")]

@@ -18,14 +18,17 @@
 //! The 1-D minimisation: H need not be unimodal (l is a sigmoid, convex below
 //! its midpoint and concave above), so a golden-section search alone could
 //! stop in a local minimum. We scan 48 equal cells, keep the best grid point,
-//! and refine with golden section on its two neighbouring cells (30
-//! iterations): no allocation, a fixed number of evaluations, no panics.
-//! Cost per call, which is π_s's whole step (session 14): on the grid HR_ss is
-//! affine in u, so e^z of Eq. (6) is a geometric sequence and the scan takes
-//! two `exp` calls instead of 49 ([`SmoothCost::exponent`]); 30 golden steps
-//! shrink the two-cell bracket (≈ 20 W) by 0.618³⁰ ≈ 5·10⁻⁷, to ≈ 10⁻⁵ W of
-//! generator power (10⁻⁷ bpm of steady heart rate), where 60 took it to
-//! 10⁻¹¹ W for nothing a rider or a battery could tell.
+//! and refine on its two neighbouring cells with Brent's method
+//! ([`crate::minimise::brent`], at most 32 evaluations): no allocation, a
+//! bounded number of evaluations, no panics.
+//! Cost per call, which is π_s's whole step: on the grid HR_ss is affine in
+//! u, so e^z of Eq. (6) is a geometric sequence and the scan takes two `exp`
+//! calls instead of 49 ([`SmoothCost::exponent`], session 14). The scan's
+//! points are independent and pipeline; the refinement's are not (each
+//! depends on the last comparison), so its count of evaluations is most of
+//! the time. Golden section needed 30 to shrink the two-cell bracket (≈ 20 W)
+//! to ≈ 10⁻⁵ W; on a bracket this small H is nearly a parabola, and Brent's
+//! parabolic steps reach 2·10⁻⁶ W in far fewer (session 15).
 //! The measured heart rate is not used: π_2 works on the steady state, as
 //! DESIGN.md allows (the transient enters only through the plant).
 //!
@@ -42,7 +45,7 @@ use super::params::{SeriesParams, Split, battery_current_a};
 use super::policy::{
     SensorGuard, SeriesSensors, SplitCommand, StepFlags, finish_command, split_for,
 };
-use crate::math;
+use crate::{math, minimise};
 
 /// Evaluate H(u) of the module doc.
 pub fn hamiltonian(
@@ -59,7 +62,13 @@ pub fn hamiltonian(
 }
 
 const GRID_CELLS: usize = 48;
-const GOLDEN_ITERS: usize = 30;
+/// Where Brent's search stops: the bracket around the best point 2·10⁻⁶ W
+/// wide (plus 1.5·10⁻⁸ relative), finer than the 10⁻⁵ W the 30 golden steps
+/// of session 14 reached.
+const BRENT_TOL_W: f64 = 1e-6;
+/// At most the evaluations of those 30 golden steps (a kink in H, where the
+/// battery current saturates, falls back on golden steps).
+const BRENT_MAX_EVALS: usize = 32;
 
 /// argmin of H over the box of `split` (see the module doc).
 pub fn minimise_hamiltonian(
@@ -106,34 +115,24 @@ pub fn minimise_hamiltonian(
             best_i = i;
         }
     }
-    let mut a = lo + step * best_i.saturating_sub(1) as f64;
-    let mut b = (lo + step * (best_i + 1) as f64).min(hi);
-    let r = 0.618_033_988_749_894_9;
-    let mut c = b - r * (b - a);
-    let mut d = a + r * (b - a);
-    let (mut hc, mut hd) = (h(c), h(d));
-    for _ in 0..GOLDEN_ITERS {
-        if hc < hd {
-            b = d;
-            d = c;
-            hd = hc;
-            c = b - r * (b - a);
-            hc = h(c);
+    let a = lo + step * best_i.saturating_sub(1) as f64;
+    let b = (lo + step * (best_i + 1) as f64).min(hi);
+    let x0 = lo + step * best_i as f64;
+    // A best grid point at an end of the box is usually a bound that holds
+    // (p̂₁ = 0, a battery at its limit): if H rises from it over the
+    // tolerance, the minimum is there. Brent would creep to the end in
+    // tolerance-sized steps, spending its whole budget.
+    if best_i == 0 || best_i == GRID_CELLS {
+        let inward = if best_i == 0 {
+            BRENT_TOL_W
         } else {
-            a = c;
-            c = d;
-            hc = hd;
-            d = a + r * (b - a);
-            hd = h(d);
+            -BRENT_TOL_W
+        };
+        if h(x0 + inward) >= best_h {
+            return x0;
         }
     }
-    let mid = 0.5 * (a + b);
-    // Keep the grid point if the refinement did not beat it (flat H).
-    let u = if h(mid) <= best_h {
-        mid
-    } else {
-        lo + step * best_i as f64
-    };
+    let u = minimise::brent(h, (a, b), (x0, best_h), BRENT_TOL_W, BRENT_MAX_EVALS).x;
     math::clamp(u, lo, hi)
 }
 
@@ -359,7 +358,7 @@ mod tests {
         math::clamp(u, lo, hi)
     }
 
-    /// The faster minimiser (geometric grid, 30 golden steps) lands where the
+    /// The faster minimiser (geometric grid, Brent's refinement) lands where the
     /// reference does, to 10⁻³ W, over the whole range π_s and π_2 meet:
     /// motor powers from full regeneration to beyond the battery's limit,
     /// co-states 0–80 bpm²/W, SoC 0.2–0.9.
