@@ -182,6 +182,87 @@ impl TripStyle {
     }
 }
 
+/// Fastest speed a style may ask for, m/s (54 km/h: twice the assistance cut-off,
+/// beyond any urban cyclist).
+pub const STYLE_MAX_SPEED_MPS: f64 = 15.0;
+/// Accelerations and decelerations a style may use, m/s².
+pub const STYLE_ACCEL_RANGE_MPS2: (f64, f64) = (0.05, 10.0);
+/// Durations a style's segments may last, s (at least ten generator ticks).
+pub const STYLE_DURATION_RANGE_S: (f64, f64) = (0.1, 3600.0);
+
+impl TripStyle {
+    /// Reject a style the generator cannot draw from.
+    ///
+    /// Why: every range is drawn with `rand`'s uniform law, which panics on a
+    /// non-finite bound, and that draw happens in [`TripSampler::advance`], a
+    /// per-step path, long after construction (a cruise range of `(4, ∞)` was
+    /// accepted and panicked at the first sprint). A zero or negative braking
+    /// deceleration gave a final braking of infinite duration, so the trip never
+    /// ended; a zero sprint acceleration, segments of zero length. Each range must
+    /// be finite, ordered and physical ([`STYLE_MAX_SPEED_MPS`],
+    /// [`STYLE_ACCEL_RANGE_MPS2`], [`STYLE_DURATION_RANGE_S`]).
+    pub fn validate(&self) -> Result<(), ParamError> {
+        let range = |field: &'static str, r: (f64, f64), min: f64, max: f64| {
+            check_range(field, r.0, min, max)?;
+            check_range(field, r.1, min, max)?;
+            if r.0 > r.1 {
+                return Err(ParamError::Inconsistent {
+                    field,
+                    reason: "range must be ordered (low, high)",
+                });
+            }
+            Ok(())
+        };
+        let (a_lo, a_hi) = STYLE_ACCEL_RANGE_MPS2;
+        let (d_lo, d_hi) = STYLE_DURATION_RANGE_S;
+        range(
+            "trip.style.soft_start_mps",
+            self.soft_start_mps,
+            0.1,
+            STYLE_MAX_SPEED_MPS,
+        )?;
+        range(
+            "trip.style.hard_start_mps",
+            self.hard_start_mps,
+            0.1,
+            STYLE_MAX_SPEED_MPS,
+        )?;
+        range(
+            "trip.style.cruise_mps",
+            self.cruise_mps,
+            0.1,
+            STYLE_MAX_SPEED_MPS,
+        )?;
+        check_range(
+            "trip.style.soft_sprint_mps2",
+            self.soft_sprint_mps2,
+            a_lo,
+            a_hi,
+        )?;
+        check_range(
+            "trip.style.hard_sprint_mps2",
+            self.hard_sprint_mps2,
+            a_lo,
+            a_hi,
+        )?;
+        check_range(
+            "trip.style.soft_brake_mps2",
+            self.soft_brake_mps2,
+            a_lo,
+            a_hi,
+        )?;
+        check_range(
+            "trip.style.hard_brake_mps2",
+            self.hard_brake_mps2,
+            a_lo,
+            a_hi,
+        )?;
+        range("trip.style.constant_s", self.constant_s, d_lo, d_hi)?;
+        range("trip.style.stop_s", self.stop_s, d_lo, d_hi)?;
+        range("trip.style.coast_s", self.coast_s, d_lo, d_hi)
+    }
+}
+
 /// Configuration of one trip.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct TripConfig {
@@ -216,10 +297,11 @@ impl TripConfig {
         }
     }
 
-    /// Reject non-physical values.
+    /// Reject non-physical values (the style too: [`TripStyle::validate`]).
     pub fn validate(&self) -> Result<(), ParamError> {
         check_range("trip.duration_s", self.duration_s, 1.0, 86_400.0)?;
         check_range("trip.noise_std_mps", self.noise_std_mps, 0.0, 3.0)?;
+        self.style.validate()?;
         self.vehicle.validate()
     }
 }

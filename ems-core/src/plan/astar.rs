@@ -174,6 +174,100 @@ impl Default for AstarSettings {
     }
 }
 
+impl AstarSettings {
+    /// Check that the settings describe a graph the search can build and finish.
+    ///
+    /// Why: nothing bounded them before [`crate::plan::plan_profile`] used them. A NaN
+    /// layer step fell back to 1 mm (`NaN.max(1e-3)`) and a 1 mm step gave 10⁵ layers
+    /// per 100 m before any node budget applied; an infinite top speed made the chunk
+    /// bound's speed grid `usize::MAX` cells (an overflow in a debug build, minutes of
+    /// search in a release one); a zero voltage quantum or RK4 step was reported as "the
+    /// bike cannot average that speed", a NaN speed cell as an exhausted node budget.
+    /// Every field must be finite and in a range a ride can use; `voltage_cell_v` and
+    /// `band_rad_s` may be `∞` (documented: no merge, no band). The message names the
+    /// field.
+    pub fn validate(&self) -> Result<(), &'static str> {
+        let within = |v: f64, lo: f64, hi: f64| v.is_finite() && (lo..=hi).contains(&v);
+        let checks = [
+            (
+                within(self.ds_m, 0.5, 1000.0),
+                "ds_m must be in 0.5..=1000 m",
+            ),
+            (
+                within(self.start_step_m, 0.01, 1000.0),
+                "start_step_m must be in 0.01..=1000 m",
+            ),
+            (
+                self.du_v.is_finite() && self.du_v > 0.0,
+                "du_v must be finite and > 0",
+            ),
+            (
+                within(self.dx2_rad_s, 1e-3, 10.0),
+                "dx2_rad_s must be in 0.001..=10 rad/s",
+            ),
+            (
+                within(self.max_step_s, 1e-3, 60.0),
+                "max_step_s must be in 0.001..=60 s",
+            ),
+            (
+                self.max_speed_rad_s.is_finite()
+                    && self.max_speed_rad_s > 0.0
+                    && self.max_speed_rad_s <= 200.0,
+                "max_speed_rad_s must be finite, > 0 and <= 200 rad/s",
+            ),
+            (within(self.weight, 1.0, 100.0), "weight must be in 1..=100"),
+            (self.max_nodes > 0, "max_nodes must be > 0"),
+            (
+                self.voltage_cell_v > 0.0,
+                "voltage_cell_v must be > 0 (or infinite)",
+            ),
+            (
+                self.max_price_iterations > 0,
+                "max_price_iterations must be > 0",
+            ),
+            (
+                within(self.time_tol_s, 0.0, 3600.0),
+                "time_tol_s must be in 0..=3600 s",
+            ),
+            (
+                within(self.time_tol_frac, 0.0, 1.0),
+                "time_tol_frac must be in 0..=1",
+            ),
+            (
+                within(self.coarse_factor, 1.0, 100.0),
+                "coarse_factor must be in 1..=100",
+            ),
+            (
+                self.band_rad_s > 0.0,
+                "band_rad_s must be > 0 (or infinite)",
+            ),
+            (
+                within(self.bound.chunk_m, 0.5, 10_000.0),
+                "bound.chunk_m must be in 0.5..=10000 m",
+            ),
+            (
+                within(self.bound.speed_cell_rad_s, 1e-3, 10.0),
+                "bound.speed_cell_rad_s must be in 0.001..=10 rad/s",
+            ),
+            (
+                within(self.bound.tau_ratio, 1.0001, 10.0),
+                "bound.tau_ratio must be in 1.0001..=10",
+            ),
+            (
+                self.bound
+                    .lambda_multiples
+                    .iter()
+                    .all(|m| within(*m, 0.0, 1e3)),
+                "bound.lambda_multiples must each be in 0..=1000",
+            ),
+        ];
+        match checks.iter().find(|(ok, _)| !ok) {
+            Some((_, msg)) => Err(msg),
+            None => Ok(()),
+        }
+    }
+}
+
 /// Outcome of a search.
 #[derive(Debug, Clone, PartialEq)]
 pub struct AstarResult {

@@ -94,6 +94,9 @@ pub enum PlanError {
     /// Bike parameters rejected.
     #[error("invalid bike parameters: {0}")]
     Bike(&'static str),
+    /// Search settings rejected ([`AstarSettings::validate`]).
+    #[error("invalid planner settings: {0}")]
+    Settings(&'static str),
     /// A state of charge outside 0..=1.
     #[error("soc must be a number in 0..=1, got {0}")]
     Soc(f64),
@@ -271,6 +274,7 @@ pub fn plan_profile(
     cancel: Cancel<'_>,
 ) -> Result<PlanReport, PlanError> {
     model.validate().map_err(PlanError::Bike)?;
+    settings.validate().map_err(PlanError::Settings)?;
     if !(duration_s.is_finite() && duration_s > 0.0 && duration_s <= MAX_DURATION_S) {
         return Err(PlanError::Duration(duration_s));
     }

@@ -144,21 +144,36 @@ impl BikeModel {
     }
 
     /// Check that the parameters describe a bike the planner can handle.
+    ///
+    /// The physical constants must be finite: an infinite mass or voltage was
+    /// accepted and planned on (the full-voltage ride "covered 0.0 m", an answer
+    /// about a bike that cannot exist). Only the driver's limits (current, power,
+    /// assistance cut-off) may be infinite, which is how the paper's bike has none.
     pub fn validate(&self) -> Result<(), &'static str> {
-        let positive = [
-            (self.inertia_kg_m2, "inertia_kg_m2 must be > 0"),
-            (self.mass_kg, "mass_kg must be > 0"),
-            (self.wheel_radius_m, "wheel_radius_m must be > 0"),
+        let finite_positive = [
+            (self.inertia_kg_m2, "inertia_kg_m2 must be finite and > 0"),
+            (self.mass_kg, "mass_kg must be finite and > 0"),
+            (self.wheel_radius_m, "wheel_radius_m must be finite and > 0"),
             (
                 self.current_const_nm_per_a,
-                "current_const_nm_per_a must be > 0",
+                "current_const_nm_per_a must be finite and > 0",
             ),
             (
                 self.speed_const_v_s_per_rad,
-                "speed_const_v_s_per_rad must be > 0",
+                "speed_const_v_s_per_rad must be finite and > 0",
             ),
-            (self.coil_resistance_ohm, "coil_resistance_ohm must be > 0"),
-            (self.max_voltage_v, "max_voltage_v must be > 0"),
+            (
+                self.coil_resistance_ohm,
+                "coil_resistance_ohm must be finite and > 0",
+            ),
+            (self.max_voltage_v, "max_voltage_v must be finite and > 0"),
+        ];
+        for (v, msg) in finite_positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(msg);
+            }
+        }
+        let positive = [
             (self.max_current_a, "max_current_a must be > 0"),
             (self.max_motor_power_w, "max_motor_power_w must be > 0"),
             (self.assist_cutoff_rad_s, "assist_cutoff_rad_s must be > 0"),

@@ -253,12 +253,46 @@ impl Profile {
     }
 
     /// Sample `f(s)` every `step_m` over `[0, length_m]` (the last point at `length_m`).
+    ///
+    /// The length and the point count are checked before anything is allocated:
+    /// the count comes from the caller's numbers, and a 1e9 m route (or a step of
+    /// 0, whose count saturated to `usize::MAX`) allocated gigabytes, or panicked,
+    /// before [`Profile::new`] could refuse it.
     pub fn from_fn(
         length_m: f64,
         step_m: f64,
         f: impl Fn(f64) -> f64,
     ) -> Result<Self, ProfileError> {
-        let n = libm::ceil(length_m / step_m).max(1.0) as usize;
+        if !length_m.is_finite() {
+            return Err(ProfileError::NotFinite {
+                index: 0,
+                field: "length_m",
+            });
+        }
+        if !step_m.is_finite() {
+            return Err(ProfileError::NotFinite {
+                index: 0,
+                field: "step_m",
+            });
+        }
+        if length_m > MAX_LENGTH_M {
+            return Err(ProfileError::TooLong(length_m));
+        }
+        if !(length_m > 0.0 && step_m > 0.0) {
+            return Err(ProfileError::TooFewPoints(1));
+        }
+        let count = libm::ceil(length_m / step_m).max(1.0);
+        if count >= MAX_POINTS as f64 {
+            return Err(ProfileError::TooManyPoints {
+                got: if count < usize::MAX as f64 {
+                    count as usize + 1
+                } else {
+                    usize::MAX
+                },
+                max: MAX_POINTS,
+            });
+        }
+        let n = count as usize;
         let s: Vec<f64> = (0..=n).map(|i| (i as f64 * step_m).min(length_m)).collect();
         let z = s.iter().map(|&v| f(v)).collect();
         Self::new(s, z)
