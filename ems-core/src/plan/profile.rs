@@ -42,6 +42,14 @@ pub enum ProfileError {
     /// Fewer than two points.
     #[error("the profile needs at least 2 points, got {0}")]
     TooFewPoints(usize),
+    /// The two columns differ in length.
+    #[error("the profile has {s_m} distances but {z_m} altitudes")]
+    LengthMismatch {
+        /// Distances given.
+        s_m: usize,
+        /// Altitudes given.
+        z_m: usize,
+    },
     /// Too many points.
     #[error("the profile has {got} points, more than the {max} accepted")]
     TooManyPoints {
@@ -156,7 +164,16 @@ pub struct Profile {
 impl Profile {
     /// Build from abscissae `s_m` (strictly increasing) and altitudes `z_m`.
     pub fn new(s_m: Vec<f64>, z_m: Vec<f64>) -> Result<Self, ProfileError> {
-        let n = s_m.len().min(z_m.len());
+        // Columns of different lengths are a caller's mistake, not a shorter
+        // route: dropping the extra points silently planned a route the
+        // caller did not give.
+        if s_m.len() != z_m.len() {
+            return Err(ProfileError::LengthMismatch {
+                s_m: s_m.len(),
+                z_m: z_m.len(),
+            });
+        }
+        let n = s_m.len();
         if n < 2 {
             return Err(ProfileError::TooFewPoints(n));
         }
@@ -651,6 +668,17 @@ mod tests {
             "{err}"
         );
         assert!(err.to_string().contains("strictly increasing"));
+    }
+
+    #[test]
+    fn rejects_columns_of_different_lengths() {
+        let err = Profile::new(alloc::vec![0.0, 10.0, 20.0], alloc::vec![0.0, 1.0]).unwrap_err();
+        assert_eq!(err, ProfileError::LengthMismatch { s_m: 3, z_m: 2 });
+        assert!(
+            err.to_string().contains("3 distances but 2 altitudes"),
+            "{err}"
+        );
+        assert!(Profile::new(alloc::vec![0.0, 10.0], alloc::vec![0.0, 1.0]).is_ok());
     }
 
     #[test]
