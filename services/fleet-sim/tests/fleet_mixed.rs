@@ -105,6 +105,28 @@ fn an_all_series_fleet_runs_and_fleetd_completes_its_rentals() {
     assert_eq!(v["fleet_mean_soc_end"], ser["fleet_mean_soc_end"], "{v}");
 }
 
+/// The summary a person reads says that an all-series fleet has no parallel
+/// bikes, rather than printing NaN for their mean and minimum SoC.
+#[test]
+fn the_summary_of_an_all_series_fleet_has_no_nan() {
+    let out = common::fleet_sim(&[
+        "fleet",
+        "--bikes",
+        "3",
+        "--days",
+        "1",
+        "--seed",
+        "3",
+        "--series-share",
+        "1",
+    ]);
+    assert!(out.status.success(), "{out:?}");
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("parallel: no bikes"), "{text}");
+    assert!(text.contains("series: 3 bikes"), "{text}");
+    assert!(!text.contains("NaN"), "{text}");
+}
+
 /// Without series bikes the per-type split is the fleet itself: the
 /// parallel figures are the fleet's and the series ones empty.
 #[test]

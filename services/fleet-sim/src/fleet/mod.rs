@@ -244,6 +244,11 @@ pub fn run(args: &FleetArgs) -> Result<()> {
         if report["by_bike_type"]["series"]["bikes"].as_u64() > Some(0) {
             for t in ["parallel", "series"] {
                 let v = &report["by_bike_type"][t];
+                // A type with no bikes (an all-series fleet) has no SoC figures.
+                if v["bikes"].as_u64() == Some(0) {
+                    writeln!(out, "{t}: no bikes")?;
+                    continue;
+                }
                 writeln!(
                     out,
                     "{t}: {} bikes, {} rides, mean SoC {:.3} -> {:.3}, min {:.3}",
