@@ -212,6 +212,8 @@ paths:
           type: string
           minLength: 1
           maxLength: 128
+          pattern: ^[!-~]{1,128}$
+          description: 1 to 128 visible ASCII characters (no spaces); anything else is a 400.
         description: A retry with the same key and body returns a fresh token of the same role and subject (200)
           and revokes the earlier one; with a different body, 422.
       tags:
@@ -299,6 +301,8 @@ paths:
           type: string
           minLength: 1
           maxLength: 128
+          pattern: ^[!-~]{1,128}$
+          description: 1 to 128 visible ASCII characters (no spaces); anything else is a 400.
         description: A retry with the same key and body returns the same subject with a fresh token (200); with a
           different body, 422.
       tags:
@@ -557,6 +561,8 @@ paths:
           type: string
           minLength: 1
           maxLength: 128
+          pattern: ^[!-~]{1,128}$
+          description: 1 to 128 visible ASCII characters (no spaces); anything else is a 400.
         description: A retry with the same key and body returns the same subject with a fresh token (200); with a
           different body, 422.
       tags:
@@ -906,6 +912,8 @@ paths:
           type: string
           minLength: 1
           maxLength: 128
+          pattern: ^[!-~]{1,128}$
+          description: 1 to 128 visible ASCII characters (no spaces); anything else is a 400.
         description: A retry with the same key and body returns the first rental (200); with a different body, 422.
       tags:
       - rentals
@@ -1792,7 +1800,8 @@ components:
         id:
           type: string
           pattern: ^[A-Za-z0-9_.-]{1,64}$
-          description: Not `.` or `..` (path segments clients resolve away).
+          description: Not `.`, `..` (path segments clients resolve away) or `nearby` (/v1/bikes/nearby is the
+            nearby search).
         bike_type:
           type: string
           enum:

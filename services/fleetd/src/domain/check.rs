@@ -54,10 +54,16 @@ pub fn ident(field: &str, v: &str) -> Result<(), Invalid> {
     }
 }
 
-/// Free text of at most `max` bytes without control characters.
+/// Free text of at most `max` characters without control characters.
+///
+/// Characters (Unicode scalar values), not bytes: openapi.yaml bounds these
+/// fields with `maxLength`, which JSON Schema counts in characters, so a
+/// 200-character name in a non-Latin script (up to 800 UTF-8 bytes) is valid
+/// by the spec, and counting bytes refused it. The body limit still bounds
+/// the bytes.
 pub fn text(field: &str, v: &str, max: usize) -> Result<(), Invalid> {
-    if v.len() > max {
-        return Err(Invalid::new(field, format!("longer than {max} bytes")));
+    if v.chars().count() > max {
+        return Err(Invalid::new(field, format!("longer than {max} characters")));
     }
     if v.chars()
         .any(|c| c.is_control() && c != '\n' && c != '\r' && c != '\t')
@@ -80,6 +86,13 @@ mod tests {
         assert_eq!(soc("soc", 0.5).unwrap(), 0.5);
         assert!(position(91.0, 0.0).is_err());
         assert!(position(0.0, -181.0).is_err());
+    }
+
+    #[test]
+    fn text_is_bounded_in_characters() {
+        assert!(text("name", &"é".repeat(200), 200).is_ok());
+        assert!(text("name", &"é".repeat(201), 200).is_err());
+        assert!(text("name", "a\u{0}b", 200).is_err());
     }
 
     #[test]

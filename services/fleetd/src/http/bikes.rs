@@ -66,6 +66,17 @@ async fn create(
 ) -> ApiResult<Response> {
     if let Some(id) = &b.id {
         check::ident("id", id)?;
+        // `/v1/bikes/nearby` is the nearby search, matched before
+        // `/v1/bikes/{id}`: a bike named `nearby` was registered, but its
+        // detail could never be read (`GET` ran the search, 400) nor the bike
+        // retired (`DELETE` was a 405), so its credentials outlived it.
+        if id == "nearby" {
+            return Err(crate::domain::Invalid::new(
+                "id",
+                "`nearby` is reserved: /v1/bikes/nearby is the nearby search",
+            )
+            .into());
+        }
     }
     // `parallel` (the default) or `series`: the series-hybrid bike runs
     // ems-core's `series` EMS from a `SeriesSetpoint` (domain::setpoint).

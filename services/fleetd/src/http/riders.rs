@@ -202,7 +202,11 @@ async fn history(s: &AppState, id: &str, p: Page) -> ApiResult<serde_json::Value
         }
         check::ident("before_id", b)?;
     }
-    let before = p.before.map(|t| t.timestamp_millis()).unwrap_or(i64::MAX);
+    // Rounded up to the millisecond, not down: times are stored in whole
+    // milliseconds, and a `before` between two of them (a client's own clock
+    // reading, with micro- or nanoseconds) cut down to the one below left out
+    // the rentals reserved at that millisecond, which are before it.
+    let before = p.before.map(ceil_ms).unwrap_or(i64::MAX);
     // No id: nothing sorts before "", so only times strictly before `before`.
     let before_id = p.before_id.as_deref().unwrap_or("");
     let rows = s.store.rider_rentals(id, before, before_id, limit).await?;
@@ -211,6 +215,16 @@ async fn history(s: &AppState, id: &str, p: Page) -> ApiResult<serde_json::Value
     let next_id = last.map(|r| r.id.clone());
     let list: Vec<views::Rental> = rows.iter().map(views::Rental::from).collect();
     Ok(json!({"rentals": list, "next_before": next, "next_before_id": next_id}))
+}
+
+/// `t` in milliseconds since the epoch, rounded up.
+fn ceil_ms(t: DateTime<Utc>) -> i64 {
+    let ms = t.timestamp_millis();
+    if t.timestamp_subsec_nanos() % 1_000_000 == 0 {
+        ms
+    } else {
+        ms.saturating_add(1)
+    }
 }
 
 async fn my_rentals(

@@ -1030,6 +1030,15 @@ async fn table(db: Db) {
             (422, "invalid"),
         ),
         case(
+            "a bike named nearby (GET /v1/bikes/nearby is the search: never read nor retired)",
+            M::POST,
+            "/v1/bikes",
+            "/v1/bikes",
+            Operator,
+            Some(json!({"id": "nearby", "soc": 0.6, "lat": 45.07, "lon": 7.68})),
+            (422, "invalid"),
+        ),
+        case(
             "a bike named .. (clients resolve the path segment away)",
             M::POST,
             "/v1/bikes",

@@ -949,6 +949,16 @@ async fn history_pages_with_equal_times(db: Db) {
     made.sort();
     assert_eq!(sorted, made, "every rental once: {seen:?}");
     assert_eq!(seen.len(), made.len(), "no rental twice: {seen:?}");
+    // A `before` finer than a millisecond: the three rentals, reserved at
+    // t0 exactly, are all before t0 + 0.5 ms (it was cut to t0, and none was).
+    let (st, v) = s
+        .get(
+            "/v1/riders/me/rentals?before=2026-06-01T08:00:00.0005Z",
+            Some(&rider_tok),
+        )
+        .await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    assert_eq!(v["rentals"].as_array().unwrap().len(), 3, "{v}");
     // A cursor id without its time is refused.
     let (st, v) = s
         .get("/v1/riders/me/rentals?before_id=rnt_x", Some(&rider_tok))

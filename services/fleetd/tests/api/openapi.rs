@@ -470,6 +470,14 @@ async fn request_bodies_the_server_takes_are_valid_by_the_spec() {
         ),
         ("POST", "/v1/riders", "NewRider", json!({})),
         ("POST", "/v1/riders", "NewRider", json!({"name": "Ida"})),
+        // `maxLength: 200` counts characters (JSON Schema), not UTF-8 bytes:
+        // 200 of `é` are 400 bytes, and the server refused them.
+        (
+            "POST",
+            "/v1/riders",
+            "NewRider",
+            json!({"name": "é".repeat(200)}),
+        ),
     ];
     for (m, p, schema, body) in taken {
         let (st, v) = s
@@ -498,6 +506,64 @@ async fn request_bodies_the_server_takes_are_valid_by_the_spec() {
             !valid(&spec, "SetClock", &body),
             "SetClock takes {body}, which the server refuses"
         );
+    }
+    // One character over the limit is refused by both.
+    let long = json!({"name": "é".repeat(201)});
+    let (st, _) = s.post("/v1/riders", Some(&s.op), long.clone()).await;
+    assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY);
+    assert!(!valid(&spec, "NewRider", &long));
+    s.stop().await;
+}
+
+/// Every `Idempotency-Key` parameter of the spec takes exactly the keys the
+/// server takes (`http::extract::IdempotencyKey`: 1 to 128 visible ASCII
+/// characters; anything else is a 400). The spec said only "1 to 128
+/// characters", so a client generated from it could send `order 7` or a
+/// key with an accent and be refused.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_idempotency_key_parameter_takes_what_the_server_takes() {
+    let spec = spec();
+    let s = Server::start(Db::Sqlite).await;
+    let keys = [
+        ("k-1_A.b~!", true),
+        (&*"x".repeat(128), true),
+        (&*"x".repeat(129), false),
+        ("order 7", false),
+        ("clé", false),
+        ("tab\tkey", false),
+    ];
+    let mut found = 0;
+    for (path, item) in spec["paths"].as_object().unwrap() {
+        for (method, op) in item.as_object().unwrap() {
+            let params = op["parameters"].as_array().cloned().unwrap_or_default();
+            for p in params.iter().filter(|p| p["name"] == "Idempotency-Key") {
+                found += 1;
+                let schema = jsonschema::validator_for(&p["schema"]).unwrap();
+                for (key, ok) in keys {
+                    assert_eq!(
+                        schema.is_valid(&json!(key)),
+                        ok,
+                        "{method} {path}: the spec's Idempotency-Key and {key:?}"
+                    );
+                }
+            }
+        }
+    }
+    assert_eq!(found, 4, "Idempotency-Key parameters in the spec");
+    // The server, on one of them (a header value may not hold a tab or a
+    // non-ASCII character in reqwest, so those stay with the schema).
+    for (key, ok) in &keys[..4] {
+        let res = s
+            .http
+            .post(format!("{}/v1/riders", s.base))
+            .bearer_auth(&s.op)
+            .header("idempotency-key", *key)
+            .json(&json!({}))
+            .send()
+            .await
+            .unwrap();
+        let want = if *ok { 201 } else { 400 };
+        assert_eq!(res.status().as_u16(), want, "{key:?}");
     }
     s.stop().await;
 }
