@@ -24,10 +24,25 @@ use super::{Store, StoreResult, TokenRow, db};
 ///
 /// Unknown tokens are not cached (random guesses would fill memory), and the
 /// map is emptied when it reaches [`TokenCache::MAX_ENTRIES`].
+///
+/// "At once" holds against a lookup in flight too: a lookup that read the
+/// row just before a revocation committed must not put that row back after
+/// the revocation emptied the cache (the revoked token would then be taken
+/// for another `ttl`). Every [`TokenCache::clear`] starts a new generation,
+/// a lookup notes the generation before its read ([`TokenCache::generation`]),
+/// and [`TokenCache::put`] stores nothing if a clear came in between.
 #[derive(Debug)]
 pub struct TokenCache {
     ttl: Mutex<Duration>,
-    entries: Mutex<HashMap<String, (Instant, TokenRow)>>,
+    entries: Mutex<Entries>,
+}
+
+/// The cached rows and the generation they belong to (one lock for both, so a
+/// clear and a put cannot interleave).
+#[derive(Debug, Default)]
+struct Entries {
+    generation: u64,
+    rows: HashMap<String, (Instant, TokenRow)>,
 }
 
 impl TokenCache {
@@ -38,7 +53,7 @@ impl TokenCache {
     pub fn new(ttl: Duration) -> Self {
         Self {
             ttl: Mutex::new(ttl),
-            entries: Mutex::new(HashMap::new()),
+            entries: Mutex::new(Entries::default()),
         }
     }
 
@@ -56,29 +71,43 @@ impl TokenCache {
     pub fn get(&self, hash: &str, now: Instant) -> Option<TokenRow> {
         let ttl = self.ttl();
         let map = self.entries.lock().unwrap_or_else(|e| e.into_inner());
-        map.get(hash)
+        map.rows
+            .get(hash)
             .filter(|(at, _)| now.saturating_duration_since(*at) < ttl)
             .map(|(_, row)| row.clone())
     }
 
-    /// Remember `row` as looked up at `now`.
-    pub fn put(&self, hash: &str, row: &TokenRow, now: Instant) {
+    /// The current generation: note it before reading a row from the
+    /// database, and hand it to [`TokenCache::put`].
+    pub fn generation(&self) -> u64 {
+        self.entries
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .generation
+    }
+
+    /// Remember `row` as looked up at `now`, by a read that began in
+    /// generation `read_in`; nothing if the cache was cleared since (the row
+    /// may predate a revocation).
+    pub fn put(&self, hash: &str, row: &TokenRow, now: Instant, read_in: u64) {
         if self.ttl().is_zero() {
             return;
         }
         let mut map = self.entries.lock().unwrap_or_else(|e| e.into_inner());
-        if map.len() >= Self::MAX_ENTRIES {
-            map.clear();
+        if map.generation != read_in {
+            return;
         }
-        map.insert(hash.to_owned(), (now, row.clone()));
+        if map.rows.len() >= Self::MAX_ENTRIES {
+            map.rows.clear();
+        }
+        map.rows.insert(hash.to_owned(), (now, row.clone()));
     }
 
-    /// Forget everything (after a revocation).
+    /// Forget everything (after a revocation) and start a new generation.
     pub fn clear(&self) {
-        self.entries
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .clear();
+        let mut map = self.entries.lock().unwrap_or_else(|e| e.into_inner());
+        map.rows.clear();
+        map.generation = map.generation.wrapping_add(1);
     }
 }
 
@@ -128,6 +157,7 @@ impl Store {
         if let Some(row) = self.tokens.get(hash, Instant::now()) {
             return Ok(Some(row));
         }
+        let generation = self.tokens.generation();
         let row = sqlx::query_as::<_, TokenRow>(
             "SELECT id, role, rider_id, bike_id, created_at, expires_at, revoked_at
              FROM api_tokens WHERE token_hash = $1",
@@ -137,7 +167,7 @@ impl Store {
         .await
         .map_err(db)?;
         if let Some(r) = &row {
-            self.tokens.put(hash, r, Instant::now());
+            self.tokens.put(hash, r, Instant::now(), generation);
         }
         Ok(row)
     }
@@ -197,7 +227,7 @@ mod tests {
     fn entries_age_out_after_the_ttl() {
         let c = TokenCache::new(Duration::from_secs(5));
         let t0 = Instant::now();
-        c.put("h", &row(), t0);
+        c.put("h", &row(), t0, c.generation());
         assert!(c.get("h", t0 + Duration::from_millis(4_999)).is_some());
         assert!(c.get("h", t0 + Duration::from_secs(5)).is_none());
         assert!(c.get("other", t0).is_none());
@@ -207,11 +237,28 @@ mod tests {
     fn clearing_forgets_and_zero_ttl_caches_nothing() {
         let c = TokenCache::new(Duration::from_secs(5));
         let t0 = Instant::now();
-        c.put("h", &row(), t0);
+        c.put("h", &row(), t0, c.generation());
         c.clear();
         assert!(c.get("h", t0).is_none());
         c.set_ttl(Duration::ZERO);
-        c.put("h", &row(), t0);
+        c.put("h", &row(), t0, c.generation());
         assert!(c.get("h", t0).is_none());
+    }
+
+    /// A lookup that read the row before a revocation committed (and so
+    /// before the revocation's clear) puts nothing back after the clear: the
+    /// revoked token is not taken from the cache for another ttl.
+    #[test]
+    fn a_row_read_before_a_clear_is_not_cached_after_it() {
+        let c = TokenCache::new(Duration::from_secs(5));
+        let t0 = Instant::now();
+        let read_in = c.generation();
+        // ... the database read, then a revocation commits and clears ...
+        c.clear();
+        c.put("h", &row(), t0, read_in);
+        assert!(c.get("h", t0).is_none(), "a stale row came back");
+        // A read that began after the clear is cached as usual.
+        c.put("h", &row(), t0, c.generation());
+        assert!(c.get("h", t0).is_some());
     }
 }
