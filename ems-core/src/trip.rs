@@ -1007,15 +1007,19 @@ fn standard_normal_pair<R: Rng>(rng: &mut R) -> (f64, f64) {
     (radius * cos_a, radius * sin_a)
 }
 
-/// All segments of a trip (for plots, statistics and tests).
+/// All segments of a trip (for plots, statistics and tests), after
+/// [`TripConfig::validate`]: the list grows until the trip's duration is
+/// covered, so an unchecked duration of 10³⁰⁰ s (or an infinite one) grew it
+/// without end, and a bad style panicked inside the draws.
 #[cfg(feature = "alloc")]
-pub fn generate_segments(cfg: &TripConfig) -> alloc::vec::Vec<Segment> {
+pub fn generate_segments(cfg: &TripConfig) -> Result<alloc::vec::Vec<Segment>, ParamError> {
+    cfg.validate()?;
     let mut chain = SegmentChain::new(cfg);
     let mut out = alloc::vec![*chain.current()];
     while let Some(s) = chain.next_segment() {
         out.push(s);
     }
-    out
+    Ok(out)
 }
 
 #[cfg(all(test, feature = "std"))]
@@ -1161,7 +1165,7 @@ mod tests {
     fn trip_length_equals_the_requested_duration_within_one_manoeuvre() {
         for seed in 0..20 {
             let cfg = TripConfig::new(RiderType::Fit, 1200.0, seed);
-            let segs = generate_segments(&cfg);
+            let segs = generate_segments(&cfg).unwrap();
             let last = segs.last().unwrap();
             let end = last.start_s + last.duration_s;
             let longest = segs.iter().map(|s| s.duration_s).fold(0.0, f64::max);
@@ -1258,7 +1262,7 @@ mod tests {
         let stats = |rider| {
             let (mut acc, mut n_acc, mut v, mut t) = (0.0, 0.0, 0.0, 0.0);
             for seed in 0..30 {
-                for s in generate_segments(&TripConfig::new(rider, 1200.0, seed)) {
+                for s in generate_segments(&TripConfig::new(rider, 1200.0, seed)).unwrap() {
                     match s.primitive {
                         Primitive::HardSprint
                         | Primitive::SoftSprint

@@ -192,3 +192,21 @@ fn a_bike_model_with_infinite_constants_is_refused() {
     // The paper's bike has no current, power or cut-off limit: infinite limits stay valid.
     BikeModel::paper().validate().unwrap();
 }
+
+/// The whole segment list of a trip is built only for a trip that ends: an
+/// infinite or absurd duration grew the list without end.
+#[test]
+fn the_segment_list_of_a_trip_without_end_is_refused() {
+    let mut cfg = TripConfig::new(RiderType::Fit, 300.0, 1);
+    for bad in [f64::INFINITY, 1e300, f64::NAN, 0.0] {
+        cfg.duration_s = bad;
+        assert!(
+            ems_core::trip::generate_segments(&cfg).is_err(),
+            "duration {bad}"
+        );
+    }
+    cfg.duration_s = 300.0;
+    let segs = ems_core::trip::generate_segments(&cfg).unwrap();
+    let last = segs.last().unwrap();
+    assert!(last.start_s + last.duration_s >= 299.0, "{last:?}");
+}

@@ -765,12 +765,12 @@ pub struct SteepArgs {
     pub out: Option<PathBuf>,
 }
 
-fn max_sustained_slope_rad(cfg: &RideConfig) -> f64 {
-    ems_core::trip::generate_segments(&cfg.trip)
+fn max_sustained_slope_rad(cfg: &RideConfig) -> Result<f64> {
+    Ok(ems_core::trip::generate_segments(&cfg.trip)?
         .iter()
         .filter(|s| s.duration_s >= 20.0)
         .map(|s| s.slope_rad)
-        .fold(0.0, f64::max)
+        .fold(0.0, f64::max))
 }
 
 /// Run `steep`: a fit rider whose habitual route is steep (the first seed whose trip
@@ -784,7 +784,7 @@ pub fn run_steep(a: &SteepArgs) -> Result<()> {
     let mut k = 0u64;
     while steep.len() < (a.rentals_before as usize + 1) && k < 20_000 {
         let cfg = RideConfig::new(t, 1200.0, rider_seed(a.seed, &[k, 3]));
-        if max_sustained_slope_rad(&cfg) >= 4.5f64.to_radians() {
+        if max_sustained_slope_rad(&cfg)? >= 4.5f64.to_radians() {
             steep.push(cfg);
         }
         k += 1;
@@ -834,7 +834,7 @@ pub fn run_steep(a: &SteepArgs) -> Result<()> {
     let v = json!({
         "seed": a.seed,
         "trip_seed": target.trip.seed,
-        "max_slope_deg": max_sustained_slope_rad(&target).to_degrees(),
+        "max_slope_deg": max_sustained_slope_rad(&target)?.to_degrees(),
         "with_profiling": side(&with, &sp_with),
         "without_profiling": side(&without, &sp_without),
     });
