@@ -30,10 +30,15 @@ impl Backoff {
     }
 
     /// The upper bound of the next delay: `min(cap, base·2ⁿ)`.
+    ///
+    /// In whole nanoseconds saturated at u64::MAX (584 years): `as u64` kept
+    /// the low 64 bits of a longer duration, so a cap of 585 years (a "no
+    /// cap" written as a big number) came out as 0.29 s, and others as 0.
     pub fn ceiling(&self) -> Duration {
+        let ns = |d: Duration| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX);
         let factor = 1u64.checked_shl(self.attempt.min(32)).unwrap_or(u64::MAX);
-        let ceiling_ns = (self.base.as_nanos() as u64).saturating_mul(factor);
-        Duration::from_nanos(ceiling_ns.min(self.cap.as_nanos() as u64))
+        let ceiling_ns = ns(self.base).saturating_mul(factor);
+        Duration::from_nanos(ceiling_ns.min(ns(self.cap)))
     }
 
     /// The next delay, and count the attempt.
@@ -105,6 +110,20 @@ mod tests {
                 "a zero floor changes nothing"
             );
         }
+    }
+
+    /// Durations past u64::MAX nanoseconds saturate instead of wrapping: a
+    /// 585-year cap was a 0.29 s one, a 1170-year base a 0.58 s one.
+    #[test]
+    fn a_cap_or_base_beyond_584_years_saturates_instead_of_wrapping() {
+        let years_585 = Duration::from_secs(18_446_744_074);
+        let mut b = Backoff::new(Duration::from_secs(1), years_585, 1);
+        for _ in 0..40 {
+            b.next_delay();
+        }
+        assert_eq!(b.ceiling(), Duration::from_secs(1 << 32));
+        let b = Backoff::new(years_585 * 2, Duration::MAX, 1);
+        assert_eq!(b.ceiling(), Duration::from_nanos(u64::MAX));
     }
 
     #[test]

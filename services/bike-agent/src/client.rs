@@ -28,6 +28,14 @@ use thiserror::Error;
 /// (it asks for 1 s) and short against a reservation's lifetime.
 pub const RETRY_AFTER_MAX: Duration = Duration::from_secs(300);
 
+/// The longest answer body the bike reads, bytes. fleetd's answers are a
+/// few kB (a set-point, a list of commands); a longer body is not one of
+/// them (a proxy's page, a broken or hostile server) and reading it whole
+/// took memory without bound (a bike has little) for as long as the
+/// request's timeout let the bytes flow. Past this the answer is refused
+/// unread: a [`ClientError::Decode`] on a 2xx, a detail cut short on an error.
+pub const MAX_BODY_BYTES: usize = 1 << 20;
+
 /// The longest long-poll window the bike asks for, s. A longer one is asked
 /// as this: its timeout would not fit in a `Duration` (and no server holds a
 /// poll for an hour anyway).
@@ -273,15 +281,25 @@ impl ServerClock {
     /// The server said `server` when the bike's wall clock read `bike_now`
     /// and its monotonic clock `at`. Returns whether the bike's clock is
     /// now corrected.
+    ///
+    /// A reading past the year 9999 is no clock's (an HTTP date has four
+    /// digits of year, RFC 9110 §5.6.7, but the parser takes any number) and
+    /// is ignored: one of year 262142, near the end of what a `DateTime`
+    /// holds, made [`ServerClock::now`] overflow and panic a second later,
+    /// when the agent dated the ride it had just made.
     pub fn observe(
         &self,
         server: chrono::DateTime<chrono::Utc>,
         bike_now: chrono::DateTime<chrono::Utc>,
         at: std::time::Instant,
     ) -> bool {
+        let mut anchor = self.anchor.lock().unwrap_or_else(|e| e.into_inner());
+        if chrono::Datelike::year(&server) > 9999 {
+            tracing::warn!(%server, "ignoring a server date past the year 9999");
+            return anchor.is_some();
+        }
         let trusted = chrono::Duration::from_std(CLOCK_TRUSTED_WITHIN).unwrap_or_default();
         let off = (server - bike_now).abs() >= trusted;
-        let mut anchor = self.anchor.lock().unwrap_or_else(|e| e.into_inner());
         let was = anchor.is_some();
         *anchor = off.then_some((server, at));
         if off && !was {
@@ -303,11 +321,11 @@ impl ServerClock {
         at: std::time::Instant,
     ) -> chrono::DateTime<chrono::Utc> {
         match *self.anchor.lock().unwrap_or_else(|e| e.into_inner()) {
-            Some((server, then)) => {
-                server
-                    + chrono::Duration::from_std(at.saturating_duration_since(then))
-                        .unwrap_or_default()
-            }
+            // Checked, as a last line: saturates rather than panics.
+            Some((server, then)) => chrono::Duration::from_std(at.saturating_duration_since(then))
+                .ok()
+                .and_then(|d| server.checked_add_signed(d))
+                .unwrap_or(chrono::DateTime::<chrono::Utc>::MAX_UTC),
             None => bike_now,
         }
     }
@@ -395,10 +413,7 @@ impl FleetClient {
             // An HTTP date is the server's: measured from its clock, as
             // the bike knows it (the Date header was just read).
             .and_then(|v| parse_retry_after(v, SystemTime::from(self.server_now())));
-        let body = res
-            .bytes()
-            .await
-            .map_err(|e| ClientError::Unreachable(e.to_string()))?;
+        let (body, complete) = read_body(res, MAX_BODY_BYTES).await?;
         if !status.is_success() {
             let problem = serde_json::from_slice::<Value>(&body).ok();
             let member = |name: &str| {
@@ -406,14 +421,22 @@ impl FleetClient {
                     .as_ref()
                     .and_then(|v| v.get(name).and_then(Value::as_str).map(String::from))
             };
-            let detail =
-                member("detail").unwrap_or_else(|| String::from_utf8_lossy(&body).into_owned());
+            // A page that is not problem+json is logged with every retry:
+            // its first kilobyte says what it is.
+            let detail = member("detail").unwrap_or_else(|| {
+                String::from_utf8_lossy(&body[..body.len().min(1024)]).into_owned()
+            });
             return Err(ClientError::Status {
                 status: status.as_u16(),
                 detail,
                 code: member("code").unwrap_or_default(),
                 retry_after,
             });
+        }
+        if !complete {
+            return Err(ClientError::Decode(format!(
+                "answer longer than {MAX_BODY_BYTES} bytes"
+            )));
         }
         if body.is_empty() {
             return Ok(Value::Null);
@@ -516,6 +539,30 @@ impl FleetClient {
     }
 }
 
+/// The body of `res`, at most `limit` bytes of it, and whether that is all
+/// of it (a longer one is not read further; see [`MAX_BODY_BYTES`]).
+async fn read_body(
+    mut res: reqwest::Response,
+    limit: usize,
+) -> Result<(Vec<u8>, bool), ClientError> {
+    if res.content_length().is_some_and(|n| n > limit as u64) {
+        return Ok((Vec::new(), false));
+    }
+    let mut body = Vec::new();
+    while let Some(chunk) = res
+        .chunk()
+        .await
+        .map_err(|e| ClientError::Unreachable(e.to_string()))?
+    {
+        if chunk.len() > limit - body.len() {
+            body.extend_from_slice(&chunk[..limit - body.len()]);
+            return Ok((body, false));
+        }
+        body.extend_from_slice(&chunk);
+    }
+    Ok((body, true))
+}
+
 /// A `Retry-After` value (RFC 9110 §10.2.3): delay-seconds or an HTTP date,
 /// as a wait from `now`, capped at [`RETRY_AFTER_MAX`]. A date in the past is
 /// no wait; a value that is neither form is ignored (None), as the RFC asks
@@ -572,6 +619,39 @@ mod tests {
         assert!(!clock.observe(fixed_rtc, fixed_rtc, later));
         let own = fixed_rtc + chrono::Duration::seconds(1);
         assert_eq!(clock.now(own, later + Duration::from_secs(1)), own);
+    }
+
+    /// A `Date` near the end of what a `DateTime` holds (year 262142; the
+    /// RFC 2822 parser takes years of any length): the server's time a
+    /// second later overflowed and panicked. It is ignored instead.
+    #[test]
+    fn a_date_header_past_the_year_9999_is_ignored_and_does_not_panic() {
+        let client = FleetClient::new("http://127.0.0.1:9", "b1", "t");
+        let max = chrono::DateTime::<chrono::Utc>::MAX_UTC;
+        // `%Y` would sign a year past 9999, which the parser refuses.
+        let year = chrono::Datelike::year(&max);
+        let end = format!("{} {year} 23:59:59 GMT", max.format("%a, %d %b"));
+        assert!(
+            chrono::DateTime::parse_from_rfc2822(&end).is_ok(),
+            "{end} does not parse: the test would prove nothing"
+        );
+        let mut headers = reqwest::header::HeaderMap::new();
+        headers.insert(reqwest::header::DATE, end.parse().unwrap());
+        client.observe_date(&headers);
+        let bike = chrono::Utc::now();
+        let t0 = std::time::Instant::now();
+        let later = t0 + Duration::from_secs(2);
+        let now = client.server_clock.now(bike, later);
+        assert_eq!(now, bike, "the bike's own clock is used");
+        // A reading in range still corrects the clock.
+        let server = chrono::DateTime::parse_from_rfc3339("2030-01-01T00:00:00Z")
+            .unwrap()
+            .to_utc();
+        assert!(client.server_clock.observe(server, bike, t0));
+        assert_eq!(
+            client.server_clock.now(bike, later),
+            server + chrono::Duration::seconds(2)
+        );
     }
 
     #[test]

@@ -100,6 +100,22 @@ async fn main() -> Result<()> {
         (-90.0..=90.0).contains(&args.lat) && (-180.0..=180.0).contains(&args.lon),
         "--lat must be in -90..90 and --lon in -180..180 (WGS84 degrees)"
     );
+    // Checked here, not met at the first request: a base URL reqwest cannot
+    // use (no scheme, `127.0.0.1:8080`; another scheme) failed every request
+    // as "unreachable", and the agent backed off and retried for ever, with
+    // its lock reports piling up and nothing said but a warning per retry.
+    anyhow::ensure!(
+        server_url_usable(&args.server),
+        "--server must be an http:// or https:// URL with a host and no query, e.g. http://127.0.0.1:8080 (got {:?})",
+        args.server
+    );
+    // The bike id is one segment of every path the bike asks for: one with
+    // `/`, `?`, `#` or `..` asks for another resource (another bike's).
+    anyhow::ensure!(
+        bike_id_usable(&args.bike_id),
+        "--bike-id must be letters, digits and - . _ ~ only, and not . or .. (got {:?})",
+        args.bike_id
+    );
     let outbox = Outbox::open(&args.outbox)
         .with_context(|| format!("opening outbox {}", args.outbox.display()))?;
     if !outbox.is_empty() {
@@ -135,6 +151,26 @@ async fn main() -> Result<()> {
             run(client, outbox, bike, &args, &cfg, rx).await
         }
     }
+}
+
+/// Whether `server` is a base URL the client can use (see `main`).
+fn server_url_usable(server: &str) -> bool {
+    reqwest::Url::parse(server).is_ok_and(|u| {
+        matches!(u.scheme(), "http" | "https")
+            && u.host().is_some()
+            && u.query().is_none()
+            && u.fragment().is_none()
+    })
+}
+
+/// Whether `id` is a single path segment that needs no escaping.
+fn bike_id_usable(id: &str) -> bool {
+    !id.is_empty()
+        && id != "."
+        && id != ".."
+        && id
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b"-._~".contains(&b))
 }
 
 /// The agent's loop on `bike` until Ctrl-C.

@@ -130,6 +130,14 @@ pub struct Outbox {
     /// Failed deliveries in a row, by key, since this process opened the
     /// outbox (not on disk: after a restart every message has a fresh start).
     failures: HashMap<String, u32>,
+    /// Unreadable lines of the log that could not be kept aside in
+    /// `<log>.corrupt` at open (a full disk, a `.corrupt` the agent may not
+    /// write): every compaction writes them back into the log as they were,
+    /// and the next open tries again to keep them aside. Before, the
+    /// compaction at open rewrote the log without them all the same, and on
+    /// a full disk with nothing else queued (an empty compaction needs no
+    /// space) a lock report in a newer agent's format was erased for good.
+    unkept: Vec<Vec<u8>>,
     /// Test hook: the reopen after a compaction's rename fails, as it does
     /// when the process is out of file descriptors.
     #[cfg(test)]
@@ -161,10 +169,11 @@ pub(crate) fn sidecar(path: &Path, suffix: &str) -> PathBuf {
 /// unreadable in the middle is flash corruption or a newer agent's format
 /// (a rollback), and may be a lock report that was. Erasing it would lose
 /// it beyond any operator's reach; here it can be read and replayed by hand.
-/// Best effort: a bike that cannot keep them still starts.
-fn keep_unreadable(path: &Path, lines: &[Vec<u8>]) {
+/// Best effort: a bike that cannot keep them still starts, and the log keeps
+/// them instead (see `Outbox::unkept`). Whether they are kept aside.
+fn keep_unreadable(path: &Path, lines: &[Vec<u8>]) -> bool {
     if lines.is_empty() {
-        return;
+        return true;
     }
     let corrupt = sidecar(path, ".corrupt");
     let kept = OpenOptions::new()
@@ -180,10 +189,12 @@ fn keep_unreadable(path: &Path, lines: &[Vec<u8>]) {
         });
     match kept {
         Ok(()) => {
-            tracing::warn!(path = %corrupt.display(), records = lines.len(), "outbox: unreadable records kept aside")
+            tracing::warn!(path = %corrupt.display(), records = lines.len(), "outbox: unreadable records kept aside");
+            true
         }
         Err(e) => {
-            tracing::error!(path = %corrupt.display(), error = %e, records = lines.len(), "outbox: unreadable records could not be kept aside; they are dropped")
+            tracing::error!(path = %corrupt.display(), error = %e, records = lines.len(), "outbox: unreadable records could not be kept aside; they stay in the log");
+            false
         }
     }
 }
@@ -266,9 +277,20 @@ impl Outbox {
                 };
                 records += 1;
                 match record {
-                    Record::Put(e) => {
-                        next_seq = next_seq.max(e.seq + 1);
+                    Record::Put(mut e) => {
                         if !pending.values().any(|p: &OutboxEntry| p.key == e.key) {
+                            // Numbered again in the order of the log, which is
+                            // the order of queuing (appends, and compactions
+                            // that write oldest first), not by the `seq` on
+                            // disk: a corrupt but readable record whose `seq`
+                            // repeats another's replaced that message in
+                            // `pending` (and the next compaction erased it),
+                            // and one with `seq` u64::MAX overflowed
+                            // `seq + 1` (a panic at every start in a debug
+                            // build, a wrap to 0 in release). One number per
+                            // line read: this cannot overflow.
+                            e.seq = next_seq;
+                            next_seq += 1;
                             pending.insert(e.seq, e);
                         }
                     }
@@ -291,10 +313,13 @@ impl Outbox {
             durability,
             torn: false,
             failures: HashMap::new(),
+            unkept: Vec::new(),
             #[cfg(test)]
             fail_reopen: false,
         };
-        keep_unreadable(&outbox.path, &unreadable);
+        if !keep_unreadable(&outbox.path, &unreadable) {
+            outbox.unkept = unreadable;
+        }
         // A torn tail would glue onto the next append; compacting rewrites it
         // clean. On a full disk it cannot: the agent starts anyway and
         // delivers from memory, and the first append compacts first (`torn`).
@@ -414,6 +439,12 @@ impl Outbox {
         let tmp = self.path.with_extension("compact");
         {
             let mut f = File::create(&tmp).map_err(io(&tmp))?;
+            // Whole lines (a torn tail gets its newline): unreadable again
+            // at the next open, which keeps them aside if it can.
+            for l in &self.unkept {
+                f.write_all(l).map_err(io(&tmp))?;
+                f.write_all(b"\n").map_err(io(&tmp))?;
+            }
             for e in self.pending.values() {
                 let mut line = serde_json::to_vec(&Record::Put(e.clone()))?;
                 line.push(b'\n');
@@ -736,14 +767,21 @@ mod tests {
         let mut o = Outbox::open(dir.path().join("o.log")).unwrap();
         o.push("a", "lock_report", "/a", json!(1)).unwrap();
         drop(o);
+        on_a_full_disk(NAME, CHILD, dir.path());
+    }
+
+    /// Run the test `name` again in a child whose file-size limit is 0
+    /// (SIGXFSZ ignored: a write fails with EFBIG, as on a full disk), with
+    /// `dir` in the environment variable `child`; fail if the child fails.
+    fn on_a_full_disk(name: &str, child: &str, dir: &Path) {
         // Output through pipes: the file-size limit would also refuse the
         // child's writes to a stdout that is a regular file (CI's log).
         let out = std::process::Command::new("sh")
             .arg("-c")
             .arg("trap '' XFSZ; ulimit -S -f 0 && exec \"$0\" \"$@\"")
             .arg(std::env::current_exe().unwrap())
-            .args(["--exact", NAME, "--nocapture", "--test-threads=1"])
-            .env(CHILD, dir.path())
+            .args(["--exact", name, "--nocapture", "--test-threads=1"])
+            .env(child, dir)
             .output()
             .unwrap();
         assert!(
@@ -752,6 +790,71 @@ mod tests {
             String::from_utf8_lossy(&out.stdout),
             String::from_utf8_lossy(&out.stderr)
         );
+    }
+
+    /// On a full disk, an unreadable record (here a lock report in a newer
+    /// agent's format, alone in the log) cannot be kept aside in
+    /// `<log>.corrupt`; the compaction at open, which needs no space with
+    /// nothing else queued, then erased it. It stays in the log until it can
+    /// be kept aside.
+    #[test]
+    fn an_unreadable_record_that_cannot_be_kept_aside_is_not_erased() {
+        const CHILD: &str = "BIKE_AGENT_UNKEPT_DIR";
+        const NAME: &str =
+            "outbox::tests::an_unreadable_record_that_cannot_be_kept_aside_is_not_erased";
+        let newer = br#"{"v":2,"put":{"key":"lock:r9","compressed":"..."}}"#;
+        if let Some(dir) = std::env::var_os(CHILD) {
+            let o = Outbox::open(Path::new(&dir).join("o.log")).expect("opens on a full disk");
+            assert!(o.is_empty());
+            return;
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("o.log");
+        std::fs::write(&path, [&newer[..], b"\n"].concat()).unwrap();
+        on_a_full_disk(NAME, CHILD, dir.path());
+        let log = std::fs::read(&path).unwrap();
+        assert!(
+            log.windows(newer.len()).any(|w| w == newer),
+            "the record was erased: log {:?}",
+            String::from_utf8_lossy(&log)
+        );
+        // With space again, the next open keeps it aside, once.
+        let o = Outbox::open(&path).unwrap();
+        assert!(o.is_empty());
+        drop(o);
+        let kept = std::fs::read(dir.path().join("o.log.corrupt")).unwrap();
+        assert_eq!(kept, [&newer[..], b"\n"].concat());
+    }
+
+    /// Two readable records with the same `seq` (flash corruption, a log
+    /// edited by hand): the second replaced the first in memory, and the
+    /// compaction at open erased it. One with `seq` u64::MAX overflowed.
+    #[test]
+    fn records_whose_seq_repeats_or_is_huge_are_all_replayed_in_log_order() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("o.log");
+        let put = |key: &str, seq: u64| {
+            let e = OutboxEntry {
+                key: key.into(),
+                kind: "lock_report".into(),
+                path: format!("/{key}"),
+                body: json!(key),
+                seq,
+            };
+            let mut l = serde_json::to_vec(&Record::Put(e)).unwrap();
+            l.push(b'\n');
+            l
+        };
+        let log = [put("a", 3), put("b", 3), put("c", u64::MAX), put("d", 0)].concat();
+        std::fs::write(&path, log).unwrap();
+        let mut o = Outbox::open(&path).unwrap();
+        let keys: Vec<_> = o.pending().into_iter().map(|e| e.key).collect();
+        assert_eq!(keys, ["a", "b", "c", "d"]);
+        assert!(o.push("e", "lock_report", "/e", json!(5)).unwrap());
+        drop(o);
+        let o = Outbox::open(&path).unwrap();
+        let keys: Vec<_> = o.pending().into_iter().map(|e| e.key).collect();
+        assert_eq!(keys, ["a", "b", "c", "d", "e"]);
     }
 
     /// A compaction (here the one an ack triggers) whose reopen fails after

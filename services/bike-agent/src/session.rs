@@ -130,6 +130,16 @@ impl<B> Session<B> {
         let mut held = None;
         for entry in self.outbox.pending() {
             match self.client.post(&entry.path, &entry.body).await {
+                // fleetd answers a lock report with the rental, a JSON
+                // object. An empty 2xx (a proxy's or portal's 200 or 204,
+                // which `post` reads as `null`) or one that is not an object
+                // did not come from it: the server may never have seen the
+                // report. Taken as delivered, it retired the report for good.
+                Ok(answer) if !answer.is_object() => {
+                    return Err(ClientError::Decode(format!(
+                        "a 2xx that is not fleetd's answer to a lock report: {answer}"
+                    )));
+                }
                 Ok(_) => {
                     self.ack(&entry.key);
                     stats.delivered += 1;

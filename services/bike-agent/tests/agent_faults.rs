@@ -3,7 +3,7 @@
 //! set-point or a duplicate command, and bike-agent never depends on fleetd).
 
 use bike_agent::agent::{self, AgentConfig};
-use bike_agent::client::FleetClient;
+use bike_agent::client::{ClientError, FleetClient, MAX_BODY_BYTES};
 use bike_agent::hal::SimulatedBike;
 use bike_agent::outbox::Outbox;
 use bike_agent::session::{SKIP_AFTER_FAILURES, Session, SessionError};
@@ -1635,4 +1635,62 @@ async fn a_series_ride_started_without_the_bike_is_closed_as_unopened_after_a_re
             .is_empty(),
         "settled: a third start has nothing to ask"
     );
+}
+
+/// A body longer than [`MAX_BODY_BYTES`] (a proxy's page, a broken or
+/// hostile server) was read whole into memory for as long as the request's
+/// timeout let the bytes flow. A 2xx that long is refused (transient: a
+/// retry with backoff), an error's detail is cut short.
+#[tokio::test]
+async fn an_answer_longer_than_the_body_limit_is_refused_not_read_whole() {
+    let pad = "x".repeat(2 * MAX_BODY_BYTES);
+    let (base, _log) = stub_with_headers(Arc::new(move |_, p, _| {
+        if p.contains("/commands") {
+            (200, vec![], json!({"commands": [], "pad": pad}))
+        } else {
+            let html = vec![("Content-Type", "text/html".to_string())];
+            (503, html, json!(pad))
+        }
+    }))
+    .await;
+    let client = FleetClient::new(&base, "b1", "t");
+    let err = client.poll_commands(0.0).await.unwrap_err();
+    assert!(
+        matches!(err, ClientError::Decode(_)) && err.retryable(),
+        "{err}"
+    );
+    match client.post("/v1/rentals/r1/lock", &json!({})).await {
+        Err(ClientError::Status {
+            status: 503,
+            detail,
+            ..
+        }) => assert!(detail.len() <= 1024, "a detail of {} bytes", detail.len()),
+        other => panic!("{other:?}"),
+    }
+}
+
+/// An empty 2xx (a proxy's or captive portal's) is not fleetd's answer to a
+/// lock report (the rental, a JSON object): the report stays queued and the
+/// flush ends with a transient error, so the agent backs off and retries.
+/// It was taken as delivered, and the report retired for good.
+#[tokio::test]
+async fn an_empty_2xx_to_a_lock_report_keeps_it_queued() {
+    let (base, log) = stub_with_headers(Arc::new(move |_, _, _| {
+        (
+            200,
+            vec![("Content-Type", "text/plain".to_string())],
+            json!(""),
+        )
+    }))
+    .await;
+    let dir = tempfile::tempdir().unwrap();
+    let mut outbox = Outbox::open(dir.path().join("o.log")).unwrap();
+    outbox
+        .push("lock:r1", "lock_report", "/v1/rentals/r1/lock", json!({}))
+        .unwrap();
+    let mut s = session(&base, outbox);
+    let err = s.flush_outbox().await.unwrap_err();
+    assert!(err.retryable(), "{err}");
+    assert_eq!(lock_reports(&log).len(), 1, "the report was sent");
+    assert!(s.outbox.contains("lock:r1"), "the report was retired");
 }
