@@ -10,8 +10,10 @@
 //! directory fsync) on every change: twice per ride, and once more for a
 //! server unreachable during an unlock. One agent owns it, as it owns the outbox whose lock
 //! guards both. A file that cannot be read costs its entries, with a warning,
-//! not the start-up; a write that fails keeps the list in memory, so only a
-//! restart before the next successful write would forget it.
+//! not the start-up, and is copied to `<log>.unconfirmed.corrupt` first (the
+//! next save rewrites the list, and the rentals it named are then readable
+//! only there, for an operator); a write that fails keeps the list in memory,
+//! so only a restart before the next successful write would forget it.
 
 use ems_core::ems::RideSetpoint;
 use serde::de::DeserializeOwned;
@@ -56,6 +58,7 @@ impl<S: Serialize + DeserializeOwned> Unconfirmed<S> {
         let entries = match std::fs::read(&path) {
             Ok(bytes) => serde_json::from_slice(&bytes).unwrap_or_else(|e| {
                 tracing::warn!(path = %path.display(), error = %e, "unreadable list of unconfirmed unlocks; starting empty");
+                keep_aside(&path, &bytes);
                 Vec::new()
             }),
             Err(_) => Vec::new(),
@@ -112,6 +115,30 @@ impl<S: Serialize + DeserializeOwned> Unconfirmed<S> {
     }
 }
 
+/// Append an unreadable list to `<path>.corrupt` (best effort, as the
+/// outbox keeps its unreadable records): it may name rentals a newer agent
+/// wrote in its own format, which the next save would overwrite.
+fn keep_aside(path: &Path, bytes: &[u8]) {
+    let aside = crate::outbox::sidecar(path, ".corrupt");
+    let kept = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&aside)
+        .and_then(|mut f| {
+            f.write_all(bytes)?;
+            f.write_all(b"\n")?;
+            f.sync_all()
+        });
+    match kept {
+        Ok(()) => {
+            tracing::warn!(path = %aside.display(), "unreadable list of unconfirmed unlocks kept aside")
+        }
+        Err(e) => {
+            tracing::error!(path = %aside.display(), error = %e, "unreadable list of unconfirmed unlocks could not be kept aside")
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -157,6 +184,12 @@ mod tests {
             b"[{\"rental_id\": \xff",
         )
         .unwrap();
-        assert!(Unconfirmed::open(&outbox).is_empty());
+        let mut list = Unconfirmed::open(&outbox);
+        assert!(list.is_empty());
+        // Kept aside, and still there after the next save rewrote the list.
+        list.add("rnt_1", setpoint());
+        let aside = std::fs::read(dir.path().join("o.log.unconfirmed.corrupt")).unwrap();
+        assert_eq!(aside, b"[{\"rental_id\": \xff\n");
+        assert_eq!(Unconfirmed::open(&outbox).entries().len(), 1);
     }
 }
