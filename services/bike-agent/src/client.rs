@@ -162,6 +162,23 @@ pub enum CommandRefused {
     /// The set-point does not decode as this bike's form.
     #[error("the set-point does not decode: {0}")]
     Undecodable(String),
+    /// The rental id is not a plain path segment.
+    #[error("the rental id {0:?} is not a plain identifier")]
+    BadRentalId(String),
+}
+
+/// Whether `id` is a single URL path segment that needs no escaping: letters,
+/// digits and `- . _ ~`, not `.` or `..`. Every id the bike puts in a path
+/// (its own, a rental's) must be one: an id with `/`, `?`, `#` or `..` names
+/// another resource (`../../bikes/b2/reports`), and a lock report sent there
+/// would be lost or, worse, accepted as something else.
+pub fn path_segment_usable(id: &str) -> bool {
+    !id.is_empty()
+        && id != "."
+        && id != ".."
+        && id
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b"-._~".contains(&b))
 }
 
 impl UnlockCommand<Value> {
@@ -170,6 +187,11 @@ impl UnlockCommand<Value> {
         &self,
         bike: BikeType,
     ) -> Result<UnlockCommand<S>, CommandRefused> {
+        // The id goes into the paths of the acknowledgement and the lock
+        // report (see `path_segment_usable`).
+        if !path_segment_usable(&self.rental_id) {
+            return Err(CommandRefused::BadRentalId(self.rental_id.clone()));
+        }
         if self.bike_type != bike {
             return Err(CommandRefused::WrongBikeType {
                 command: self.bike_type.name(),
@@ -701,6 +723,21 @@ mod tests {
             series.decode_for::<RideSetpoint>(BikeType::Series),
             Err(CommandRefused::Undecodable(_))
         ));
+        // A rental id that is not one path segment would send the
+        // acknowledgement and the lock report somewhere else.
+        for bad in ["../bikes/b2/reports", "r1?x=1", "r1#f", "..", "", "r 1"] {
+            let c = cmd(serde_json::json!({ "rental_id": bad }));
+            assert_eq!(
+                c.decode_for::<Value>(BikeType::Parallel),
+                Err(CommandRefused::BadRentalId(bad.into())),
+                "{bad:?}"
+            );
+        }
+        assert!(
+            cmd(serde_json::json!({"rental_id": "rnt_Ab-9.x~"}))
+                .decode_for::<Value>(BikeType::Parallel)
+                .is_ok()
+        );
     }
 
     #[test]

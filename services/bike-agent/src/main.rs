@@ -112,7 +112,7 @@ async fn main() -> Result<()> {
     // The bike id is one segment of every path the bike asks for: one with
     // `/`, `?`, `#` or `..` asks for another resource (another bike's).
     anyhow::ensure!(
-        bike_id_usable(&args.bike_id),
+        bike_agent::client::path_segment_usable(&args.bike_id),
         "--bike-id must be letters, digits and - . _ ~ only, and not . or .. (got {:?})",
         args.bike_id
     );
@@ -161,16 +161,6 @@ fn server_url_usable(server: &str) -> bool {
             && u.query().is_none()
             && u.fragment().is_none()
     })
-}
-
-/// Whether `id` is a single path segment that needs no escaping.
-fn bike_id_usable(id: &str) -> bool {
-    !id.is_empty()
-        && id != "."
-        && id != ".."
-        && id
-            .bytes()
-            .all(|b| b.is_ascii_alphanumeric() || b"-._~".contains(&b))
 }
 
 /// The agent's loop on `bike` until Ctrl-C.
