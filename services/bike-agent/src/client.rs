@@ -427,7 +427,9 @@ impl FleetClient {
             .await
             .map_err(|e| ClientError::Unreachable(e.to_string()))?;
         let status = res.status();
-        self.observe_date(res.headers());
+        if speaks_json(res.headers()) {
+            self.observe_date(res.headers());
+        }
         let retry_after = res
             .headers()
             .get(reqwest::header::RETRY_AFTER)
@@ -559,6 +561,21 @@ impl FleetClient {
             .await
             .map(|_| ())
     }
+}
+
+/// Whether an answer is in one of fleetd's forms (`application/json`, or
+/// `application/problem+json` for its errors), and so whether its `Date`
+/// is fleetd's clock. A captive portal's or a proxy's page (HTML, plain text,
+/// nothing) carries that box's clock, which may be anything: learnt from it,
+/// a wrong clock moved the `ended_at` of the next lock report, which fleetd
+/// may then refuse as ending before the ride started.
+fn speaks_json(headers: &reqwest::header::HeaderMap) -> bool {
+    headers
+        .get(reqwest::header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.split(';').next())
+        .map(|t| t.trim().to_ascii_lowercase())
+        .is_some_and(|t| t == "application/json" || t == "application/problem+json")
 }
 
 /// The body of `res`, at most `limit` bytes of it, and whether that is all

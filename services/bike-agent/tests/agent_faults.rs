@@ -1669,6 +1669,43 @@ async fn an_answer_longer_than_the_body_limit_is_refused_not_read_whole() {
     }
 }
 
+/// A captive portal's page (HTML) with its own, wrong clock does not set
+/// the bike's idea of the server's time; fleetd's JSON answer with the same
+/// `Date` does. The portal's clock moved the next lock report's `ended_at`.
+#[tokio::test]
+async fn a_date_on_a_page_that_is_not_fleetds_leaves_the_clock_alone() {
+    let ahead = || {
+        (chrono::Utc::now() + chrono::Duration::days(3))
+            .format("%a, %d %b %Y %H:%M:%S GMT")
+            .to_string()
+    };
+    let (base, _log) = stub_with_headers(Arc::new(move |_, p, _| {
+        if p.contains("/commands") {
+            (200, vec![("Date", ahead())], json!({"commands": []}))
+        } else {
+            let portal = vec![
+                ("Date", ahead()),
+                ("Content-Type", "text/html; charset=utf-8".to_string()),
+            ];
+            (200, portal, json!("<html>sign in to the Wi-Fi</html>"))
+        }
+    }))
+    .await;
+    let client = FleetClient::new(&base, "b1", "t");
+    let _ = client.post("/v1/rentals/r1/lock", &json!({})).await;
+    let off = client.server_now() - chrono::Utc::now();
+    assert!(
+        off.num_seconds().abs() < 60,
+        "learnt from the portal: {off}"
+    );
+    client.poll_commands(0.0).await.unwrap();
+    let off = client.server_now() - chrono::Utc::now();
+    assert!(
+        off > chrono::Duration::days(2),
+        "not learnt from fleetd: {off}"
+    );
+}
+
 /// An empty 2xx (a proxy's or captive portal's) is not fleetd's answer to a
 /// lock report (the rental, a JSON object): the report stays queued and the
 /// flush ends with a transient error, so the agent backs off and retries.
