@@ -147,6 +147,17 @@ fn session(base: &str, outbox: Outbox) -> Session {
     }
 }
 
+/// A session on `base` whose outbox (in the returned directory, kept alive
+/// by the caller) holds one lock report, for rental r1.
+fn session_with_a_queued_lock_report(base: &str) -> (tempfile::TempDir, Session) {
+    let dir = tempfile::tempdir().unwrap();
+    let mut outbox = Outbox::open(dir.path().join("o.log")).unwrap();
+    outbox
+        .push("lock:r1", "lock_report", "/v1/rentals/r1/lock", json!({}))
+        .unwrap();
+    (dir, session(base, outbox))
+}
+
 fn config() -> AgentConfig {
     AgentConfig {
         poll_wait_s: 0.05,
@@ -459,12 +470,7 @@ async fn an_outbox_delivery_answered_with_retry_after_waits_at_least_that_long()
         _ => (404, vec![], json!({})),
     }))
     .await;
-    let dir = tempfile::tempdir().unwrap();
-    let mut outbox = Outbox::open(dir.path().join("o.log")).unwrap();
-    outbox
-        .push("lock:r1", "lock_report", "/v1/rentals/r1/lock", json!({}))
-        .unwrap();
-    let mut s = session(&base, outbox);
+    let (_dir, mut s) = session_with_a_queued_lock_report(&base);
     run_until(&mut s, &log, |log| {
         count(log, |m, p| m == "POST" && p.ends_with("/lock")) >= 2
     })
@@ -1181,12 +1187,7 @@ async fn a_held_report_shortens_the_long_poll_only_until_its_next_try() {
             _ => (404, vec![], json!({})),
         }))
         .await;
-        let dir = tempfile::tempdir().unwrap();
-        let mut outbox = Outbox::open(dir.path().join("o.log")).unwrap();
-        outbox
-            .push("lock:r1", "lock_report", "/v1/rentals/r1/lock", json!({}))
-            .unwrap();
-        let mut s = session(&base, outbox);
+        let (_dir, mut s) = session_with_a_queued_lock_report(&base);
         let cfg = AgentConfig {
             poll_wait_s: 25.0,
             ..config()
@@ -1720,12 +1721,7 @@ async fn an_empty_2xx_to_a_lock_report_keeps_it_queued() {
         )
     }))
     .await;
-    let dir = tempfile::tempdir().unwrap();
-    let mut outbox = Outbox::open(dir.path().join("o.log")).unwrap();
-    outbox
-        .push("lock:r1", "lock_report", "/v1/rentals/r1/lock", json!({}))
-        .unwrap();
-    let mut s = session(&base, outbox);
+    let (_dir, mut s) = session_with_a_queued_lock_report(&base);
     let err = s.flush_outbox().await.unwrap_err();
     assert!(err.retryable(), "{err}");
     assert_eq!(lock_reports(&log).len(), 1, "the report was sent");
