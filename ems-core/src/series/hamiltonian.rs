@@ -129,7 +129,7 @@ pub fn minimise_hamiltonian(
             -BRENT_TOL_W
         };
         if h(x0 + inward) >= best_h {
-            return x0;
+            return math::clamp(x0, lo, hi);
         }
     }
     let u = minimise::brent(h, (a, b), (x0, best_h), BRENT_TOL_W, BRENT_MAX_EVALS).x;
